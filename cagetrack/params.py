@@ -1,0 +1,137 @@
+"""Tunables declared as data: name, unit, range, default, description.
+
+A :class:`ParamStore` holds the current values and refuses a non-finite or out-of-range
+value with a clear reason, keeping the old value (ArduPilot ``@Param``, PX4 params.yaml).
+Names are at most 16 characters so they fit MAVLink's PARAM_* ``param_id``.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError
+
+MAX_NAME_LEN = 16
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One tunable.
+
+    Attributes
+    ----------
+    name : str
+        At most 16 characters, upper case by convention.
+    unit : str
+        SI unit, or ``"-"`` for a pure number, ``"enum"`` for a choice.
+    minimum, maximum : float
+        Inclusive range.
+    default : float
+    description : str
+    integer : bool
+        Whether only whole numbers make sense (enums, flags).
+    choices : tuple of str
+        For enums: the meaning of 0, 1, 2, ...
+    """
+
+    name: str
+    unit: str
+    minimum: float
+    maximum: float
+    default: float
+    description: str
+    integer: bool = False
+    choices: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not 0 < len(self.name) <= MAX_NAME_LEN:
+            raise CagetrackError(f"parameter name {self.name!r} must be 1..{MAX_NAME_LEN} chars")
+        if not self.minimum <= self.default <= self.maximum:
+            raise CagetrackError(f"{self.name}: default {self.default} outside its range")
+
+    def validate(self, value: float) -> float:
+        """Return ``value`` as accepted, or raise with the reason it is refused."""
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise NonFiniteInputError(f"{self.name}: {value!r} is not a number") from None
+        if not math.isfinite(value):
+            raise NonFiniteInputError(f"{self.name}: {value} is not finite")
+        if not self.minimum <= value <= self.maximum:
+            raise OutOfRangeError(
+                f"{self.name}: {value:g} {self.unit} outside [{self.minimum:g}, {self.maximum:g}]"
+            )
+        if self.integer and value != round(value):
+            raise OutOfRangeError(f"{self.name}: {value:g} must be a whole number")
+        return value
+
+
+class ParamStore(Mapping[str, float]):
+    """Current values of a set of :class:`ParamSpec`, validated on every set."""
+
+    def __init__(self, specs: Iterable[ParamSpec], values: Mapping[str, float] | None = None):
+        self.specs: dict[str, ParamSpec] = {}
+        for spec in specs:
+            if spec.name in self.specs:
+                raise CagetrackError(f"parameter {spec.name} declared twice")
+            self.specs[spec.name] = spec
+        self._values = {name: spec.default for name, spec in self.specs.items()}
+        for name, value in (values or {}).items():
+            self.set(name, value)
+
+    def spec(self, name: str) -> ParamSpec:
+        """The declaration of ``name``; unknown names raise with the known ones listed."""
+        try:
+            return self.specs[name]
+        except KeyError:
+            raise CagetrackError(f"unknown parameter {name!r}") from None
+
+    def set(self, name: str, value: float) -> float:
+        """Validate and store; on refusal the old value stays."""
+        accepted = self.spec(name).validate(value)
+        self._values[name] = accepted
+        return accepted
+
+    def __getitem__(self, name: str) -> float:
+        self.spec(name)
+        return self._values[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.specs)
+
+    def __len__(self) -> int:
+        return len(self.specs)
+
+    def copy(self) -> ParamStore:
+        """An independent store with the same specs and values."""
+        return ParamStore(self.specs.values(), dict(self._values))
+
+    def to_toml(self) -> str:
+        """The values as a TOML ``[params]`` table, with unit and description comments."""
+        lines = ["[params]"]
+        for name, spec in self.specs.items():
+            lines.append(f"{name} = {self._values[name]!r}  # {spec.unit}: {spec.description}")
+        return "\n".join(lines) + "\n"
+
+    def load_toml(self, path: str | Path) -> list[str]:
+        """Set every value of a ``[params]`` table; all-or-nothing.
+
+        Returns
+        -------
+        list of str
+            Names that were set.
+        """
+        p = Path(path)
+        if not p.is_file():
+            raise CagetrackError(f"parameter file not found: {p}")
+        try:
+            table = tomllib.loads(p.read_text()).get("params", {})
+        except tomllib.TOMLDecodeError as exc:
+            raise CagetrackError(f"cannot parse {p}: {exc}") from exc
+        staged = {name: self.spec(name).validate(value) for name, value in table.items()}
+        self._values.update(staged)
+        return list(staged)

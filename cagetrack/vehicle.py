@@ -1,0 +1,244 @@
+"""Vehicle coefficients and the linear vertical-plane models built from them.
+
+The full model is eq 36 of Keller 2002, ``M xdot = A x + B delta`` with states
+``x = (w, q, theta, z)``: heave velocity (m/s), pitch rate (rad/s), pitch (rad) and depth
+(m, positive down). ``As = M^-1 A`` and ``Bs = M^-1 B`` are eq 51/52. The design model
+(eq 53/54) drops heave: states ``(q, theta, z)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import control as ct
+import numpy as np
+
+from cagetrack.errors import CagetrackError, OutOfRangeError, require_finite
+
+DATA_DIR = Path(__file__).parent / "data"
+
+FULL_STATES = ("w_m_s", "q_rad_s", "theta_rad", "z_m")
+DESIGN_STATES = ("q_rad_s", "theta_rad", "z_m")
+
+
+@dataclass(frozen=True)
+class VehicleCoefficients:
+    """Hydrodynamic and rigid-body coefficients of the vertical plane, SI units.
+
+    Attributes follow the thesis symbols: ``U`` (m/s), ``L`` (m), ``rho`` (kg/m^3),
+    ``m`` (kg), ``Iyy`` (kg m^2), added masses ``Zw_dot`` (kg), ``Zq_dot`` (kg m),
+    ``Mw_dot`` (kg m), ``Mq_dot`` (kg m^2), damping ``Zw`` (N s/m), ``Zq`` (N s),
+    ``Mw`` (N s), ``Mq`` (N m s), hydrostatic ``Mtheta`` (N m), plane effectiveness
+    ``Zdpl`` (N/rad), ``Mdpl`` (N m/rad), and the planes limit (rad).
+    """
+
+    name: str
+    U: float
+    L: float
+    rho: float
+    m: float
+    Iyy: float
+    Zw_dot: float
+    Zq_dot: float
+    Mw_dot: float
+    Mq_dot: float
+    Zw: float
+    Zq: float
+    Zdpl: float
+    Mw: float
+    Mq: float
+    Mtheta: float
+    Mdpl: float
+    planes_limit_rad: float = 0.4
+
+    def __post_init__(self) -> None:
+        numbers = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "name"}
+        require_finite(**numbers)
+        for positive in ("U", "L", "rho", "m", "Iyy", "planes_limit_rad"):
+            if numbers[positive] <= 0:
+                raise OutOfRangeError(f"{positive} must be positive, got {numbers[positive]}")
+        if self.m - self.Zw_dot <= 0 or self.Iyy - self.Mq_dot <= 0:
+            raise OutOfRangeError("total mass m - Zw_dot and inertia Iyy - Mq_dot must be positive")
+
+    def replace(self, **changes: float | str) -> VehicleCoefficients:
+        """Return a copy with some coefficients changed (validated again)."""
+        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
+
+    def as_dict(self) -> dict[str, float | str]:
+        """All fields as a plain dict (the coefficients file's ``[coefficients]`` table)."""
+        return dataclasses.asdict(self)
+
+
+_REQUIRED = ("U", "L", "rho", "m", "Iyy", "Zw_dot", "Mq_dot", "Zw", "Zq", "Zdpl", "Mw", "Mq", "Mtheta", "Mdpl")
+
+
+def load_coefficients(source: str | Path = "aries") -> VehicleCoefficients:
+    """Read a vehicle coefficients TOML file.
+
+    Parameters
+    ----------
+    source : str or Path
+        A bundled name (``"aries"``) or a path to a TOML file with a ``[coefficients]``
+        table (SI units) and optional ``[vehicle]`` and ``[limits]`` tables. The added-mass
+        cross terms may be given as ``Zq_dot``/``Mw_dot`` (kg m) or non-dimensionally as
+        ``Zq_dot_nd``/``Mw_dot_nd``, scaled by ``(rho/2) L^4``.
+
+    Returns
+    -------
+    VehicleCoefficients
+
+    Raises
+    ------
+    CagetrackError
+        If the file is missing, unreadable, or lacks a coefficient.
+    """
+    path = Path(source)
+    if not path.suffix and not path.exists():
+        path = DATA_DIR / f"{source}.toml"
+    if not path.is_file():
+        raise CagetrackError(f"vehicle coefficients file not found: {path}")
+    try:
+        doc = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise CagetrackError(f"cannot read vehicle coefficients {path}: {exc}") from exc
+    coeffs = dict(doc.get("coefficients", {}))
+    missing = [k for k in _REQUIRED if k not in coeffs]
+    if missing:
+        raise CagetrackError(f"{path}: [coefficients] lacks {', '.join(missing)}")
+    scale = coeffs["rho"] / 2.0 * coeffs["L"] ** 4
+    for name in ("Zq_dot", "Mw_dot"):
+        if name not in coeffs:
+            if f"{name}_nd" not in coeffs:
+                raise CagetrackError(f"{path}: give {name} or {name}_nd")
+            coeffs[name] = coeffs[f"{name}_nd"] * scale
+        coeffs.pop(f"{name}_nd", None)
+    limits = doc.get("limits", {})
+    name = doc.get("vehicle", {}).get("name", path.stem)
+    known = {f.name for f in dataclasses.fields(VehicleCoefficients)}
+    unknown = set(coeffs) - known
+    if unknown:
+        raise CagetrackError(f"{path}: unknown coefficients {', '.join(sorted(unknown))}")
+    try:
+        return VehicleCoefficients(
+            name=str(name), planes_limit_rad=float(limits.get("planes_limit_rad", 0.4)), **coeffs
+        )
+    except TypeError as exc:
+        raise CagetrackError(f"{path}: {exc}") from exc
+
+
+def save_coefficients(coeffs: VehicleCoefficients, path: str | Path, source: str = "") -> None:
+    """Write coefficients in the format :func:`load_coefficients` reads."""
+    lines = ["[vehicle]", f'name = "{coeffs.name}"']
+    if source:
+        lines.append(f'source = "{source}"')
+    lines += ["", "[coefficients]"]
+    for f in dataclasses.fields(coeffs):
+        if f.name in ("name", "planes_limit_rad"):
+            continue
+        lines.append(f"{f.name} = {float(getattr(coeffs, f.name))!r}")
+    lines += ["", "[limits]", f"planes_limit_rad = {coeffs.planes_limit_rad!r}", ""]
+    Path(path).write_text("\n".join(lines))
+
+
+@dataclass(frozen=True)
+class LinearModel:
+    """A continuous linear model ``xdot = A x + B u``, output ``y = C x``.
+
+    Attributes
+    ----------
+    A : ndarray, shape (n, n)
+    B : ndarray, shape (n, 1)
+    C : ndarray, shape (1, n)
+        Selects depth.
+    states : tuple of str, length n
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    states: tuple[str, ...]
+
+    def ss(self) -> ct.StateSpace:
+        """The model as a python-control state-space system (planes in, depth out)."""
+        return ct.ss(self.A, self.B, self.C, 0.0)
+
+    def discretize(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Zero-order-hold discretisation with python-control's ``c2d``.
+
+        Returns
+        -------
+        Ad : ndarray, shape (n, n)
+        Bd : ndarray, shape (n, 1)
+        """
+        require_finite(dt_s=dt_s)
+        if dt_s <= 0:
+            raise OutOfRangeError(f"dt_s must be positive, got {dt_s}")
+        sysd = ct.c2d(self.ss(), dt_s, method="zoh")
+        return np.asarray(sysd.A), np.asarray(sysd.B)
+
+
+def mass_matrices(c: VehicleCoefficients) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """M, A and B of eq 36 (as coded in Appendix D), states (w, q, theta, z).
+
+    Returns
+    -------
+    M : ndarray, shape (4, 4)
+    A : ndarray, shape (4, 4)
+    B : ndarray, shape (4, 1)
+    """
+    M = np.array(
+        [
+            [c.m - c.Zw_dot, -c.Zq_dot, 0.0, 0.0],
+            [-c.Mw_dot, c.Iyy - c.Mq_dot, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+    A = np.array(
+        [
+            [c.Zw, c.m * c.U + c.Zq, 0.0, 0.0],
+            [c.Mw, c.Mq, c.Mtheta, 0.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [1.0, 0.0, -c.U, 0.0],
+        ]
+    )
+    B = np.array([[c.Zdpl], [c.Mdpl], [0.0], [0.0]])
+    return M, A, B
+
+
+def full_model(c: VehicleCoefficients) -> LinearModel:
+    """As = M^-1 A, Bs = M^-1 B (eq 51/52), states (w, q, theta, z)."""
+    M, A, B = mass_matrices(c)
+    return LinearModel(
+        A=np.linalg.solve(M, A),
+        B=np.linalg.solve(M, B),
+        C=np.array([[0.0, 0.0, 0.0, 1.0]]),
+        states=FULL_STATES,
+    )
+
+
+def design_model(c: VehicleCoefficients) -> LinearModel:
+    """The heave-free design model Asm, Bsm (eq 53/54), states (q, theta, z)."""
+    inertia = c.Iyy - c.Mq_dot
+    A = np.array(
+        [
+            [c.Mq / inertia, c.Mtheta / inertia, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, -c.U, 0.0],
+        ]
+    )
+    B = np.array([[c.Mdpl / inertia], [0.0], [0.0]])
+    return LinearModel(A=A, B=B, C=np.array([[0.0, 0.0, 1.0]]), states=DESIGN_STATES)
+
+
+def planes_to_depth_gain(model: LinearModel, period_s: float) -> float:
+    """|G(j 2 pi / T)|: depth amplitude (m) per radian of planes at period ``period_s``."""
+    require_finite(period_s=period_s)
+    if period_s <= 0:
+        raise OutOfRangeError(f"period_s must be positive, got {period_s}")
+    omega = 2.0 * math.pi / period_s
+    return float(abs(model.ss()(1j * omega)))

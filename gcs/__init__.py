@@ -1,0 +1,1 @@
+"""Operator side: CLI, links, dashboards, reports."""

@@ -1,0 +1,1 @@
+"""The truth: plant, cage motion, sensors and the simulation clock."""

@@ -1,0 +1,1 @@
+"""The onboard software: modes, controllers, estimators, mission, parameters."""

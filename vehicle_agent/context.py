@@ -1,0 +1,127 @@
+"""What every mode sees: the latest measurements, the cage target, the controllers.
+
+Pure data and controllers; no sockets and no clock (time comes in with each sample).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from cagetrack.errors import OutOfRangeError, require_finite
+from cagetrack.params import ParamStore
+from cagetrack.vehicle import VehicleCoefficients, design_model
+from vehicle_agent.cage_target import CageTarget
+from vehicle_agent.controllers.error_space import ErrorSpaceController, design_error_space
+from vehicle_agent.controllers.sliding_mode import SlidingModeController, SlidingModeGains
+from vehicle_agent.params import poles_from_params
+
+
+@dataclass(frozen=True)
+class SensorSample:
+    """One measurement of the vehicle (the HIL sensor message, decoded).
+
+    Attributes
+    ----------
+    t_s : float
+        Time of the sample.
+    depth_m : float
+        Depth, positive down.
+    pitch_rad : float
+    pitch_rate_rad_s : float
+    depth_rate_m_s : float
+        Depth rate (for telemetry and identification; the controllers do not use it).
+    """
+
+    t_s: float
+    depth_m: float
+    pitch_rad: float
+    pitch_rate_rad_s: float
+    depth_rate_m_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        require_finite(t_s=self.t_s, depth_m=self.depth_m, pitch_rad=self.pitch_rad,
+                       pitch_rate_rad_s=self.pitch_rate_rad_s, depth_rate_m_s=self.depth_rate_m_s)
+
+
+@dataclass
+class Event:
+    """Something an operator should see: mode changes, handoff, gate, saturation."""
+
+    t_s: float
+    kind: str
+    text: str
+    severity: str = "info"  # info, notice, warning
+
+
+@dataclass
+class StepOutput:
+    """Telemetry of one step (SI units); None where the active controller has no value."""
+
+    planes_rad: float = 0.0
+    command_m: float | None = None
+    error_m: float | None = None
+    ucomp_rad: float | None = None
+    ufb_rad: float | None = None
+    sigma: float | None = None
+    xcom1: float | None = None
+    xcom2: float | None = None
+    saturated: bool = False
+    gate_open: bool | None = None
+
+
+@dataclass
+class VehicleContext:
+    """Shared state of the agent, handed to every mode."""
+
+    coeffs: VehicleCoefficients
+    params: ParamStore
+    sample: SensorSample | None = None
+    last_planes_rad: float = 0.0
+    manual_planes_rad: float = 0.0
+    hold_depth_m: float | None = None
+    events: list[Event] = field(default_factory=list)
+    smc: SlidingModeController = field(init=False)
+    es: ErrorSpaceController = field(init=False)
+    cage: CageTarget = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.rebuild_controllers()
+        self.cage = CageTarget(self.params["CAGE_PERIOD_S"], self.params["SP_STALE_S"])
+
+    @property
+    def t_s(self) -> float:
+        """Time of the latest sample (0 before the first)."""
+        return self.sample.t_s if self.sample else 0.0
+
+    def emit(self, kind: str, text: str, severity: str = "info") -> None:
+        """Record an event for telemetry."""
+        self.events.append(Event(self.t_s, kind, text, severity))
+
+    def rebuild_controllers(self) -> None:
+        """(Re)design the controllers from the current parameters.
+
+        Raises DesignError (and changes nothing) when the parameters give no design.
+        """
+        p = self.params
+        design = design_error_space(design_model(self.coeffs), p["CAGE_PERIOD_S"],
+                                    poles_from_params(p), dt_s=0.125)
+        limit = min(p["PLANES_LIM_RAD"], self.coeffs.planes_limit_rad)
+        es = ErrorSpaceController(design, gate_m=p["ES_GATE_M"], planes_limit_rad=limit,
+                                  anti_windup=bool(p["ES_ANTIWINDUP"]))
+        gains = SlidingModeGains(gain=p["SMC_GAIN"], eta=p["SMC_ETA"], phi=p["SMC_PHI"])
+        self.smc = SlidingModeController(gains, planes_limit_rad=limit)
+        old = getattr(self, "es", None)
+        if old is not None:
+            es.xcom = old.xcom.copy()
+        self.es = es
+        if hasattr(self, "cage"):
+            self.cage.period_s = p["CAGE_PERIOD_S"]
+            self.cage.stale_s = p["SP_STALE_S"]
+
+    def check_depth(self, depth_m: float, what: str) -> float:
+        """Refuse a depth target outside [DEPTH_MIN_M, DEPTH_MAX_M] or non-finite."""
+        require_finite(**{what: depth_m})
+        lo, hi = self.params["DEPTH_MIN_M"], self.params["DEPTH_MAX_M"]
+        if not lo <= depth_m <= hi:
+            raise OutOfRangeError(f"{what} {depth_m:g} m outside the depth limits [{lo:g}, {hi:g}] m")
+        return depth_m

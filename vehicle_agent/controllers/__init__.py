@@ -1,0 +1,1 @@
+"""Control laws: pure classes, no I/O."""

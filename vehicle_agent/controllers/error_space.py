@@ -1,0 +1,252 @@
+"""Error-space tracking controller (Keller 2002, section III.B, IV.C, Appendix D/E).
+
+Design: the cage is modelled as ``xr' = Ar xr`` with ``Ar = [[0, 1], [-w^2, 0]]``; the
+compensator ``xc' = Ar xc + Br e`` (``Br = [0, 1]'``) is stacked on the design model to
+give ``E = [[Ar, Br Csm], [0, Asm]]``, ``F = [0; 0; Bsm]``; K places eig(E - F K).
+
+Runtime (Appendix E, mode 2): ``e = depth - command``; the compensator, realised in
+observable form with ``ucomp = xcom1``, is the transfer function ``-(K1 + K2 s)/(s^2+w^2)``
+from e, i.e. ``Ec = Ar``, ``Fc = [-K2, -K1]'``, discretised by ZOH (c2d);
+``ufb = -K3 q - K4 theta - K5 e``; planes = sat(ucomp + ufb).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control as ct
+import numpy as np
+
+from cagetrack.errors import DesignError, OutOfRangeError, require_finite, require_finite_array
+from cagetrack.vehicle import LinearModel
+
+#: The thesis's two pole sets, as Appendix D writes them (scaled base sets), rad/s.
+POLE_SETS: dict[str, tuple[complex, ...]] = {
+    # IV.C.3: tracking, for a vehicle started near the cage depth.
+    "tracking": tuple(1.1 * p for p in (-0.40, -0.42, -0.43, -0.44, -0.45)),
+    # V.A / Figure 13: damped, for large initial depth errors.
+    "damped": tuple(
+        0.8 * p for p in (-0.40, -0.323 + 0.235j, -0.323 - 0.235j, -0.123 + 0.38j, -0.123 - 0.38j)
+    ),
+}
+
+
+def resolve_poles(poles: str | tuple[complex, ...] | list[complex] | np.ndarray) -> np.ndarray:
+    """A pole set by name (``"tracking"``, ``"damped"``) or as numbers, shape (5,)."""
+    if isinstance(poles, str):
+        try:
+            return np.array(POLE_SETS[poles], dtype=complex)
+        except KeyError:
+            raise DesignError(f"unknown pole set {poles!r}; known: {', '.join(POLE_SETS)}") from None
+    return np.asarray(require_finite_array("poles", poles), dtype=complex)
+
+
+@dataclass(frozen=True)
+class ErrorSpaceDesign:
+    """A finished error-space design.
+
+    Attributes
+    ----------
+    cage_period_s : float
+    omega_rad_s : float
+    E : ndarray, shape (5, 5)
+    F : ndarray, shape (5, 1)
+    poles : ndarray, shape (5,)
+    K : ndarray, shape (5,)
+        ``(K1, K2)`` compensator gains, ``(K3, K4, K5)`` on ``(q, theta, e)``.
+    Ec : ndarray, shape (2, 2)
+    Fc : ndarray, shape (2,)
+    Ecd : ndarray, shape (2, 2)
+        ZOH discretisation of Ec at ``dt_s``.
+    Fcd : ndarray, shape (2,)
+    dt_s : float
+    """
+
+    cage_period_s: float
+    omega_rad_s: float
+    E: np.ndarray
+    F: np.ndarray
+    poles: np.ndarray
+    K: np.ndarray
+    Ec: np.ndarray
+    Fc: np.ndarray
+    Ecd: np.ndarray
+    Fcd: np.ndarray
+    dt_s: float
+
+    @property
+    def feedback_gains(self) -> np.ndarray:
+        """``(K3, K4, K5)``: gains on q, theta and depth error, shape (3,)."""
+        return self.K[2:]
+
+
+def design_error_space(
+    model: LinearModel,
+    cage_period_s: float,
+    poles: str | tuple[complex, ...] | list[complex] | np.ndarray = "tracking",
+    dt_s: float = 0.125,
+) -> ErrorSpaceDesign:
+    """Design the error-space tracker for a sinusoidal cage of period ``cage_period_s``.
+
+    Parameters
+    ----------
+    model : LinearModel
+        The heave-free design model, states (q, theta, z), shapes (3, 3) and (3, 1).
+    cage_period_s : float
+        Period of the cage motion the internal model carries.
+    poles : str or array_like, shape (5,)
+        A name from :data:`POLE_SETS` or five poles (complex ones in conjugate pairs).
+    dt_s : float
+        Controller sample time for the discrete compensator.
+
+    Returns
+    -------
+    ErrorSpaceDesign
+
+    Raises
+    ------
+    DesignError
+        If a pole is not in the open left half plane, the set is not five poles closed
+        under conjugation, or (E, F) is not controllable.
+    """
+    require_finite(cage_period_s=cage_period_s, dt_s=dt_s)
+    if cage_period_s <= 0 or dt_s <= 0:
+        raise OutOfRangeError("cage_period_s and dt_s must be positive")
+    p = resolve_poles(poles)
+    n = model.A.shape[0] + 2
+    if p.shape != (n,):
+        raise DesignError(f"need {n} poles for the error-space system, got {p.size}")
+    if np.any(p.real >= 0):
+        raise DesignError(f"every pole must be in the open left half plane, got {p}")
+    if not np.allclose(np.sort_complex(p), np.sort_complex(p.conj())):
+        raise DesignError(f"complex poles must come in conjugate pairs, got {p}")
+    omega = 2.0 * math.pi / cage_period_s
+    Ar = np.array([[0.0, 1.0], [-(omega**2), 0.0]])
+    Br = np.array([[0.0], [1.0]])
+    E = np.block([[Ar, Br @ model.C], [np.zeros((n - 2, 2)), model.A]])
+    F = np.vstack([np.zeros((2, 1)), model.B])
+    rank = np.linalg.matrix_rank(ct.ctrb(E, F))
+    if rank < n:
+        raise DesignError(f"(E, F) is not controllable (rank {rank} of {n}); no design exists")
+    try:
+        K = np.asarray(ct.place(E, F, p)).ravel()
+    except ValueError as exc:  # python-control refuses e.g. repeated poles beyond rank(B)
+        raise DesignError(f"pole placement failed: {exc}") from exc
+    Fc = np.array([-K[1], -K[0]])
+    sysd = ct.c2d(ct.ss(Ar, Fc.reshape(2, 1), [[1.0, 0.0]], 0.0), dt_s, method="zoh")
+    return ErrorSpaceDesign(
+        cage_period_s=float(cage_period_s),
+        omega_rad_s=omega,
+        E=E,
+        F=F,
+        poles=p,
+        K=K,
+        Ec=Ar,
+        Fc=Fc,
+        Ecd=np.asarray(sysd.A),
+        Fcd=np.asarray(sysd.B).ravel(),
+        dt_s=float(dt_s),
+    )
+
+
+@dataclass
+class ErrorSpaceOutput:
+    """What one update produced (for telemetry): all in SI units."""
+
+    planes_rad: float
+    error_m: float
+    ucomp_rad: float
+    ufb_rad: float
+    saturated: bool
+    gate_open: bool
+    gate_changed: bool
+
+
+class ErrorSpaceController:
+    """Discrete error-space tracker, pure: no I/O, no clock.
+
+    Parameters
+    ----------
+    design : ErrorSpaceDesign
+    gate_m : float
+        The compensator is held at zero while ``|e| > gate_m`` (section V.A: 1 m).
+    planes_limit_rad : float
+        Symmetric saturation of the planes command.
+    anti_windup : bool
+        Off in the thesis. When on, the compensator stops integrating on a step whose
+        command saturated and whose integration would push it further into saturation.
+    """
+
+    def __init__(
+        self,
+        design: ErrorSpaceDesign,
+        gate_m: float = 1.0,
+        planes_limit_rad: float = 0.4,
+        anti_windup: bool = False,
+    ) -> None:
+        require_finite(gate_m=gate_m, planes_limit_rad=planes_limit_rad)
+        if gate_m <= 0 or planes_limit_rad <= 0:
+            raise OutOfRangeError("gate_m and planes_limit_rad must be positive")
+        self.design = design
+        self.gate_m = gate_m
+        self.planes_limit_rad = planes_limit_rad
+        self.anti_windup = anti_windup
+        self.xcom = np.zeros(2)
+        self.gate_open: bool | None = None  # None until the first update after a reset
+
+    def reset(self) -> None:
+        """Compensator state back to zero (the thesis's start of mode 2)."""
+        self.xcom = np.zeros(2)
+        self.gate_open = None
+
+    def initialise_bumpless(self, planes_rad: float, q_rad_s: float, theta_rad: float,
+                            depth_m: float, command_m: float) -> None:
+        """Set xcom1 so that the first update reproduces ``planes_rad`` (no jump).
+
+        xcom2 is set so the compensator's output rate is zero at handover. Only used
+        when the gate would be open; otherwise the compensator starts at zero anyway.
+        """
+        require_finite(planes_rad=planes_rad, q_rad_s=q_rad_s, theta_rad=theta_rad,
+                       depth_m=depth_m, command_m=command_m)
+        e = depth_m - command_m
+        k3, k4, k5 = self.design.feedback_gains
+        ufb = -k3 * q_rad_s - k4 * theta_rad - k5 * e
+        # xcom1' = xcom2 + Fc1 e in continuous time: zero slope needs xcom2 = -Fc1 e.
+        self.xcom = np.array([planes_rad - ufb, -self.design.Fc[0] * e])
+
+    def update(self, q_rad_s: float, theta_rad: float, depth_m: float, command_m: float) -> ErrorSpaceOutput:
+        """One 8 Hz step: planes command from the measured state and the cage command.
+
+        Parameters
+        ----------
+        q_rad_s, theta_rad, depth_m : float
+            Measured pitch rate, pitch, depth (positive down).
+        command_m : float
+            The depth to track now.
+
+        Returns
+        -------
+        ErrorSpaceOutput
+        """
+        require_finite(q_rad_s=q_rad_s, theta_rad=theta_rad, depth_m=depth_m, command_m=command_m)
+        e = depth_m - command_m
+        k3, k4, k5 = self.design.feedback_gains
+        ufb = -k3 * q_rad_s - k4 * theta_rad - k5 * e
+        ucomp = float(self.xcom[0])
+        raw = ucomp + ufb
+        limit = self.planes_limit_rad
+        planes = max(-limit, min(limit, raw))
+        saturated = planes != raw
+        # abs(): the vehicle C code tests DepthError > 1.0 only (a deep vehicle never gates).
+        gate_open = abs(e) <= self.gate_m
+        gate_changed = gate_open != self.gate_open and (self.gate_open is not None or gate_open)
+        self.gate_open = gate_open
+        if not gate_open:
+            self.xcom = np.zeros(2)
+        else:
+            nxt = self.design.Ecd @ self.xcom + self.design.Fcd * e
+            if self.anti_windup and saturated and np.sign(nxt[0] - self.xcom[0]) == np.sign(raw):
+                nxt = self.xcom.copy()
+            self.xcom = nxt
+        return ErrorSpaceOutput(planes, e, ucomp, ufb, saturated, gate_open, gate_changed)

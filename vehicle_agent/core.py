@@ -1,0 +1,119 @@
+"""The agent's control core: one call per sensor sample, no I/O.
+
+The transport node (HIL link, ground link) wraps this; the in-process simulation calls it
+directly. Same code in lockstep, in real time and in process.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from cagetrack.modes import Mode
+from cagetrack.params import ParamStore
+from cagetrack.vehicle import VehicleCoefficients, load_coefficients
+from vehicle_agent.cage_target import CageSetpoint
+from vehicle_agent.context import Event, SensorSample, StepOutput, VehicleContext
+from vehicle_agent.mode_manager import ModeManager
+from vehicle_agent.params import default_params
+
+
+@dataclass
+class StepResult:
+    """What one step produced: planes command, active mode, telemetry, new events."""
+
+    planes_rad: float
+    mode: Mode
+    output: StepOutput
+    events: list[Event]
+    stale_setpoint: bool
+
+
+class VehicleCore:
+    """Modes, controllers and the cage target behind a ``step`` call.
+
+    Parameters
+    ----------
+    coeffs : VehicleCoefficients, optional
+        Design model source; ARIES by default.
+    params : ParamStore, optional
+        Tunables; product defaults if omitted.
+    initial_mode : Mode
+    """
+
+    def __init__(self, coeffs: VehicleCoefficients | None = None, params: ParamStore | None = None,
+                 initial_mode: Mode = Mode.SURFACE) -> None:
+        self.ctx = VehicleContext(coeffs or load_coefficients("aries"), params or default_params())
+        self.modes = ModeManager(self.ctx, initial_mode)
+        self._stale = False
+        self._saturated = False
+
+    @property
+    def mode(self) -> Mode:
+        """The active mode."""
+        return self.modes.mode
+
+    def set_mode(self, new: Mode | int | str, reason: str) -> Mode:
+        """See :meth:`ModeManager.set_mode`."""
+        return self.modes.set_mode(new, reason)
+
+    def set_param(self, name: str, value: float) -> float:
+        """Set a tunable, redesigning the controllers; refused values change nothing."""
+        store = self.ctx.params
+        old = store[name]
+        accepted = store.set(name, value)
+        try:
+            self.ctx.rebuild_controllers()
+        except ValueError:
+            store.set(name, old)
+            self.ctx.rebuild_controllers()
+            raise
+        return accepted
+
+    def set_hold_depth(self, depth_m: float) -> None:
+        """New depth-hold target (refused outside the depth limits)."""
+        self.ctx.hold_depth_m = self.ctx.check_depth(depth_m, "hold depth")
+
+    def set_manual_planes(self, planes_rad: float) -> None:
+        """Operator's planes angle for manual mode (clamped to the limit when applied)."""
+        from cagetrack.errors import require_finite
+
+        require_finite(planes_rad=planes_rad)
+        self.ctx.manual_planes_rad = planes_rad
+
+    def push_setpoint(self, sp: CageSetpoint) -> None:
+        """Accept a relayed cage depth; out-of-limit depths are refused (ValueError)."""
+        self.ctx.check_depth(sp.depth_m, "cage setpoint depth")
+        self.ctx.cage.push(sp)
+
+    def step(self, sample: SensorSample) -> StepResult:
+        """Take a new sample and run the active mode on it: ``sense`` then ``control``."""
+        self.sense(sample)
+        return self.control()
+
+    def sense(self, sample: SensorSample) -> None:
+        """Record a sample (mode changes between ``sense`` and ``control`` see it)."""
+        if self.ctx.sample is not None and sample.t_s <= self.ctx.sample.t_s:
+            raise ValueError(f"sample at t = {sample.t_s} s is not newer than {self.ctx.sample.t_s} s")
+        self.ctx.sample = sample
+
+    def control(self) -> StepResult:
+        """Run the active mode on the latest sample and return the planes command."""
+        sample = self.ctx.sample
+        if sample is None:
+            raise ValueError("control() before any sensor sample")
+        stale = self.ctx.cage.latest is not None and self.ctx.cage.is_stale(sample.t_s)
+        if stale != self._stale:
+            self._stale = stale
+            if stale:
+                self.ctx.emit("stale", "cage setpoint stale: predicting from the internal cage model",
+                              "warning")
+            else:
+                self.ctx.emit("stale", "cage setpoint fresh again")
+        was_saturated = self._saturated
+        out = self.modes.run()
+        if out.saturated and not was_saturated:
+            self.ctx.emit("saturation", f"planes saturated at {out.planes_rad:+.3f} rad", "notice")
+        self._saturated = out.saturated
+        self.ctx.last_planes_rad = out.planes_rad
+        events, self.ctx.events = self.ctx.events, []
+        return StepResult(out.planes_rad, self.mode, out, events, stale)

@@ -1,0 +1,56 @@
+"""Cage tracking (mode 2 of the thesis): the error-space tracker on the cage target."""
+
+from __future__ import annotations
+
+from cagetrack.modes import Mode
+from vehicle_agent.context import StepOutput, VehicleContext
+from vehicle_agent.modes.base import VehicleMode
+
+
+def start_tracking(ctx: VehicleContext) -> None:
+    """Start the compensator: from zero (thesis), or bumpless from the last planes."""
+    ctx.es.reset()
+    s = ctx.sample
+    command = ctx.cage.depth_at(ctx.t_s)
+    if ctx.params["ES_BUMPLESS"] and s is not None and command is not None:
+        if abs(s.depth_m - command) <= ctx.es.gate_m:
+            ctx.es.initialise_bumpless(ctx.last_planes_rad, s.pitch_rate_rad_s, s.pitch_rad,
+                                       s.depth_m, command)
+
+
+def cage_tracking_step(ctx: VehicleContext) -> StepOutput:
+    """Error-space planes command toward the cage target at the sample's time."""
+    s = ctx.sample
+    assert s is not None
+    command = ctx.cage.depth_at(s.t_s)
+    assert command is not None  # the precondition guarantees a setpoint was received
+    out = ctx.es.update(s.pitch_rate_rad_s, s.pitch_rad, s.depth_m, command)
+    if out.gate_changed:
+        state = "open" if out.gate_open else "closed"
+        ctx.emit("gate", f"compensator gate {state} (|e| = {abs(out.error_m):.2f} m)",
+                 "info" if out.gate_open else "notice")
+    return StepOutput(planes_rad=out.planes_rad, command_m=command, error_m=out.error_m,
+                      ucomp_rad=out.ucomp_rad, ufb_rad=out.ufb_rad, xcom1=float(ctx.es.xcom[0]),
+                      xcom2=float(ctx.es.xcom[1]), saturated=out.saturated, gate_open=out.gate_open)
+
+
+class CageTrackingMode(VehicleMode):
+    """Track the relayed cage depth with zero steady-state error.
+
+    Preconditions: sensor data; at least one cage setpoint received.
+    """
+
+    mode = Mode.CAGE_TRACKING
+
+    def refusal(self, ctx: VehicleContext) -> str | None:
+        if (why := super().refusal(ctx)) is not None:
+            return why
+        if ctx.cage.latest is None:
+            return "no cage-depth setpoint received yet"
+        return None
+
+    def enter(self, ctx: VehicleContext, previous: VehicleMode | None) -> None:
+        start_tracking(ctx)
+
+    def run(self, ctx: VehicleContext) -> StepOutput:
+        return cage_tracking_step(ctx)

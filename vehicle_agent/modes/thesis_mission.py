@@ -1,0 +1,99 @@
+"""Mission (AUTO): runs a mission plan; by default the thesis's sea-trial mission.
+
+Default plan (section V.B): depth hold to the cage mean depth (MIS_DEPTH_M) for HANDOFF_S
+seconds, then cage tracking. The hand-off is reported as an event at the moment it happens.
+"""
+
+from __future__ import annotations
+
+from cagetrack.modes import Mode
+from vehicle_agent.context import StepOutput, VehicleContext
+from vehicle_agent.mission import MissionItem, thesis_mission
+from vehicle_agent.modes.base import VehicleMode
+from vehicle_agent.modes.cage_tracking import cage_tracking_step, start_tracking
+from vehicle_agent.modes.depth_hold import depth_hold_step
+
+
+class MissionMode(VehicleMode):
+    """Executes ``plan`` (or the thesis mission built from the parameters).
+
+    Preconditions: sensor data; every hold depth inside the depth limits; a cage setpoint
+    already received if the plan starts by tracking the cage.
+    """
+
+    mode = Mode.MISSION
+
+    def __init__(self) -> None:
+        self.plan: tuple[MissionItem, ...] | None = None
+        self._active: tuple[MissionItem, ...] = ()
+        self.index = 0
+        self._item_start_s = 0.0
+        self.started_s = 0.0
+        self.finished = False
+
+    def current_plan(self, ctx: VehicleContext) -> tuple[MissionItem, ...]:
+        """The uploaded plan, or the thesis mission from MIS_DEPTH_M and HANDOFF_S."""
+        if self.plan:
+            return self.plan
+        return thesis_mission(ctx.params["MIS_DEPTH_M"], ctx.params["HANDOFF_S"])
+
+    def refusal(self, ctx: VehicleContext) -> str | None:
+        if (why := super().refusal(ctx)) is not None:
+            return why
+        plan = self.current_plan(ctx)
+        for i, item in enumerate(plan):
+            if item.kind == "hold_depth":
+                try:
+                    ctx.check_depth(item.depth_m, f"mission item {i} depth")
+                except ValueError as exc:
+                    return str(exc)
+        if plan[0].kind == "track_cage" and ctx.cage.latest is None:
+            return "mission starts by tracking the cage but no cage-depth setpoint was received"
+        return None
+
+    def enter(self, ctx: VehicleContext, previous: VehicleMode | None) -> None:
+        self._active = self.current_plan(ctx)
+        self.index = 0
+        self.started_s = self._item_start_s = ctx.t_s
+        self.finished = False
+        self._begin_item(ctx)
+
+    @property
+    def item(self) -> MissionItem:
+        """The item being flown."""
+        return self._active[self.index]
+
+    def _begin_item(self, ctx: VehicleContext) -> None:
+        item = self.item
+        ctx.emit("mission", f"mission item {self.index}: {item.kind}"
+                 + (f" to {item.depth_m:g} m" if item.kind == "hold_depth" else ""))
+        if item.kind == "track_cage":
+            start_tracking(ctx)
+
+    def _advance(self, ctx: VehicleContext) -> None:
+        before = self.item.kind
+        if self.index + 1 >= len(self._active):
+            if not self.finished:
+                self.finished = True
+                ctx.emit("mission", "mission complete; holding the last item")
+            return
+        self.index += 1
+        self._item_start_s = ctx.t_s
+        if before == "hold_depth" and self.item.kind == "track_cage":
+            ctx.emit("handoff", f"handoff: depth hold -> cage tracking at "
+                     f"t = {ctx.t_s - self.started_s:.3f} s into the mission", "notice")
+        self._begin_item(ctx)
+
+    def run(self, ctx: VehicleContext) -> StepOutput:
+        # Small epsilon: 40 s at 8 Hz is exactly step 320; float sums must not slip a step.
+        while ctx.t_s - self._item_start_s >= self.item.duration_s - 1e-9 and not self.finished:
+            self._advance(ctx)
+        item = self.item
+        if item.kind == "hold_depth":
+            return depth_hold_step(ctx, item.depth_m)
+        if item.kind == "track_cage":
+            if ctx.cage.latest is None:
+                # No cage yet: hold the last commanded depth rather than guess.
+                return depth_hold_step(ctx, ctx.hold_depth_m or ctx.params["MIS_DEPTH_M"])
+            return cage_tracking_step(ctx)
+        return depth_hold_step(ctx, 0.0)

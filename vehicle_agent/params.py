@@ -1,0 +1,59 @@
+"""Every tunable of the vehicle agent, declared as data (unit, range, default, meaning)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cagetrack.params import ParamSpec, ParamStore
+from vehicle_agent.controllers.error_space import POLE_SETS
+
+POLE_SET_NAMES = ("tracking", "damped", "custom")
+
+
+def _custom_pole_specs() -> list[ParamSpec]:
+    specs = []
+    for i, pole in enumerate(POLE_SETS["tracking"], start=1):
+        specs.append(ParamSpec(f"ES_P{i}_RE", "rad/s", -20.0, -1e-3, float(np.real(pole)),
+                               f"custom pole {i}, real part (used when ES_POLE_SET = custom)"))
+        specs.append(ParamSpec(f"ES_P{i}_IM", "rad/s", -20.0, 20.0, 0.0,
+                               f"custom pole {i}, imaginary part (pairs must be conjugate)"))
+    return specs
+
+
+SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("ES_POLE_SET", "enum", 0, 2, 0, "error-space pole set: tracking, damped or custom",
+              integer=True, choices=POLE_SET_NAMES),
+    ParamSpec("CAGE_PERIOD_S", "s", 5.0, 120.0, 20.0, "cage period the internal model is designed for"),
+    ParamSpec("ES_GATE_M", "m", 0.05, 10.0, 1.0, "compensator held at zero while |depth error| exceeds this"),
+    ParamSpec("ES_ANTIWINDUP", "bool", 0, 1, 1, "stop the compensator integrating into saturation",
+              integer=True),
+    ParamSpec("ES_BUMPLESS", "bool", 0, 1, 1, "initialise the compensator so handover does not jump",
+              integer=True),
+    ParamSpec("PLANES_LIM_RAD", "rad", 0.05, 0.6, 0.4, "symmetric saturation of the planes"),
+    ParamSpec("SMC_GAIN", "-", 0.1, 5.0, 1.2801, "sliding-mode leading gain (C code 1.2801, eq 19 0.4994)"),
+    ParamSpec("SMC_ETA", "rad", 0.0, 5.0, 1.0, "sliding-mode switching gain eta"),
+    ParamSpec("SMC_PHI", "-", 0.01, 10.0, 0.5, "sliding-mode boundary layer phi"),
+    ParamSpec("DEPTH_MIN_M", "m", 0.0, 50.0, 0.0, "shallowest depth accepted as a setpoint"),
+    ParamSpec("DEPTH_MAX_M", "m", 1.0, 200.0, 20.0, "deepest depth accepted as a setpoint"),
+    ParamSpec("HANDOFF_S", "s", 0.0, 600.0, 40.0, "mission: depth hold time before cage tracking"),
+    ParamSpec("MIS_DEPTH_M", "m", 0.0, 200.0, 3.0, "mission: depth-hold target (the cage mean depth)"),
+    ParamSpec("HOLD_DEPTH_M", "m", 0.0, 200.0, 3.0, "depth-hold mode target when none is commanded"),
+    ParamSpec("SP_STALE_S", "s", 0.2, 30.0, 1.0, "cage setpoint older than this is stale (predicted)"),
+    *_custom_pole_specs(),
+)
+
+#: The thesis's experiment: both improvements off.
+THESIS_OVERRIDES = {"ES_ANTIWINDUP": 0, "ES_BUMPLESS": 0}
+
+
+def default_params(**overrides: float) -> ParamStore:
+    """A fresh store with the product defaults, then ``overrides`` (validated)."""
+    return ParamStore(SPECS, overrides)
+
+
+def poles_from_params(params: ParamStore) -> str | np.ndarray:
+    """The pole set the parameters select: a name or five complex poles, shape (5,)."""
+    choice = POLE_SET_NAMES[int(params["ES_POLE_SET"])]
+    if choice != "custom":
+        return choice
+    return np.array([complex(params[f"ES_P{i}_RE"], params[f"ES_P{i}_IM"]) for i in range(1, 6)])
