@@ -8,7 +8,9 @@ The 3.28 factor is ft per m: the surface was designed on the Appendix A model in
 
 Leading gain G: eq 19 prints 0.4994, while Appendix A's simulation and the vehicle C code
 (Appendix E) use 1.2801. We use 1.2801: it is what flew on 14 Nov 2002 and what the
-thesis's own sliding-mode figures were simulated with; 0.4994 stays selectable.
+thesis's own sliding-mode figures were simulated with, and on the eq 51 plant its
+linearised loop's slowest pair sits at -0.125 +- 0.145j against -0.060 +- 0.112j for 0.4994
+(twice the decay rate). 0.4994 stays selectable (SMC_GAIN).
 """
 
 from __future__ import annotations
