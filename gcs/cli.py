@@ -62,6 +62,52 @@ def demo(
     sim("sea-trial", out)
 
 
+@app.command("mission-check")
+def mission_check(
+    scenario: str = typer.Argument(..., help="scenario name or path to a TOML file with an [expect] table"),
+    out: Path = typer.Option(Path("runs/mission"), "--out",
+                             help="results folder: metrics.json, trace.csv, report.md, mission.rrd"),
+    rrd: bool = typer.Option(True, "--rrd/--no-rrd", help="also write a Rerun recording"),
+) -> None:
+    """Fly a scenario (in process) and judge it by its [expect] criteria: exit 1 if it fails."""
+    from gcs.mission_check import judge, parse_expect, write_results
+    from sim_bridge.inprocess import run_scenario
+    from sim_bridge.scenario import load_scenario
+
+    try:
+        sc = load_scenario(scenario)
+        source = str(sc.path or sc.name)
+        parse_expect(sc.expect, source)  # refuse a scenario with nothing to judge before flying
+        trace = run_scenario(sc)
+        verdicts = judge(trace.metrics(), sc.expect, source)
+        doc = write_results(trace, verdicts, out, rrd=rrd)
+    except CagetrackError as exc:
+        _fail(str(exc), "criteria go in the scenario's [expect] table; see gcs/mission_check.py")
+        return
+    console.print(metrics_table(f"{sc.name}: {sc.title}", trace.metrics().rows()))
+    for v in verdicts:
+        console.print(("[green]" if v.passed else "[bold red]") + v.text() + "[/]")
+    console.print(f"results in {out}/ (metrics.json, trace.csv, report.md{', mission.rrd' if rrd else ''})")
+    if not doc["passed"]:
+        err_console.print(f"[bold red]mission {sc.name} FAILED its criteria[/]")
+        raise typer.Exit(1)
+    console.print(f"[bold green]mission {sc.name} passed its criteria[/]")
+
+
+@app.command("zenoh-router")
+def zenoh_router(
+    listen: list[str] = typer.Option(None, "--listen",
+                                     help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447)"),
+) -> None:
+    """Run a Zenoh router (a zenoh session in router mode) until SIGTERM or Ctrl-C."""
+    from cagetrack.zenoh_router import DEFAULT_LISTEN, run_router
+
+    try:
+        run_router(listen or [DEFAULT_LISTEN])
+    except CagetrackError as exc:
+        _fail(str(exc))
+
+
 @app.command()
 def scenarios() -> None:
     """List the bundled scenarios."""

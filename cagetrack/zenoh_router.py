@@ -1,0 +1,162 @@
+"""A Zenoh router in our own image, and a two-client probe that proves it routes.
+
+Where a container registry is reachable, Zenoh's own router image (``eclipse/zenoh``, the
+``zenohd`` daemon) does this job. Where none is (this project's CI), a zenoh-python session
+opened in *router* mode routes just the same: clients in client mode connect only to a
+router, so two clients that reach each other do so through it.
+
+Run as ``cagetrack zenoh-router`` or ``python -m cagetrack.zenoh_router router``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+
+import zenoh
+
+from cagetrack.errors import CagetrackError
+
+DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
+PROBE_KEY = "cagetrack/probe/echo"
+
+
+def _config(mode: str, *, listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:
+    """A zenoh config with explicit endpoints and multicast scouting off.
+
+    Raises
+    ------
+    CagetrackError
+        An endpoint zenoh does not accept (e.g. ``tcp/host`` without a port).
+    """
+    cfg = zenoh.Config()
+    try:
+        cfg.insert_json5("mode", json.dumps(mode))
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        if listen:
+            cfg.insert_json5("listen/endpoints", json.dumps(list(listen)))
+        if connect:
+            cfg.insert_json5("connect/endpoints", json.dumps(list(connect)))
+    except Exception as exc:  # zenoh raises its own ZError for bad values
+        raise CagetrackError(f"bad zenoh endpoint in {list(listen) + list(connect)}: {exc}") from exc
+    return cfg
+
+
+def router_config(listen: Sequence[str]) -> zenoh.Config:
+    """Config of a session in router mode listening on ``listen`` (e.g. ``tcp/0.0.0.0:7447``)."""
+    if not listen:
+        raise CagetrackError("a router needs at least one listen endpoint")
+    return _config("router", listen=listen)
+
+
+def client_config(connect: Sequence[str]) -> zenoh.Config:
+    """Config of a session in client mode that talks only through the routers in ``connect``."""
+    if not connect:
+        raise CagetrackError("a client needs at least one router endpoint to connect to")
+    return _config("client", connect=connect)
+
+
+def run_router(listen: Sequence[str], stop: threading.Event | None = None) -> None:
+    """Open a router session and keep it until ``stop`` is set or SIGTERM/SIGINT arrives."""
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: stop.set())
+    with zenoh.open(router_config(listen)) as session:
+        print(f"zenoh router {session.info.zid()} listening on {', '.join(listen)}", flush=True)
+        while not stop.wait(1.0):
+            pass
+    print("zenoh router stopped", flush=True)
+
+
+def serve_echo(connect: Sequence[str], count: int = 1, timeout_s: float = 60.0,
+               key: str = PROBE_KEY) -> int:
+    """Answer ``count`` queries on ``key`` with their own payload, as a client of a router.
+
+    Returns the number of queries answered before ``timeout_s`` ran out.
+    """
+    answered = threading.Semaphore(0)
+    with zenoh.open(client_config(connect)) as session:
+        zid = str(session.info.zid())
+
+        def on_query(query: zenoh.Query) -> None:
+            payload = query.payload.to_string() if query.payload is not None else ""
+            query.reply(key, json.dumps({"echo": payload, "server": zid}))
+            answered.release()
+
+        with session.declare_queryable(key, on_query):
+            print(f"echo server {zid} ready on {key} via {', '.join(connect)}", flush=True)
+            done = 0
+            deadline = time.monotonic() + timeout_s
+            while done < count and answered.acquire(timeout=max(0.0, deadline - time.monotonic())):
+                done += 1
+            # Let the last reply leave before the session closes.
+            time.sleep(0.5)
+    return done
+
+
+def ask_echo(connect: Sequence[str], message: str, timeout_s: float = 30.0,
+             key: str = PROBE_KEY) -> dict[str, str]:
+    """Query ``key`` through a router until an echo server answers; return its reply.
+
+    Raises
+    ------
+    CagetrackError
+        No answer within ``timeout_s``, or a session that reached the server directly
+        (a peer link) instead of through a router.
+    """
+    deadline = time.monotonic() + timeout_s
+    with zenoh.open(client_config(connect)) as session:
+        while time.monotonic() < deadline:
+            for reply in session.get(key, payload=message, timeout=2.0):
+                if reply.ok is None:
+                    continue
+                answer = json.loads(reply.ok.payload.to_string())
+                routers = session.info.routers_zid()
+                peers = session.info.peers_zid()
+                if not routers or peers:
+                    raise CagetrackError(f"not routed: routers {routers}, direct peers {peers}")
+                answer["router"] = str(routers[0])
+                return answer
+            time.sleep(0.5)
+    raise CagetrackError(f"no echo on {key} through {', '.join(connect)} within {timeout_s:.0f} s")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m cagetrack.zenoh_router {router|serve|ask} ...``."""
+    ap = argparse.ArgumentParser(prog="python -m cagetrack.zenoh_router", description=__doc__.split("\n")[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("router", help="run a router")
+    r.add_argument("--listen", action="append", help=f"endpoint to listen on (default {DEFAULT_LISTEN})")
+    for name in ("serve", "ask"):
+        p = sub.add_parser(name, help=f"probe: {name} an echo through a router")
+        p.add_argument("--connect", action="append", required=True, help="router endpoint")
+        p.add_argument("--timeout", type=float, default=60.0, help="seconds")
+    sub.choices["serve"].add_argument("--count", type=int, default=1)
+    sub.choices["ask"].add_argument("--message", default="ping")
+    args = ap.parse_args(argv)
+    try:
+        if args.cmd == "router":
+            run_router(args.listen or [DEFAULT_LISTEN])
+        elif args.cmd == "serve":
+            done = serve_echo(args.connect, args.count, args.timeout)
+            print(f"answered {done} of {args.count}", flush=True)
+            return 0 if done == args.count else 1
+        else:
+            answer = ask_echo(args.connect, args.message, args.timeout)
+            ok = answer.get("echo") == args.message
+            print(json.dumps(answer), flush=True)
+            return 0 if ok else 1
+    except CagetrackError as exc:
+        print(f"error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
