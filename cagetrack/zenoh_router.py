@@ -61,13 +61,38 @@ def client_config(connect: Sequence[str]) -> zenoh.Config:
     return _config("client", connect=connect)
 
 
+def open_client(connect: Sequence[str], timeout_s: float = 30.0) -> zenoh.Session:
+    """Open a client session, retrying while the router is not up yet (containers start in any order).
+
+    Raises
+    ------
+    CagetrackError
+        No router answered at ``connect`` within ``timeout_s``.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(client_config(connect))
+        except CagetrackError:
+            raise
+        except Exception as exc:  # zenoh's ZError: no router reachable (yet)
+            if time.monotonic() >= deadline:
+                raise CagetrackError(f"no zenoh router at {', '.join(connect)} within {timeout_s:.0f} s: "
+                                     f"{exc}") from exc
+            time.sleep(0.5)
+
+
 def run_router(listen: Sequence[str], stop: threading.Event | None = None) -> None:
     """Open a router session and keep it until ``stop`` is set or SIGTERM/SIGINT arrives."""
     stop = stop or threading.Event()
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda *_: stop.set())
-    with zenoh.open(router_config(listen)) as session:
+    try:
+        session = zenoh.open(router_config(listen))
+    except Exception as exc:  # zenoh's ZError, e.g. the port is taken
+        raise CagetrackError(f"zenoh router cannot listen on {', '.join(listen)}: {exc}") from exc
+    with session:
         print(f"zenoh router {session.info.zid()} listening on {', '.join(listen)}", flush=True)
         while not stop.wait(1.0):
             pass
@@ -81,7 +106,8 @@ def serve_echo(connect: Sequence[str], count: int = 1, timeout_s: float = 60.0,
     Returns the number of queries answered before ``timeout_s`` ran out.
     """
     answered = threading.Semaphore(0)
-    with zenoh.open(client_config(connect)) as session:
+    deadline = time.monotonic() + timeout_s
+    with open_client(connect, timeout_s) as session:
         zid = str(session.info.zid())
 
         def on_query(query: zenoh.Query) -> None:
@@ -92,7 +118,6 @@ def serve_echo(connect: Sequence[str], count: int = 1, timeout_s: float = 60.0,
         with session.declare_queryable(key, on_query):
             print(f"echo server {zid} ready on {key} via {', '.join(connect)}", flush=True)
             done = 0
-            deadline = time.monotonic() + timeout_s
             while done < count and answered.acquire(timeout=max(0.0, deadline - time.monotonic())):
                 done += 1
             # Let the last reply leave before the session closes.
@@ -111,7 +136,7 @@ def ask_echo(connect: Sequence[str], message: str, timeout_s: float = 30.0,
         (a peer link) instead of through a router.
     """
     deadline = time.monotonic() + timeout_s
-    with zenoh.open(client_config(connect)) as session:
+    with open_client(connect, timeout_s) as session:
         while time.monotonic() < deadline:
             for reply in session.get(key, payload=message, timeout=2.0):
                 if reply.ok is None:
