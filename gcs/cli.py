@@ -6,6 +6,7 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from cagetrack.errors import CagetrackError
@@ -17,9 +18,10 @@ err_console = Console(stderr=True)
 
 
 def _fail(message: str, hint: str = "") -> None:
-    err_console.print(f"[bold red]error:[/] {message}")
+    # escape: messages quote TOML tables like [expect], which rich would take for markup
+    err_console.print(f"[bold red]error:[/] {escape(message)}")
     if hint:
-        err_console.print(f"[dim]{hint}[/]")
+        err_console.print(f"[dim]{escape(hint)}[/]")
     raise typer.Exit(2)
 
 

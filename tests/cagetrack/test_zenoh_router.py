@@ -1,0 +1,124 @@
+"""The Zenoh router of our own image really routes: real processes, loopback only."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from cagetrack.errors import CagetrackError
+from cagetrack.zenoh_router import client_config, router_config
+
+PROBE = [sys.executable, "-m", "cagetrack.zenoh_router"]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_listening(port: int, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            socket.create_connection(("127.0.0.1", port), 0.5).close()
+            return
+        except OSError:
+            time.sleep(0.1)
+    raise AssertionError(f"nothing listening on 127.0.0.1:{port}")
+
+
+@pytest.fixture
+def router():
+    """A router process on a free loopback port; yields (endpoint, process)."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    proc = subprocess.Popen([*PROBE, "router", "--listen", endpoint], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        wait_listening(port)
+        yield endpoint, proc
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def echo_through(endpoint: str, message: str) -> tuple[subprocess.CompletedProcess, subprocess.CompletedProcess]:
+    server = subprocess.Popen([*PROBE, "serve", "--connect", endpoint, "--timeout", "30"],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        ask = subprocess.run([*PROBE, "ask", "--connect", endpoint, "--message", message, "--timeout", "20"],
+                             capture_output=True, text=True, timeout=60)
+        out, err = server.communicate(timeout=40)
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait()
+    return ask, subprocess.CompletedProcess(server.args, server.returncode, out, err)
+
+
+def test_two_clients_exchange_through_router(router):
+    """Two client-mode sessions, each connected only to the router, exchange a message through it."""
+    endpoint, proc = router
+    ask, serve = echo_through(endpoint, "hello cage")
+    assert ask.returncode == 0, ask.stderr
+    assert serve.returncode == 0, serve.stderr
+    answer = json.loads(ask.stdout.strip().splitlines()[-1])
+    assert answer["echo"] == "hello cage"
+    server_zid = serve.stdout.split()[2]  # "echo server <zid> ready ..."
+    assert answer["server"] == server_zid
+    # The router the asker was connected to is the one this test started.
+    proc.terminate()
+    out, _ = proc.communicate(timeout=10)
+    assert answer["router"] == out.split()[2]  # "zenoh router <zid> listening ..."
+
+
+def test_no_router_no_exchange():
+    """Without a router, a client fails within its timeout with a clear reason (exit 2)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    t0 = time.monotonic()
+    ask = subprocess.run([*PROBE, "ask", "--connect", endpoint, "--timeout", "2"],
+                         capture_output=True, text=True, timeout=30)
+    assert ask.returncode == 2
+    assert "no zenoh router" in ask.stderr
+    assert time.monotonic() - t0 < 25
+
+
+def test_router_survives_garbage(router):
+    """Junk bytes and a dropped connection on the router's port do not stop it routing."""
+    endpoint, proc = router
+    port = int(endpoint.rsplit(":", 1)[1])
+    for junk in (b"\x00" * 64, b"GET / HTTP/1.1\r\n\r\n", bytes(range(256))):
+        with socket.create_connection(("127.0.0.1", port), 2) as s:
+            s.sendall(junk)
+    time.sleep(0.5)
+    assert proc.poll() is None
+    ask, serve = echo_through(endpoint, "still routing")
+    assert ask.returncode == 0 and serve.returncode == 0, ask.stderr + serve.stderr
+
+
+def test_router_port_taken_fails_clearly(router):
+    """A second router on a taken port exits 2 saying it cannot listen, and the first keeps running."""
+    endpoint, proc = router
+    res = subprocess.run([*PROBE, "router", "--listen", endpoint], capture_output=True, text=True, timeout=30)
+    assert res.returncode == 2 and "cannot listen" in res.stderr
+    assert proc.poll() is None
+
+
+def test_configs_need_endpoints():
+    """A router with nothing to listen on, or a client with no router, is refused."""
+    with pytest.raises(CagetrackError):
+        router_config([])
+    with pytest.raises(CagetrackError):
+        client_config([])
+    with pytest.raises(CagetrackError):
+        client_config(["not-an-endpoint"])
