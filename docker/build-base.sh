@@ -48,7 +48,7 @@ mirror() {
 ensure_debs debootstrap
 MIRROR="${CAGETRACK_DEBIAN_MIRROR:-$(mirror)}"
 ROOTFS="$(mktemp -d "${TMPDIR:-/tmp}/cagetrack-rootfs.XXXXXX")"
-trap 'rm -rf "$ROOTFS"' EXIT
+trap 'rm -rf "$ROOTFS" "$ROOTFS.log"' EXIT
 start=$(date +%s)
 log "debootstrap $SUITE from $MIRROR into $ROOTFS"
 debootstrap --variant=minbase --include=python3,python3-venv,python3-pip,ca-certificates \
@@ -64,11 +64,13 @@ fi
 rm -rf "$ROOTFS"/var/cache/apt/archives/*.deb "$ROOTFS"/var/lib/apt/lists/*
 size_mb=$(du -sm "$ROOTFS" | cut -f1)
 log "importing ${size_mb} MB as $IMAGE"
-# pip run from a venv upgraded from PyPI uses its own certifi list unless told otherwise.
+# pip otherwise trusts only its own vendored CA list: point it (and Python) at the copied bundle.
 tar -C "$ROOTFS" -c . | "$ENGINE" import \
   --change 'ENV LANG=C.UTF-8' \
   --change 'ENV PIP_CERT=/etc/ssl/certs/ca-certificates.crt' \
   --change 'ENV SSL_CERT_FILE=/etc/ssl/certs/ca-certificates.crt' \
   --change 'CMD ["/bin/bash"]' \
-  - "$IMAGE" >/dev/null
-log "built $IMAGE in $(( $(date +%s) - start )) s (${size_mb} MB rootfs)"
+  - "$IMAGE" >"$ROOTFS.log" 2>&1 || { tail -20 "$ROOTFS.log" >&2; die "$ENGINE import failed"; }
+rm -f "$ROOTFS.log"
+rm -rf "$ROOTFS"
+log "built $IMAGE in $(( $(date +%s) - start )) s (${size_mb} MB rootfs, removed again)"

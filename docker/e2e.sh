@@ -13,7 +13,8 @@
 # Engine: CAGETRACK_ENGINE=docker|podman (default: a Docker daemon that answers, else Podman,
 # via podman-compose). Base image: CAGETRACK_BASE=official|local|auto (default auto: the
 # official Python image, or, if it cannot be had, one built from Debian packages by
-# docker/build-base.sh); BASE_IMAGE=... overrides both.
+# docker/build-base.sh); BASE_IMAGE=... overrides both. CAGETRACK_BUILD_NETWORK=host builds
+# on the host's network (where the engine's bridge has no route out).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 repo="$(cd "$here/.." && pwd)"
@@ -67,6 +68,7 @@ cname() { echo "${CAGETRACK_PROJECT}-$1"; }
 
 # ---- build -------------------------------------------------------------------------
 build_s=0
+base_s=0
 if [ "$build" -eq 1 ]; then
   tb=$(date +%s.%N)
   if [ -n "${BASE_IMAGE:-}" ]; then
@@ -87,8 +89,13 @@ if [ "$build" -eq 1 ]; then
       *) die "CAGETRACK_BASE must be official, local or auto" ;;
     esac
   fi
+  base_s=$(elapsed "$tb")
+  tb=$(date +%s.%N)
   log "building $IMAGE on $base ($ENGINE)"
-  if ! "$ENGINE" build -q -f "$here/Dockerfile" --build-arg "BASE_IMAGE=$base" -t "$IMAGE" "$repo" \
+  netopt=()
+  # e.g. host, where the engine's bridge has no route out (dockerd --iptables=false)
+  [ -n "${CAGETRACK_BUILD_NETWORK:-}" ] && netopt=(--network "$CAGETRACK_BUILD_NETWORK")
+  if ! "$ENGINE" build -q "${netopt[@]}" -f "$here/Dockerfile" --build-arg "BASE_IMAGE=$base" -t "$IMAGE" "$repo" \
       >"$results/logs/build.log" 2>&1; then
     tail -30 "$results/logs/build.log" >&2
     log "image build failed (log: $results/logs/build.log)"
@@ -175,6 +182,7 @@ cat >"$results/e2e.json" <<JSON
   "compose": "${COMPOSE[*]}",
   "image": "$IMAGE",
   "scenario": "$CAGETRACK_SCENARIO",
+  "base_s": $base_s,
   "build_s": $build_s,
   "router_healthy": $([ "$router_healthy" -eq 1 ] && echo true || echo false),
   "router_healthy_after_s": ${router_s:-null},
