@@ -47,8 +47,9 @@ export CAGETRACK_PROJECT="${CAGETRACK_PROJECT:-cagetrack-e2e-$$}"
 # The mission: a bundled scenario name, or a file mounted read-only at /missions.
 if [ -f "$scenario" ]; then
   scenario_file="$(cd "$(dirname "$scenario")" && pwd)/$(basename "$scenario")"
-  export CAGETRACK_MISSIONS="$(dirname "$scenario_file")"
-  export CAGETRACK_SCENARIO="/missions/$(basename "$scenario_file")"
+  CAGETRACK_MISSIONS="$(dirname "$scenario_file")"
+  CAGETRACK_SCENARIO="/missions/$(basename "$scenario_file")"
+  export CAGETRACK_MISSIONS CAGETRACK_SCENARIO
   label="$(basename "$scenario_file" .toml)"
 else
   export CAGETRACK_MISSIONS="$here/scenarios"
@@ -60,7 +61,9 @@ rm -rf "$results"
 mkdir -p "$results/logs"
 results="$(cd "$results" && pwd)"
 export CAGETRACK_RESULTS="$results"
-export CAGETRACK_UID="$(id -u)" CAGETRACK_GID="$(id -g)"
+CAGETRACK_UID="$(id -u)"
+CAGETRACK_GID="$(id -g)"
+export CAGETRACK_UID CAGETRACK_GID
 
 compose=("${COMPOSE[@]}" -p "$CAGETRACK_PROJECT" -f "$here/compose.yaml")
 services=(zenoh-router zenoh-probe-vehicle zenoh-probe-ground mission-runner)
@@ -121,7 +124,8 @@ teardown() {
   return 0
 }
 trap teardown EXIT
-trap 'exit 130' INT TERM
+trap 'exit 130' INT
+trap 'exit 143' TERM
 
 tr=$(date +%s.%N)
 log "starting $CAGETRACK_PROJECT: mission $CAGETRACK_SCENARIO, results in $results"
@@ -162,7 +166,8 @@ for s in "${waited[@]}"; do
   done
 done
 run_s=$(elapsed "$tr")
-code() { local c; c="$(state "$1" ExitCode)"; [ "$c" = missing ] && c=255; echo "$c"; }
+# Exit code of a finished container; null for one still running (or never created).
+code() { if [ "$(state "$1" Status)" = exited ]; then state "$1" ExitCode; else echo null; fi; }
 mission_rc=$(code mission-runner)
 probe_rc=$(code zenoh-probe-ground)
 serve_rc=$(code zenoh-probe-vehicle)
@@ -196,7 +201,11 @@ JSON
 teardown
 trap - EXIT
 log "routing probe: ground->router->vehicle exit $probe_rc, vehicle side exit $serve_rc"
-log "mission-runner exit $mission_rc; run ${run_s} s, total $(elapsed "$t0") s"
+if [ "$mission_rc" = null ]; then
+  log "mission-runner had not finished; run ${run_s} s, total $(elapsed "$t0") s"
+else
+  log "mission-runner exit $mission_rc; run ${run_s} s, total $(elapsed "$t0") s"
+fi
 case "$verdict" in
   0) log "PASS: mission $label met its criteria (results: $results)" ;;
   1) log "FAIL: mission $label failed its criteria (report: $results/mission/report.md)" ;;

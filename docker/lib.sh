@@ -50,6 +50,7 @@ podman_conf() {
 }
 
 # Sets ENGINE (podman|docker) and the COMPOSE array (the compose command to call).
+# shellcheck disable=SC2034  # COMPOSE is used by the scripts that source this file
 select_engine() {
   ENGINE="${CAGETRACK_ENGINE:-}"
   if [ -z "$ENGINE" ]; then
