@@ -25,28 +25,8 @@ if [ "$force" -eq 0 ] && image_exists "$IMAGE"; then
   exit 0
 fi
 
-# The mirror apt already uses: deb822 *.sources first, then one-line sources.list files.
-mirror() {
-  local f uri
-  for f in /etc/apt/sources.list.d/*.sources; do
-    [ -f "$f" ] || continue
-    uri="$(awk -v s="$SUITE" '
-      /^[[:space:]]*$/ { if (u != "" && ok) { print u; exit } u = ""; ok = 0; next }
-      tolower($1) == "uris:" { u = $2 }
-      tolower($1) == "suites:" { for (i = 2; i <= NF; i++) if ($i == s) ok = 1 }
-      END { if (u != "" && ok) print u }' "$f" | head -n1)"
-    [ -n "$uri" ] && { echo "$uri"; return; }
-  done
-  for f in /etc/apt/sources.list /etc/apt/sources.list.d/*.list; do
-    [ -f "$f" ] || continue
-    uri="$(awk -v s="$SUITE" '$1 == "deb" { for (i = 2; i <= NF; i++) if ($i ~ /^[a-z]+:\/\//) { if ($(i+1) == s) { print $i; exit } } }' "$f")"
-    [ -n "$uri" ] && { echo "$uri"; return; }
-  done
-  echo "http://deb.debian.org/debian"
-}
-
 ensure_debs debootstrap
-MIRROR="${CAGETRACK_DEBIAN_MIRROR:-$(mirror)}"
+MIRROR="${CAGETRACK_DEBIAN_MIRROR:-$(apt_mirror /etc/apt "$SUITE")}"
 ROOTFS="$(mktemp -d "${TMPDIR:-/tmp}/cagetrack-rootfs.XXXXXX")"
 trap 'rm -rf "$ROOTFS" "$ROOTFS.log"' EXIT
 start=$(date +%s)

@@ -94,6 +94,7 @@ if [ "$build" -eq 1 ]; then
   fi
   base_s=$(elapsed "$tb")
   tb=$(date +%s.%N)
+  old_id="$("$ENGINE" image inspect -f '{{.Id}}' "$IMAGE" 2>/dev/null || true)"
   log "building $IMAGE on $base ($ENGINE)"
   netopt=()
   # e.g. host, where the engine's bridge has no route out (dockerd --iptables=false)
@@ -106,6 +107,11 @@ if [ "$build" -eq 1 ]; then
   fi
   build_s=$(elapsed "$tb")
   log "image built in ${build_s} s"
+  # The image it replaced (only that one) would otherwise pile up untagged run after run.
+  new_id="$("$ENGINE" image inspect -f '{{.Id}}' "$IMAGE" 2>/dev/null || true)"
+  if [ -n "$old_id" ] && [ "$old_id" != "$new_id" ]; then
+    "$ENGINE" rmi "$old_id" >/dev/null 2>&1 || true
+  fi
 fi
 
 # ---- run, always torn down -----------------------------------------------------------

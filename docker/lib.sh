@@ -22,6 +22,30 @@ ensure_debs() {
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
 }
 
+# The mirror apt is already configured with for SUITE, read from ETC_APT (/etc/apt):
+# deb822 sources.list.d/*.sources first, then one-line sources.list and sources.list.d/*.list.
+# Falls back to deb.debian.org.
+apt_mirror() {
+  local etc="${1:-/etc/apt}" suite="${2:-bookworm}" f uri
+  for f in "$etc"/sources.list.d/*.sources; do
+    [ -f "$f" ] || continue
+    uri="$(awk -v s="$suite" '
+      /^[[:space:]]*$/ { if (u != "" && ok) { print u; exit } u = ""; ok = 0; next }
+      /^[[:space:]]*#/ { next }
+      tolower($1) == "uris:" { u = $2 }
+      tolower($1) == "suites:" { for (i = 2; i <= NF; i++) if ($i == s) ok = 1 }
+      END { if (u != "" && ok) print u }' "$f" | head -n1)"
+    [ -n "$uri" ] && { echo "$uri"; return; }
+  done
+  for f in "$etc"/sources.list "$etc"/sources.list.d/*.list; do
+    [ -f "$f" ] || continue
+    uri="$(awk -v s="$suite" '$1 == "deb" {
+      for (i = 2; i <= NF; i++) if ($i ~ /^[a-z+]+:\/\//) { if ($(i + 1) == s) { print $i; exit } break } }' "$f")"
+    [ -n "$uri" ] && { echo "$uri"; return; }
+  done
+  echo "http://deb.debian.org/debian"
+}
+
 # Podman 4.3 on this kind of kernel: crun fails on the hybrid cgroup v1/v2 layout, so runc;
 # no systemd as PID 1, so cgroupfs; the default ulimits are raised only to what the host's
 # hard limits allow (root may not exceed them inside a user namespace-free container either).
