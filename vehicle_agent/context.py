@@ -107,7 +107,8 @@ class VehicleContext:
                                     poles_from_params(p), dt_s=0.125)
         limit = min(p["PLANES_LIM_RAD"], self.coeffs.planes_limit_rad)
         es = ErrorSpaceController(design, gate_m=p["ES_GATE_M"], planes_limit_rad=limit,
-                                  anti_windup=bool(p["ES_ANTIWINDUP"]))
+                                  anti_windup=bool(p["ES_ANTIWINDUP"]),
+                                  aw_rate_rad_s=p["ES_AW_RATE"])
         gains = SlidingModeGains(gain=p["SMC_GAIN"], eta=p["SMC_ETA"], phi=p["SMC_PHI"])
         self.smc = SlidingModeController(gains, planes_limit_rad=limit)
         old = getattr(self, "es", None)

@@ -27,6 +27,8 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("ES_GATE_M", "m", 0.05, 10.0, 1.0, "compensator held at zero while |depth error| exceeds this"),
     ParamSpec("ES_ANTIWINDUP", "bool", 0, 1, 1, "stop the compensator integrating into saturation",
               integer=True),
+    ParamSpec("ES_AW_RATE", "rad/s", 0.05, 5.0, 0.4,
+              "anti-windup: rate at which the saturated compensator is pulled back"),
     ParamSpec("ES_BUMPLESS", "bool", 0, 1, 1, "initialise the compensator so handover does not jump",
               integer=True),
     ParamSpec("PLANES_LIM_RAD", "rad", 0.05, 0.6, 0.4, "symmetric saturation of the planes"),

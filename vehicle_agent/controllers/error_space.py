@@ -174,8 +174,16 @@ class ErrorSpaceController:
     planes_limit_rad : float
         Symmetric saturation of the planes command.
     anti_windup : bool
-        Off in the thesis. When on, the compensator stops integrating on a step whose
-        command saturated and whose integration would push it further into saturation.
+        Off in the thesis. When on, the compensator is driven back by the part of its
+        command the planes could not deliver (back-calculation in observer form,
+        Astrom & Rundqwist 1989): ``xc[k+1] = Ecd xc + Fcd e + L (planes - raw)``. Unsaturated
+        steps are unchanged; while saturated the compensator's own dynamics become
+        ``Ecd - L [1 0]``, stable, instead of the undamped oscillator that winds up.
+    aw_rate_rad_s : float
+        Anti-windup: L places both eigenvalues of ``Ecd - L [1 0]`` at
+        ``exp(-aw_rate_rad_s dt)`` (a double pole at ``-aw_rate_rad_s`` in continuous time).
+        0.4 rad/s, near the tracking poles' 0.44-0.50 rad/s, is the measured best of 0.2-0.5
+        on the saturating thesis cases (docs/thesis-reproduction.md).
     """
 
     def __init__(
@@ -184,14 +192,19 @@ class ErrorSpaceController:
         gate_m: float = 1.0,
         planes_limit_rad: float = 0.4,
         anti_windup: bool = False,
+        aw_rate_rad_s: float = 0.4,
     ) -> None:
-        require_finite(gate_m=gate_m, planes_limit_rad=planes_limit_rad)
-        if gate_m <= 0 or planes_limit_rad <= 0:
-            raise OutOfRangeError("gate_m and planes_limit_rad must be positive")
+        require_finite(gate_m=gate_m, planes_limit_rad=planes_limit_rad, aw_rate_rad_s=aw_rate_rad_s)
+        if gate_m <= 0 or planes_limit_rad <= 0 or aw_rate_rad_s <= 0:
+            raise OutOfRangeError("gate_m, planes_limit_rad and aw_rate_rad_s must be positive")
         self.design = design
         self.gate_m = gate_m
         self.planes_limit_rad = planes_limit_rad
         self.anti_windup = anti_windup
+        self.aw_rate_rad_s = aw_rate_rad_s
+        # Ackermann on the dual: eig(Ecd - L H) = {z_aw, z_aw}, H = [1 0] picks ucomp.
+        z_aw = math.exp(-aw_rate_rad_s * design.dt_s)
+        self.aw_gain = np.asarray(ct.acker(design.Ecd.T, np.array([[1.0], [0.0]]), [z_aw, z_aw])).ravel()
         self.xcom = np.zeros(2)
         self.gate_open: bool | None = None  # None until the first update after a reset
 
@@ -246,7 +259,7 @@ class ErrorSpaceController:
             self.xcom = np.zeros(2)
         else:
             nxt = self.design.Ecd @ self.xcom + self.design.Fcd * e
-            if self.anti_windup and saturated and np.sign(nxt[0] - self.xcom[0]) == np.sign(raw):
-                nxt = self.xcom.copy()
+            if self.anti_windup:
+                nxt = nxt + self.aw_gain * (planes - raw)  # zero unless saturated
             self.xcom = nxt
         return ErrorSpaceOutput(planes, e, ucomp, ufb, saturated, gate_open, gate_changed)
