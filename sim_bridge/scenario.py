@@ -25,6 +25,7 @@ Example (``scenarios/sea-trial.toml``)::
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -64,6 +65,11 @@ class Scenario:
     def steps(self) -> int:
         """Number of control steps (rows of the trace)."""
         return int(round(self.duration_s / self.dt_s))
+
+
+def with_params(scenario: Scenario, **params: float) -> Scenario:
+    """A copy of ``scenario`` with some vehicle-agent parameters overridden."""
+    return dataclasses.replace(scenario, params={**scenario.params, **params})
 
 
 def _resolve_coeffs_ref(ref: str, base: Path | None) -> str:
