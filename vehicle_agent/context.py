@@ -77,6 +77,8 @@ class VehicleContext:
     params: ParamStore
     sample: SensorSample | None = None
     last_planes_rad: float = 0.0
+    #: Whether a planes command has been applied yet (bumpless needs one to continue from).
+    planes_applied: bool = False
     manual_planes_rad: float = 0.0
     hold_depth_m: float | None = None
     events: list[Event] = field(default_factory=list)

@@ -115,5 +115,6 @@ class VehicleCore:
             self.ctx.emit("saturation", f"planes saturated at {out.planes_rad:+.3f} rad", "notice")
         self._saturated = out.saturated
         self.ctx.last_planes_rad = out.planes_rad
+        self.ctx.planes_applied = True
         events, self.ctx.events = self.ctx.events, []
         return StepResult(out.planes_rad, self.mode, out, events, stale)

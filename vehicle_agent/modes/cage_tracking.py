@@ -8,11 +8,17 @@ from vehicle_agent.modes.base import VehicleMode
 
 
 def start_tracking(ctx: VehicleContext) -> None:
-    """Start the compensator: from zero (thesis), or bumpless from the last planes."""
+    """Start the compensator: from zero (thesis), or bumpless from the last planes.
+
+    Bumpless only continues a command that was actually applied (a handover from depth hold,
+    the mission's hold or manual planes). At a cold start there is no command to continue:
+    "continuing" planes = 0 would cancel the feedback and, on the 1 m / 20 s cage of Figure 14,
+    drops the loop into an antiphase limit cycle (RMS error 141 cm instead of 23 cm).
+    """
     ctx.es.reset()
     s = ctx.sample
     command = ctx.cage.depth_at(ctx.t_s)
-    if ctx.params["ES_BUMPLESS"] and s is not None and command is not None:
+    if ctx.params["ES_BUMPLESS"] and ctx.planes_applied and s is not None and command is not None:
         if abs(s.depth_m - command) <= ctx.es.gate_m:
             ctx.es.initialise_bumpless(ctx.last_planes_rad, s.pitch_rate_rad_s, s.pitch_rad,
                                        s.depth_m, command)

@@ -1,0 +1,35 @@
+"""The bumpless handover option: no jump in the planes when cage tracking takes over."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim_bridge.inprocess import run_scenario
+from sim_bridge.scenario import load_scenario, with_params
+
+
+def _handoff_jump_rad(trace) -> float:
+    k = int(round(trace.handoff_s / trace.scenario.dt_s))
+    return abs(trace.planes_rad[k] - trace.planes_rad[k - 1])
+
+
+def test_bumpless_removes_the_planes_jump_of_a_handoff_with_a_large_error():
+    """Handing off at 15 s, the cage 0.5 m above the vehicle: the thesis's cold compensator
+    jumps the planes by more than 0.2 rad in one step; bumpless makes the step continuous."""
+    sc = load_scenario("options-early-handoff")
+    cold = run_scenario(with_params(sc, ES_BUMPLESS=0, ES_ANTIWINDUP=0))
+    warm = run_scenario(with_params(sc, ES_BUMPLESS=1, ES_ANTIWINDUP=0))
+    assert cold.handoff_s == warm.handoff_s == 15.0
+    assert _handoff_jump_rad(cold) > 0.2
+    assert _handoff_jump_rad(warm) < 1e-6
+    # And it still tracks: zero error within 30 s of the handoff.
+    assert warm.metrics().settle_after_handoff_s < 30.0
+
+
+def test_cold_start_is_not_bumpless():
+    """Tracking entered before any planes command was applied starts the compensator from zero,
+    whatever ES_BUMPLESS says (there is no command to continue)."""
+    sc = load_scenario("fig14")
+    a = run_scenario(with_params(sc, ES_BUMPLESS=0))
+    b = run_scenario(with_params(sc, ES_BUMPLESS=1))
+    np.testing.assert_array_equal(a.planes_rad, b.planes_rad)
