@@ -77,6 +77,28 @@ def scenarios() -> None:
     console.print(table)
 
 
+@app.command()
+def report(
+    out_dir: Path = typer.Option(Path("docs"), "--out-dir",  # noqa: B008 (typer's idiom)
+                                 help="where thesis-reproduction.md and img/ go"),
+    with_envelope: bool = typer.Option(True, "--envelope/--no-envelope",  # noqa: B008
+                                       help="compute the tracking envelope (about a minute)"),
+) -> None:
+    """Run every bundled scenario and write the thesis-reproduction report with its plots."""
+    from gcs.report import build_report
+
+    try:
+        path = build_report(out_dir, with_envelope=with_envelope,
+                            progress=lambda msg: err_console.print(f"[dim]{msg}[/]"))
+    except CagetrackError as exc:
+        _fail(str(exc))
+        return
+    except OSError as exc:
+        _fail(f"cannot write the report to {out_dir}: {exc}")
+        return
+    console.print(f"report written to {path} (plots in {path.parent / 'img'})")
+
+
 def main() -> None:
     """Console entry point."""
     app()
