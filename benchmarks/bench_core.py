@@ -1,0 +1,79 @@
+"""Benchmark the core: the in-process 150 s mission and one controller update.
+
+Prints figures (medians); asserts nothing about time. Run with::
+
+    .venv/bin/python benchmarks/bench_core.py [--runs N] [--updates M]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import time
+
+import numpy as np
+
+from cagetrack.vehicle import design_model, load_coefficients
+from sim_bridge.inprocess import run_scenario
+from sim_bridge.scenario import load_scenario
+from vehicle_agent.controllers.error_space import ErrorSpaceController, design_error_space
+from vehicle_agent.controllers.sliding_mode import SlidingModeController
+
+
+def bench_mission(runs: int) -> tuple[float, float, float]:
+    """Median wall time of the sea-trial mission, its simulated length, steps."""
+    sc = load_scenario("sea-trial")
+    run_scenario(sc)  # warm-up: imports, designs, caches
+    walls = []
+    for _ in range(runs):
+        t0 = time.perf_counter_ns()
+        run_scenario(sc)
+        walls.append((time.perf_counter_ns() - t0) * 1e-9)
+    return statistics.median(walls), sc.duration_s, sc.steps
+
+
+def bench_update(update, args_list: list[tuple[float, float, float, float]], repeats: int) -> float:
+    """Median over ``repeats`` batches of the per-call cost (microseconds) of ``update``."""
+    per_call = []
+    for _ in range(repeats):
+        t0 = time.perf_counter_ns()
+        for a in args_list:
+            update(*a)
+        per_call.append((time.perf_counter_ns() - t0) / len(args_list) / 1e3)
+    return statistics.median(per_call)
+
+
+def main() -> None:
+    """Run both benchmarks and print a small table."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=7, help="mission runs (median taken)")
+    ap.add_argument("--updates", type=int, default=2000, help="controller updates per batch")
+    ap.add_argument("--repeats", type=int, default=15, help="batches (median taken)")
+    a = ap.parse_args()
+
+    print(f"python {platform.python_version()} on {platform.machine()}, numpy {np.__version__}")
+    wall, sim_s, steps = bench_mission(a.runs)
+    print(f"sea-trial mission, {sim_s:.0f} s simulated ({steps} steps), median of {a.runs}: "
+          f"{wall * 1e3:.1f} ms wall = {sim_s / wall:.0f}x faster than real time "
+          f"({wall / steps * 1e6:.1f} us per step: sensors, agent, plant)")
+
+    rng = np.random.default_rng(0)
+    # Realistic operating points: near 3 m, small pitch, some saturating, none non-finite.
+    inputs = [(float(rng.normal(0, 0.02)), float(rng.normal(0, 0.05)), float(3 + rng.normal(0, 0.4)),
+               float(3 + 0.5 * np.sin(k / 8 * 2 * np.pi / 20))) for k in range(a.updates)]
+    smc = SlidingModeController()
+    design = design_error_space(design_model(load_coefficients("aries")), 20.0, "tracking")
+    es = ErrorSpaceController(design)
+    es_aw = ErrorSpaceController(design, anti_windup=True)
+    for name, fn in (("SlidingModeController.update", smc.update),
+                     ("ErrorSpaceController.update", es.update),
+                     ("ErrorSpaceController.update (anti-windup)", es_aw.update)):
+        fn(*inputs[0])
+        us = bench_update(fn, inputs, a.repeats)
+        print(f"{name}: median {us:.2f} us per call ({a.repeats} batches of {a.updates}); "
+              f"headroom at 8 Hz: {1e6 / us / 8:.0f}x")
+
+
+if __name__ == "__main__":
+    main()
