@@ -147,32 +147,40 @@ def option_rows(sc: Scenario) -> tuple[list[OptionRow], dict[str, Trace]]:
     return rows, traces
 
 
-def plot_options(pairs: Sequence[tuple[str, dict[str, Trace]]], path: Path) -> None:
-    """Thesis settings against the product's, one column per options scenario (depth, planes)."""
-    fig, axes = plt.subplots(2, len(pairs), figsize=(4.0 * len(pairs), 5.5), sharex="col", squeeze=False)
+def plot_options(pairs: Sequence[tuple[str, dict[str, Trace]]], path: Path, ncols: int = 3) -> None:
+    """Thesis settings against the product's: per options scenario, depth above planes."""
+    nrows = math.ceil(len(pairs) / ncols)
+    fig, axes = plt.subplots(2 * nrows, ncols, figsize=(4.0 * ncols, 3.6 * nrows), squeeze=False)
     lim = math.degrees(PLANES_LIMIT_RAD)
     for j, (name, traces) in enumerate(pairs):
         off, on = traces[VARIANTS[0][0]], traces[VARIANTS[-1][0]]
-        a0, a1 = axes[0, j], axes[1, j]
+        r, c = 2 * (j // ncols), j % ncols
+        a0, a1 = axes[r, c], axes[r + 1, c]
         a0.plot(off.t_s, off.cage_m, "r--", lw=1.0, label="cage")
         a0.plot(off.t_s, off.depth_m, color="0.5", lw=1.3, label="thesis (options off)")
         a0.plot(on.t_s, on.depth_m, "b-", lw=1.0, label="product (options on)")
         a0.invert_yaxis()
         a0.set_title(name, fontsize=9)
+        a0.tick_params(labelbottom=False)
         a1.plot(off.t_s, np.degrees(off.planes_rad), color="0.5", lw=1.3)
         a1.plot(on.t_s, np.degrees(on.planes_rad), "b-", lw=0.9)
         for s in (lim, -lim):
             a1.axhline(s, color="r", ls="--", lw=0.8)
         a1.set_ylim(-1.25 * lim, 1.25 * lim)
-        a1.set_xlabel("time (s)")
+        a1.set_xlabel("time (s)", fontsize=8)
+        if c == 0:
+            a0.set_ylabel("depth (m)")
+            a1.set_ylabel("planes (deg)")
         if off.handoff_s is not None:
             for a in (a0, a1):
                 a.axvline(off.handoff_s, color="0.6", lw=0.8, ls="-.")
         for a in (a0, a1):
             a.grid(True, lw=0.3)
-    axes[0, 0].set_ylabel("depth (m)")
-    axes[1, 0].set_ylabel("planes (deg)")
-    axes[0, 0].legend(loc="lower right", fontsize=7)
+    for j in range(len(pairs), nrows * ncols):
+        r, c = 2 * (j // ncols), j % ncols
+        axes[r, c].axis("off")
+        axes[r + 1, c].axis("off")
+    axes[0, 0].legend(loc="upper right", fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=90, metadata=_PNG_META)
     plt.close(fig)
