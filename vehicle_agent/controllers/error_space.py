@@ -182,8 +182,10 @@ class ErrorSpaceController:
     aw_rate_rad_s : float
         Anti-windup: L places both eigenvalues of ``Ecd - L [1 0]`` at
         ``exp(-aw_rate_rad_s dt)`` (a double pole at ``-aw_rate_rad_s`` in continuous time).
-        0.4 rad/s, near the tracking poles' 0.44-0.50 rad/s, is the measured best of 0.2-0.5
-        on the saturating thesis cases (docs/thesis-reproduction.md).
+        0.4 rad/s, near the tracking poles' 0.44-0.50 rad/s, is a compromise measured over
+        0.2-0.5 rad/s on the saturating thesis cases: 0.5 settles Figure 12 sooner (37.6 s vs
+        44.6 s), 0.3 gives Figure 14 the lowest RMS (1.46 cm vs 1.65 cm), 0.4 settles Figure 15
+        soonest (17.1 s); 0.2 falls into a limit cycle on Figure 14 (85 cm).
     """
 
     def __init__(
