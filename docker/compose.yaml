@@ -56,27 +56,34 @@ services:
     networks: [ground]
     depends_on: [zenoh-router, zenoh-probe-vehicle]
 
-  # TODO(issue 3): the sim bridge (plant, cage, sensors; HIL to the agent). Not on main yet;
-  # the command line below is a guess from issue 3 and is NOT run or claimed to work.
+  # TODO(issue 3): the sim bridge (plant, cage, sensors; HIL to the agent). Not on main yet.
+  # Command lines below follow branch issue3 as of 58d46ee (`cagetrack sim-bridge --link`,
+  # `cagetrack agent --link --scenario`, `cagetrack gcs run --link --tlog`); they are NOT
+  # run here and NOT claimed to work. Enabling them: uncomment, and give the mission runner
+  # the ground station's command.
   # sim-bridge:
   #   <<: *cagetrack
   #   container_name: ${CAGETRACK_PROJECT:-cagetrack}-sim-bridge
-  #   command: ["sim-bridge", "--link", "zenoh:tcp/zenoh-router:7447", "--scenario", "${CAGETRACK_SCENARIO:-sea-trial}"]
+  #   command: ["sim-bridge", "--link", "zenoh:tcp/zenoh-router:7447", "--trace", "/results/sim-trace.csv"]
   #   networks: [vehicle]
   #   depends_on: [zenoh-router]
+  #   volumes: ["${CAGETRACK_RESULTS:-./results}:/results"]
   #
   # TODO(issue 3): the vehicle agent (modes, controllers, mission executor).
   # agent:
   #   <<: *cagetrack
   #   container_name: ${CAGETRACK_PROJECT:-cagetrack}-agent
-  #   command: ["agent", "--link", "zenoh:tcp/zenoh-router:7447"]
+  #   command: ["agent", "--link", "zenoh:tcp/zenoh-router:7447", "--scenario", "${CAGETRACK_SCENARIO:-sea-trial}"]
   #   networks: [vehicle]
   #   depends_on: [zenoh-router]
 
   # The mission runner. TODO(issue 3): becomes the ground station flying the mission over
-  # the router (`cagetrack gcs fly ... --link zenoh:tcp/zenoh-router:7447`, recording .tlog
-  # and .rrd). Until then it flies the same scenario in process and judges it by the same
-  # [expect] criteria: exit 0 = the mission met them, 1 = it did not, 2 = bad input.
+  # the router, recording .tlog (and .rrd), then judging it, e.g.
+  #   ["gcs", "run", "--link", "zenoh:tcp/zenoh-router:7447", "--tlog", "/results/mission.tlog",
+  #    "--events", "/results/events.jsonl", "--no-commands"]
+  # followed by the same [expect] judgement (gcs.mission_check.judge) on what it recorded.
+  # Until then it flies the same scenario in process and judges it by the same criteria:
+  # exit 0 = the mission met them, 1 = it did not, 2 = bad input.
   mission-runner:
     <<: *cagetrack
     container_name: ${CAGETRACK_PROJECT:-cagetrack}-mission-runner
