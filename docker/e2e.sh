@@ -212,6 +212,9 @@ if [ "$mission_rc" = null ]; then
 else
   log "mission-runner exit $mission_rc; run ${run_s} s, total $(elapsed "$t0") s"
 fi
+if [ -f "$results/mission/report.md" ]; then
+  grep -E '^- ' "$results/mission/report.md" | sed 's/^- /  criterion: /' >&2 || true
+fi
 case "$verdict" in
   0) log "PASS: mission $label met its criteria (results: $results)" ;;
   1) log "FAIL: mission $label failed its criteria (report: $results/mission/report.md)" ;;
