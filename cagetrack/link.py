@@ -1,0 +1,396 @@
+"""Transports for MAVLink 2 frames: UDP and Zenoh, selected by one connection string.
+
+Connection strings
+------------------
+``udpin:HOST:PORT``
+    Bind HOST:PORT; reply to whoever sent the last datagram (mavutil's ``udpin``).
+    ``udp:HOST:PORT`` means the same, as in mavutil.
+``udpout:HOST:PORT``
+    Send to HOST:PORT from an ephemeral port and receive the replies (mavutil's ``udpout``).
+``zenoh:ENDPOINT[,ENDPOINT...][?listen=1]``
+    A Zenoh session. With ``?listen=1`` (the ground station's default) it is a *peer*
+    listening on the endpoints; otherwise it is a *client* connecting to them, and the
+    listening peer routes between its clients (sim bridge <-> vehicle included). Multicast
+    scouting is off: only the explicit endpoints are used. For multi-host use, start a Zenoh router
+    (``docs/zenoh-router.json5``) and give every process ``zenoh:tcp/ROUTER:7447``.
+
+Frames travel as the bytes of one or more whole MAVLink frames per datagram or per Zenoh
+sample. Zenoh key expressions are per vehicle system id (:func:`key`)::
+
+    cagetrack/<sysid>/mavlink/sim2veh    sim bridge -> vehicle   (HIL sensors)
+    cagetrack/<sysid>/mavlink/veh2sim    vehicle -> sim bridge   (HIL actuators)
+    cagetrack/<sysid>/mavlink/veh2gcs    vehicle -> ground       (telemetry, acks, params)
+    cagetrack/<sysid>/mavlink/gcs2veh    ground -> vehicle       (commands, setpoints)
+    cagetrack/<sysid>/mavlink/cage2gcs   cage sensor -> ground   (cage depth)
+
+Received frames go into one :class:`Inbox` per process (a thread-safe queue), tagged with
+the link's name, so a node's loop waits on one queue with a timeout. Frames that do not
+parse are counted per link (``bad_frames``) and handed on as ``MAVLink_bad_data`` so the
+node can log them; they never stop a link.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import socket
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from cagetrack.errors import CagetrackError
+from cagetrack.messages import mavlink, new_mav
+
+log = logging.getLogger("cagetrack.link")
+
+DIRECTIONS = ("sim2veh", "veh2sim", "veh2gcs", "gcs2veh", "cage2gcs")
+#: UDP port offsets from the base port of ``udp:HOST:PORT`` (see :func:`plan_links`).
+UDP_OFFSETS = {"ground": 0, "cage": 1, "hil": 10}
+DEFAULT_UDP = "udp:127.0.0.1:14550"
+DEFAULT_ZENOH = "zenoh:tcp/127.0.0.1:7447"
+
+
+def key(sysid: int, direction: str) -> str:
+    """Zenoh key expression of a vehicle's MAVLink stream in one direction."""
+    if direction not in DIRECTIONS:
+        raise CagetrackError(f"unknown direction {direction!r}; known: {', '.join(DIRECTIONS)}")
+    return f"cagetrack/{sysid}/mavlink/{direction}"
+
+
+@dataclass
+class Received:
+    """A frame from a link: the parsed message, the link's name, wall time of arrival."""
+
+    link: str
+    msg: Any
+    t_wall: float
+
+
+class Inbox:
+    """One queue for every link of a process."""
+
+    def __init__(self) -> None:
+        self.q: queue.Queue[Received] = queue.Queue()
+
+    def get(self, timeout_s: float) -> Received | None:
+        """Next frame, or None after ``timeout_s``."""
+        try:
+            return self.q.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+
+
+class Link:
+    """A bidirectional MAVLink stream; subclasses move the bytes.
+
+    Attributes
+    ----------
+    rx_frames, bad_frames, tx_frames : int
+        Counters: parsed frames, frames that failed to parse (bad CRC, bad prefix,
+        truncated, unknown id), frames sent.
+    """
+
+    def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int) -> None:
+        self.name = name
+        self.inbox = inbox
+        self.tx = new_mav(sysid, compid)
+        self.tx.file = self  # pymavlink's send() writes here
+        self._parser = new_mav(sysid, compid)
+        self.rx_frames = 0
+        self.bad_frames = 0
+        self.tx_frames = 0
+        self.tlog: Any = None  # optional file: every frame in and out, .tlog format
+        self._lock = threading.Lock()
+        self._rx_lock = threading.Lock()
+
+    # pymavlink file protocol
+    def write(self, buf: bytes) -> None:
+        self._transmit(bytes(buf))
+
+    def send(self, msg: Any) -> None:
+        """Encode ``msg`` with this node's identity and send it."""
+        with self._lock:
+            self.tx.send(msg)
+            self.tx_frames += 1
+            if self.tlog is not None:
+                _tlog_write(self.tlog, msg.get_msgbuf())
+
+    def send_all(self, msgs: list[Any]) -> None:
+        """Send several messages (each its own frame)."""
+        for m in msgs:
+            self.send(m)
+
+    def _transmit(self, data: bytes) -> None:
+        raise NotImplementedError
+
+    def _deliver(self, data: bytes) -> None:
+        """Parse one datagram/sample; whatever is left over is a truncated frame."""
+        with self._rx_lock:
+            self._deliver_locked(data)
+
+    def _deliver_locked(self, data: bytes) -> None:
+        p = self._parser
+        try:
+            msgs = p.parse_buffer(data) or []
+        except Exception as exc:  # pymavlink raises on some corrupt input despite robust mode
+            msgs = [mavlink.MAVLink_bad_data(bytearray(data), f"parse error: {exc}")]
+        left = p.buf_len()
+        if left:
+            msgs.append(mavlink.MAVLink_bad_data(bytearray(data[-left:]), f"truncated frame ({left} bytes)"))
+        # Reset between datagrams: a frame never spans two, and garbage must not poison the next.
+        p.buf = bytearray()
+        p.buf_index = 0
+        p.expected_length = mavlink.HEADER_LEN_V1 + 2
+        p.have_prefix_error = False
+        now = time.time()
+        for m in msgs:
+            if m.get_type() in ("BAD_DATA", "UNKNOWN") or isinstance(m, mavlink.MAVLink_unknown):
+                self.bad_frames += 1
+            else:
+                self.rx_frames += 1
+                if self.tlog is not None:
+                    _tlog_write(self.tlog, m.get_msgbuf())
+            self.inbox.q.put(Received(self.name, m, now))
+
+    def close(self) -> None:
+        """Stop receiving and release the transport."""
+
+
+def _tlog_write(fh: Any, frame: bytes) -> None:
+    """A .tlog record: 8-byte big-endian microseconds since the epoch, then the frame."""
+    t = int(time.time() * 1e6)
+    fh.write(t.to_bytes(8, "big") + bytes(frame))
+
+
+class UdpLink(Link):
+    """``udpin`` (bind, reply to last sender) or ``udpout`` (send to a fixed address)."""
+
+    def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int, mode: str, host: str,
+                 port: int) -> None:
+        super().__init__(name, inbox, sysid, compid)
+        self.mode = mode
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        if mode == "udpin":
+            try:
+                self.sock.bind((host, port))
+            except OSError as exc:
+                self.sock.close()
+                raise CagetrackError(f"{name}: cannot bind udp {host}:{port}: {exc}") from exc
+            self.peer: tuple[str, int] | None = None
+        else:
+            self.sock.bind((host if host.startswith("127.") else "", 0))
+            self.peer = (host, port)
+        self.sock.settimeout(0.2)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._reader, name=f"udp-{name}", daemon=True)
+        self._thread.start()
+
+    def _reader(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except TimeoutError:
+                continue
+            except OSError:
+                if self._stop.is_set():
+                    return
+                continue  # e.g. ICMP port unreachable on Linux after a send: the peer is not up yet
+            if self.mode == "udpin":
+                self.peer = addr
+            self._deliver(data)
+
+    def _transmit(self, data: bytes) -> None:
+        if self.peer is None:
+            return  # udpin before anyone spoke to us: nobody to answer
+        try:
+            self.sock.sendto(data, self.peer)
+        except OSError as exc:
+            log.debug("%s: send failed: %s", self.name, exc)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+        self.sock.close()
+
+
+class ZenohSession:
+    """One Zenoh peer session per process, shared by its links."""
+
+    _cache: dict[tuple[tuple[str, ...], bool], ZenohSession] = {}
+
+    def __init__(self, endpoints: tuple[str, ...], listen: bool) -> None:
+        import zenoh
+
+        conf = zenoh.Config()
+        if listen:
+            conf.insert_json5("mode", '"peer"')
+            conf.insert_json5("listen/endpoints", json.dumps(list(endpoints)))
+        else:
+            # A client routes through the listening peer (or a router); peers connecting to
+            # a peer would not reach each other without listening themselves.
+            conf.insert_json5("mode", '"client"')
+            conf.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        try:
+            self.session = zenoh.open(conf)
+        except Exception as exc:
+            raise CagetrackError(f"cannot open zenoh session on {', '.join(endpoints)}: {exc}") from exc
+        self.users = 0
+
+    @classmethod
+    def get(cls, endpoints: tuple[str, ...], listen: bool) -> ZenohSession:
+        """The process's session for these endpoints (opened on first use)."""
+        k = (endpoints, listen)
+        if k not in cls._cache:
+            cls._cache[k] = ZenohSession(endpoints, listen)
+        s = cls._cache[k]
+        s.users += 1
+        return s
+
+    def release(self) -> None:
+        """Close when the last link lets go."""
+        self.users -= 1
+        if self.users <= 0:
+            for k, v in list(self._cache.items()):
+                if v is self:
+                    del self._cache[k]
+            try:
+                self.session.close()
+            except Exception as exc:  # closing twice or at exit
+                log.debug("zenoh close: %s", exc)
+
+
+class ZenohLink(Link):
+    """Publishes frames on ``pub_key``, receives from ``sub_key``."""
+
+    def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int, endpoints: tuple[str, ...],
+                 listen: bool, pub_key: str, sub_key: str) -> None:
+        super().__init__(name, inbox, sysid, compid)
+        self.zs = ZenohSession.get(endpoints, listen)
+        self.pub = self.zs.session.declare_publisher(pub_key)
+        self.sub = self.zs.session.declare_subscriber(sub_key, self._on_sample)
+        self.pub_key, self.sub_key = pub_key, sub_key
+
+    def _on_sample(self, sample: Any) -> None:
+        self._deliver(bytes(sample.payload.to_bytes()))
+
+    def _transmit(self, data: bytes) -> None:
+        try:
+            self.pub.put(data)
+        except Exception as exc:  # session closing
+            log.debug("%s: put failed: %s", self.name, exc)
+
+    def close(self) -> None:
+        try:
+            self.sub.undeclare()
+            self.pub.undeclare()
+        except Exception as exc:
+            log.debug("%s: undeclare: %s", self.name, exc)
+        self.zs.release()
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """A parsed connection string for one link of a node."""
+
+    kind: str  # udpin | udpout | zenoh
+    host: str = ""
+    port: int = 0
+    endpoints: tuple[str, ...] = ()
+    listen: bool = False
+    pub_key: str = ""
+    sub_key: str = ""
+
+
+def parse(conn: str, pub_key: str = "", sub_key: str = "", listen_default: bool = False) -> LinkSpec:
+    """A connection string (see the module docstring) as a :class:`LinkSpec`."""
+    scheme, _, rest = conn.partition(":")
+    if scheme in ("udp", "udpin", "udpout"):
+        host, _, port = rest.rpartition(":")
+        try:
+            p = int(port)
+        except ValueError:
+            raise CagetrackError(f"bad port in {conn!r}: expected udpin:HOST:PORT or udpout:HOST:PORT") from None
+        if not host or not 0 < p < 65536:
+            raise CagetrackError(f"bad connection string {conn!r}: expected udpin:HOST:PORT")
+        return LinkSpec("udpout" if scheme == "udpout" else "udpin", host, p)
+    if scheme == "zenoh":
+        eps, _, query = rest.partition("?")
+        endpoints = tuple(e for e in eps.split(",") if e)
+        if not endpoints:
+            raise CagetrackError(f"bad connection string {conn!r}: expected zenoh:tcp/HOST:PORT")
+        listen = listen_default
+        for item in filter(None, query.split("&")):
+            k, _, v = item.partition("=")
+            if k != "listen":
+                raise CagetrackError(f"unknown zenoh option {k!r} in {conn!r} (known: listen)")
+            listen = v not in ("0", "false", "no")
+        return LinkSpec("zenoh", endpoints=endpoints, listen=listen, pub_key=pub_key, sub_key=sub_key)
+    raise CagetrackError(f"unknown transport in {conn!r}: use udpin:, udpout:, udp: or zenoh:")
+
+
+def open_link(name: str, spec: LinkSpec, inbox: Inbox, sysid: int, compid: int) -> Link:
+    """Open the link a spec describes."""
+    if spec.kind == "zenoh":
+        return ZenohLink(name, inbox, sysid, compid, spec.endpoints, spec.listen, spec.pub_key, spec.sub_key)
+    return UdpLink(name, inbox, sysid, compid, spec.kind, spec.host, spec.port)
+
+
+#: Per node: link name -> (UDP mode, pub direction, sub direction); the UDP side that binds is
+#: the one that is answered (udpin), the side that speaks first sends (udpout).
+NODE_LINKS = {
+    "sim": {"hil": ("udpout", "sim2veh", "veh2sim"), "cage": ("udpout", "cage2gcs", "unused")},
+    "agent": {"hil": ("udpin", "veh2sim", "sim2veh"), "ground": ("udpout", "veh2gcs", "gcs2veh")},
+    "gcs": {"ground": ("udpin", "gcs2veh", "veh2gcs"), "cage": ("udpin", "unused", "cage2gcs")},
+}
+
+
+def plan_links(node: str, transport: str, sysid: int = 1, overrides: dict[str, str] | None = None
+               ) -> dict[str, LinkSpec]:
+    """The links of a node for one transport string.
+
+    ``udp:HOST:PORT`` (base port P, 14550 by default): the ground link on P (the ground
+    station binds, the vehicle sends to it, as MAVLink ground stations do on 14550), the
+    cage sensor on P+1 (ground station binds, sim bridge sends), the HIL link on P+10
+    (vehicle binds, sim bridge sends). ``zenoh:...``: every link on the same session, with
+    the key expressions of :func:`key`; the ground station listens on the endpoints by
+    default, the others connect. ``overrides`` replace single links by their own
+    connection string (e.g. ``{"ground": "udpout:127.0.0.1:14560"}``).
+    """
+    if node not in NODE_LINKS:
+        raise CagetrackError(f"unknown node {node!r}")
+    out: dict[str, LinkSpec] = {}
+    scheme = transport.partition(":")[0]
+    for name, (udp_mode, pub_dir, sub_dir) in NODE_LINKS[node].items():
+        conn = (overrides or {}).get(name)
+        if conn is None and scheme in ("udp", "udpin", "udpout"):
+            base = parse(transport)
+            conn = f"{udp_mode}:{base.host}:{base.port + UDP_OFFSETS[name]}"
+        elif conn is None:
+            conn = transport
+        pub = f"cagetrack/{sysid}/mavlink/{pub_dir}"
+        sub = f"cagetrack/{sysid}/mavlink/{sub_dir}"
+        out[name] = parse(conn, pub, sub, listen_default=(node == "gcs"))
+    return out
+
+
+def open_links(node: str, transport: str, inbox: Inbox, identity: dict[str, tuple[int, int]],
+               vehicle_sysid: int = 1, overrides: dict[str, str] | None = None) -> dict[str, Link]:
+    """Open every link of a node (closing those already open if one fails).
+
+    ``identity`` maps each link name to the (system id, component id) its frames carry;
+    ``vehicle_sysid`` picks the Zenoh key expressions.
+    """
+    links: dict[str, Link] = {}
+    try:
+        for name, spec in plan_links(node, transport, vehicle_sysid, overrides).items():
+            sysid, compid = identity[name]
+            links[name] = open_link(name, spec, inbox, sysid, compid)
+    except Exception:
+        for link in links.values():
+            link.close()
+        raise
+    return links

@@ -1,0 +1,360 @@
+"""The MAVLink message mapping: the one place that says which message carries what.
+
+Every process (sim bridge, vehicle agent, ground station) builds and reads its frames
+through this module, so the units, scalings and frames of the whole system are declared
+here and documented in ``docs/protocol.md``. Messages are pymavlink's MAVLink 2 ``common``
+dialect; nothing custom, so mavutil, MAVProxy and mavlogdump read every frame.
+
+Precision: MAVLink floats are float32. Depth, pitch rate, the planes and the cage depth
+are carried as float32 (depth 3 m is resolved to 2.4e-7 m); pitch as a float32
+quaternion. Times are integers (``time_usec``, ``time_boot_ms``) and exact at the 8 Hz
+step (0.125 s = 125 ms = 125000 us). Applying exactly these roundings at the same
+boundaries in the in-process loop moves the sea-trial depth trace by at most 4.1e-8 m
+(``tests/protocol/test_messages.py`` measures it), far inside the 1e-6 m the lockstep
+test asks for, so no non-standard high-precision field is needed.
+
+Identities (``srcSystem``, ``srcComponent``):
+
+==============  =========  ==========================================
+node            system id  component id
+==============  =========  ==========================================
+vehicle agent   1 (``-``)  1 (MAV_COMP_ID_AUTOPILOT1)
+sim bridge      1 (same)   ``SIM_COMPID`` 220 (the vehicle's hardware)
+cage sensor     100        ``CAGE_COMPID`` 1 (the ship's cage sensor)
+ground station  255        190 (MAV_COMP_ID_MISSIONPLANNER)
+==============  =========  ==========================================
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from cagetrack.errors import CagetrackError, NonFiniteInputError
+from cagetrack.modes import Mode
+
+mav = mavlink  # re-export: the dialect every node uses
+
+VEHICLE_SYSID = 1
+VEHICLE_COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
+SIM_COMPID = 220
+CAGE_SYSID = 100
+CAGE_COMPID = 1
+GCS_SYSID = 255
+GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER
+
+#: HIL_ACTUATOR_CONTROLS.controls are normalised to [-1, 1]; full scale is the planes'
+#: mechanical travel of 1 rad (LinearPlant refuses more), so controls[0] reads in radians.
+PLANES_FULL_SCALE_RAD = 1.0
+#: SERVO_OUTPUT_RAW: 1500 us centre, +-500 us at +-PLANES_FULL_SCALE_RAD.
+SERVO_CENTRE_US = 1500
+SERVO_HALF_RANGE_US = 500
+#: HIL_SENSOR.fields_updated bits we fill: ygyro (pitch rate) and pressure altitude.
+HIL_SENSOR_FIELDS = (1 << 4) | (1 << 11)
+#: Sea water, for HIL_SENSOR.abs_pressure (telemetry only; depth travels as pressure_alt).
+SURFACE_PRESSURE_HPA = 1013.25
+HPA_PER_M = 1025.0 * 9.80665 / 100.0
+
+#: SET_POSITION_TARGET_LOCAL_NED type_mask: use z and vz only (ignore x, y, vx, vy,
+#: accelerations, yaw, yaw rate).
+SETPOINT_TYPE_MASK = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
+
+#: NAMED_VALUE_FLOAT names (<= 10 chars) for the controller's internals (SI units).
+NAMED_VALUES = {
+    "error_m": "ERR_M",       # depth - tracked target
+    "command_m": "CMD_M",     # depth the active controller aims at
+    "ucomp_rad": "UCOMP",     # compensator output
+    "ufb_rad": "UFB",         # state feedback
+    "xcom1": "XCOM1",         # compensator states (Appendix E)
+    "xcom2": "XCOM2",
+    "sigma": "SIGMA",         # sliding surface
+}
+
+#: Mission items: MissionItem.kind <-> MAV_CMD (MISSION_ITEM_INT, frame MAV_FRAME_LOCAL_NED).
+#: hold_depth: NAV_LOITER_TIME, param1 = duration s, z = depth m (NED down).
+#: track_cage: NAV_GUIDED_ENABLE (follow an external target), param1 = 1, param2 = duration s.
+#: surface:    NAV_RETURN_TO_LAUNCH, param1 = duration s.
+#: A duration of 0 means "until told otherwise" (MissionItem's inf).
+MISSION_CMDS = {
+    "hold_depth": mavlink.MAV_CMD_NAV_LOITER_TIME,
+    "track_cage": mavlink.MAV_CMD_NAV_GUIDED_ENABLE,
+    "surface": mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+}
+MISSION_KINDS = {v: k for k, v in MISSION_CMDS.items()}
+
+SEVERITY = {"info": mavlink.MAV_SEVERITY_INFO, "notice": mavlink.MAV_SEVERITY_NOTICE,
+            "warning": mavlink.MAV_SEVERITY_WARNING, "error": mavlink.MAV_SEVERITY_ERROR}
+
+
+def new_mav(sysid: int, compid: int) -> mavlink.MAVLink:
+    """An encoder/decoder with this node's identity (robust parsing: bad frames are objects)."""
+    m = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+    m.robust_parsing = True
+    return m
+
+
+def us(t_s: float) -> int:
+    """Seconds to integer microseconds (exact at the 8 Hz step)."""
+    return int(round(t_s * 1e6))
+
+
+def ms(t_s: float) -> int:
+    """Seconds to integer milliseconds (exact at the 8 Hz step)."""
+    return int(round(t_s * 1e3))
+
+
+def _finite(**kw: float) -> None:
+    for name, v in kw.items():
+        if not math.isfinite(v):
+            raise NonFiniteInputError(f"{name} = {v} is not finite")
+
+
+# --- hardware boundary (sim bridge <-> vehicle agent), PX4 HIL pattern -----------------
+
+@dataclass(frozen=True)
+class HilSample:
+    """A decoded sensor step: what the vehicle's sensors read at ``t_s``."""
+
+    t_s: float
+    depth_m: float
+    pitch_rad: float
+    pitch_rate_rad_s: float
+    depth_rate_m_s: float
+
+    @property
+    def time_usec(self) -> int:
+        """The step's stamp."""
+        return us(self.t_s)
+
+
+def hil_sensor_msgs(t_s: float, depth_m: float, pitch_rad: float, pitch_rate_rad_s: float,
+                    depth_rate_m_s: float) -> list[mavlink.MAVLink_message]:
+    """The two frames of one sensor step, both stamped ``time_usec``.
+
+    HIL_STATE_QUATERNION (attitude): quaternion of (roll 0, pitch, yaw 0), pitchspeed =
+    pitch rate (rad/s), vz = depth rate (cm/s, telemetry only), alt = -depth (mm, for tools).
+    HIL_SENSOR (the step trigger, as PX4's lockstep): pressure_alt = -depth (m, float32),
+    ygyro = pitch rate (rad/s), abs_pressure = hydrostatic pressure (hPa).
+    """
+    _finite(t_s=t_s, depth_m=depth_m, pitch_rad=pitch_rad, pitch_rate_rad_s=pitch_rate_rad_s,
+            depth_rate_m_s=depth_rate_m_s)
+    t = us(t_s)
+    q = [math.cos(pitch_rad / 2.0), 0.0, math.sin(pitch_rad / 2.0), 0.0]
+    vz_cm = max(-32767, min(32767, int(round(depth_rate_m_s * 100.0))))
+    state = mavlink.MAVLink_hil_state_quaternion_message(
+        t, q, 0.0, pitch_rate_rad_s, 0.0, 0, 0, int(round(-depth_m * 1000.0)), 0, 0, vz_cm, 0, 0, 0, 0, 0)
+    sensor = mavlink.MAVLink_hil_sensor_message(
+        t, 0.0, 0.0, 0.0, 0.0, pitch_rate_rad_s, 0.0, 0.0, 0.0, 0.0,
+        SURFACE_PRESSURE_HPA + HPA_PER_M * depth_m, 0.0, -depth_m, 15.0, HIL_SENSOR_FIELDS, 0)
+    return [state, sensor]
+
+
+class HilAssembler:
+    """Pairs HIL_STATE_QUATERNION and HIL_SENSOR of the same ``time_usec`` into a sample."""
+
+    def __init__(self, keep: int = 64) -> None:
+        self._state: dict[int, mavlink.MAVLink_message] = {}
+        self._sensor: dict[int, mavlink.MAVLink_message] = {}
+        self._keep = keep
+
+    def add(self, msg: mavlink.MAVLink_message) -> HilSample | None:
+        """Feed a frame; returns the sample once both halves of its step are in.
+
+        Raises NonFiniteInputError for a sensor value that is not finite.
+        """
+        t = int(msg.time_usec)
+        book = self._state if msg.get_type() == "HIL_STATE_QUATERNION" else self._sensor
+        book[t] = msg
+        for b in (self._state, self._sensor):
+            while len(b) > self._keep:
+                del b[min(b)]
+        if t in self._state and t in self._sensor:
+            return decode_hil(self._state.pop(t), self._sensor.pop(t))
+        return None
+
+
+def decode_hil(state: mavlink.MAVLink_message, sensor: mavlink.MAVLink_message) -> HilSample:
+    """The sample of a sensor step (see :func:`hil_sensor_msgs` for the fields)."""
+    q = state.attitude_quaternion
+    pitch = 2.0 * math.atan2(float(q[2]), float(q[0]))
+    sample = HilSample(int(sensor.time_usec) / 1e6, -float(sensor.pressure_alt), pitch,
+                       float(sensor.ygyro), float(state.vz) / 100.0)
+    _finite(depth_m=sample.depth_m, pitch_rad=sample.pitch_rad,
+            pitch_rate_rad_s=sample.pitch_rate_rad_s)
+    return sample
+
+
+def actuator_msg(time_usec: int, planes_rad: float) -> mavlink.MAVLink_message:
+    """HIL_ACTUATOR_CONTROLS: controls[0] = planes / PLANES_FULL_SCALE_RAD, time echoed."""
+    _finite(planes_rad=planes_rad)
+    controls = [planes_rad / PLANES_FULL_SCALE_RAD] + [0.0] * 15
+    return mavlink.MAVLink_hil_actuator_controls_message(
+        time_usec, controls, mavlink.MAV_MODE_FLAG_HIL_ENABLED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0)
+
+
+def decode_actuator(msg: mavlink.MAVLink_message) -> tuple[int, float]:
+    """(time_usec, planes_rad) of a HIL_ACTUATOR_CONTROLS."""
+    planes = float(msg.controls[0]) * PLANES_FULL_SCALE_RAD
+    _finite(planes_rad=planes)
+    return int(msg.time_usec), planes
+
+
+# --- the cage: ship's sensor -> ground station -> vehicle --------------------------------
+
+def cage_sensor_msg(t_s: float, depth_m: float, rate_m_s: float) -> mavlink.MAVLink_message:
+    """LOCAL_POSITION_NED from the cage system: z = cage depth (m), vz = its rate (m/s)."""
+    _finite(depth_m=depth_m, rate_m_s=rate_m_s)
+    return mavlink.MAVLink_local_position_ned_message(ms(t_s), 0.0, 0.0, depth_m, 0.0, 0.0, rate_m_s)
+
+
+def setpoint_msg(target_system: int, depth_m: float, rate_m_s: float, stamp_s: float,
+                 target_component: int = VEHICLE_COMPID) -> mavlink.MAVLink_message:
+    """SET_POSITION_TARGET_LOCAL_NED: z = cage depth (NED, down, m), vz = rate, time measured.
+
+    No finiteness check here on purpose: the vehicle is the one that refuses bad setpoints
+    (and the tests send bad ones through this function).
+    """
+    return mavlink.MAVLink_set_position_target_local_ned_message(
+        ms(stamp_s), target_system, target_component, mavlink.MAV_FRAME_LOCAL_NED, SETPOINT_TYPE_MASK,
+        0.0, 0.0, depth_m, 0.0, 0.0, rate_m_s, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """A decoded cage-depth setpoint."""
+
+    depth_m: float
+    rate_m_s: float
+    stamp_s: float
+
+
+def decode_setpoint(msg: mavlink.MAVLink_message) -> Setpoint:
+    """The setpoint of a SET_POSITION_TARGET_LOCAL_NED (or a cage LOCAL_POSITION_NED).
+
+    Raises CagetrackError on a frame other than LOCAL_NED or a non-finite value.
+    """
+    if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
+        raise CagetrackError(f"setpoint frame {msg.coordinate_frame} is not MAV_FRAME_LOCAL_NED (1)")
+    vz = float(msg.vz)
+    if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE:
+        vz = 0.0
+    sp = Setpoint(float(msg.z), vz, int(msg.time_boot_ms) / 1e3)
+    if not math.isfinite(sp.depth_m) or not math.isfinite(sp.rate_m_s):
+        raise NonFiniteInputError(f"setpoint z = {sp.depth_m}, vz = {sp.rate_m_s} is not finite")
+    return sp
+
+
+def target_msg(t_s: float, depth_m: float, rate_m_s: float) -> mavlink.MAVLink_message:
+    """POSITION_TARGET_LOCAL_NED: the target the vehicle tracks now."""
+    return mavlink.MAVLink_position_target_local_ned_message(
+        ms(t_s), mavlink.MAV_FRAME_LOCAL_NED, SETPOINT_TYPE_MASK, 0.0, 0.0, depth_m, 0.0, 0.0, rate_m_s,
+        0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+# --- vehicle telemetry and status --------------------------------------------------------
+
+def heartbeat_vehicle(mode: Mode, active: bool = True) -> mavlink.MAVLink_message:
+    """HEARTBEAT of the vehicle: MAV_TYPE_SUBMARINE, ArduPilot autopilot, custom_mode = Mode."""
+    state = mavlink.MAV_STATE_ACTIVE if active else mavlink.MAV_STATE_STANDBY
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                             base, int(mode), state, 3)
+
+
+def heartbeat_other(mav_type: int) -> mavlink.MAVLink_message:
+    """HEARTBEAT of a node that is not the vehicle (ground station, simulator, cage)."""
+    return mavlink.MAVLink_heartbeat_message(mav_type, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                             mavlink.MAV_STATE_ACTIVE, 3)
+
+
+def planes_to_servo_us(planes_rad: float) -> int:
+    """SERVO_OUTPUT_RAW value of a planes angle (1500 +- 500 us over +-1 rad)."""
+    return int(round(SERVO_CENTRE_US + SERVO_HALF_RANGE_US * planes_rad / PLANES_FULL_SCALE_RAD))
+
+
+def telemetry_msgs(t_s: float, depth_m: float, pitch_rad: float, pitch_rate_rad_s: float,
+                   depth_rate_m_s: float, planes_rad: float, internals: dict[str, float | None],
+                   target: tuple[float, float] | None) -> list[mavlink.MAVLink_message]:
+    """One telemetry set (8 Hz): ATTITUDE, LOCAL_POSITION_NED, SERVO_OUTPUT_RAW,
+    NAMED_VALUE_FLOAT per controller internal, POSITION_TARGET_LOCAL_NED if tracking.
+
+    ``internals`` maps :data:`NAMED_VALUES` keys to values (None: not sent).
+    """
+    t_ms = ms(t_s)
+    out: list[mavlink.MAVLink_message] = [
+        mavlink.MAVLink_attitude_message(t_ms, 0.0, pitch_rad, 0.0, 0.0, pitch_rate_rad_s, 0.0),
+        mavlink.MAVLink_local_position_ned_message(t_ms, 0.0, 0.0, depth_m, 0.0, 0.0, depth_rate_m_s),
+        mavlink.MAVLink_servo_output_raw_message(us(t_s), 0, planes_to_servo_us(planes_rad), 0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_named_value_float_message(t_ms, b"PLANES", planes_rad),
+    ]
+    for key, name in NAMED_VALUES.items():
+        v = internals.get(key)
+        if v is not None and math.isfinite(v):
+            out.append(mavlink.MAVLink_named_value_float_message(t_ms, name.encode(), float(v)))
+    if target is not None:
+        out.append(target_msg(t_s, target[0], target[1]))
+    return out
+
+
+def statustext_msgs(text: str, severity: str = "info", msg_id: int = 0) -> list[mavlink.MAVLink_message]:
+    """STATUSTEXT frames of ``text``; longer than 50 chars is chunked (MAVLink 2 id/chunk_seq)."""
+    sev = SEVERITY.get(severity, mavlink.MAV_SEVERITY_INFO)
+    raw = text.encode("utf-8", "replace")
+    if len(raw) <= 50:
+        return [mavlink.MAVLink_statustext_message(sev, raw, 0, 0)]
+    chunks = [raw[i:i + 50] for i in range(0, len(raw), 50)]
+    return [mavlink.MAVLink_statustext_message(sev, c, msg_id or 1, i) for i, c in enumerate(chunks)]
+
+
+def text_of(msg: mavlink.MAVLink_message) -> str:
+    """Text of a STATUSTEXT (or PARAM/NAMED_VALUE name) as str."""
+    v = msg.text if hasattr(msg, "text") else msg.name
+    if isinstance(v, bytes):
+        v = v.decode("utf-8", "replace")
+    return v.rstrip("\x00")
+
+
+def param_value_msg(name: str, value: float, index: int, count: int) -> mavlink.MAVLink_message:
+    """PARAM_VALUE (every parameter travels as MAV_PARAM_TYPE_REAL32, value in its unit)."""
+    return mavlink.MAVLink_param_value_message(name.encode(), float(value), mavlink.MAV_PARAM_TYPE_REAL32,
+                                               count, index)
+
+
+def param_id(msg: mavlink.MAVLink_message) -> str:
+    """The param_id of a PARAM_* message as str."""
+    v = msg.param_id
+    if isinstance(v, bytes):
+        v = v.decode("ascii", "replace")
+    return v.rstrip("\x00")
+
+
+def mission_item_msg(target_system: int, target_component: int, seq: int, kind: str, duration_s: float,
+                     depth_m: float) -> mavlink.MAVLink_message:
+    """MISSION_ITEM_INT of a mission item (see :data:`MISSION_CMDS`)."""
+    dur = 0.0 if math.isinf(duration_s) else duration_s
+    cmd = MISSION_CMDS[kind]
+    p1, p2 = (1.0, dur) if kind == "track_cage" else (dur, 0.0)
+    z = depth_m if kind == "hold_depth" else 0.0
+    return mavlink.MAVLink_mission_item_int_message(
+        target_system, target_component, seq, mavlink.MAV_FRAME_LOCAL_NED, cmd, 1 if seq == 0 else 0, 1,
+        p1, p2, 0.0, 0.0, 0, 0, z, mavlink.MAV_MISSION_TYPE_MISSION)
+
+
+def mission_item_fields(msg: mavlink.MAVLink_message) -> tuple[str, float, float]:
+    """(kind, duration_s, depth_m) of a MISSION_ITEM_INT; CagetrackError if not ours."""
+    kind = MISSION_KINDS.get(int(msg.command))
+    if kind is None:
+        known = ", ".join(f"{v} ({k})" for k, v in MISSION_CMDS.items())
+        raise CagetrackError(f"mission command {msg.command} not supported; known: {known}")
+    dur = float(msg.param2 if kind == "track_cage" else msg.param1)
+    if not math.isfinite(dur) or dur < 0:
+        raise CagetrackError(f"mission item duration {dur} must be finite and >= 0")
+    return kind, (math.inf if dur == 0 else dur), float(msg.z) if kind == "hold_depth" else 0.0

@@ -1,0 +1,90 @@
+"""Transports: frames cross UDP and Zenoh on loopback; bad frames are counted, not fatal."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+
+from cagetrack import messages as M
+from cagetrack.errors import CagetrackError
+from cagetrack.link import Inbox, open_links, parse, plan_links
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait(inbox: Inbox, kind: str, timeout_s: float = 5.0):
+    end = time.time() + timeout_s
+    while time.time() < end:
+        r = inbox.get(0.1)
+        if r is not None and r.msg.get_type() == kind:
+            return r
+    return None
+
+
+@pytest.fixture(params=["udp", "zenoh"])
+def pair(request):
+    """A ground station's and a vehicle's links on one transport."""
+    port = _free_port()
+    tr = f"udp:127.0.0.1:{port - 20 if port > 20000 else port}" if request.param == "udp" else \
+        f"zenoh:tcp/127.0.0.1:{port}"
+    gi, ai = Inbox(), Inbox()
+    g = open_links("gcs", tr, gi, {"ground": (255, 190), "cage": (255, 190)})
+    a = open_links("agent", tr, ai, {"ground": (1, 1), "hil": (1, 1)})
+    yield g, gi, a, ai
+    for link in [*g.values(), *a.values()]:
+        link.close()
+
+
+def test_frames_cross_both_ways(pair):
+    """A heartbeat reaches the ground station and its setpoint reaches the vehicle."""
+    g, gi, a, ai = pair
+    r = None
+    for _ in range(30):  # zenoh needs a moment to connect; udpin learns its peer from this
+        a["ground"].send(M.heartbeat_vehicle(M.Mode.MISSION))
+        r = _wait(gi, "HEARTBEAT", 0.2)
+        if r:
+            break
+    assert r is not None and r.msg.get_srcSystem() == 1 and r.msg.custom_mode == 3
+    g["ground"].send(M.setpoint_msg(1, 3.25, 0.0, 1.5))
+    sp = _wait(ai, "SET_POSITION_TARGET_LOCAL_NED")
+    assert sp is not None and M.decode_setpoint(sp.msg).depth_m == 3.25
+
+
+def test_garbage_is_counted_and_link_keeps_working(pair):
+    """Bad CRC, truncation and an unknown id count as bad frames; the next good one parses."""
+    g, gi, a, ai = pair
+    for _ in range(30):
+        a["ground"].send(M.heartbeat_vehicle(M.Mode.MISSION))
+        if _wait(gi, "HEARTBEAT", 0.2):
+            break
+    good = M.heartbeat_vehicle(M.Mode.SURFACE).pack(M.new_mav(1, 1))
+    crc = bytearray(good)
+    crc[-1] ^= 0xFF
+    unknown = bytearray(good)
+    unknown[7:10] = b"\xf0\xf0\x00"
+    for raw in (bytes(crc), good[:7], bytes(unknown), b"\x00\x01garbage"):
+        a["ground"].write(raw)
+    a["ground"].write(good)
+    r = _wait(gi, "HEARTBEAT")
+    assert r is not None and r.msg.custom_mode == int(M.Mode.SURFACE)
+    assert g["ground"].bad_frames >= 4
+
+
+def test_connection_strings():
+    """udp/udpin/udpout/zenoh parse; the UDP plan puts ground, cage and HIL on P, P+1, P+10."""
+    assert parse("udp:127.0.0.1:14550").kind == "udpin"
+    assert parse("udpout:127.0.0.1:14550").port == 14550
+    z = parse("zenoh:tcp/127.0.0.1:7447?listen=1")
+    assert z.listen and z.endpoints == ("tcp/127.0.0.1:7447",)
+    plan = plan_links("sim", "udp:127.0.0.1:14550")
+    assert (plan["hil"].kind, plan["hil"].port, plan["cage"].port) == ("udpout", 14560, 14551)
+    assert plan_links("agent", "zenoh:tcp/127.0.0.1:7447", 3)["ground"].pub_key == "cagetrack/3/mavlink/veh2gcs"
+    for bad in ("tcp:1.2.3.4:5", "udp:127.0.0.1:x", "zenoh:", "zenoh:tcp/127.0.0.1:1?mode=x"):
+        with pytest.raises(CagetrackError):
+            parse(bad)
