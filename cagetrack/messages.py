@@ -311,6 +311,8 @@ def statustext_msgs(text: str, severity: str = "info", msg_id: int = 0) -> list[
     if len(raw) <= 50:
         return [mavlink.MAVLink_statustext_message(sev, raw, 0, 0)]
     chunks = [raw[i:i + 50] for i in range(0, len(raw), 50)]
+    if len(chunks[-1]) == 50:
+        chunks.append(b"")  # a chunk shorter than 50 bytes ends the text
     return [mavlink.MAVLink_statustext_message(sev, c, msg_id or 1, i) for i, c in enumerate(chunks)]
 
 

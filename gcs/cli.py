@@ -53,13 +53,90 @@ def sim(
         console.print(f"trace written to {out} ({trace.t_s.size} rows)")
 
 
+def _overrides(**kw: str | None) -> dict[str, str]:
+    return {k: v for k, v in kw.items() if v}
+
+
+LINK_HELP = ("transport: udp:HOST:PORT (ground P, cage P+1, HIL P+10) or zenoh:ENDPOINT "
+             "(e.g. zenoh:tcp/127.0.0.1:7447)")
+
+
+@app.command("sim-bridge")
+def sim_bridge_cmd(
+    scenario: str = typer.Argument("sea-trial", help="scenario name or path"),
+    link: str = typer.Option("udp:127.0.0.1:14550", "--link", help=LINK_HELP),
+    realtime: bool = typer.Option(False, "--realtime", help="wall clock at 8 Hz instead of lockstep"),
+    trace: Path | None = typer.Option(None, "--trace", help="write the trace CSV here"),
+    sysid: int = typer.Option(1, "--sysid", help="vehicle system id"),
+    hil: str | None = typer.Option(None, "--hil", help="override the HIL link (e.g. udpout:127.0.0.1:14560)"),
+    cage: str | None = typer.Option(None, "--cage", help="override the cage-sensor link"),
+    peer_timeout: float = typer.Option(15.0, "--peer-timeout", help="abort when the vehicle is silent this long (s)"),
+    verbose: bool = typer.Option(False, "-v"),
+) -> None:
+    """The sim bridge: plant, sensors and cage over the HIL link (PX4 HIL pattern)."""
+    from cagetrack.node import setup_logging
+    from sim_bridge.node import serve
+
+    setup_logging("sim-bridge", verbose)
+    try:
+        code = serve(link, scenario, not realtime, trace, sysid, _overrides(hil=hil, cage=cage), peer_timeout)
+    except CagetrackError as exc:
+        _fail(str(exc))
+        return
+    raise typer.Exit(code)
+
+
+@app.command("agent")
+def agent_cmd(
+    link: str = typer.Option("udp:127.0.0.1:14550", "--link", help=LINK_HELP),
+    scenario: str | None = typer.Option(None, "--scenario", help="configure as this scenario (params, start mode)"),
+    realtime: bool = typer.Option(False, "--realtime", help="step on every sensor step, never wait for setpoints"),
+    mode: str | None = typer.Option(None, "--mode", help="mode to enter at the first sensor step"),
+    sysid: int = typer.Option(1, "--sysid", help="this vehicle's system id"),
+    hil: str | None = typer.Option(None, "--hil", help="override the HIL link (e.g. udpin:127.0.0.1:14560)"),
+    ground: str | None = typer.Option(None, "--ground", help="override the ground link (e.g. udpout:127.0.0.1:14550)"),
+    peer_timeout: float = typer.Option(10.0, "--peer-timeout", help="exit when the sim is silent this long (s)"),
+    startup_timeout: float = typer.Option(60.0, "--startup-timeout", help="exit if no sensor data this long (s)"),
+    verbose: bool = typer.Option(False, "-v"),
+) -> None:
+    """The vehicle agent: modes and controllers behind MAVLink."""
+    from cagetrack.node import setup_logging
+    from vehicle_agent.node import serve
+
+    setup_logging("agent", verbose)
+    try:
+        code = serve(link, scenario, not realtime, sysid, _overrides(hil=hil, ground=ground), peer_timeout,
+                     startup_timeout, mode)
+    except CagetrackError as exc:
+        _fail(str(exc))
+        return
+    raise typer.Exit(code)
+
+
+from gcs.commands import gcs_app  # noqa: E402  (the sub-app needs the helpers above)
+
+app.add_typer(gcs_app, name="gcs")
+
+
 @app.command()
 def demo(
-    out: Path = typer.Option(Path("runs/demo-trace.csv"), "--out", help="where the time series goes"),
+    transport: str = typer.Option("zenoh", "--transport", help="zenoh (peer on loopback) or udp"),
+    realtime: bool = typer.Option(False, "--realtime", help="wall clock (150 s) instead of lockstep"),
+    runs: Path = typer.Option(Path("runs"), "--runs", help="where the trace, events and .tlog go"),
+    scenario: str = typer.Option("sea-trial", "--scenario", help="scenario to fly"),
 ) -> None:
-    """The main job: fly the sea-trial mission (in process) and print the results."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    sim("sea-trial", out)
+    """The main job: the three processes on loopback fly the sea-trial mission over MAVLink."""
+    from gcs.demo import run_demo
+
+    try:
+        result = run_demo(transport, realtime, runs, scenario)
+    except CagetrackError as exc:
+        _fail(str(exc))
+        return
+    console.print(metrics_table(result.title, result.rows))
+    for line in result.notes:
+        console.print(line)
+    raise typer.Exit(result.exit_code)
 
 
 @app.command()

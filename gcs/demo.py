@@ -1,0 +1,89 @@
+"""``cagetrack demo``: three processes on loopback fly the sea-trial mission over MAVLink."""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cagetrack.metrics import tracking_metrics
+from cagetrack.vehicle import load_coefficients
+from gcs.launch import free_port_at, start_system, transport_string
+from sim_bridge.scenario import load_scenario
+from vehicle_agent.params import default_params
+
+
+@dataclass
+class DemoResult:
+    """What the demo prints."""
+
+    title: str
+    rows: list[tuple[str, str]]
+    notes: list[str] = field(default_factory=list)
+    exit_code: int = 0
+
+
+def read_trace(path: Path) -> dict[str, np.ndarray]:
+    """The sim bridge's trace CSV as columns, shape (n,) each."""
+    with open(path) as fh:
+        rows = list(csv.reader(fh))
+    head, body = rows[0], rows[1:]
+    return {h: np.array([float(r[i]) for r in body]) for i, h in enumerate(head)}
+
+
+def handoff_from_events(events: list[dict]) -> float | None:
+    """Vehicle time of the handoff STATUSTEXT, if one came."""
+    for ev in events:
+        if ev.get("event") == "statustext" and ev.get("text", "").startswith("handoff"):
+            return float(ev["t_s"])
+    return None
+
+
+def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path("runs"),
+             scenario: str = "sea-trial") -> DemoResult:
+    """Start the three processes, fly the scenario, stop them, summarise."""
+    sc = load_scenario(scenario)
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out = runs / f"demo-{stamp}"
+    port = 7447 if transport == "zenoh" else 14550
+    busy = free_port_at(port, 11 if transport == "udp" else 1) is None
+    conn = transport_string(transport, None if busy else port)
+    t0 = time.monotonic()
+    system = start_system(conn, out, scenario, realtime, new_session=False)
+    interrupted = False
+    try:
+        sim_code = system.wait_sim(sc.duration_s * (1.5 if realtime else 1.0) + 120.0)
+    except KeyboardInterrupt:
+        interrupted = True
+        sim_code = 130
+    finally:
+        time.sleep(0.3)  # let the last telemetry and events land in the log
+        system.close()
+    wall = time.monotonic() - t0
+    notes = [f"default port {port} busy: used {conn}"] if busy else []
+    notes += [f"logs, trace, events and telemetry log in {out}/ "
+             f"(mavlogdump.py {system.tlog_path} reads the .tlog)"]
+    if not system.trace_path.exists():
+        return DemoResult(f"{sc.name}: no trace", [], notes, 1)
+    tr = read_trace(system.trace_path)
+    params = default_params(**sc.params)
+    limit = min(params["PLANES_LIM_RAD"], load_coefficients(sc.design).planes_limit_rad)
+    saturated = np.abs(tr["planes_rad"]) >= limit - 1e-9
+    handoff = handoff_from_events(system.events())
+    m = tracking_metrics(tr["t_s"], tr["error_m"], saturated, handoff)
+    mode = "real time" if realtime else "lockstep"
+    rows = list(m.rows()) + [
+        ("transport", conn),
+        ("steps flown", f"{tr['t_s'].size} of {sc.steps}"),
+        ("wall time", f"{wall:.1f} s ({sc.duration_s / wall:.1f}x real time)" if not interrupted
+         else f"{wall:.1f} s (interrupted)"),
+    ]
+    if realtime:
+        rows.append(("late steps (planes held)", f"{int(tr['late'].sum())}"))
+    title = f"{sc.name} over MAVLink, three processes, {mode}"
+    if interrupted:
+        notes.append("interrupted: every process stopped")
+    return DemoResult(title, rows, notes, 0 if sim_code == 0 else 1)

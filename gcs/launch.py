@@ -1,0 +1,172 @@
+"""Start the three processes (sim bridge, vehicle agent, ground station) on loopback.
+
+Used by ``cagetrack demo``, the protocol tests and the link benchmark: each process is a
+real ``python -m gcs.cli ...`` child talking over real sockets. :meth:`System.close`
+always ends every child (SIGINT, then SIGKILL after a grace period).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from cagetrack.errors import CagetrackError
+
+
+def free_port(span: int = 1) -> int:
+    """A loopback port p such that p .. p+span-1 were free a moment ago (TCP and UDP)."""
+    for _ in range(200):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            p = s.getsockname()[1]
+        if p + span >= 65535:
+            continue
+        try:
+            for q in range(p, p + span):
+                for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+                    with socket.socket(socket.AF_INET, kind) as t:
+                        t.bind(("127.0.0.1", q))
+            return p
+        except OSError:
+            continue
+    raise CagetrackError("no free loopback port found")
+
+
+def free_port_at(port: int, span: int = 1) -> int | None:
+    """``port`` if port .. port+span-1 are free on loopback (TCP and UDP), else None."""
+    try:
+        for q in range(port, port + span):
+            for kind in (socket.SOCK_STREAM, socket.SOCK_DGRAM):
+                with socket.socket(socket.AF_INET, kind) as t:
+                    t.bind(("127.0.0.1", q))
+    except OSError:
+        return None
+    return port
+
+
+def transport_string(kind: str, port: int | None = None) -> str:
+    """``udp`` or ``zenoh`` as a connection string on loopback (free ports if ``port`` is None)."""
+    if kind == "udp":
+        return f"udp:127.0.0.1:{port or free_port(11)}"
+    if kind == "zenoh":
+        return f"zenoh:tcp/127.0.0.1:{port or free_port()}"
+    raise CagetrackError(f"unknown transport {kind!r}: udp or zenoh")
+
+
+def _cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "gcs.cli", *args]
+
+
+@dataclass
+class System:
+    """The three running children and where their outputs go."""
+
+    transport: str
+    out_dir: Path
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    @property
+    def trace_path(self) -> Path:
+        return self.out_dir / "trace.csv"
+
+    @property
+    def events_path(self) -> Path:
+        return self.out_dir / "events.jsonl"
+
+    @property
+    def tlog_path(self) -> Path:
+        return self.out_dir / "flight.tlog"
+
+    def log_path(self, name: str) -> Path:
+        return self.out_dir / f"{name}.log"
+
+    def send(self, line: str) -> None:
+        """An operator command to the ground station's stdin."""
+        gcs = self.procs["gcs"]
+        assert gcs.stdin is not None
+        gcs.stdin.write(line + "\n")
+        gcs.stdin.flush()
+
+    def events(self) -> list[dict]:
+        """The ground station's JSON event lines so far."""
+        if not self.events_path.exists():
+            return []
+        out = []
+        for ln in self.events_path.read_text().splitlines():
+            try:
+                out.append(json.loads(ln))
+            except json.JSONDecodeError:
+                pass  # a line being written
+        return out
+
+    def wait_sim(self, timeout_s: float) -> int:
+        """Wait for the sim bridge to finish the scenario; its exit code."""
+        try:
+            return self.procs["sim"].wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            raise CagetrackError(f"sim bridge did not finish within {timeout_s:.0f} s "
+                                 f"(see {self.log_path('sim')})") from None
+
+    def alive(self, name: str) -> bool:
+        return self.procs[name].poll() is None
+
+    def close(self, grace_s: float = 5.0) -> dict[str, int]:
+        """Stop every child still running (SIGINT, then SIGKILL); their exit codes."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        codes = {}
+        end = time.monotonic() + grace_s
+        for name, p in self.procs.items():
+            try:
+                codes[name] = p.wait(timeout=max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                codes[name] = p.wait()
+            if p.stdin:
+                try:
+                    p.stdin.close()
+                except OSError:
+                    pass
+        return codes
+
+
+def start_system(transport: str, out_dir: Path, scenario: str = "sea-trial", realtime: bool = False,
+                 agent_args: tuple[str, ...] = (), sim: bool = True, gcs: bool = True,
+                 new_session: bool = True) -> System:
+    """Start gcs, agent and sim bridge (in that order) on ``transport``.
+
+    ``new_session`` puts each child in its own session so a test's Ctrl-C does not reach
+    them (the demo passes False: one Ctrl-C stops all of them at once).
+    """
+    out_dir.mkdir(parents=True, exist_ok=True)
+    system = System(transport, out_dir)
+    rt = ("--realtime",) if realtime else ()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    try:
+        def spawn(name: str, args: list[str], stdin: bool = False) -> None:
+            log = open(system.log_path(name), "w")
+            system.procs[name] = subprocess.Popen(
+                args, stdout=subprocess.DEVNULL if name == "gcs" else log, stderr=log,
+                stdin=subprocess.PIPE if stdin else subprocess.DEVNULL, text=True, env=env,
+                start_new_session=new_session)
+            log.close()
+
+        if gcs:
+            spawn("gcs", _cmd("gcs", "run", "--link", transport, "--tlog", str(system.tlog_path),
+                              "--events", str(system.events_path)), stdin=True)
+            time.sleep(0.3)  # the zenoh listener first, so the clients connect at once
+        spawn("agent", _cmd("agent", "--link", transport, "--scenario", scenario, *rt, *agent_args))
+        if sim:
+            spawn("sim", _cmd("sim-bridge", scenario, "--link", transport, "--trace", str(system.trace_path), *rt))
+    except BaseException:
+        system.close(1.0)
+        raise
+    return system

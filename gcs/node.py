@@ -1,0 +1,293 @@
+"""The ground station process: relays the cage depth, commands the vehicle, records.
+
+- Cage relay: LOCAL_POSITION_NED from the cage system (the ship's cage sensor) becomes
+  SET_POSITION_TARGET_LOCAL_NED to the vehicle, z and vz as measured and stamped with the
+  time of the measurement (so the vehicle can tell a late setpoint from a fresh one).
+- Recording: every frame in and out in a ``.tlog`` (8-byte big-endian microseconds, then
+  the raw frame: what mavlogdump reads), and the vehicle's events (STATUSTEXT, acks, mode
+  changes, mission/param results) as JSON lines on stdout and in an events file, each
+  stamped with the vehicle time of the latest telemetry (``t_s``).
+- Commands: lines on stdin (``mode NAME``, ``param-list``, ``param-get NAME``,
+  ``param-set NAME VALUE``, ``upload FILE``, ``quit``), answered as JSON lines.
+- Mission upload (we are the sender): MISSION_COUNT, then each MISSION_ITEM_INT the vehicle
+  requests, until MISSION_ACK; no request within ``MISSION_TIMEOUT_S`` resends the last
+  frame, up to ``MISSION_RETRIES`` times.
+
+Dead peer: the ground station exits on its own when the vehicle's heartbeat has been
+missing for ``peer_timeout_s`` after it was first heard (exit code 3).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+from cagetrack import messages as mm
+from cagetrack.errors import CagetrackError
+from cagetrack.link import Inbox, Link
+from cagetrack.modes import Mode
+from cagetrack.node import Every, StopFlag
+from vehicle_agent.mission import MissionItem
+
+mav = mm.mavlink
+log = logging.getLogger("gcs")
+
+
+def load_mission_file(path: str | Path) -> list[MissionItem]:
+    """Read a QGC WPL 110 mission file (MAVProxy's ``wp save`` format) into mission items.
+
+    Columns: seq current frame command p1 p2 p3 p4 x y z autocontinue; the commands and
+    params mean what :data:`cagetrack.messages.MISSION_CMDS` says.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise CagetrackError(f"mission file not found: {p}")
+    lines = [ln for ln in p.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
+    if not lines or not lines[0].startswith("QGC WPL 110"):
+        raise CagetrackError(f"{p}: not a QGC WPL 110 mission file (first line must be 'QGC WPL 110')")
+    items = []
+    for n, ln in enumerate(lines[1:], start=2):
+        f = ln.split()
+        if len(f) != 12:
+            raise CagetrackError(f"{p}:{n}: expected 12 columns, got {len(f)}")
+        try:
+            msg = mav.MAVLink_mission_item_int_message(1, 1, int(f[0]), int(f[2]), int(f[3]), int(f[1]),
+                                                       int(f[11]), float(f[4]), float(f[5]), float(f[6]),
+                                                       float(f[7]), int(float(f[8])), int(float(f[9])),
+                                                       float(f[10]))
+            kind, dur, depth = mm.mission_item_fields(msg)
+            items.append(MissionItem(kind, dur, depth))
+        except (ValueError, CagetrackError) as exc:
+            raise CagetrackError(f"{p}:{n}: {exc}") from None
+    return items
+
+
+class GcsNode:
+    """The ground station's loop (see the module docstring)."""
+
+    MISSION_TIMEOUT_S = 1.5
+    MISSION_RETRIES = 5
+
+    def __init__(self, links: dict[str, Link], inbox: Inbox, vehicle_sysid: int = mm.VEHICLE_SYSID,
+                 out: TextIO | None = sys.stdout, events_path: Path | None = None,
+                 peer_timeout_s: float = 10.0, commands: bool = False) -> None:
+        self.links = links
+        self.inbox = inbox
+        self.vehicle = vehicle_sysid
+        self.out = out
+        self.events_fh = open(events_path, "w") if events_path else None
+        self.peer_timeout_s = peer_timeout_s
+        self.t_s = 0.0  # vehicle time of the latest telemetry
+        self.mode: Mode | int | None = None
+        self.last_vehicle_wall: float | None = None
+        self.relayed = 0
+        self.telemetry_frames = 0
+        self._chunks: dict[int, list[str]] = {}
+        self._heartbeat = Every(1.0)
+        self.upload: dict[str, Any] | None = None
+        self.cmdq: queue.Queue[str] = queue.Queue()
+        if commands:
+            threading.Thread(target=self._stdin_reader, daemon=True).start()
+
+    # --- output ---------------------------------------------------------------------------
+
+    def emit(self, event: str, **kw: Any) -> None:
+        """A JSON line on stdout and in the events file."""
+        rec = {"event": event, "t_s": round(self.t_s, 6), "wall": round(time.time(), 6), **kw}
+        line = json.dumps(rec)
+        for fh in (self.out, self.events_fh):
+            if fh is not None:
+                fh.write(line + "\n")
+                fh.flush()
+
+    def _stdin_reader(self) -> None:
+        for line in sys.stdin:
+            self.cmdq.put(line.strip())
+        self.cmdq.put("eof")
+
+    # --- loop ----------------------------------------------------------------------------
+
+    def run(self, stop: StopFlag) -> int:
+        """Serve until stopped or the vehicle is dead; returns the exit code."""
+        log.info("ground station up")
+        try:
+            while not stop:
+                r = self.inbox.get(0.05)
+                if r is not None:
+                    self.handle(r.link, r.msg)
+                self.periodic(stop)
+                if self.last_vehicle_wall is not None and \
+                        time.monotonic() - self.last_vehicle_wall > self.peer_timeout_s:
+                    log.error("vehicle silent for %.1f s: exiting", self.peer_timeout_s)
+                    return 3
+            log.info("stopping (%s): %d setpoints relayed", stop.reason, self.relayed)
+            return 0
+        finally:
+            if self.events_fh:
+                self.events_fh.close()
+
+    def periodic(self, stop: StopFlag) -> None:
+        if self._heartbeat.due():
+            hb = mm.heartbeat_other(mav.MAV_TYPE_GCS)
+            self.links["ground"].send(hb)
+            self.links["cage"].send(hb)
+        while True:
+            try:
+                line = self.cmdq.get_nowait()
+            except queue.Empty:
+                break
+            if line in ("quit", "eof"):
+                if line == "quit":
+                    stop.set("quit command")
+                continue
+            try:
+                self.command(line)
+            except (CagetrackError, ValueError) as exc:
+                self.emit("command_error", command=line, error=str(exc))
+        up = self.upload
+        if up is not None and time.monotonic() - up["last"] > self.MISSION_TIMEOUT_S:
+            if up["retries"] >= self.MISSION_RETRIES:
+                self.emit("mission_upload", result="timeout", items=len(up["items"]))
+                self.upload = None
+            else:
+                up["retries"] += 1
+                up["last"] = time.monotonic()
+                self.links["ground"].send(up["last_msg"])
+                log.info("mission upload: no answer, resending (%d)", up["retries"])
+
+    def command(self, line: str) -> None:
+        """One operator command (see the module docstring)."""
+        words = line.split()
+        if not words:
+            return
+        ground = self.links["ground"]
+        op, args = words[0], words[1:]
+        if op == "mode" and len(args) == 1:
+            try:
+                number = int(Mode.parse(args[0]))
+            except CagetrackError:
+                number = int(args[0]) if args[0].isdigit() else -1
+                if number < 0:
+                    raise
+            ground.send(mav.MAVLink_command_long_message(self.vehicle, mm.VEHICLE_COMPID, mav.MAV_CMD_DO_SET_MODE, 0,
+                                                         mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number,
+                                                         0, 0, 0, 0, 0))
+        elif op == "param-list":
+            ground.send(mav.MAVLink_param_request_list_message(self.vehicle, mm.VEHICLE_COMPID))
+        elif op == "param-get" and len(args) == 1:
+            ground.send(mav.MAVLink_param_request_read_message(self.vehicle, mm.VEHICLE_COMPID,
+                                                              args[0].encode(), -1))
+        elif op == "param-set" and len(args) == 2:
+            ground.send(mav.MAVLink_param_set_message(self.vehicle, mm.VEHICLE_COMPID, args[0].encode(),
+                                                      float(args[1]), mav.MAV_PARAM_TYPE_REAL32))
+        elif op == "upload" and len(args) == 1:
+            self.start_upload(load_mission_file(args[0]))
+        else:
+            raise CagetrackError(f"unknown command {line!r}: mode NAME | param-list | param-get NAME | "
+                                 "param-set NAME VALUE | upload FILE | quit")
+
+    def start_upload(self, items: list[MissionItem]) -> None:
+        """Begin a mission upload."""
+        msg = mav.MAVLink_mission_count_message(self.vehicle, mm.VEHICLE_COMPID, len(items),
+                                                mav.MAV_MISSION_TYPE_MISSION)
+        self.upload = {"items": items, "last": time.monotonic(), "retries": 0, "last_msg": msg}
+        self.links["ground"].send(msg)
+
+    def handle(self, link: str, msg: Any) -> None:
+        """Dispatch one frame."""
+        kind = msg.get_type()
+        if kind in ("BAD_DATA", "UNKNOWN"):
+            log.warning("%s link: dropped bad frame: %s", link, getattr(msg, "reason", kind))
+            return
+        src = msg.get_srcSystem()
+        if link == "cage":
+            if kind == "LOCAL_POSITION_NED" and src == mm.CAGE_SYSID:
+                try:
+                    sp = mm.decode_setpoint(msg)
+                except CagetrackError as exc:
+                    log.warning("cage sensor reading refused: %s", exc)
+                    return
+                self.links["ground"].send(mm.setpoint_msg(self.vehicle, sp.depth_m, sp.rate_m_s, sp.stamp_s))
+                self.relayed += 1
+            return
+        if src != self.vehicle:
+            return
+        if kind == "HEARTBEAT":
+            self.last_vehicle_wall = time.monotonic()
+            if msg.type == mav.MAV_TYPE_SUBMARINE and msg.custom_mode != self.mode:
+                try:
+                    self.mode = Mode(msg.custom_mode)
+                    name = self.mode.label
+                except ValueError:
+                    self.mode, name = msg.custom_mode, str(msg.custom_mode)
+                from pymavlink import mavutil
+
+                self.emit("mode", mode=name, custom_mode=msg.custom_mode, ardusub=mavutil.mode_string_v10(msg))
+        elif kind == "ATTITUDE":
+            self.t_s = msg.time_boot_ms / 1e3
+            self.telemetry_frames += 1
+        elif kind == "STATUSTEXT":
+            text = mm.text_of(msg)
+            if msg.id:
+                parts = self._chunks.setdefault(msg.id, [])
+                parts.append(text)
+                if len(text) == 50:  # more chunks follow
+                    return
+                text = "".join(self._chunks.pop(msg.id))
+            self.emit("statustext", severity=int(msg.severity), text=text)
+        elif kind == "COMMAND_ACK":
+            self.emit("ack", command=int(msg.command), result=int(msg.result),
+                      accepted=msg.result == mav.MAV_RESULT_ACCEPTED)
+        elif kind == "PARAM_VALUE":
+            self.emit("param", name=mm.param_id(msg), value=float(msg.param_value), index=int(msg.param_index),
+                      count=int(msg.param_count))
+        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and self.upload is not None:
+            items = self.upload["items"]
+            if 0 <= msg.seq < len(items):
+                it = items[msg.seq]
+                m = mm.mission_item_msg(self.vehicle, mm.VEHICLE_COMPID, msg.seq, it.kind, it.duration_s,
+                                        it.depth_m)
+                self.upload.update(last=time.monotonic(), retries=0, last_msg=m)
+                self.links["ground"].send(m)
+        elif kind == "MISSION_ACK" and self.upload is not None:
+            ok = msg.type == mav.MAV_MISSION_ACCEPTED
+            self.emit("mission_upload", result="accepted" if ok else f"refused ({msg.type})",
+                      items=len(self.upload["items"]))
+            self.upload = None
+        elif kind == "MISSION_CURRENT":
+            self.emit("mission_current", seq=int(msg.seq))
+
+
+def serve(transport: str, sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, str] | None = None,
+          tlog: Path | None = None, events: Path | None = None, commands: bool = True,
+          peer_timeout_s: float = 10.0) -> int:
+    """Open the links and run the ground station; the ``cagetrack gcs run`` command."""
+    from cagetrack.link import open_links
+
+    stop = StopFlag()
+    stop.install()
+    inbox = Inbox()
+    ids = (mm.GCS_SYSID, mm.GCS_COMPID)
+    links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides)
+    fh = None
+    if tlog is not None:
+        Path(tlog).parent.mkdir(parents=True, exist_ok=True)
+        fh = open(tlog, "wb")
+        for link in links.values():
+            link.tlog = fh
+    try:
+        node = GcsNode(links, inbox, sysid, events_path=events, peer_timeout_s=peer_timeout_s,
+                       commands=commands)
+        return node.run(stop)
+    finally:
+        for link in links.values():
+            link.tlog = None
+            link.close()
+        if fh is not None:
+            fh.close()

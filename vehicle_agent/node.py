@@ -1,0 +1,461 @@
+"""The vehicle agent process: a thin MAVLink shell around :class:`VehicleCore`.
+
+Boundary (all frames through :mod:`cagetrack.messages`):
+
+- ``hil`` link (sim bridge or hardware driver): HIL_STATE_QUATERNION + HIL_SENSOR in,
+  HIL_ACTUATOR_CONTROLS out (time_usec echoed), HEARTBEAT.
+- ``ground`` link (ground station): SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG
+  (MAV_CMD_DO_SET_MODE), SET_MODE, PARAM_*, MISSION_* in; HEARTBEAT, telemetry,
+  STATUSTEXT, COMMAND_ACK, PARAM_VALUE, MISSION_* out.
+
+Stepping: in *lockstep* the agent steps at time t only when it holds both the sensor step
+stamped t and a cage setpoint stamped t (the setpoint path is in lockstep too); if no
+setpoint for t arrives within ``setpoint_wait_s`` of wall time it steps without one (the
+cage target then predicts through the gap and the core reports it stale). In *real time*
+it steps on every sensor step with whatever setpoints have arrived.
+
+Dead peer: the agent exits on its own when the HIL link has been silent for
+``peer_timeout_s`` after the first sensor step (or ``startup_timeout_s`` before it). A
+lost ground link does not stop it: the mission runs on; it is reported as an event.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+from cagetrack import messages as mm
+from cagetrack.errors import CagetrackError, ModeChangeRefused
+from cagetrack.link import Inbox, Link
+from cagetrack.modes import Mode
+from cagetrack.node import Every, StopFlag
+from vehicle_agent.cage_target import CageSetpoint
+from vehicle_agent.context import SensorSample
+from vehicle_agent.core import VehicleCore
+from vehicle_agent.mission import MissionItem
+
+mav = mm.mavlink
+log = logging.getLogger("agent")
+
+
+@dataclass
+class _Upload:
+    """State of a mission upload in progress (we are the receiver)."""
+
+    count: int
+    items: list[MissionItem]
+    sysid: int
+    compid: int
+    next_seq: int = 0
+    last_request: float = 0.0
+    retries: int = 0
+
+
+class AgentNode:
+    """The vehicle agent's I/O loop.
+
+    Parameters
+    ----------
+    links : dict of str to Link
+        ``hil`` and ``ground``.
+    inbox : Inbox
+        Where those links deliver.
+    core : VehicleCore
+    lockstep : bool
+    start_mode : Mode, optional
+        Mode entered at the first sensor step (as a scenario's start).
+    """
+
+    MISSION_TIMEOUT_S = 1.0
+    MISSION_RETRIES = 5
+
+    def __init__(self, links: dict[str, Link], inbox: Inbox, core: VehicleCore, lockstep: bool = True,
+                 start_mode: Mode | None = None, sysid: int = mm.VEHICLE_SYSID,
+                 setpoint_wait_s: float = 2.0, peer_timeout_s: float = 10.0,
+                 startup_timeout_s: float = 60.0, telemetry_hz: float = 8.0) -> None:
+        self.links = links
+        self.inbox = inbox
+        self.core = core
+        self.lockstep = lockstep
+        self.start_mode = start_mode
+        self.sysid = sysid
+        self.setpoint_wait_s = setpoint_wait_s
+        self.peer_timeout_s = peer_timeout_s
+        self.startup_timeout_s = startup_timeout_s
+        self.telemetry_period_s = 1.0 / telemetry_hz
+        self.hil = mm.HilAssembler()
+        self.pending: dict[int, tuple[mm.HilSample, float]] = {}  # time_usec -> (sample, wall arrival)
+        self.setpoints: dict[int, CageSetpoint] = {}  # time_boot_ms -> setpoint
+        self.last_t_us = -1
+        self.last_reply: tuple[int, float] | None = None
+        self.last_tel_s = -math.inf
+        self.last_mission_item = -1
+        self.steps = 0
+        self.refused = 0
+        self.upload: _Upload | None = None
+        self.last_hil_wall: float | None = None
+        self.last_ground_wall: float | None = None
+        self.ground_lost = False
+        self.started_wall = time.monotonic()
+        self._heartbeat = Every(1.0)
+        self._text_id = 0
+
+    # --- outputs ------------------------------------------------------------------------
+
+    def say(self, text: str, severity: str = "info") -> None:
+        """STATUSTEXT to the ground station and a log line."""
+        (log.warning if severity in ("warning", "error") else log.info)("%s", text)
+        self._text_id = self._text_id % 255 + 1
+        self.links["ground"].send_all(mm.statustext_msgs(text, severity, self._text_id))
+
+    def ack(self, command: int, result: int, text: str | None = None, severity: str = "warning") -> None:
+        """COMMAND_ACK, with a STATUSTEXT saying why when there is a reason."""
+        if text:
+            self.say(text, severity)
+        self.links["ground"].send(mav.MAVLink_command_ack_message(command, result, 0, 0, 0, 0))
+
+    # --- the loop -----------------------------------------------------------------------
+
+    def run(self, stop: StopFlag) -> int:
+        """Serve until stopped or the sim is dead; returns the exit code."""
+        log.info("vehicle agent up (%s)", "lockstep" if self.lockstep else "real time")
+        while not stop:
+            r = self.inbox.get(0.05)
+            if r is not None:
+                try:
+                    self.handle(r.link, r.msg)
+                except CagetrackError as exc:  # a bad frame is reported, never fatal
+                    self.refused += 1
+                    self.say(f"refused {r.msg.get_type()}: {exc}", "warning")
+            self.periodic()
+            now = time.monotonic()
+            if self.last_hil_wall is None and now - self.started_wall > self.startup_timeout_s:
+                log.error("no sensor data for %.0f s since start: exiting", self.startup_timeout_s)
+                return 3
+            if self.last_hil_wall is not None and now - self.last_hil_wall > self.peer_timeout_s:
+                log.error("sim bridge silent for %.1f s: exiting", self.peer_timeout_s)
+                return 3
+        log.info("stopping (%s) after %d steps", stop.reason, self.steps)
+        return 0
+
+    def periodic(self) -> None:
+        """Heartbeats, lockstep setpoint timeout, mission upload retries, ground loss."""
+        now = time.monotonic()
+        if self._heartbeat.due(now):
+            hb = mm.heartbeat_vehicle(self.core.mode)
+            self.links["ground"].send(hb)
+            self.links["hil"].send(hb)
+        if self.lockstep:
+            self.try_step()
+        if self.upload is not None and now - self.upload.last_request > self.MISSION_TIMEOUT_S:
+            if self.upload.retries >= self.MISSION_RETRIES:
+                self.say(f"mission upload timed out waiting for item {self.upload.next_seq}", "warning")
+                self._mission_ack(mav.MAV_MISSION_OPERATION_CANCELLED, self.upload.sysid, self.upload.compid)
+                self.upload = None
+            else:
+                self.upload.retries += 1
+                self._request_item()
+        if self.last_ground_wall is not None and not self.ground_lost and now - self.last_ground_wall > 5.0:
+            self.ground_lost = True
+            log.warning("ground link lost (no heartbeat for 5 s); carrying on")
+
+    def handle(self, link: str, msg: mav.MAVLink_message) -> None:
+        """Dispatch one frame."""
+        kind = msg.get_type()
+        if kind in ("BAD_DATA", "UNKNOWN") or isinstance(msg, mav.MAVLink_unknown):
+            self.refused += 1
+            what = getattr(msg, "reason", "") or f"unknown message id {getattr(msg, 'id', '?')}"
+            log.warning("%s link: dropped bad frame: %s", link, what)
+            if link == "ground":
+                self.say(f"dropped bad frame: {what}"[:150], "warning")
+            return
+        if link == "hil":
+            self.last_hil_wall = time.monotonic()
+            if kind in ("HIL_STATE_QUATERNION", "HIL_SENSOR"):
+                self.on_hil(msg)
+            return
+        if kind == "HEARTBEAT":
+            self.last_ground_wall = time.monotonic()
+            if self.ground_lost:
+                self.ground_lost = False
+                self.say("ground link back")
+            return
+        target = getattr(msg, "target_system", None)
+        if target is not None and target not in (0, self.sysid):
+            raise CagetrackError(f"addressed to system {target}, this vehicle is {self.sysid}")
+        handler = getattr(self, f"on_{kind.lower()}", None)
+        if handler is None:
+            log.debug("ignoring %s", kind)
+            return
+        handler(msg)
+
+    # --- hardware boundary and stepping ---------------------------------------------------
+
+    def on_hil(self, msg: mav.MAVLink_message) -> None:
+        try:
+            sample = self.hil.add(msg)
+        except ValueError as exc:
+            log.warning("refused sensor step: %s", exc)
+            self.refused += 1
+            return
+        if sample is None:
+            return
+        t_us = sample.time_usec
+        if t_us <= self.last_t_us:
+            # A resend of a step already taken: answer again with the same planes.
+            if self.last_reply is not None and self.last_reply[0] == t_us:
+                self.links["hil"].send(mm.actuator_msg(*self.last_reply))
+            return
+        self.pending[t_us] = (sample, time.monotonic())
+        if self.lockstep:
+            self.try_step()
+        else:
+            for t in sorted(self.pending):
+                self.step(self.pending.pop(t)[0], None)
+
+    def on_set_position_target_local_ned(self, msg: mav.MAVLink_message) -> None:
+        sp = mm.decode_setpoint(msg)
+        cage_sp = CageSetpoint(sp.depth_m, sp.rate_m_s, sp.stamp_s)
+        self.core.ctx.check_depth(sp.depth_m, "cage setpoint depth")  # OutOfRangeError -> refused
+        if self.lockstep:
+            key = mm.ms(sp.stamp_s)
+            if key * 1000 > self.last_t_us:
+                self.setpoints[key] = cage_sp
+                while len(self.setpoints) > 256:
+                    del self.setpoints[min(self.setpoints)]
+            self.try_step()
+        else:
+            self.core.push_setpoint(cage_sp)
+
+    def try_step(self) -> None:
+        """Lockstep: take the oldest pending sensor step once its setpoint is here (or late)."""
+        while self.pending:
+            t_us = min(self.pending)
+            sample, arrived = self.pending[t_us]
+            sp = self.setpoints.pop(t_us // 1000, None) if t_us % 1000 == 0 else None
+            if sp is None and time.monotonic() - arrived < self.setpoint_wait_s:
+                return
+            if sp is None:
+                log.warning("no setpoint stamped t = %.3f s after %.1f s: stepping without", sample.t_s,
+                            self.setpoint_wait_s)
+            del self.pending[t_us]
+            self.step(sample, sp)
+
+    def step(self, s: mm.HilSample, sp: CageSetpoint | None) -> None:
+        """One control step on a sensor sample (and its setpoint in lockstep)."""
+        core = self.core
+        if sp is not None:
+            core.push_setpoint(sp)
+        core.sense(SensorSample(s.t_s, s.depth_m, s.pitch_rad, s.pitch_rate_rad_s, s.depth_rate_m_s))
+        if self.steps == 0 and self.start_mode is not None:
+            try:
+                core.set_mode(self.start_mode, "start mode")
+            except ModeChangeRefused as exc:
+                log.warning("start mode refused: %s", exc)
+        res = core.control()
+        self.steps += 1
+        self.last_t_us = s.time_usec
+        self.last_reply = (s.time_usec, res.planes_rad)
+        self.links["hil"].send(mm.actuator_msg(s.time_usec, res.planes_rad))
+        for t in [t for t in self.setpoints if t * 1000 <= s.time_usec]:
+            del self.setpoints[t]
+        if s.t_s - self.last_tel_s >= self.telemetry_period_s - 1e-9:
+            self.last_tel_s = s.t_s
+            self.telemetry(s, res)
+        for ev in res.events:
+            self.say(ev.text, ev.severity)
+
+    def telemetry(self, s: mm.HilSample, res) -> None:
+        """The 8 Hz telemetry set, plus MISSION_CURRENT when the item changes."""
+        out = res.output
+        internals = {k: getattr(out, k) for k in mm.NAMED_VALUES}
+        latest = self.core.ctx.cage.latest
+        target = None
+        if out.command_m is not None:
+            target = (out.command_m, latest.rate_m_s if latest is not None and res.mode is not Mode.DEPTH_HOLD
+                      else 0.0)
+        ground = self.links["ground"]
+        ground.send_all(mm.telemetry_msgs(s.t_s, s.depth_m, s.pitch_rad, s.pitch_rate_rad_s,
+                                          s.depth_rate_m_s, res.planes_rad, internals, target))
+        mission = self.core.modes.mission
+        idx = mission.index if self.core.mode is Mode.MISSION else -1
+        if idx != self.last_mission_item and idx >= 0:
+            ground.send(mav.MAVLink_mission_current_message(idx, len(mission._active), 0, 0))
+        self.last_mission_item = idx
+
+    # --- commands -----------------------------------------------------------------------
+
+    def _set_mode(self, custom_mode: float, source: str) -> None:
+        cmd = mav.MAV_CMD_DO_SET_MODE
+        if not math.isfinite(custom_mode) or custom_mode != int(custom_mode):
+            self.ack(cmd, mav.MAV_RESULT_DENIED, f"mode {custom_mode} refused: not a mode number")
+            return
+        try:
+            new = self.core.set_mode(int(custom_mode), source)
+        except (ModeChangeRefused, CagetrackError) as exc:
+            self.core.ctx.events.clear()  # the refusal event: the ACK's STATUSTEXT carries it
+            self.ack(cmd, mav.MAV_RESULT_DENIED, str(exc))
+            return
+        for ev in self.core.ctx.events:
+            self.say(ev.text, ev.severity)
+        self.core.ctx.events.clear()
+        self.ack(cmd, mav.MAV_RESULT_ACCEPTED)
+        self.links["ground"].send(mm.heartbeat_vehicle(new))
+
+    def on_command_long(self, msg: mav.MAVLink_message) -> None:
+        if msg.command == mav.MAV_CMD_DO_SET_MODE:
+            self._set_mode(msg.param2, "ground station DO_SET_MODE")
+        else:
+            self.ack(msg.command, mav.MAV_RESULT_UNSUPPORTED, f"command {msg.command} not supported")
+
+    def on_set_mode(self, msg: mav.MAVLink_message) -> None:
+        self._set_mode(msg.custom_mode, "ground station SET_MODE")
+
+    # --- parameters -----------------------------------------------------------------------
+
+    def _param_value(self, name: str) -> None:
+        store = self.core.ctx.params
+        names = list(store)
+        self.links["ground"].send(mm.param_value_msg(name, store[name], names.index(name), len(names)))
+
+    def on_param_request_list(self, msg: mav.MAVLink_message) -> None:
+        for name in self.core.ctx.params:
+            self._param_value(name)
+
+    def on_param_request_read(self, msg: mav.MAVLink_message) -> None:
+        names = list(self.core.ctx.params)
+        name = mm.param_id(msg)
+        if msg.param_index >= 0:
+            if msg.param_index >= len(names):
+                raise CagetrackError(f"parameter index {msg.param_index} out of range (0..{len(names) - 1})")
+            name = names[msg.param_index]
+        if name not in names:
+            raise CagetrackError(f"unknown parameter {name!r}")
+        self._param_value(name)
+
+    def on_param_set(self, msg: mav.MAVLink_message) -> None:
+        name = mm.param_id(msg)
+        if name not in self.core.ctx.params:
+            raise CagetrackError(f"unknown parameter {name!r}")
+        try:
+            self.core.set_param(name, float(msg.param_value))
+        except ValueError as exc:
+            self.say(f"PARAM_SET {name} refused, kept {self.core.ctx.params[name]:g}: {exc}", "warning")
+        else:
+            log.info("parameter %s = %g", name, self.core.ctx.params[name])
+        self._param_value(name)
+
+    # --- missions ----------------------------------------------------------------------
+
+    def _mission_ack(self, result: int, sysid: int, compid: int) -> None:
+        self.links["ground"].send(mav.MAVLink_mission_ack_message(sysid, compid, result,
+                                                                  mav.MAV_MISSION_TYPE_MISSION))
+
+    def _request_item(self) -> None:
+        up = self.upload
+        assert up is not None
+        up.last_request = time.monotonic()
+        self.links["ground"].send(mav.MAVLink_mission_request_int_message(
+            up.sysid, up.compid, up.next_seq, mav.MAV_MISSION_TYPE_MISSION))
+
+    def on_mission_count(self, msg: mav.MAVLink_message) -> None:
+        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+        if getattr(msg, "mission_type", 0) != mav.MAV_MISSION_TYPE_MISSION:
+            self._mission_ack(mav.MAV_MISSION_UNSUPPORTED, sysid, compid)
+            return
+        if not 0 < msg.count <= 64:
+            self.say(f"mission of {msg.count} items refused (1..64)", "warning")
+            self._mission_ack(mav.MAV_MISSION_NO_SPACE if msg.count else mav.MAV_MISSION_INVALID, sysid, compid)
+            return
+        self.upload = _Upload(msg.count, [], sysid, compid)
+        self._request_item()
+
+    def on_mission_item_int(self, msg: mav.MAVLink_message) -> None:
+        up = self.upload
+        if up is None:
+            raise CagetrackError("MISSION_ITEM_INT without an upload in progress")
+        if msg.seq != up.next_seq:
+            log.info("mission item %d out of sequence (want %d): re-requesting", msg.seq, up.next_seq)
+            self._request_item()
+            return
+        try:
+            kind, dur, depth = mm.mission_item_fields(msg)
+            item = MissionItem(kind, dur, depth)
+            if kind == "hold_depth":
+                self.core.ctx.check_depth(depth, f"mission item {msg.seq} depth")
+        except ValueError as exc:
+            self.upload = None
+            self.say(f"mission refused: item {msg.seq}: {exc}", "warning")
+            self._mission_ack(mav.MAV_MISSION_INVALID, up.sysid, up.compid)
+            return
+        up.items.append(item)
+        up.next_seq += 1
+        up.retries = 0
+        if up.next_seq < up.count:
+            self._request_item()
+            return
+        self.upload = None
+        self.core.modes.mission.plan = tuple(up.items)
+        when = " (applies when MISSION is next entered)" if self.core.mode is Mode.MISSION else ""
+        self.say(f"mission of {len(up.items)} items accepted{when}")
+        self._mission_ack(mav.MAV_MISSION_ACCEPTED, up.sysid, up.compid)
+
+    def on_mission_request_list(self, msg: mav.MAVLink_message) -> None:
+        plan = self.core.modes.mission.current_plan(self.core.ctx)
+        self.links["ground"].send(mav.MAVLink_mission_count_message(
+            msg.get_srcSystem(), msg.get_srcComponent(), len(plan), mav.MAV_MISSION_TYPE_MISSION))
+
+    def on_mission_request_int(self, msg: mav.MAVLink_message) -> None:
+        plan = self.core.modes.mission.current_plan(self.core.ctx)
+        if not 0 <= msg.seq < len(plan):
+            raise CagetrackError(f"mission item {msg.seq} does not exist (0..{len(plan) - 1})")
+        it = plan[msg.seq]
+        self.links["ground"].send(mm.mission_item_msg(msg.get_srcSystem(), msg.get_srcComponent(), msg.seq,
+                                                      it.kind, it.duration_s, it.depth_m))
+
+    on_mission_request = on_mission_request_int  # old clients; we answer with the INT form
+
+    def on_mission_clear_all(self, msg: mav.MAVLink_message) -> None:
+        self.core.modes.mission.plan = None
+        self.say("mission cleared: MISSION flies the thesis mission from the parameters")
+        self._mission_ack(mav.MAV_MISSION_ACCEPTED, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def on_mission_ack(self, msg: mav.MAVLink_message) -> None:
+        log.debug("mission ack %d from the ground", msg.type)
+
+
+def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sysid: int = mm.VEHICLE_SYSID,
+          overrides: dict[str, str] | None = None, peer_timeout_s: float = 10.0,
+          startup_timeout_s: float = 60.0, start_mode: str | None = None) -> int:
+    """Open the links and run the agent until stopped; the ``cagetrack agent`` command.
+
+    ``scenario`` configures the core as the scenario does (design coefficients, parameters)
+    and enters its mode at the first sensor step; ``start_mode`` overrides that mode.
+    """
+    from cagetrack.link import open_links
+    from sim_bridge.inprocess import make_core
+    from sim_bridge.scenario import load_scenario
+
+    stop = StopFlag()
+    stop.install()
+    mode: Mode | None = None
+    if scenario is not None:
+        sc = load_scenario(scenario)
+        core = make_core(sc)
+        mode = sc.mode
+    else:
+        core = VehicleCore()
+    if start_mode is not None:
+        mode = Mode.parse(start_mode)
+    inbox = Inbox()
+    ids = (sysid, mm.VEHICLE_COMPID)
+    links = open_links("agent", transport, inbox, {"hil": ids, "ground": ids}, sysid, overrides)
+    try:
+        node = AgentNode(links, inbox, core, lockstep, mode, sysid, peer_timeout_s=peer_timeout_s,
+                         startup_timeout_s=startup_timeout_s)
+        return node.run(stop)
+    finally:
+        for link in links.values():
+            link.close()
