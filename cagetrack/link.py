@@ -125,12 +125,15 @@ class Link:
     def _transmit(self, data: bytes) -> None:
         raise NotImplementedError
 
-    def _deliver(self, data: bytes) -> None:
-        """Parse one datagram/sample; whatever is left over is a truncated frame."""
+    def _deliver(self, data: bytes) -> int:
+        """Parse one datagram/sample (left-overs are a truncated frame); the good frames' count."""
         with self._rx_lock:
-            self._deliver_locked(data)
+            return self._deliver_locked(data)
 
-    def _deliver_locked(self, data: bytes) -> None:
+    def _on_valid(self) -> None:
+        """Called before the frames of a datagram with at least one valid frame are queued."""
+
+    def _deliver_locked(self, data: bytes) -> int:
         p = self._parser
         try:
             msgs = p.parse_buffer(data) or []
@@ -145,14 +148,19 @@ class Link:
         p.expected_length = mavlink.HEADER_LEN_V1 + 2
         p.have_prefix_error = False
         now = time.time()
+        good = 0
+        if any(m.get_type() not in ("BAD_DATA", "UNKNOWN") for m in msgs):
+            self._on_valid()
         for m in msgs:
             if m.get_type() in ("BAD_DATA", "UNKNOWN") or isinstance(m, mavlink.MAVLink_unknown):
                 self.bad_frames += 1
             else:
                 self.rx_frames += 1
+                good += 1
                 if self.tlog is not None:
                     _tlog_write(self.tlog, m.get_msgbuf())
             self.inbox.q.put(Received(self.name, m, now))
+        return good
 
     def close(self) -> None:
         """Stop receiving and release the transport."""
@@ -198,9 +206,13 @@ class UdpLink(Link):
                 if self._stop.is_set():
                     return
                 continue  # e.g. ICMP port unreachable on Linux after a send: the peer is not up yet
-            if self.mode == "udpin":
-                self.peer = addr
+            self._addr = addr
             self._deliver(data)
+
+    def _on_valid(self) -> None:
+        # Answer whoever sent the last *valid* frame: garbage must not steal the link.
+        if self.mode == "udpin":
+            self.peer = self._addr
 
     def _transmit(self, data: bytes) -> None:
         if self.peer is None:

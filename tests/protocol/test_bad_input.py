@@ -1,0 +1,149 @@
+"""Bad input over real sockets: refused with a reason, the processes live on, nothing is lost."""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from cagetrack import messages as mm
+from gcs.demo import read_trace
+from gcs.launch import free_port, start_system, transport_string
+from sim_bridge.inprocess import run_scenario
+
+
+def _recv(m, types, timeout_s=5.0, cond=lambda msg: True):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        msg = m.recv_match(type=types, blocking=True, timeout=0.2)
+        if msg is not None and cond(msg):
+            return msg
+    return None
+
+
+def _texts(m, needle, timeout_s=5.0):
+    """The first STATUSTEXT containing ``needle`` (chunks joined by the sender's id)."""
+    return _recv(m, "STATUSTEXT", timeout_s, lambda s: needle in s.text)
+
+
+@pytest.fixture
+def vehicle(tmp_path, systems):
+    """Agent + sim bridge in real time, a mavutil ground station on the agent's ground link."""
+    port = free_port()
+    system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True, gcs=False,
+                          agent_args=("--ground", f"udpout:127.0.0.1:{port}"))
+    systems.append(system)
+    m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    assert m.wait_heartbeat(timeout=20) is not None
+    assert _recv(m, "HEARTBEAT", 20, lambda h: mavutil.mode_string_v10(h) == "AUTO")
+    yield m, system
+    m.close()
+
+
+def _alive_and_flying(m, system):
+    """Telemetry still flows and a parameter read is still answered."""
+    assert system.alive("agent") and system.alive("sim")
+    assert _recv(m, "ATTITUDE", 3) is not None
+    m.mav.param_request_read_send(1, 1, b"ES_GATE_M", -1)
+    assert _recv(m, "PARAM_VALUE", 3, lambda p: p.param_id == "ES_GATE_M") is not None
+
+
+@pytest.mark.timeout(120)
+def test_malformed_truncated_and_unknown_frames(vehicle):
+    """Garbage, a bad CRC, a truncated frame and an unknown message id are each reported."""
+    m, system = vehicle
+    good = mm.mavlink.MAVLink_param_request_read_message(1, 1, b"ES_GATE_M", -1).pack(mm.new_mav(255, 190))
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    unknown = bytearray(good)
+    unknown[7:10] = b"\x39\x30\x00"  # message id 12345: no such message in common
+    for raw in (b"\x00\x01\x02garbage", bytes(bad_crc), good[:9], bytes(unknown)):
+        m.write(raw)
+    assert _texts(m, "dropped bad frame") is not None
+    _alive_and_flying(m, system)
+    log = system.log_path("agent").read_text()
+    assert "dropped bad frame" in log and "truncated" in log
+
+
+@pytest.mark.timeout(120)
+def test_wrong_target_system_is_refused(vehicle):
+    """A mode command for system 7 is refused with the reason and changes nothing."""
+    m, system = vehicle
+    m.mav.command_long_send(7, 1, mm.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 19, 0, 0, 0, 0, 0)
+    st = _texts(m, "addressed to system 7")
+    assert st is not None
+    hb = _recv(m, "HEARTBEAT", 3, lambda h: h.get_srcSystem() == 1)
+    assert mavutil.mode_string_v10(hb) == "AUTO"
+    _alive_and_flying(m, system)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("depth_m, reason", [(math.nan, "not finite"), (-1.0, "outside the depth limits"),
+                                             (25.0, "outside the depth limits")])
+def test_bad_setpoints_are_refused(vehicle, depth_m, reason):
+    """NaN, above-surface and below-DEPTH_MAX_M setpoints are refused; good ones still work."""
+    m, system = vehicle
+    m.mav.send(mm.setpoint_msg(1, depth_m, 0.0, 1000.0))
+    st = _texts(m, "refused SET_POSITION_TARGET_LOCAL_NED")
+    assert st is not None
+    full = st.text
+    nxt = _recv(m, "STATUSTEXT", 1, lambda s: s.id == st.id and s.chunk_seq == 1)
+    if nxt is not None:
+        full += nxt.text
+    assert reason in full
+    assert reason in system.log_path("agent").read_text()
+    _alive_and_flying(m, system)
+
+
+@pytest.mark.timeout(120)
+def test_unknown_mode_is_denied(vehicle):
+    """Mode 42 by COMMAND_LONG and by SET_MODE is denied with the known modes listed."""
+    m, system = vehicle
+    for send in (lambda: m.mav.command_long_send(1, 1, mm.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 42, 0, 0, 0, 0, 0),
+                 lambda: m.mav.set_mode_send(1, 1, 42)):
+        send()
+        seen = {}
+        end = time.monotonic() + 5
+        while len(seen) < 2 and time.monotonic() < end:
+            msg = _recv(m, ["COMMAND_ACK", "STATUSTEXT"], 1.0,
+                        lambda x: x.get_type() == "COMMAND_ACK" or "no such mode 42" in x.text)
+            if msg is not None:
+                seen.setdefault(msg.get_type(), msg)
+        assert seen["COMMAND_ACK"].result == mm.mavlink.MAV_RESULT_DENIED
+        assert "STATUSTEXT" in seen
+    hb = _recv(m, "HEARTBEAT", 3, lambda h: h.get_srcSystem() == 1)
+    assert mavutil.mode_string_v10(hb) == "AUTO"
+    _alive_and_flying(m, system)
+
+
+@pytest.mark.timeout(240)
+def test_garbage_on_every_port_loses_nothing_in_lockstep(tmp_path, systems):
+    """Garbage datagrams into every bound port mid-run leave the lockstep trace equal to in process."""
+    conn = transport_string("udp")
+    base = int(conn.rsplit(":", 1)[1])
+    system = start_system(conn, tmp_path, "sea-trial")
+    systems.append(system)
+    end = time.monotonic() + 30
+    while not any(e["event"] == "mode" and e["mode"] == "mission" for e in system.events()):
+        assert time.monotonic() < end
+        time.sleep(0.05)
+    garbage = [b"\xfd\x09\x00garbage", b"\xfe\x05" + bytes(20), b"\x00" * 300,
+               mm.mavlink.MAVLink_heartbeat_message(1, 2, 3, 4, 5, 3).pack(mm.new_mav(1, 1))[:-3]]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for _ in range(40):
+            for port in (base, base + 1, base + 10):
+                for g in garbage:
+                    s.sendto(g, ("127.0.0.1", port))
+            time.sleep(0.05)
+    assert system.wait_sim(180.0) == 0
+    codes = system.close()
+    assert codes == {"gcs": 0, "agent": 0, "sim": 0}
+    tr = read_trace(system.trace_path)
+    ref = run_scenario("sea-trial")
+    assert np.max(np.abs(tr["depth_m"] - ref.depth_m)) < 1e-6
+    assert "dropped bad frame" in system.log_path("agent").read_text()
+    assert "dropped bad frame" in system.log_path("gcs").read_text()
