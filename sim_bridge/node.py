@@ -166,8 +166,9 @@ class SimNode:
             self.trace.rows.append((t, plant.depth_m, cage, planes, plant.depth_m - cage, float(x[2]),
                                     float(x[1]), float(x[0]), plant.depth_rate_m_s, int(late), latency))
             plant.step(planes)
-        log.info("scenario complete: %d steps, %d resends, %d late", sc.steps, self.trace.resends,
-                 self.trace.late_steps)
+        self.stepping_wall_s = time.monotonic() - t0
+        log.info("scenario complete: %d steps, %d resends, %d late, stepping took %.3f s wall",
+                 sc.steps, self.trace.resends, self.trace.late_steps, self.stepping_wall_s)
         return 0
 
 
