@@ -140,6 +140,7 @@ class System:
 
 def start_system(transport: str, out_dir: Path, scenario: str = "sea-trial", realtime: bool = False,
                  agent_args: tuple[str, ...] = (), sim: bool = True, gcs: bool = True,
+                 gcs_args: tuple[str, ...] = (), sim_args: tuple[str, ...] = (),
                  new_session: bool = True) -> System:
     """Start gcs, agent and sim bridge (in that order) on ``transport``.
 
@@ -161,11 +162,12 @@ def start_system(transport: str, out_dir: Path, scenario: str = "sea-trial", rea
 
         if gcs:
             spawn("gcs", _cmd("gcs", "run", "--link", transport, "--tlog", str(system.tlog_path),
-                              "--events", str(system.events_path)), stdin=True)
+                              "--events", str(system.events_path), *gcs_args), stdin=True)
             time.sleep(0.3)  # the zenoh listener first, so the clients connect at once
         spawn("agent", _cmd("agent", "--link", transport, "--scenario", scenario, *rt, *agent_args))
         if sim:
-            spawn("sim", _cmd("sim-bridge", scenario, "--link", transport, "--trace", str(system.trace_path), *rt))
+            spawn("sim", _cmd("sim-bridge", scenario, "--link", transport, "--trace", str(system.trace_path), *rt,
+                              *sim_args))
     except BaseException:
         system.close(1.0)
         raise

@@ -1,0 +1,103 @@
+"""The ground station process: operator commands, mission upload, dead peers, the demo."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from gcs.launch import start_system, transport_string
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _wait_event(system, pred, timeout_s: float):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        for ev in system.events():
+            if pred(ev):
+                return ev
+        time.sleep(0.1)
+    return None
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("kind", ["udp", "zenoh"])
+def test_operator_commands_upload_and_params(kind, tmp_path, systems):
+    """`upload FILE` is accepted by the vehicle; a refused param-set reports the kept value and why."""
+    system = start_system(transport_string(kind), tmp_path, "sea-trial", realtime=True)
+    systems.append(system)
+    assert _wait_event(system, lambda e: e["event"] == "mode" and e["mode"] == "mission", 20.0)
+    system.send(f"upload {ROOT / 'missions' / 'sea-trial.waypoints'}")
+    up = _wait_event(system, lambda e: e["event"] == "mission_upload", 10.0)
+    assert up is not None and up["result"] == "accepted" and up["items"] == 3
+    system.send("param-set PLANES_LIM_RAD 5")
+    p = _wait_event(system, lambda e: e["event"] == "param" and e["name"] == "PLANES_LIM_RAD", 5.0)
+    assert p is not None and p["value"] == pytest.approx(0.4)
+    assert _wait_event(system, lambda e: e["event"] == "statustext" and "PLANES_LIM_RAD refused" in e["text"], 5.0)
+    system.send("param-get NO_SUCH_PARAM")
+    assert _wait_event(system, lambda e: e["event"] == "statustext" and "unknown parameter" in e["text"], 5.0)
+    system.send("fly to the moon")
+    err = _wait_event(system, lambda e: e["event"] == "command_error", 5.0)
+    assert err is not None and "unknown command" in err["error"]
+    assert all(system.alive(n) for n in ("sim", "agent", "gcs"))
+
+
+@pytest.mark.timeout(120)
+def test_processes_exit_when_their_peer_dies(tmp_path, systems):
+    """Killing the sim bridge makes the agent exit on its own, and then the ground station."""
+    system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True,
+                          agent_args=("--peer-timeout", "2"), gcs_args=("--peer-timeout", "3"))
+    systems.append(system)
+    assert _wait_event(system, lambda e: e["event"] == "mode" and e["mode"] == "mission", 20.0)
+    system.procs["sim"].kill()
+    assert system.procs["agent"].wait(timeout=15) == 3
+    assert system.procs["gcs"].wait(timeout=15) == 3
+    assert "sim bridge silent" in system.log_path("agent").read_text()
+    assert "vehicle silent" in system.log_path("gcs").read_text()
+
+
+@pytest.mark.timeout(200)
+def test_demo_flies_sea_trial_and_leaves_a_tlog(tmp_path):
+    """`cagetrack demo` prints the table (handoff at 40 s) and leaves a .tlog mavutil can read."""
+    out = subprocess.run([sys.executable, "-m", "gcs.cli", "demo", "--transport", "udp", "--runs", str(tmp_path)],
+                         capture_output=True, text=True, timeout=180, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert "handoff at" in out.stdout and "40.000 s" in out.stdout
+    assert "1200 of 1200" in out.stdout
+    (tlog,) = tmp_path.glob("demo-*/flight.tlog")
+    m = mavutil.mavlink_connection(str(tlog))
+    kinds = set()
+    while (msg := m.recv_match()) is not None:
+        kinds.add(msg.get_type())
+    assert {"HEARTBEAT", "ATTITUDE", "SET_POSITION_TARGET_LOCAL_NED", "STATUSTEXT"} <= kinds
+
+
+@pytest.mark.timeout(120)
+def test_demo_ctrl_c_stops_every_process(tmp_path):
+    """Ctrl-C (SIGINT to the process group) stops the demo and its three children promptly."""
+    p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "demo", "--realtime", "--transport", "udp",
+                          "--runs", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True, cwd=ROOT, start_new_session=True)
+    try:
+        end = time.monotonic() + 30
+        while not list(tmp_path.glob("demo-*/events.jsonl")) or \
+                "mission" not in list(tmp_path.glob("demo-*/events.jsonl"))[0].read_text():
+            assert time.monotonic() < end and p.poll() is None
+            time.sleep(0.2)
+        os.killpg(p.pid, signal.SIGINT)
+        stdout, _ = p.communicate(timeout=20)
+        assert "interrupted" in stdout
+        time.sleep(0.5)
+        with pytest.raises(ProcessLookupError):
+            os.killpg(p.pid, 0)  # nobody left in the group
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
