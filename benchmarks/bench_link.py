@@ -85,7 +85,8 @@ def main() -> None:
         print(f"real time, {args.rt_seconds:g} s of the mission: cage reading sent -> planes back at the sim")
         for kind in ("udp", "zenoh"):
             med, p99, late, n = realtime_latency(kind, sc, tmp / f"rt-{kind}")
-            print(f"  {kind:5s}  median {med * 1e3:6.2f} ms   p99 {p99 * 1e3:6.2f} ms   late steps {late}/{n}")
+            print(f"  {kind:5s}  median {med * 1e3:6.2f} ms   p99 {p99 * 1e3:6.2f} ms   "
+                  f"late steps {late}/{n}")
 
 
 if __name__ == "__main__":

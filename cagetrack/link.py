@@ -325,7 +325,8 @@ def parse(conn: str, pub_key: str = "", sub_key: str = "", listen_default: bool 
         try:
             p = int(port)
         except ValueError:
-            raise CagetrackError(f"bad port in {conn!r}: expected udpin:HOST:PORT or udpout:HOST:PORT") from None
+            raise CagetrackError(f"bad port in {conn!r}: expected udpin:HOST:PORT or udpout:HOST:PORT"
+                                 ) from None
         if not host or not 0 < p < 65536:
             raise CagetrackError(f"bad connection string {conn!r}: expected udpin:HOST:PORT")
         return LinkSpec("udpout" if scheme == "udpout" else "udpin", host, p)

@@ -241,10 +241,11 @@ def decode_setpoint(msg: mavlink.MAVLink_message) -> Setpoint:
 
     Raises CagetrackError on a frame other than LOCAL_NED or a non-finite value.
     """
-    if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
+    is_target = msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
+    if is_target and msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
         raise CagetrackError(f"setpoint frame {msg.coordinate_frame} is not MAV_FRAME_LOCAL_NED (1)")
     vz = float(msg.vz)
-    if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE:
+    if is_target and msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE:
         vz = 0.0
     sp = Setpoint(float(msg.z), vz, int(msg.time_boot_ms) / 1e3)
     if not math.isfinite(sp.depth_m) or not math.isfinite(sp.rate_m_s):
@@ -292,7 +293,8 @@ def telemetry_msgs(t_s: float, depth_m: float, pitch_rad: float, pitch_rate_rad_
     out: list[mavlink.MAVLink_message] = [
         mavlink.MAVLink_attitude_message(t_ms, 0.0, pitch_rad, 0.0, 0.0, pitch_rate_rad_s, 0.0),
         mavlink.MAVLink_local_position_ned_message(t_ms, 0.0, 0.0, depth_m, 0.0, 0.0, depth_rate_m_s),
-        mavlink.MAVLink_servo_output_raw_message(us(t_s), 0, planes_to_servo_us(planes_rad), 0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAVLink_servo_output_raw_message(us(t_s), 0, planes_to_servo_us(planes_rad),
+                                                 0, 0, 0, 0, 0, 0, 0),
         mavlink.MAVLink_named_value_float_message(t_ms, b"PLANES", planes_rad),
     ]
     for key, name in NAMED_VALUES.items():

@@ -70,7 +70,8 @@ def sim_bridge_cmd(
     sysid: int = typer.Option(1, "--sysid", help="vehicle system id"),
     hil: str | None = typer.Option(None, "--hil", help="override the HIL link (e.g. udpout:127.0.0.1:14560)"),
     cage: str | None = typer.Option(None, "--cage", help="override the cage-sensor link"),
-    peer_timeout: float = typer.Option(15.0, "--peer-timeout", help="abort when the vehicle is silent this long (s)"),
+    peer_timeout: float = typer.Option(15.0, "--peer-timeout",
+                                       help="abort when the vehicle is silent this long (s)"),
     verbose: bool = typer.Option(False, "-v"),
 ) -> None:
     """The sim bridge: plant, sensors and cage over the HIL link (PX4 HIL pattern)."""
@@ -89,14 +90,19 @@ def sim_bridge_cmd(
 @app.command("agent")
 def agent_cmd(
     link: str = typer.Option("udp:127.0.0.1:14550", "--link", help=LINK_HELP),
-    scenario: str | None = typer.Option(None, "--scenario", help="configure as this scenario (params, start mode)"),
-    realtime: bool = typer.Option(False, "--realtime", help="step on every sensor step, never wait for setpoints"),
+    scenario: str | None = typer.Option(None, "--scenario",
+                                        help="configure as this scenario (params, start mode)"),
+    realtime: bool = typer.Option(False, "--realtime",
+                                  help="step on every sensor step, never wait for setpoints"),
     mode: str | None = typer.Option(None, "--mode", help="mode to enter at the first sensor step"),
     sysid: int = typer.Option(1, "--sysid", help="this vehicle's system id"),
     hil: str | None = typer.Option(None, "--hil", help="override the HIL link (e.g. udpin:127.0.0.1:14560)"),
-    ground: str | None = typer.Option(None, "--ground", help="override the ground link (e.g. udpout:127.0.0.1:14550)"),
-    peer_timeout: float = typer.Option(10.0, "--peer-timeout", help="exit when the sim is silent this long (s)"),
-    startup_timeout: float = typer.Option(60.0, "--startup-timeout", help="exit if no sensor data this long (s)"),
+    ground: str | None = typer.Option(None, "--ground",
+                                      help="override the ground link (e.g. udpout:127.0.0.1:14550)"),
+    peer_timeout: float = typer.Option(10.0, "--peer-timeout",
+                                       help="exit when the sim is silent this long (s)"),
+    startup_timeout: float = typer.Option(60.0, "--startup-timeout",
+                                          help="exit if no sensor data this long (s)"),
     verbose: bool = typer.Option(False, "-v"),
 ) -> None:
     """The vehicle agent: modes and controllers behind MAVLink."""

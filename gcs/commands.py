@@ -16,12 +16,15 @@ gcs_app = typer.Typer(help="The ground station: relays the cage depth, commands 
 def run(
     link: str = typer.Option("udp:127.0.0.1:14550", "--link", help="udp:HOST:PORT or zenoh:ENDPOINT"),
     sysid: int = typer.Option(1, "--sysid", help="the vehicle's system id"),
-    ground: str | None = typer.Option(None, "--ground", help="override the ground link (e.g. udpin:127.0.0.1:14550)"),
+    ground: str | None = typer.Option(None, "--ground",
+                                      help="override the ground link (e.g. udpin:127.0.0.1:14550)"),
     cage: str | None = typer.Option(None, "--cage", help="override the cage-sensor link"),
-    tlog: Path | None = typer.Option(None, "--tlog", help="record every frame here (.tlog, mavlogdump reads it)"),
+    tlog: Path | None = typer.Option(None, "--tlog",
+                                     help="record every frame here (.tlog, mavlogdump reads it)"),
     events: Path | None = typer.Option(None, "--events", help="write the JSON event lines here too"),
     commands: bool = typer.Option(True, "--commands/--no-commands", help="read operator commands on stdin"),
-    peer_timeout: float = typer.Option(10.0, "--peer-timeout", help="exit when the vehicle is silent this long (s)"),
+    peer_timeout: float = typer.Option(10.0, "--peer-timeout",
+                                       help="exit when the vehicle is silent this long (s)"),
     verbose: bool = typer.Option(False, "-v"),
 ) -> None:
     """Run the ground station. Stdin commands: mode NAME, param-list, param-get NAME,

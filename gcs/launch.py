@@ -166,8 +166,8 @@ def start_system(transport: str, out_dir: Path, scenario: str = "sea-trial", rea
             time.sleep(0.3)  # the zenoh listener first, so the clients connect at once
         spawn("agent", _cmd("agent", "--link", transport, "--scenario", scenario, *rt, *agent_args))
         if sim:
-            spawn("sim", _cmd("sim-bridge", scenario, "--link", transport, "--trace", str(system.trace_path), *rt,
-                              *sim_args))
+            spawn("sim", _cmd("sim-bridge", scenario, "--link", transport, "--trace", str(system.trace_path),
+                              *rt, *sim_args))
     except BaseException:
         system.close(1.0)
         raise

@@ -175,9 +175,9 @@ class GcsNode:
                 number = int(args[0]) if args[0].isdigit() else -1
                 if number < 0:
                     raise
-            ground.send(mav.MAVLink_command_long_message(self.vehicle, mm.VEHICLE_COMPID, mav.MAV_CMD_DO_SET_MODE, 0,
-                                                         mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number,
-                                                         0, 0, 0, 0, 0))
+            ground.send(mav.MAVLink_command_long_message(
+                self.vehicle, mm.VEHICLE_COMPID, mav.MAV_CMD_DO_SET_MODE, 0,
+                mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number, 0, 0, 0, 0, 0))
         elif op == "param-list":
             ground.send(mav.MAVLink_param_request_list_message(self.vehicle, mm.VEHICLE_COMPID))
         elif op == "param-get" and len(args) == 1:
@@ -228,7 +228,8 @@ class GcsNode:
                     self.mode, name = msg.custom_mode, str(msg.custom_mode)
                 from pymavlink import mavutil
 
-                self.emit("mode", mode=name, custom_mode=msg.custom_mode, ardusub=mavutil.mode_string_v10(msg))
+                self.emit("mode", mode=name, custom_mode=msg.custom_mode,
+                          ardusub=mavutil.mode_string_v10(msg))
         elif kind == "ATTITUDE":
             self.t_s = msg.time_boot_ms / 1e3
             self.telemetry_frames += 1
@@ -245,8 +246,8 @@ class GcsNode:
             self.emit("ack", command=int(msg.command), result=int(msg.result),
                       accepted=msg.result == mav.MAV_RESULT_ACCEPTED)
         elif kind == "PARAM_VALUE":
-            self.emit("param", name=mm.param_id(msg), value=float(msg.param_value), index=int(msg.param_index),
-                      count=int(msg.param_count))
+            self.emit("param", name=mm.param_id(msg), value=float(msg.param_value),
+                      index=int(msg.param_index), count=int(msg.param_count))
         elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and self.upload is not None:
             items = self.upload["items"]
             if 0 <= msg.seq < len(items):

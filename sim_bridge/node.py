@@ -92,7 +92,8 @@ class SimNode:
         self.links["hil"].send_all(mm.hil_sensor_msgs(t_s, reading.depth_m, reading.pitch_rad,
                                                       reading.pitch_rate_rad_s, reading.depth_rate_m_s))
         sent = time.monotonic()
-        self.links["cage"].send(mm.cage_sensor_msg(t_s, self.sc.cage.depth_m(t_s), self.sc.cage.rate_m_s(t_s)))
+        cage = self.sc.cage
+        self.links["cage"].send(mm.cage_sensor_msg(t_s, cage.depth_m(t_s), cage.rate_m_s(t_s)))
         return sent
 
     def _pump(self, timeout_s: float) -> None:
@@ -119,7 +120,8 @@ class SimNode:
     def run(self, stop: StopFlag) -> int:
         """Fly the scenario; returns 0 when complete, 3 on a dead vehicle, 130 when stopped."""
         sc, plant = self.sc, self.plant
-        log.info("sim bridge: %s, %d steps, %s", sc.name, sc.steps, "lockstep" if self.lockstep else "real time")
+        log.info("sim bridge: %s, %d steps, %s", sc.name, sc.steps,
+                 "lockstep" if self.lockstep else "real time")
         planes = 0.0
         t0 = time.monotonic()
         for k in range(sc.steps):
@@ -184,7 +186,8 @@ def serve(transport: str, scenario: str, lockstep: bool = True, trace_path: Path
     sc = load_scenario(scenario)
     inbox = Inbox()
     links = open_links("sim", transport, inbox,
-                       {"hil": (sysid, mm.SIM_COMPID), "cage": (mm.CAGE_SYSID, mm.CAGE_COMPID)}, sysid, overrides)
+                       {"hil": (sysid, mm.SIM_COMPID), "cage": (mm.CAGE_SYSID, mm.CAGE_COMPID)},
+                       sysid, overrides)
     node = SimNode(links, inbox, sc, lockstep, peer_timeout_s=peer_timeout_s)
     try:
         return node.run(stop)

@@ -367,7 +367,8 @@ class AgentNode:
             return
         if not 0 < msg.count <= 64:
             self.say(f"mission of {msg.count} items refused (1..64)", "warning")
-            self._mission_ack(mav.MAV_MISSION_NO_SPACE if msg.count else mav.MAV_MISSION_INVALID, sysid, compid)
+            result = mav.MAV_MISSION_NO_SPACE if msg.count else mav.MAV_MISSION_INVALID
+            self._mission_ack(result, sysid, compid)
             return
         self.upload = _Upload(msg.count, [], sysid, compid)
         self._request_item()

@@ -40,7 +40,8 @@ def test_operator_commands_upload_and_params(kind, tmp_path, systems):
     system.send("param-set PLANES_LIM_RAD 5")
     p = _wait_event(system, lambda e: e["event"] == "param" and e["name"] == "PLANES_LIM_RAD", 5.0)
     assert p is not None and p["value"] == pytest.approx(0.4)
-    assert _wait_event(system, lambda e: e["event"] == "statustext" and "PLANES_LIM_RAD refused" in e["text"], 5.0)
+    assert _wait_event(system, lambda e: e["event"] == "statustext" and "PLANES_LIM_RAD refused" in e["text"],
+                       5.0)
     system.send("param-get NO_SUCH_PARAM")
     assert _wait_event(system, lambda e: e["event"] == "statustext" and "unknown parameter" in e["text"], 5.0)
     system.send("fly to the moon")
@@ -66,8 +67,8 @@ def test_processes_exit_when_their_peer_dies(tmp_path, systems):
 @pytest.mark.timeout(200)
 def test_demo_flies_sea_trial_and_leaves_a_tlog(tmp_path):
     """`cagetrack demo` prints the table (handoff at 40 s) and leaves a .tlog mavutil can read."""
-    out = subprocess.run([sys.executable, "-m", "gcs.cli", "demo", "--transport", "udp", "--runs", str(tmp_path)],
-                         capture_output=True, text=True, timeout=180, cwd=ROOT)
+    out = subprocess.run([sys.executable, "-m", "gcs.cli", "demo", "--transport", "udp",
+                          "--runs", str(tmp_path)], capture_output=True, text=True, timeout=180, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     assert "handoff at" in out.stdout and "40.000 s" in out.stdout
     assert "1200 of 1200" in out.stdout

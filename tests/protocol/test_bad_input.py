@@ -103,7 +103,8 @@ def test_bad_setpoints_are_refused(vehicle, depth_m, reason):
 def test_unknown_mode_is_denied(vehicle):
     """Mode 42 by COMMAND_LONG and by SET_MODE is denied with the known modes listed."""
     m, system = vehicle
-    for send in (lambda: m.mav.command_long_send(1, 1, mm.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 42, 0, 0, 0, 0, 0),
+    cmd = mm.mavlink.MAV_CMD_DO_SET_MODE
+    for send in (lambda: m.mav.command_long_send(1, 1, cmd, 0, 1, 42, 0, 0, 0, 0, 0),
                  lambda: m.mav.set_mode_send(1, 1, 42)):
         send()
         seen = {}

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from cagetrack import messages as M
+from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
 from cagetrack.link import Inbox, open_links, parse, plan_links
 
@@ -46,24 +46,24 @@ def test_frames_cross_both_ways(pair):
     g, gi, a, ai = pair
     r = None
     for _ in range(30):  # zenoh needs a moment to connect; udpin learns its peer from this
-        a["ground"].send(M.heartbeat_vehicle(M.Mode.MISSION))
+        a["ground"].send(mm.heartbeat_vehicle(mm.Mode.MISSION))
         r = _wait(gi, "HEARTBEAT", 0.2)
         if r:
             break
     assert r is not None and r.msg.get_srcSystem() == 1 and r.msg.custom_mode == 3
-    g["ground"].send(M.setpoint_msg(1, 3.25, 0.0, 1.5))
+    g["ground"].send(mm.setpoint_msg(1, 3.25, 0.0, 1.5))
     sp = _wait(ai, "SET_POSITION_TARGET_LOCAL_NED")
-    assert sp is not None and M.decode_setpoint(sp.msg).depth_m == 3.25
+    assert sp is not None and mm.decode_setpoint(sp.msg).depth_m == 3.25
 
 
 def test_garbage_is_counted_and_link_keeps_working(pair):
     """Bad CRC, truncation and an unknown id count as bad frames; the next good one parses."""
     g, gi, a, ai = pair
     for _ in range(30):
-        a["ground"].send(M.heartbeat_vehicle(M.Mode.MISSION))
+        a["ground"].send(mm.heartbeat_vehicle(mm.Mode.MISSION))
         if _wait(gi, "HEARTBEAT", 0.2):
             break
-    good = M.heartbeat_vehicle(M.Mode.SURFACE).pack(M.new_mav(1, 1))
+    good = mm.heartbeat_vehicle(mm.Mode.SURFACE).pack(mm.new_mav(1, 1))
     crc = bytearray(good)
     crc[-1] ^= 0xFF
     unknown = bytearray(good)
@@ -72,7 +72,7 @@ def test_garbage_is_counted_and_link_keeps_working(pair):
         a["ground"].write(raw)
     a["ground"].write(good)
     r = _wait(gi, "HEARTBEAT")
-    assert r is not None and r.msg.custom_mode == int(M.Mode.SURFACE)
+    assert r is not None and r.msg.custom_mode == int(mm.Mode.SURFACE)
     assert g["ground"].bad_frames >= 4
 
 
@@ -84,7 +84,8 @@ def test_connection_strings():
     assert z.listen and z.endpoints == ("tcp/127.0.0.1:7447",)
     plan = plan_links("sim", "udp:127.0.0.1:14550")
     assert (plan["hil"].kind, plan["hil"].port, plan["cage"].port) == ("udpout", 14560, 14551)
-    assert plan_links("agent", "zenoh:tcp/127.0.0.1:7447", 3)["ground"].pub_key == "cagetrack/3/mavlink/veh2gcs"
+    zplan = plan_links("agent", "zenoh:tcp/127.0.0.1:7447", 3)
+    assert zplan["ground"].pub_key == "cagetrack/3/mavlink/veh2gcs"
     for bad in ("tcp:1.2.3.4:5", "udp:127.0.0.1:x", "zenoh:", "zenoh:tcp/127.0.0.1:1?mode=x"):
         with pytest.raises(CagetrackError):
             parse(bad)

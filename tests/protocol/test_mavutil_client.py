@@ -75,7 +75,8 @@ def test_heartbeat_params_mode_and_mission(client):
     m.set_mode("ALT_HOLD")
     ack = _recv(m, "COMMAND_ACK", 5)
     assert ack is not None and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
-    assert _recv(m, "HEARTBEAT", 5, lambda h: h.get_srcSystem() == 1 and mavutil.mode_string_v10(h) == "ALT_HOLD")
+    assert _recv(m, "HEARTBEAT", 5,
+                 lambda h: h.get_srcSystem() == 1 and mavutil.mode_string_v10(h) == "ALT_HOLD")
 
     # mission upload with the standard handshake; the first request is ignored on purpose
     loader = mavwp.MAVWPLoader()

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from cagetrack import messages as M
+from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError, NonFiniteInputError
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.inprocess import make_core, run_scenario
@@ -19,7 +19,7 @@ from vehicle_agent.context import SensorSample
 
 def _wire(msgs):
     """Pack and parse again, as a peer would see the frames."""
-    tx, rx = M.new_mav(1, 1), M.new_mav(2, 2)
+    tx, rx = mm.new_mav(1, 1), mm.new_mav(2, 2)
     out = []
     for m in msgs:
         out.extend(rx.parse_buffer(m.pack(tx)) or [])
@@ -28,8 +28,8 @@ def _wire(msgs):
 
 def test_hil_round_trip_keeps_depth_pitch_and_rate():
     """A sensor step survives the wire to float32 precision, paired by time_usec."""
-    asm = M.HilAssembler()
-    got = [asm.add(m) for m in _wire(M.hil_sensor_msgs(40.125, 3.2345678, -0.0123, 0.0456, 0.2))]
+    asm = mm.HilAssembler()
+    got = [asm.add(m) for m in _wire(mm.hil_sensor_msgs(40.125, 3.2345678, -0.0123, 0.0456, 0.2))]
     assert got[0] is None
     s = got[1]
     assert s.t_s == 40.125
@@ -41,39 +41,39 @@ def test_hil_round_trip_keeps_depth_pitch_and_rate():
 
 def test_actuator_and_setpoint_round_trip():
     """Planes in controls[0] (rad) and the cage setpoint z/vz/time come back as sent."""
-    (act,) = _wire([M.actuator_msg(125000, -0.3999)])
-    assert M.decode_actuator(act) == (125000, pytest.approx(-0.3999, rel=1e-7))
-    (sp,) = _wire([M.setpoint_msg(1, 3.5, -0.157, 12.375)])
-    d = M.decode_setpoint(sp)
+    (act,) = _wire([mm.actuator_msg(125000, -0.3999)])
+    assert mm.decode_actuator(act) == (125000, pytest.approx(-0.3999, rel=1e-7))
+    (sp,) = _wire([mm.setpoint_msg(1, 3.5, -0.157, 12.375)])
+    d = mm.decode_setpoint(sp)
     assert (d.depth_m, d.stamp_s) == (3.5, 12.375)
     assert d.rate_m_s == pytest.approx(-0.157, rel=1e-7)
 
 
 def test_nan_setpoint_and_foreign_frame_are_refused():
     """A NaN depth or a setpoint in another coordinate frame raises a clear error."""
-    (sp,) = _wire([M.setpoint_msg(1, math.nan, 0.0, 1.0)])
+    (sp,) = _wire([mm.setpoint_msg(1, math.nan, 0.0, 1.0)])
     with pytest.raises(NonFiniteInputError):
-        M.decode_setpoint(sp)
-    bad = M.setpoint_msg(1, 3.0, 0.0, 1.0)
-    bad.coordinate_frame = M.mavlink.MAV_FRAME_BODY_NED
+        mm.decode_setpoint(sp)
+    bad = mm.setpoint_msg(1, 3.0, 0.0, 1.0)
+    bad.coordinate_frame = mm.mavlink.MAV_FRAME_BODY_NED
     with pytest.raises(CagetrackError, match="LOCAL_NED"):
-        M.decode_setpoint(_wire([bad])[0])
+        mm.decode_setpoint(_wire([bad])[0])
 
 
 def test_mission_item_mapping_round_trip():
     """Each mission kind maps onto its MAV_CMD and back; inf duration travels as 0."""
     for kind, dur, depth in [("hold_depth", 40.0, 3.0), ("track_cage", math.inf, 0.0), ("surface", 5.0, 0.0)]:
-        (m,) = _wire([M.mission_item_msg(1, 1, 0, kind, dur, depth)])
-        assert m.command == M.MISSION_CMDS[kind]
-        assert M.mission_item_fields(m) == (kind, dur, depth)
+        (m,) = _wire([mm.mission_item_msg(1, 1, 0, kind, dur, depth)])
+        assert m.command == mm.MISSION_CMDS[kind]
+        assert mm.mission_item_fields(m) == (kind, dur, depth)
 
 
 def test_long_statustext_is_chunked():
     """Text beyond 50 bytes goes out in MAVLink 2 chunks that join back to the text."""
     text = "mode cage_tracking refused: mission starts by tracking the cage but no setpoint"
-    msgs = _wire(M.statustext_msgs(text, "warning", 7))
+    msgs = _wire(mm.statustext_msgs(text, "warning", 7))
     assert len(msgs) == 2 and {m.id for m in msgs} == {7}
-    assert "".join(M.text_of(m) for m in msgs) == text
+    assert "".join(mm.text_of(m) for m in msgs) == text
 
 
 def test_float32_wire_moves_sea_trial_trace_less_than_1e6_m():
@@ -82,22 +82,22 @@ def test_float32_wire_moves_sea_trial_trace_less_than_1e6_m():
     sc = load_scenario("sea-trial")
     plant = LinearPlant(load_coefficients(sc.truth), sc.dt_s, sc.initial_depth_m)
     core = make_core(sc)
-    asm = M.HilAssembler()
+    asm = mm.HilAssembler()
     depth = []
     for k in range(sc.steps):
         t = k * sc.dt_s
         x = plant.x
-        (sp_msg,) = _wire([M.setpoint_msg(1, sc.cage.depth_m(t), sc.cage.rate_m_s(t), t)])
-        sp = M.decode_setpoint(sp_msg)
+        (sp_msg,) = _wire([mm.setpoint_msg(1, sc.cage.depth_m(t), sc.cage.rate_m_s(t), t)])
+        sp = mm.decode_setpoint(sp_msg)
         core.push_setpoint(CageSetpoint(sp.depth_m, sp.rate_m_s, sp.stamp_s))
-        samples = [asm.add(m) for m in _wire(M.hil_sensor_msgs(t, x[3], x[2], x[1], plant.depth_rate_m_s))]
+        samples = [asm.add(m) for m in _wire(mm.hil_sensor_msgs(t, x[3], x[2], x[1], plant.depth_rate_m_s))]
         s = samples[-1]
         core.sense(SensorSample(s.t_s, s.depth_m, s.pitch_rad, s.pitch_rate_rad_s, s.depth_rate_m_s))
         if k == 0:
             core.set_mode(sc.mode, "test")
         res = core.control()
         depth.append(plant.depth_m)
-        (act,) = _wire([M.actuator_msg(s.time_usec, res.planes_rad)])
-        plant.step(M.decode_actuator(act)[1])
+        (act,) = _wire([mm.actuator_msg(s.time_usec, res.planes_rad)])
+        plant.step(mm.decode_actuator(act)[1])
     diff = float(np.max(np.abs(np.array(depth) - ref.depth_m)))
     assert 0.0 < diff < 1e-6

@@ -67,9 +67,10 @@ def test_realtime_telemetry_and_mode_change(kind, tmp_path, systems):
     xcom_after = [m for w, m in frames if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "XCOM1"
                   and w > ack["wall"]]
     assert not xcom_before and len(xcom_after) > 40
-    targets = [m.z for w, m in frames if m.get_type() == "POSITION_TARGET_LOCAL_NED" and w > ack["wall"] + 0.5]
+    settled = ack["wall"] + 0.5
+    targets = [m.z for w, m in frames if m.get_type() == "POSITION_TARGET_LOCAL_NED" and w > settled]
     assert np.ptp(targets) > 0.3
-    hb = [m for w, m in frames if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and w > ack["wall"] + 0.5]
+    hb = [m for w, m in frames if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and w > settled]
     assert hb and all(m.custom_mode == Mode.CAGE_TRACKING for m in hb)
     assert all(mavutil.mode_string_v10(m) == "GUIDED" for m in hb)
     tr = read_trace(system.trace_path)
