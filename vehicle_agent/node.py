@@ -88,6 +88,7 @@ class AgentNode:
         self.hil = mm.HilAssembler()
         self.pending: dict[int, tuple[mm.HilSample, float]] = {}  # time_usec -> (sample, wall arrival)
         self.setpoints: dict[int, CageSetpoint] = {}  # time_boot_ms -> setpoint
+        self.setpoint_source_ok = True
         self.last_t_us = -1
         self.last_reply: tuple[int, float] | None = None
         self.last_tel_s = -math.inf
@@ -220,6 +221,9 @@ class AgentNode:
         cage_sp = CageSetpoint(sp.depth_m, sp.rate_m_s, sp.stamp_s)
         self.core.ctx.check_depth(sp.depth_m, "cage setpoint depth")  # OutOfRangeError -> refused
         if self.lockstep:
+            if not self.setpoint_source_ok:
+                self.setpoint_source_ok = True
+                log.info("setpoints again (t = %.3f s): lockstep on the setpoint path", sp.stamp_s)
             key = mm.ms(sp.stamp_s)
             if key * 1000 > self.last_t_us:
                 self.setpoints[key] = cage_sp
@@ -230,16 +234,22 @@ class AgentNode:
             self.core.push_setpoint(cage_sp)
 
     def try_step(self) -> None:
-        """Lockstep: take the oldest pending sensor step once its setpoint is here (or late)."""
+        """Lockstep: take the oldest pending sensor step once its setpoint is here (or late).
+
+        After one wait times out the setpoint source counts as lost and later steps do not
+        wait for it, until a setpoint arrives again (a dead ground station must not slow
+        the run to one step per ``setpoint_wait_s``).
+        """
         while self.pending:
             t_us = min(self.pending)
             sample, arrived = self.pending[t_us]
             sp = self.setpoints.pop(t_us // 1000, None) if t_us % 1000 == 0 else None
-            if sp is None and time.monotonic() - arrived < self.setpoint_wait_s:
+            if sp is None and self.setpoint_source_ok and time.monotonic() - arrived < self.setpoint_wait_s:
                 return
-            if sp is None:
-                log.warning("no setpoint stamped t = %.3f s after %.1f s: stepping without", sample.t_s,
-                            self.setpoint_wait_s)
+            if sp is None and self.setpoint_source_ok:
+                self.setpoint_source_ok = False
+                log.warning("no setpoint stamped t = %.3f s after %.1f s: stepping without until "
+                            "setpoints come again", sample.t_s, self.setpoint_wait_s)
             del self.pending[t_us]
             self.step(sample, sp)
 
@@ -249,11 +259,16 @@ class AgentNode:
         if sp is not None:
             core.push_setpoint(sp)
         core.sense(SensorSample(s.t_s, s.depth_m, s.pitch_rad, s.pitch_rate_rad_s, s.depth_rate_m_s))
-        if self.steps == 0 and self.start_mode is not None:
+        if self.start_mode is not None:
+            # Entered at the first step whose preconditions hold (in real time the first
+            # cage setpoint may come a step after the first sensor data).
             try:
                 core.set_mode(self.start_mode, "start mode")
+                self.start_mode = None
             except ModeChangeRefused as exc:
-                log.warning("start mode refused: %s", exc)
+                core.ctx.events.clear()
+                if self.steps == 0:
+                    log.warning("start mode not yet possible (%s): retrying each step", exc)
         res = core.control()
         self.steps += 1
         self.last_t_us = s.time_usec
