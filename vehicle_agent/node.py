@@ -26,6 +26,8 @@ import math
 import time
 from dataclasses import dataclass
 
+from pymavlink.dialects.v20.common import MAVLink_message
+
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError, ModeChangeRefused
 from cagetrack.link import Inbox, Link
@@ -162,7 +164,7 @@ class AgentNode:
             self.ground_lost = True
             log.warning("ground link lost (no heartbeat for 5 s); carrying on")
 
-    def handle(self, link: str, msg: mav.MAVLink_message) -> None:
+    def handle(self, link: str, msg: MAVLink_message) -> None:
         """Dispatch one frame."""
         kind = msg.get_type()
         if kind in ("BAD_DATA", "UNKNOWN") or isinstance(msg, mav.MAVLink_unknown):
@@ -194,7 +196,7 @@ class AgentNode:
 
     # --- hardware boundary and stepping ---------------------------------------------------
 
-    def on_hil(self, msg: mav.MAVLink_message) -> None:
+    def on_hil(self, msg: MAVLink_message) -> None:
         try:
             sample = self.hil.add(msg)
         except ValueError as exc:
@@ -216,7 +218,7 @@ class AgentNode:
             for t in sorted(self.pending):
                 self.step(self.pending.pop(t)[0], None)
 
-    def on_set_position_target_local_ned(self, msg: mav.MAVLink_message) -> None:
+    def on_set_position_target_local_ned(self, msg: MAVLink_message) -> None:
         sp = mm.decode_setpoint(msg)
         cage_sp = CageSetpoint(sp.depth_m, sp.rate_m_s, sp.stamp_s)
         self.core.ctx.check_depth(sp.depth_m, "cage setpoint depth")  # OutOfRangeError -> refused
@@ -319,13 +321,13 @@ class AgentNode:
         self.ack(cmd, mav.MAV_RESULT_ACCEPTED)
         self.links["ground"].send(mm.heartbeat_vehicle(new))
 
-    def on_command_long(self, msg: mav.MAVLink_message) -> None:
+    def on_command_long(self, msg: MAVLink_message) -> None:
         if msg.command == mav.MAV_CMD_DO_SET_MODE:
             self._set_mode(msg.param2, "ground station DO_SET_MODE")
         else:
             self.ack(msg.command, mav.MAV_RESULT_UNSUPPORTED, f"command {msg.command} not supported")
 
-    def on_set_mode(self, msg: mav.MAVLink_message) -> None:
+    def on_set_mode(self, msg: MAVLink_message) -> None:
         self._set_mode(msg.custom_mode, "ground station SET_MODE")
 
     # --- parameters -----------------------------------------------------------------------
@@ -335,11 +337,11 @@ class AgentNode:
         names = list(store)
         self.links["ground"].send(mm.param_value_msg(name, store[name], names.index(name), len(names)))
 
-    def on_param_request_list(self, msg: mav.MAVLink_message) -> None:
+    def on_param_request_list(self, msg: MAVLink_message) -> None:
         for name in self.core.ctx.params:
             self._param_value(name)
 
-    def on_param_request_read(self, msg: mav.MAVLink_message) -> None:
+    def on_param_request_read(self, msg: MAVLink_message) -> None:
         names = list(self.core.ctx.params)
         name = mm.param_id(msg)
         if msg.param_index >= 0:
@@ -350,7 +352,7 @@ class AgentNode:
             raise CagetrackError(f"unknown parameter {name!r}")
         self._param_value(name)
 
-    def on_param_set(self, msg: mav.MAVLink_message) -> None:
+    def on_param_set(self, msg: MAVLink_message) -> None:
         name = mm.param_id(msg)
         if name not in self.core.ctx.params:
             raise CagetrackError(f"unknown parameter {name!r}")
@@ -375,7 +377,7 @@ class AgentNode:
         self.links["ground"].send(mav.MAVLink_mission_request_int_message(
             up.sysid, up.compid, up.next_seq, mav.MAV_MISSION_TYPE_MISSION))
 
-    def on_mission_count(self, msg: mav.MAVLink_message) -> None:
+    def on_mission_count(self, msg: MAVLink_message) -> None:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         if getattr(msg, "mission_type", 0) != mav.MAV_MISSION_TYPE_MISSION:
             self._mission_ack(mav.MAV_MISSION_UNSUPPORTED, sysid, compid)
@@ -388,7 +390,7 @@ class AgentNode:
         self.upload = _Upload(msg.count, [], sysid, compid)
         self._request_item()
 
-    def on_mission_item_int(self, msg: mav.MAVLink_message) -> None:
+    def on_mission_item_int(self, msg: MAVLink_message) -> None:
         up = self.upload
         if up is None:
             raise CagetrackError("MISSION_ITEM_INT without an upload in progress")
@@ -418,12 +420,12 @@ class AgentNode:
         self.say(f"mission of {len(up.items)} items accepted{when}")
         self._mission_ack(mav.MAV_MISSION_ACCEPTED, up.sysid, up.compid)
 
-    def on_mission_request_list(self, msg: mav.MAVLink_message) -> None:
+    def on_mission_request_list(self, msg: MAVLink_message) -> None:
         plan = self.core.modes.mission.current_plan(self.core.ctx)
         self.links["ground"].send(mav.MAVLink_mission_count_message(
             msg.get_srcSystem(), msg.get_srcComponent(), len(plan), mav.MAV_MISSION_TYPE_MISSION))
 
-    def on_mission_request_int(self, msg: mav.MAVLink_message) -> None:
+    def on_mission_request_int(self, msg: MAVLink_message) -> None:
         plan = self.core.modes.mission.current_plan(self.core.ctx)
         if not 0 <= msg.seq < len(plan):
             raise CagetrackError(f"mission item {msg.seq} does not exist (0..{len(plan) - 1})")
@@ -433,12 +435,12 @@ class AgentNode:
 
     on_mission_request = on_mission_request_int  # old clients; we answer with the INT form
 
-    def on_mission_clear_all(self, msg: mav.MAVLink_message) -> None:
+    def on_mission_clear_all(self, msg: MAVLink_message) -> None:
         self.core.modes.mission.plan = None
         self.say("mission cleared: MISSION flies the thesis mission from the parameters")
         self._mission_ack(mav.MAV_MISSION_ACCEPTED, msg.get_srcSystem(), msg.get_srcComponent())
 
-    def on_mission_ack(self, msg: mav.MAVLink_message) -> None:
+    def on_mission_ack(self, msg: MAVLink_message) -> None:
         log.debug("mission ack %d from the ground", msg.type)
 
 
