@@ -148,3 +148,23 @@ def test_garbage_on_every_port_loses_nothing_in_lockstep(tmp_path, systems):
     assert np.max(np.abs(tr["depth_m"] - ref.depth_m)) < 1e-6
     assert "dropped bad frame" in system.log_path("agent").read_text()
     assert "dropped bad frame" in system.log_path("gcs").read_text()
+
+
+@pytest.mark.timeout(120)
+def test_mode_whose_precondition_fails_is_denied_with_the_reason(vehicle):
+    """GUIDED (cage tracking) without any cage setpoint is denied, saying none was received."""
+    m, system = vehicle
+    m.set_mode("GUIDED")
+    seen = {}
+    end = time.monotonic() + 5
+    while len(seen) < 2 and time.monotonic() < end:
+        msg = _recv(m, ["COMMAND_ACK", "STATUSTEXT"], 1.0,
+                    lambda x: x.get_type() == "COMMAND_ACK" or "refused" in x.text)
+        if msg is not None:
+            seen.setdefault(msg.get_type(), msg)
+    assert seen["COMMAND_ACK"].result == mm.mavlink.MAV_RESULT_DENIED
+    assert "mode cage_tracking refused" in seen["STATUSTEXT"].text
+    assert "no cage-depth setpoint" in system.log_path("agent").read_text()
+    hb = _recv(m, "HEARTBEAT", 3, lambda h: h.get_srcSystem() == 1)
+    assert mavutil.mode_string_v10(hb) == "AUTO"
+    _alive_and_flying(m, system)

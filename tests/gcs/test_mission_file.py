@@ -1,0 +1,85 @@
+"""Mission files (QGC WPL 110) and the ground station's upload with timeouts and retries."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from cagetrack.errors import CagetrackError
+from gcs.launch import free_port
+from gcs.node import load_mission_file
+
+ROOT = Path(__file__).resolve().parents[2]
+MISSION = ROOT / "missions" / "sea-trial.waypoints"
+
+
+def test_example_mission_is_the_sea_trial():
+    """The shipped example dives to 3 m for 40 s, tracks the cage, then surfaces."""
+    items = load_mission_file(MISSION)
+    assert [(i.kind, i.duration_s, i.depth_m) for i in items] == [
+        ("hold_depth", 40.0, 3.0), ("track_cage", 110.0, 0.0), ("surface", math.inf, 0.0)]
+
+
+@pytest.mark.parametrize("text, why", [
+    ("0 1 1 19 40 0 0 0 0 0 3 1\n", "QGC WPL 110"),
+    ("QGC WPL 110\n0 1 1 16 0 0 0 0 0 0 3 1\n", "mission command 16 not supported"),
+    ("QGC WPL 110\n0 1 1 19 40 0 0\n", "expected 12 columns"),
+    ("QGC WPL 110\n0 1 1 19 nan 0 0 0 0 0 3 1\n", "finite"),
+])
+def test_bad_mission_files_are_refused(tmp_path, text, why):
+    """A wrong header, an unsupported command, a short line or a NaN duration is refused."""
+    p = tmp_path / "m.waypoints"
+    p.write_text(text)
+    with pytest.raises(CagetrackError, match=why):
+        load_mission_file(p)
+    with pytest.raises(CagetrackError, match="not found"):
+        load_mission_file(tmp_path / "missing.waypoints")
+
+
+@pytest.mark.timeout(60)
+def test_gcs_upload_resends_until_the_vehicle_answers(tmp_path):
+    """The gcs resends MISSION_COUNT when unanswered, then completes the handshake."""
+    port, cage = free_port(), free_port()
+    gcs = subprocess.Popen([sys.executable, "-m", "gcs.cli", "gcs", "run",
+                            "--ground", f"udpin:127.0.0.1:{port}", "--cage", f"udpin:127.0.0.1:{cage}"], stdin=subprocess.PIPE,
+                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=ROOT)
+    vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    try:
+        def recv(kind, timeout_s=5.0):
+            end = time.monotonic() + timeout_s
+            while time.monotonic() < end:
+                vehicle.mav.heartbeat_send(12, 3, 1, 3, 4)  # a vehicle the gcs can answer
+                m = vehicle.recv_match(type=kind, blocking=True, timeout=0.2)
+                if m is not None:
+                    return m
+            return None
+
+        assert recv("HEARTBEAT", 10) is not None
+        gcs.stdin.write(f"upload {MISSION}\n")
+        gcs.stdin.flush()
+        first = recv("MISSION_COUNT")
+        t_first = time.monotonic()
+        assert first is not None and first.count == 3
+        again = recv("MISSION_COUNT")  # not answered: resent after its timeout
+        assert again is not None and time.monotonic() - t_first > 1.0
+        for seq in range(3):
+            vehicle.mav.mission_request_int_send(255, 190, seq)
+            item = recv("MISSION_ITEM_INT")
+            assert item is not None and item.seq == seq
+        vehicle.mav.mission_ack_send(255, 190, 0)
+        gcs.stdin.write("quit\n")
+        gcs.stdin.flush()
+        out, _ = gcs.communicate(timeout=10)
+        assert '"event": "mission_upload", ' in out and '"result": "accepted"' in out
+        assert gcs.returncode == 0
+    finally:
+        vehicle.close()
+        if gcs.poll() is None:
+            gcs.kill()
+            gcs.wait()
