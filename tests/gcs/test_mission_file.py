@@ -48,7 +48,8 @@ def test_gcs_upload_resends_until_the_vehicle_answers(tmp_path):
     port, cage = free_port(), free_port()
     gcs = subprocess.Popen([sys.executable, "-m", "gcs.cli", "gcs", "run",
                             "--ground", f"udpin:127.0.0.1:{port}", "--cage", f"udpin:127.0.0.1:{cage}"],
-                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, cwd=ROOT)
+                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                           text=True, cwd=ROOT)
     vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     try:
         def recv(kind, timeout_s=5.0):
