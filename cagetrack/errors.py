@@ -54,7 +54,7 @@ def require_finite(**values: float) -> None:
             raise NonFiniteInputError(f"{name} must be finite, got {value!r}")
 
 
-def require_finite_array(name: str, values: Iterable[float] | np.ndarray) -> np.ndarray:
+def require_finite_array(name: str, values: Iterable[complex] | np.ndarray) -> np.ndarray:
     """Return ``values`` as a float array, refusing NaN and inf.
 
     Parameters
