@@ -11,8 +11,9 @@ mission, not with the code that judges it::
     settle_max_s = 100.0              # |e| < 1 cm for good from this mission time on
     saturated_share_max = 0.2         # share of steps with the planes saturated
 
-Today the mission is flown by the in-process simulation (``sim_bridge.inprocess``); the
-three-process ground station judges its own telemetry with the same :func:`judge`.
+``cagetrack mission-check`` flies the mission in process (``sim_bridge.inprocess``);
+``cagetrack gcs fly`` (:mod:`gcs.mission_fly`) is the ground station flying it with the
+three processes and judging its own recording with the same :func:`judge`.
 """
 
 from __future__ import annotations
@@ -121,9 +122,13 @@ def _write_rrd(trace: Any, path: Path) -> None:
     rec.disconnect()
 
 
-def write_results(trace: Any, verdicts: list[Criterion], out_dir: Path, rrd: bool = True) -> dict[str, Any]:
+def write_results(trace: Any, verdicts: list[Criterion], out_dir: Path, rrd: bool = True,
+                  flown_by: str = "in-process simulation (sim_bridge.inprocess)",
+                  extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write ``metrics.json``, ``trace.csv``, ``report.md`` (and ``mission.rrd``) to ``out_dir``.
 
+    ``trace`` is a :class:`sim_bridge.inprocess.Trace` or a :class:`gcs.mission_fly.TlogTrace`
+    (what the ground station recorded); ``extra`` adds keys to ``metrics.json``.
     Returns the JSON document written to ``metrics.json``.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -134,7 +139,7 @@ def write_results(trace: Any, verdicts: list[Criterion], out_dir: Path, rrd: boo
         "scenario": sc.name,
         "title": sc.title,
         "scenario_file": str(sc.path) if sc.path else None,
-        "flown_by": "in-process simulation (sim_bridge.inprocess)",
+        "flown_by": flown_by,
         "duration_s": sc.duration_s,
         "dt_s": sc.dt_s,
         "cage": asdict(sc.cage),
@@ -142,10 +147,11 @@ def write_results(trace: Any, verdicts: list[Criterion], out_dir: Path, rrd: boo
         "criteria": [asdict(v) for v in verdicts],
         "passed": passed,
         "events": [{"t_s": e.t_s, "kind": e.kind, "text": e.text} for e in trace.events],
+        **(extra or {}),
     }
     (out_dir / "metrics.json").write_text(json.dumps(doc, indent=2) + "\n")
     trace.write_csv(out_dir / "trace.csv")
-    lines = [f"# Mission check: {sc.name}", "", sc.title, "",
+    lines = [f"# Mission check: {sc.name}", "", sc.title, "", f"Flown by: {flown_by}", "",
              f"Verdict: **{'PASS' if passed else 'FAIL'}**", "", "## Criteria", ""]
     lines += [f"- {v.text()}" for v in verdicts]
     lines += ["", "## Metrics", "", "| metric | value |", "| --- | --- |"]
