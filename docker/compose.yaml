@@ -1,7 +1,15 @@
-# cagetrack's containerized mission. Run it with docker/e2e.sh (builds, waits with a time
-# limit, collects results, tears down, exits with the mission's verdict), or by hand:
+# cagetrack's containerized mission: the three MAVLink processes of issue 3, one container
+# each, and a Zenoh router between them. Run it with docker/e2e.sh (builds, starts in
+# order, waits with a time limit, collects results, tears down, exits with the mission's
+# verdict), or by hand with Docker Compose v2 (the depends_on conditions order the start):
 #
-#   docker compose -f docker/compose.yaml up --abort-on-container-exit --exit-code-from mission-runner
+#   docker compose -f docker/compose.yaml up --exit-code-from mission-runner
+#   docker compose -f docker/compose.yaml down
+#
+# Scenario variants are override files on top of this one (podman-compose 1.0.3 has no
+# profiles): compose.gcs-restart.yaml (real time; e2e.sh stops the ground station 20 s
+# mid-mission) and compose.split-networks.yaml (HIL over UDP on the vehicle network, an
+# isolation probe on the ground network).
 #
 # Variables (docker/e2e.sh sets them all):
 #   CAGETRACK_IMAGE     image with the `cagetrack` entrypoint        (cagetrack:local)
@@ -10,10 +18,12 @@
 #   CAGETRACK_MISSIONS  host folder with extra scenario files, at /missions (./scenarios)
 #   CAGETRACK_SCENARIO  the mission: a bundled name or /missions/FILE.toml (sea-trial)
 #   CAGETRACK_UID/GID   who owns the results                         (0:0)
+#   CAGETRACK_MISSION_TIMEOUT  the ground station gives up after (s) (600)
 #
-# Networks: `vehicle` carries the vehicle side (sim bridge, vehicle agent), `ground` the
-# ground station's side; only the Zenoh router is on both, so whatever crosses between them
-# is routed by it. Both are internal: nothing here needs to leave the machine.
+# Networks: `vehicle` carries the vehicle side (sim bridge and vehicle agent), `ground` the
+# ground station's side; only the Zenoh router is on both, so every frame between the ground
+# station and the vehicle is routed by it (all three are Zenoh clients of the router).
+# Both networks are internal: nothing here needs to leave the machine.
 #
 # The Zenoh router: where a registry is reachable, Zenoh's own router image does the same job
 # (image: eclipse/zenoh:1.10.2, with `--listen tcp/0.0.0.0:7447 --no-multicast-scouting`).
@@ -24,6 +34,20 @@ x-cagetrack: &cagetrack
   init: true
   environment:
     HOME: /tmp
+
+x-writer: &writer
+  user: "${CAGETRACK_UID:-0}:${CAGETRACK_GID:-0}"
+  volumes:
+    - ${CAGETRACK_RESULTS:-./results}:/results
+    - ${CAGETRACK_MISSIONS:-./scenarios}:/missions:ro
+
+# A vehicle-side service is healthy when it reaches the router (its only way to the ground).
+x-router-reachable: &router-reachable
+  test: ["CMD", "python3", "-m", "cagetrack.netcheck", "--reach", "zenoh-router:7447", "--retry", "0"]
+  interval: 2s
+  timeout: 5s
+  retries: 15
+  start_period: 2s
 
 services:
   zenoh-router:
@@ -38,62 +62,47 @@ services:
       retries: 15
       start_period: 2s
 
-  # Proof that the router routes: two zenoh clients on *different* networks, each connected
-  # only to the router; the ground-side one asks, the vehicle-side one answers.
-  zenoh-probe-vehicle:
-    <<: *cagetrack
-    container_name: ${CAGETRACK_PROJECT:-cagetrack}-zenoh-probe-vehicle
-    entrypoint: ["python3", "-m", "cagetrack.zenoh_router"]
-    command: ["serve", "--connect", "tcp/zenoh-router:7447", "--count", "1", "--timeout", "90"]
-    networks: [vehicle]
-    depends_on: [zenoh-router]
-
-  zenoh-probe-ground:
-    <<: *cagetrack
-    container_name: ${CAGETRACK_PROJECT:-cagetrack}-zenoh-probe-ground
-    entrypoint: ["python3", "-m", "cagetrack.zenoh_router"]
-    command: ["ask", "--connect", "tcp/zenoh-router:7447", "--message", "cagetrack e2e ping", "--timeout", "60"]
-    networks: [ground]
-    depends_on: [zenoh-router, zenoh-probe-vehicle]
-
-  # TODO(issue 3): the sim bridge (plant, cage, sensors; HIL to the agent). Not on main yet.
-  # Command lines below follow branch issue3 as of 58d46ee (`cagetrack sim-bridge --link`,
-  # `cagetrack agent --link --scenario`, `cagetrack gcs run --link --tlog`); they are NOT
-  # run here and NOT claimed to work. Enabling them: uncomment, and give the mission runner
-  # the ground station's command.
-  # sim-bridge:
-  #   <<: *cagetrack
-  #   container_name: ${CAGETRACK_PROJECT:-cagetrack}-sim-bridge
-  #   command: ["sim-bridge", "--link", "zenoh:tcp/zenoh-router:7447", "--trace", "/results/sim-trace.csv"]
-  #   networks: [vehicle]
-  #   depends_on: [zenoh-router]
-  #   volumes: ["${CAGETRACK_RESULTS:-./results}:/results"]
-  #
-  # TODO(issue 3): the vehicle agent (modes, controllers, mission executor).
-  # agent:
-  #   <<: *cagetrack
-  #   container_name: ${CAGETRACK_PROJECT:-cagetrack}-agent
-  #   command: ["agent", "--link", "zenoh:tcp/zenoh-router:7447", "--scenario", "${CAGETRACK_SCENARIO:-sea-trial}"]
-  #   networks: [vehicle]
-  #   depends_on: [zenoh-router]
-
-  # The mission runner. TODO(issue 3): becomes the ground station flying the mission over
-  # the router, recording .tlog (and .rrd), then judging it, e.g.
-  #   ["gcs", "run", "--link", "zenoh:tcp/zenoh-router:7447", "--tlog", "/results/mission.tlog",
-  #    "--events", "/results/events.jsonl", "--no-commands"]
-  # followed by the same [expect] judgement (gcs.mission_check.judge) on what it recorded.
-  # Until then it flies the same scenario in process and judges it by the same criteria:
-  # exit 0 = the mission met them, 1 = it did not, 2 = bad input.
+  # The mission runner: the ground station (cage relay, heartbeats, .tlog recording) flying
+  # the mission over Zenoh through the router, lockstep, then judging what it recorded by
+  # the scenario's [expect] criteria: exit 0 pass, 1 failed, 2 bad input, 3 no mission.
+  # Healthy once its links are open (the ready file), so the vehicle side starts after it.
   mission-runner:
-    <<: *cagetrack
+    <<: [*cagetrack, *writer]
     container_name: ${CAGETRACK_PROJECT:-cagetrack}-mission-runner
-    user: "${CAGETRACK_UID:-0}:${CAGETRACK_GID:-0}"
-    command: ["mission-check", "${CAGETRACK_SCENARIO:-sea-trial}", "--out", "/results/mission"]
+    command: ["gcs", "fly", "${CAGETRACK_SCENARIO:-sea-trial}", "--link", "zenoh:tcp/zenoh-router:7447?listen=0",
+              "--out", "/results/mission", "--ready-file", "/tmp/gcs-ready",
+              "--timeout", "${CAGETRACK_MISSION_TIMEOUT:-600}"]
     networks: [ground]
-    depends_on: [zenoh-router]
-    volumes:
-      - ${CAGETRACK_RESULTS:-./results}:/results
-      - ${CAGETRACK_MISSIONS:-./scenarios}:/missions:ro
+    depends_on:
+      zenoh-router: {condition: service_healthy}
+    healthcheck:
+      test: ["CMD", "test", "-f", "/tmp/gcs-ready"]
+      interval: 1s
+      timeout: 3s
+      retries: 60
+      start_period: 1s
+
+  # The vehicle agent: modes, controllers, mission executor (lockstep on the HIL link).
+  agent:
+    <<: [*cagetrack, *writer]
+    container_name: ${CAGETRACK_PROJECT:-cagetrack}-agent
+    command: ["agent", "--link", "zenoh:tcp/zenoh-router:7447", "--scenario", "${CAGETRACK_SCENARIO:-sea-trial}"]
+    networks: [vehicle]
+    depends_on:
+      mission-runner: {condition: service_healthy}
+    healthcheck: *router-reachable
+
+  # The sim bridge: plant, cage and sensors; HIL to the agent, the cage sensor to the ground.
+  # Its trace (the vehicle side's truth) goes to results/vehicle/.
+  sim-bridge:
+    <<: [*cagetrack, *writer]
+    container_name: ${CAGETRACK_PROJECT:-cagetrack}-sim-bridge
+    command: ["sim-bridge", "${CAGETRACK_SCENARIO:-sea-trial}", "--link", "zenoh:tcp/zenoh-router:7447",
+              "--trace", "/results/vehicle/sim-trace.csv"]
+    networks: [vehicle]
+    depends_on:
+      agent: {condition: service_healthy}
+    healthcheck: *router-reachable
 
 networks:
   vehicle:

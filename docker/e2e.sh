@@ -3,12 +3,20 @@
 # wait (with a time limit), collect results and logs, tear everything down (always), and
 # exit with the mission's verdict.
 #
-#   docker/e2e.sh [--scenario NAME|FILE.toml] [--results DIR] [--timeout S] [--no-build]
+#   docker/e2e.sh [--case CASE] [--scenario NAME|FILE.toml] [--results DIR] [--timeout S] [--no-build]
 #
-#   exit 0  the mission met its criteria (and the Zenoh router routed)
-#   exit 1  the mission failed its criteria
+#   --case router          (default) router, sim bridge, agent, ground station in four
+#                          containers; the ground station reaches the vehicle only through
+#                          the Zenoh router; lockstep
+#   --case gcs-restart     the same in real time; the ground station's container is stopped
+#                          for --gap S (20) seconds mid-mission and started again
+#   --case split-networks  HIL over UDP on the vehicle network only; probes prove neither side
+#                          knows the other's containers, only the router
+#
+#   exit 0  the mission met its criteria (and the case's own checks held)
+#   exit 1  the mission failed its criteria (or the case's checks: e.g. data lost on restart)
 #   exit 2  the mission refused its input (bad scenario or criteria)
-#   exit 3  the pipeline itself failed: build, start, router health, routing probe, time limit
+#   exit 3  the pipeline itself failed: build, start, health, network probe, time limit
 #
 # Engine: CAGETRACK_ENGINE=docker|podman (default: a Docker daemon that answers, else Podman,
 # via podman-compose). Base image: CAGETRACK_BASE=official|local|auto (default auto: the
@@ -25,16 +33,27 @@ scenario=sea-trial
 results=""
 timeout_s=600
 build=1
+case_name=router
+gap_s=20
 while [ $# -gt 0 ]; do
   case "$1" in
+    --case) case_name="$2"; shift 2 ;;
+    --gap) gap_s="$2"; shift 2 ;;
     --scenario) scenario="$2"; shift 2 ;;
     --results) results="$2"; shift 2 ;;
     --timeout) timeout_s="$2"; shift 2 ;;
     --no-build) build=0; shift ;;
-    -h|--help) sed -n '2,17p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,27p' "$0"; exit 0 ;;
     *) die "unknown argument $1 (see --help)" ;;
   esac
 done
+
+case "$case_name" in
+  router) overlay=() ;;
+  gcs-restart) overlay=(-f "$here/compose.gcs-restart.yaml") ;;
+  split-networks) overlay=(-f "$here/compose.split-networks.yaml") ;;
+  *) die "unknown --case $case_name (router, gcs-restart, split-networks)" ;;
+esac
 
 t0=$(date +%s.%N)
 elapsed() { awk -v a="$1" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }'; }
@@ -56,7 +75,7 @@ else
   export CAGETRACK_SCENARIO="$scenario"
   label="$scenario"
 fi
-results="${results:-$repo/e2e-results/$label}"
+results="${results:-$repo/e2e-results/$label-$case_name}"
 rm -rf "$results"
 mkdir -p "$results/logs"
 results="$(cd "$results" && pwd)"
@@ -65,8 +84,12 @@ CAGETRACK_UID="$(id -u)"
 CAGETRACK_GID="$(id -g)"
 export CAGETRACK_UID CAGETRACK_GID
 
-compose=("${COMPOSE[@]}" -p "$CAGETRACK_PROJECT" -f "$here/compose.yaml")
-services=(zenoh-router zenoh-probe-vehicle zenoh-probe-ground mission-runner)
+export CAGETRACK_MISSION_TIMEOUT="$timeout_s"
+compose=("${COMPOSE[@]}" -p "$CAGETRACK_PROJECT" -f "$here/compose.yaml" "${overlay[@]}")
+services=(zenoh-router mission-runner agent sim-bridge)
+probes=()
+[ "$case_name" = split-networks ] && probes=(ground-probe vehicle-probe)
+services+=("${probes[@]}")
 cname() { echo "${CAGETRACK_PROJECT}-$1"; }
 
 # ---- build -------------------------------------------------------------------------
@@ -123,7 +146,7 @@ teardown() {
   done
   "${compose[@]}" down >"$results/logs/compose-down.log" 2>&1
   for s in "${services[@]}"; do "$ENGINE" rm -f "$(cname "$s")" >/dev/null 2>&1; done
-  for n in vehicle ground; do
+  for n in vehicle ground; do  # compose down may leave them (podman-compose 1.0.3)
     "$ENGINE" network rm "${CAGETRACK_PROJECT}_${n}" >/dev/null 2>&1
   done
   [ "$ENGINE" = podman ] && podman pod rm -f "pod_${CAGETRACK_PROJECT}" >/dev/null 2>&1
@@ -134,58 +157,123 @@ trap 'exit 130' INT
 trap 'exit 143' TERM
 
 tr=$(date +%s.%N)
-log "starting $CAGETRACK_PROJECT: mission $CAGETRACK_SCENARIO, results in $results"
-if ! "${compose[@]}" up -d >"$results/logs/compose-up.log" 2>&1; then
+log "starting $CAGETRACK_PROJECT ($case_name): mission $CAGETRACK_SCENARIO, results in $results"
+# Created together, started in order (router, ground station, agent, sim bridge), each once
+# the one before is healthy: podman-compose 1.0.3 ignores depends_on conditions.
+if ! "${compose[@]}" up --no-start >"$results/logs/compose-up.log" 2>&1; then
   tail -30 "$results/logs/compose-up.log" >&2
   log "compose up failed"
   exit 3
 fi
-
 deadline=$(( $(date +%s) + timeout_s ))
-router_healthy=0
-router_s=""
 # Health: Docker runs the compose healthcheck itself; Podman 4.3 schedules it with systemd
 # timers, absent here, so it is run by hand (same command, from the compose file).
-while [ "$(date +%s)" -lt "$deadline" ]; do
+healthy() {
   if [ "$ENGINE" = podman ]; then
-    podman healthcheck run "$(cname zenoh-router)" >/dev/null 2>&1 && router_healthy=1
+    podman healthcheck run "$(cname "$1")" >/dev/null 2>&1
   else
-    [ "$(state zenoh-router Health.Status)" = healthy ] && router_healthy=1
+    [ "$(state "$1" Health.Status)" = healthy ]
   fi
-  [ "$router_healthy" -eq 1 ] && { router_s=$(elapsed "$tr"); break; }
-  [ "$(state zenoh-router Status)" = running ] || break
-  sleep 1
+}
+start_healthy() {  # start a service and wait until it is healthy; fails if it exits first
+  "$ENGINE" start "$(cname "$1")" >>"$results/logs/compose-up.log" 2>&1 || return 1
+  while [ "$(date +%s)" -lt "$deadline" ]; do
+    healthy "$1" && return 0
+    [ "$(state "$1" Status)" = running ] || return 1
+    sleep 0.5
+  done
+  return 1
+}
+health_s="{"
+started=1
+for s in zenoh-router mission-runner agent sim-bridge; do
+  if ! start_healthy "$s"; then
+    log "$s never became healthy ($(state "$s" Status))"
+    started=0
+    break
+  fi
+  log "$s healthy after $(elapsed "$tr") s"
+  health_s+="\"$s\": $(elapsed "$tr"), "
 done
-if [ "$router_healthy" -eq 1 ]; then
-  log "zenoh router healthy after ${router_s} s"
-else
-  log "zenoh router never became healthy"
+health_s="${health_s%, }}"
+[ "$health_s" = "}" ] && health_s="{}"
+for p in "${probes[@]}"; do "$ENGINE" start "$(cname "$p")" >>"$results/logs/compose-up.log" 2>&1; done
+
+# gcs-restart: once the vehicle has handed off to cage tracking and settled (the handoff
+# event + --settle S of wall time; real time, so wall = mission time), stop the ground
+# station's container for $gap_s s, then start the same container again.
+restart_json=null
+if [ "$started" -eq 1 ] && [ "$case_name" = gcs-restart ]; then
+  settle_wait="${CAGETRACK_RESTART_AFTER_HANDOFF_S:-32}"
+  ev="$results/mission/events-01.jsonl"
+  while [ "$(date +%s)" -lt "$deadline" ] && ! grep -q '"text": "handoff' "$ev" 2>/dev/null; do
+    [ "$(state mission-runner Status)" = running ] || break
+    sleep 0.5
+  done
+  if grep -q '"text": "handoff' "$ev" 2>/dev/null; then
+    sleep "$settle_wait"
+    ts=$(date +%s.%N)
+    log "stopping the ground station (mission-runner) for ${gap_s} s"
+    "$ENGINE" stop -t 10 "$(cname mission-runner)" >>"$results/logs/restart.log" 2>&1
+    first_rc=$(state mission-runner ExitCode)
+    "$ENGINE" logs "$(cname mission-runner)" >"$results/logs/mission-runner-before-stop.log" 2>&1
+    sleep "$gap_s"
+    log "starting the ground station again (stopped $(elapsed "$ts") s; first run exited $first_rc)"
+    "$ENGINE" start "$(cname mission-runner)" >>"$results/logs/restart.log" 2>&1
+    restart_json="{\"stopped_s\": $(elapsed "$ts"), \"first_run_exit\": $first_rc, \"after_handoff_s\": $settle_wait}"
+  else
+    log "no handoff event from the ground station: cannot stage the restart"
+    started=0
+  fi
 fi
 
-waited=(mission-runner zenoh-probe-ground zenoh-probe-vehicle)
 timed_out=0
-for s in "${waited[@]}"; do
-  while [ "$(state "$s" Status)" != exited ]; do
-    if [ "$(state "$s" Status)" = missing ]; then break; fi
-    if [ "$(date +%s)" -ge "$deadline" ]; then timed_out=1; break 2; fi
-    sleep 1
+if [ "$started" -eq 1 ]; then
+  for s in mission-runner sim-bridge "${probes[@]}"; do
+    while [ "$(state "$s" Status)" != exited ]; do
+      if [ "$(state "$s" Status)" = missing ]; then break; fi
+      if [ "$(date +%s)" -ge "$deadline" ]; then timed_out=1; break 2; fi
+      sleep 1
+    done
   done
-done
+fi
 run_s=$(elapsed "$tr")
 # Exit code of a finished container; null for one still running (or never created).
 code() { if [ "$(state "$1" Status)" = exited ]; then state "$1" ExitCode; else echo null; fi; }
 mission_rc=$(code mission-runner)
-probe_rc=$(code zenoh-probe-ground)
-serve_rc=$(code zenoh-probe-vehicle)
+sim_rc=$(code sim-bridge)
 [ "$timed_out" -eq 1 ] && log "time limit of ${timeout_s} s reached"
 
 verdict=$mission_rc
 pipeline_ok=1
-if [ "$timed_out" -eq 1 ] || [ "$router_healthy" -ne 1 ] || [ "$probe_rc" != 0 ] || [ "$serve_rc" != 0 ]; then
-  pipeline_ok=0
-fi
-case "$mission_rc" in 0|1|2) ;; *) pipeline_ok=0 ;; esac
+why=""
+[ "$started" -eq 1 ] || { pipeline_ok=0; why+=" start/health"; }
+[ "$timed_out" -eq 0 ] || { pipeline_ok=0; why+=" time-limit"; }
+[ "$sim_rc" = 0 ] || { pipeline_ok=0; why+=" sim-bridge-exit-$sim_rc"; }
+probe_json="{"
+for p in "${probes[@]}"; do
+  prc=$(code "$p")
+  probe_json+="\"$p\": $prc, "
+  [ "$prc" = 0 ] || { pipeline_ok=0; why+=" $p-exit-$prc"; }
+done
+probe_json="${probe_json%, }}"
+[ "$probe_json" = "}" ] && probe_json="{}"
+case "$mission_rc" in 0|1|2) ;; *) pipeline_ok=0; why+=" mission-runner-exit-$mission_rc" ;; esac
 [ "$pipeline_ok" -eq 1 ] || verdict=3
+
+# gcs-restart's own checks, on what the run left (in a throw-away container, no network).
+restart_check=null
+if [ "$case_name" = gcs-restart ] && [ "$pipeline_ok" -eq 1 ]; then
+  set +e
+  "$ENGINE" run --rm --network none --user "$CAGETRACK_UID:$CAGETRACK_GID" -v "$results:/results" \
+    -v "$CAGETRACK_MISSIONS:/missions:ro" "$IMAGE" gcs check-restart /results/mission \
+    --scenario "$CAGETRACK_SCENARIO" --trace /results/vehicle/sim-trace.csv --min-gap "$(( gap_s / 2 ))" \
+    >"$results/logs/check-restart.log" 2>&1
+  restart_check=$?
+  set -e
+  cat "$results/logs/check-restart.log" >&2
+  if [ "$restart_check" -ne 0 ] && [ "$verdict" -eq 0 ]; then verdict=1; fi
+fi
 
 cat >"$results/e2e.json" <<JSON
 {
@@ -195,18 +283,21 @@ cat >"$results/e2e.json" <<JSON
   "scenario": "$CAGETRACK_SCENARIO",
   "base_s": $base_s,
   "build_s": $build_s,
-  "router_healthy": $([ "$router_healthy" -eq 1 ] && echo true || echo false),
-  "router_healthy_after_s": ${router_s:-null},
+  "case": "$case_name",
+  "healthy_after_s": $health_s,
+  "restart": $restart_json,
+  "restart_check": $restart_check,
   "run_s": $run_s,
   "timed_out": $([ "$timed_out" -eq 1 ] && echo true || echo false),
-  "exit_codes": {"mission-runner": $mission_rc, "zenoh-probe-ground": $probe_rc, "zenoh-probe-vehicle": $serve_rc},
+  "exit_codes": {"mission-runner": $mission_rc, "sim-bridge": $sim_rc, "probes": $probe_json},
+  "pipeline_problems": "${why# }",
   "verdict": $verdict,
   "total_s": $(elapsed "$t0")
 }
 JSON
 teardown
 trap - EXIT
-log "routing probe: ground->router->vehicle exit $probe_rc, vehicle side exit $serve_rc"
+[ -n "$why" ] && log "pipeline problems:$why"
 if [ "$mission_rc" = null ]; then
   log "mission-runner had not finished; run ${run_s} s, total $(elapsed "$t0") s"
 else
@@ -215,6 +306,7 @@ fi
 if [ -f "$results/mission/report.md" ]; then
   grep -E '^- ' "$results/mission/report.md" | sed 's/^- /  criterion: /' >&2 || true
 fi
+[ "$restart_check" = null ] || log "restart checks (cagetrack gcs check-restart): exit $restart_check"
 case "$verdict" in
   0) log "PASS: mission $label met its criteria (results: $results)" ;;
   1) log "FAIL: mission $label failed its criteria (report: $results/mission/report.md)" ;;
