@@ -4,10 +4,9 @@
 # on by itself (its cage model predicts through the missing setpoints), the recording from
 # before the stop must survive (a new flight-NN.tlog after the restart), and the ground
 # station must pick the vehicle up again (checked by `cagetrack gcs check-restart`).
+# Commands are strings, as in compose.yaml: podman-compose 1.0.3 would append lists.
 services:
   agent:
-    command: ["agent", "--link", "zenoh:tcp/zenoh-router:7447", "--scenario", "${CAGETRACK_SCENARIO:-sea-trial}",
-              "--realtime"]
+    command: agent --link zenoh:tcp/zenoh-router:7447 --scenario ${CAGETRACK_SCENARIO:-sea-trial} --realtime
   sim-bridge:
-    command: ["sim-bridge", "${CAGETRACK_SCENARIO:-sea-trial}", "--link", "zenoh:tcp/zenoh-router:7447",
-              "--trace", "/results/vehicle/sim-trace.csv", "--realtime"]
+    command: sim-bridge ${CAGETRACK_SCENARIO:-sea-trial} --link zenoh:tcp/zenoh-router:7447 --trace /results/vehicle/sim-trace.csv --realtime

@@ -3,14 +3,13 @@
 # vehicle's internal bus would be - and the ground station reaches the vehicle only through
 # the Zenoh router. Two probes prove the separation from each side: the ground network
 # knows the router but not the sim bridge or the agent, and the vehicle network does not
-# know the ground station.
+# know the ground station. (Commands are strings, as in compose.yaml: podman-compose 1.0.3
+# would append lists.)
 services:
   agent:
-    command: ["agent", "--link", "zenoh:tcp/zenoh-router:7447", "--scenario", "${CAGETRACK_SCENARIO:-sea-trial}",
-              "--hil", "udpin:0.0.0.0:14560"]
+    command: agent --link zenoh:tcp/zenoh-router:7447 --scenario ${CAGETRACK_SCENARIO:-sea-trial} --hil udpin:0.0.0.0:14560
   sim-bridge:
-    command: ["sim-bridge", "${CAGETRACK_SCENARIO:-sea-trial}", "--link", "zenoh:tcp/zenoh-router:7447",
-              "--hil", "udpout:agent:14560", "--trace", "/results/vehicle/sim-trace.csv"]
+    command: sim-bridge ${CAGETRACK_SCENARIO:-sea-trial} --link zenoh:tcp/zenoh-router:7447 --hil udpout:agent:14560 --trace /results/vehicle/sim-trace.csv
   ground-probe:
     image: ${CAGETRACK_IMAGE:-cagetrack:local}
     init: true

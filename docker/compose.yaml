@@ -41,14 +41,6 @@ x-writer: &writer
     - ${CAGETRACK_RESULTS:-./results}:/results
     - ${CAGETRACK_MISSIONS:-./scenarios}:/missions:ro
 
-# A vehicle-side service is healthy when it reaches the router (its only way to the ground).
-x-router-reachable: &router-reachable
-  test: ["CMD", "python3", "-m", "cagetrack.netcheck", "--reach", "zenoh-router:7447", "--retry", "0"]
-  interval: 2s
-  timeout: 5s
-  retries: 15
-  start_period: 2s
-
 services:
   zenoh-router:
     <<: *cagetrack
@@ -86,23 +78,38 @@ services:
   agent:
     <<: [*cagetrack, *writer]
     container_name: ${CAGETRACK_PROJECT:-cagetrack}-agent
-    command: ["agent", "--link", "zenoh:tcp/zenoh-router:7447", "--scenario", "${CAGETRACK_SCENARIO:-sea-trial}"]
+    # (a string, not a list: podman-compose 1.0.3 appends an override file's list to this one)
+    command: agent --link zenoh:tcp/zenoh-router:7447 --scenario ${CAGETRACK_SCENARIO:-sea-trial}
     networks: [vehicle]
     depends_on:
       mission-runner: {condition: service_healthy}
-    healthcheck: *router-reachable
+    # Healthy once its Zenoh session is connected to the router (its only way to the ground
+    # station): the next container starts only then. Starting one container makes Podman
+    # reload aardvark-dns, and a name looked up during that moment can fail (the likely cause of
+    # one agent start that failed "Unable to connect to tcp/zenoh-router:7447" as the sim bridge
+    # started beside it).
+    healthcheck:
+      test: ["CMD", "python3", "-m", "cagetrack.netcheck", "--connected", "7447"]
+      interval: 2s
+      timeout: 5s
+      retries: 15
+      start_period: 2s
 
   # The sim bridge: plant, cage and sensors; HIL to the agent, the cage sensor to the ground.
   # Its trace (the vehicle side's truth) goes to results/vehicle/.
   sim-bridge:
     <<: [*cagetrack, *writer]
     container_name: ${CAGETRACK_PROJECT:-cagetrack}-sim-bridge
-    command: ["sim-bridge", "${CAGETRACK_SCENARIO:-sea-trial}", "--link", "zenoh:tcp/zenoh-router:7447",
-              "--trace", "/results/vehicle/sim-trace.csv"]
+    command: sim-bridge ${CAGETRACK_SCENARIO:-sea-trial} --link zenoh:tcp/zenoh-router:7447 --trace /results/vehicle/sim-trace.csv
     networks: [vehicle]
     depends_on:
       agent: {condition: service_healthy}
-    healthcheck: *router-reachable
+    healthcheck:  # connected to the router, as the agent
+      test: ["CMD", "python3", "-m", "cagetrack.netcheck", "--connected", "7447"]
+      interval: 2s
+      timeout: 5s
+      retries: 15
+      start_period: 2s
 
 networks:
   vehicle:

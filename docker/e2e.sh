@@ -233,6 +233,9 @@ if [ "$started" -eq 1 ]; then
     while [ "$(state "$s" Status)" != exited ]; do
       if [ "$(state "$s" Status)" = missing ]; then break; fi
       if [ "$(date +%s)" -ge "$deadline" ]; then timed_out=1; break 2; fi
+      # a vehicle side that died mid-mission: no need to wait for the ground station's timeouts
+      if [ "$(state sim-bridge Status)" = exited ] && [ "$(state sim-bridge ExitCode)" != 0 ]; then break 2; fi
+      if [ "$(state agent Status)" = exited ] && [ "$(state sim-bridge Status)" != exited ]; then break 2; fi
       sleep 1
     done
   done

@@ -43,3 +43,20 @@ def test_nothing_to_check_is_refused():
     """No check given is bad input (argparse exit 2), not a pass."""
     r = subprocess.run(CHECK, capture_output=True, text=True, timeout=30)
     assert r.returncode == 2
+
+
+def test_connected_sees_an_established_connection_and_only_then():
+    """--connected PORT passes while a TCP connection to that port is open, fails once it is closed."""
+    with socket.socket() as srv:
+        srv.bind(("127.0.0.1", 0))
+        srv.listen()
+        port = srv.getsockname()[1]
+        cli = socket.create_connection(("127.0.0.1", port), 2)
+        peer, _ = srv.accept()
+        r = subprocess.run([*CHECK, "--connected", str(port)], capture_output=True, text=True, timeout=30)
+        assert r.returncode == 0, r.stdout
+        cli.close()
+        peer.close()
+    r = subprocess.run([*CHECK, "--connected", str(port)], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 1
+    assert "no established connection" in r.stdout
