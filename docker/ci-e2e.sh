@@ -1,11 +1,20 @@
 #!/usr/bin/env bash
-# CI's containerized missions (for .ci/run, after the unit tests):
-#   1. the sea-trial mission must PASS (docker/e2e.sh exit 0);
-#   2. a mission that must FAIL (cage period 8 s, controller designed for 20 s, zero-error
-#      criterion) must be reported as a failed mission (exit 1, not 0 and not a pipeline
-#      error), proving the pipeline's verdict is real.
-# Exits 0 only if both hold. Prints the timings (base image, image, each run) and writes
-# them to e2e-results/ci-e2e.json.
+# CI's containerized missions (for .ci/run, after the unit tests). Each is docker/e2e.sh
+# with its expected verdict:
+#   sea-trial        --case router          must PASS (0): four containers, lockstep, the
+#                                           ground station reaches the vehicle only through
+#                                           the Zenoh router and judges its own .tlog
+#   must-fail        --case router          must FAIL (1): cage period 8 s, controller
+#                                           designed for 20 s, zero-error criterion - proves
+#                                           a failed mission is reported as one
+#   split-networks   --case split-networks  must PASS (0): HIL over UDP on the vehicle network
+#                                           only; probes prove each side knows only the router
+#   gcs-restart      --case gcs-restart     must PASS (0): real time (150 s); the ground
+#                                           station stopped 20 s mid-mission and restarted
+# Exits 0 only if every verdict is the expected one. Prints the timings (base image, image,
+# each run) and writes them to e2e-results/ci-e2e.json.
+#
+#   docker/ci-e2e.sh [--quick]     --quick leaves out gcs-restart (the 150 s real-time run)
 #
 # On CI (CI=true) no registry is reachable: the base image is built from Debian packages
 # (docker/build-base.sh, cached in the engine's store) and the engine is Podman.
@@ -15,6 +24,13 @@ repo="$(cd "$here/.." && pwd)"
 # shellcheck source=lib.sh
 . "$here/lib.sh"
 
+quick=0
+case "${1:-}" in
+  --quick) quick=1 ;;
+  "") ;;
+  -h|--help) sed -n '2,19p' "$0"; exit 0 ;;
+  *) die "unknown argument $1 (see --help)" ;;
+esac
 if [ "${CI:-}" = true ]; then
   export CAGETRACK_ENGINE="${CAGETRACK_ENGINE:-podman}"
   export CAGETRACK_BASE="${CAGETRACK_BASE:-local}"
@@ -32,39 +48,47 @@ if [ -z "${BASE_IMAGE:-}" ] && [ "${CAGETRACK_BASE:-auto}" = local ]; then
   base_s=$(since "$tb")
 fi
 
-fail=0
-t1=$(now)
-set +e
-"$here/e2e.sh" --scenario sea-trial --results "$out/sea-trial"
-pass_rc=$?
-set -e
-pass_s=$(since "$t1")
-if [ "$pass_rc" -ne 0 ]; then
-  log "FAIL: the sea-trial mission must pass, e2e.sh exited $pass_rc"
-  fail=1
-fi
+# name | expected exit | e2e.sh arguments
+runs=(
+  "sea-trial|0|--case router --scenario sea-trial --timeout 300"
+  "must-fail|1|--no-build --case router --scenario $here/scenarios/must-fail-cage-period.toml --timeout 300"
+  "split-networks|0|--no-build --case split-networks --scenario sea-trial --timeout 300"
+)
+[ "$quick" -eq 1 ] || runs+=("gcs-restart|0|--no-build --case gcs-restart --scenario sea-trial --timeout 420")
 
-t2=$(now)
-set +e
-"$here/e2e.sh" --no-build --scenario "$here/scenarios/must-fail-cage-period.toml" --results "$out/must-fail"
-mf_rc=$?
-set -e
-mf_s=$(since "$t2")
-if [ "$mf_rc" -ne 1 ]; then
-  log "FAIL: the must-fail mission must be reported failed (exit 1), e2e.sh exited $mf_rc"
-  fail=1
-fi
+fail=0
+json_runs=""
+table=""
+for r in "${runs[@]}"; do
+  IFS='|' read -r name want args <<<"$r"
+  tr=$(now)
+  set +e
+  # shellcheck disable=SC2086  # args are words on purpose
+  "$here/e2e.sh" $args --results "$out/$name"
+  rc=$?
+  set -e
+  s=$(since "$tr")
+  ok=true
+  if [ "$rc" -ne "$want" ]; then
+    ok=false
+    fail=1
+    log "UNEXPECTED: $name must exit $want, e2e.sh exited $rc (logs: $out/$name/logs/)"
+  fi
+  json_runs+="{\"name\": \"$name\", \"expected\": $want, \"exit\": $rc, \"seconds\": $s, \"ok\": $ok}, "
+  table+="$(printf '  %-15s expected %s  got %s  %7s s  %s' "$name" "$want" "$rc" "$s" "$([ "$ok" = true ] && echo ok || echo UNEXPECTED)")"$'\n'
+done
 
 build_s=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1])).get('build_s', 0))" \
   "$out/sea-trial/e2e.json" 2>/dev/null || echo null)
 cat >"$out/ci-e2e.json" <<JSON
-{"base_image_s": $base_s, "image_build_s": $build_s, "sea_trial_e2e_s": $pass_s, "sea_trial_rc": $pass_rc,
- "must_fail_e2e_s": $mf_s, "must_fail_rc": $mf_rc, "total_s": $(since "$t0"), "ok": $([ $fail -eq 0 ] && echo true || echo false)}
+{"base_image_s": $base_s, "image_build_s": $build_s, "runs": [${json_runs%, }],
+ "total_s": $(since "$t0"), "ok": $([ $fail -eq 0 ] && echo true || echo false)}
 JSON
-log "timings: base image ${base_s} s, image build ${build_s} s, sea-trial e2e ${pass_s} s (incl. build), must-fail e2e ${mf_s} s, total $(since "$t0") s"
+log "timings: base image ${base_s} s, image build ${build_s} s (inside sea-trial's run), total $(since "$t0") s"
+printf '%s' "$table" >&2
 if [ "$fail" -eq 0 ]; then
-  echo "containerized missions OK: sea-trial passed its criteria; the must-fail mission failed them, as it must"
+  echo "containerized missions OK: every verdict as expected (sea-trial passed; must-fail failed, as it must)"
 else
-  echo "containerized missions: FAILED (sea-trial rc $pass_rc, must-fail rc $mf_rc; logs in $out/)"
+  echo "containerized missions: FAILED (see above; logs in $out/)"
 fi
 exit "$fail"
