@@ -26,7 +26,8 @@ from vehicle_agent.params import default_params
 
 TRACE_COLUMNS = ("t_s", "depth_m", "command_m", "cage_m", "planes_rad", "mode", "error_m",
                  "pitch_rad", "pitch_rate_rad_s", "heave_m_s", "depth_rate_m_s", "saturated",
-                 "xcom1", "xcom2")
+                 "xcom1", "xcom2", "meas_depth_m", "meas_pitch_rad", "meas_pitch_rate_rad_s",
+                 "meas_depth_rate_m_s")
 
 
 @dataclass
@@ -34,7 +35,9 @@ class Trace:
     """Time series of a run, one row per step; ``planes_rad[k]`` is held over step k.
 
     Every array has shape (n,). ``command_m`` is the depth the active controller aimed at;
-    ``error_m`` is the vehicle's depth minus the cage's.
+    ``error_m`` is the vehicle's depth minus the cage's. ``depth_m`` ... ``depth_rate_m_s``
+    are the plant's true states; the ``meas_*`` columns are what the vehicle's sensors read
+    (with the scenario's noise), i.e. what an onboard log would hold.
     """
 
     scenario: Scenario
@@ -52,6 +55,10 @@ class Trace:
     saturated: np.ndarray
     xcom1: np.ndarray
     xcom2: np.ndarray
+    meas_depth_m: np.ndarray
+    meas_pitch_rad: np.ndarray
+    meas_pitch_rate_rad_s: np.ndarray
+    meas_depth_rate_m_s: np.ndarray
     events: list[Event] = field(default_factory=list)
 
     @property
@@ -85,13 +92,27 @@ def make_core(scenario: Scenario) -> VehicleCore:
     return VehicleCore(load_coefficients(scenario.design), default_params(**scenario.params))
 
 
+def planes_dither(sc: Scenario) -> np.ndarray | None:
+    """The scenario's identification test signal per step, shape (steps,), or None.
+
+    A pseudo-random binary sequence of +-``planes_dither_rad``, each level held
+    ``planes_dither_hold_s``; seeded from the scenario's sensor seed, so runs repeat.
+    """
+    if sc.planes_dither_rad <= 0:
+        return None
+    hold = max(1, int(round(sc.planes_dither_hold_s / sc.dt_s)))
+    levels = np.random.default_rng(sc.seed + 7919).choice([-1.0, 1.0], size=sc.steps // hold + 1)
+    return sc.planes_dither_rad * np.repeat(levels, hold)[: sc.steps]
+
+
 def run_scenario(scenario: Scenario | str | Path) -> Trace:
     """Run a scenario in process and return its trace."""
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-    plant = LinearPlant(load_coefficients(sc.truth), sc.dt_s, sc.initial_depth_m)
+    plant = LinearPlant(load_coefficients(sc.truth), sc.dt_s, sc.initial_depth_m, sc.planes_lag_tau)
     sensors = SensorModel(sc.noise, sc.seed)
     core = make_core(sc)
     n = sc.steps
+    dither = planes_dither(sc)
     cols = {c: np.zeros(n) for c in TRACE_COLUMNS if c not in ("mode", "saturated")}
     saturated = np.zeros(n, dtype=bool)
     modes: list[str] = []
@@ -102,20 +123,29 @@ def run_scenario(scenario: Scenario | str | Path) -> Trace:
         cage_m = sc.cage.depth_m(t)
         core.push_setpoint(CageSetpoint(cage_m, sc.cage.rate_m_s(t), t))
         core.sense(SensorSample(t, r.depth_m, r.pitch_rad, r.pitch_rate_rad_s, r.depth_rate_m_s))
+        scheduled = sc.scheduled_depth_m(t)
         if k == 0:
             if sc.mode is Mode.DEPTH_HOLD:
-                core.set_hold_depth(cage_m if sc.follow_cage else sc.cage.mean_m)
+                core.set_hold_depth(cage_m if sc.follow_cage else
+                                    scheduled if scheduled is not None else sc.cage.mean_m)
             core.set_mode(sc.mode, f"scenario {sc.name} start")
         elif sc.follow_cage:
             core.set_hold_depth(cage_m)
+        elif scheduled is not None:
+            core.set_hold_depth(scheduled)
         res = core.control()
         events.extend(res.events)
         out = res.output
+        planes = res.planes_rad
+        if dither is not None:
+            # the test signal is added at the actuator, limited like any command
+            limit = plant.coeffs.planes_limit_rad
+            planes = max(-limit, min(limit, planes + dither[k]))
         cols["t_s"][k] = t
         cols["depth_m"][k] = plant.depth_m
         cols["command_m"][k] = out.command_m if out.command_m is not None else np.nan
         cols["cage_m"][k] = cage_m
-        cols["planes_rad"][k] = res.planes_rad
+        cols["planes_rad"][k] = planes
         cols["error_m"][k] = plant.depth_m - cage_m
         cols["pitch_rad"][k] = plant.x[2]
         cols["pitch_rate_rad_s"][k] = plant.x[1]
@@ -123,7 +153,11 @@ def run_scenario(scenario: Scenario | str | Path) -> Trace:
         cols["depth_rate_m_s"][k] = plant.depth_rate_m_s
         cols["xcom1"][k] = out.xcom1 if out.xcom1 is not None else 0.0
         cols["xcom2"][k] = out.xcom2 if out.xcom2 is not None else 0.0
+        cols["meas_depth_m"][k] = r.depth_m
+        cols["meas_pitch_rad"][k] = r.pitch_rad
+        cols["meas_pitch_rate_rad_s"][k] = r.pitch_rate_rad_s
+        cols["meas_depth_rate_m_s"][k] = r.depth_rate_m_s
         saturated[k] = res.output.saturated
         modes.append(res.mode.label)
-        plant.step(res.planes_rad)
+        plant.step(planes)
     return Trace(scenario=sc, mode=modes, saturated=saturated, events=events, **cols)

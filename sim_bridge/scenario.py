@@ -9,6 +9,7 @@ Example (``scenarios/sea-trial.toml``)::
     truth = "aries"            # plant coefficients (name or path)
     design = "aries"           # controller design coefficients
     initial_depth_m = 0.0
+    planes_lag_tau = 0.5       # optional planes actuator lag (Appendix C); default none
     [cage]
     mean_m = 3.0
     amplitude_m = 0.5
@@ -16,6 +17,10 @@ Example (``scenarios/sea-trial.toml``)::
     [control]
     mode = "mission"           # mission | cage_tracking | depth_hold
     follow_cage = false        # depth_hold only: hold target follows the cage (Figure 3)
+    depth_schedule = [[0, 4.0], [40, 10.0]]  # depth_hold only: [t_s, depth_m] steps
+    depth_schedule_repeat_s = 80.0  # optional: the schedule repeats with this period
+    planes_dither_rad = 0.1    # identification test signal added at the actuator: a
+    planes_dither_hold_s = 1.0 #   pseudo-random binary sequence, +-amplitude, held this long
     [params]                   # vehicle-agent tunables (validated)
     ES_ANTIWINDUP = 0
     [thesis]                   # what the thesis reports, for the reproduction report
@@ -52,6 +57,11 @@ class Scenario:
     cage: CageMotion = field(default_factory=CageMotion)
     mode: Mode = Mode.MISSION
     follow_cage: bool = False
+    depth_schedule: list[tuple[float, float]] = field(default_factory=list)
+    depth_schedule_repeat_s: float | None = None
+    planes_lag_tau: float | None = None
+    planes_dither_rad: float = 0.0
+    planes_dither_hold_s: float = 1.0
     params: dict[str, float] = field(default_factory=dict)
     noise: dict[str, float] = field(default_factory=dict)
     seed: int = 0
@@ -64,6 +74,36 @@ class Scenario:
     def steps(self) -> int:
         """Number of control steps (rows of the trace)."""
         return int(round(self.duration_s / self.dt_s))
+
+    def scheduled_depth_m(self, t_s: float) -> float | None:
+        """The depth-hold target the schedule sets at ``t_s`` (None without a schedule)."""
+        if self.depth_schedule_repeat_s is not None:
+            t_s = t_s % self.depth_schedule_repeat_s
+        target = None
+        for t_from, depth in self.depth_schedule:
+            if t_s + 1e-9 >= t_from:
+                target = depth
+        return target
+
+
+def _parse_schedule(raw: object, path: Path) -> list[tuple[float, float]]:
+    """``[[t_s, depth_m], ...]`` with increasing times, starting at 0."""
+    if not isinstance(raw, list) or not raw:
+        raise CagetrackError(f"{path}: control.depth_schedule must be a non-empty list of [t_s, depth_m]")
+    out: list[tuple[float, float]] = []
+    for item in raw:
+        if not (isinstance(item, list) and len(item) == 2
+                and all(isinstance(v, int | float) and not isinstance(v, bool) for v in item)):
+            raise CagetrackError(f"{path}: control.depth_schedule entry {item!r} is not [t_s, depth_m]")
+        t_s, depth_m = float(item[0]), float(item[1])
+        require_finite(schedule_t_s=t_s, schedule_depth_m=depth_m)
+        if out and t_s <= out[-1][0]:
+            raise CagetrackError(
+                f"{path}: control.depth_schedule times must increase ({t_s} after {out[-1][0]})")
+        out.append((t_s, depth_m))
+    if out[0][0] != 0.0:
+        raise CagetrackError(f"{path}: control.depth_schedule must start at t = 0")
+    return out
 
 
 def _resolve_coeffs_ref(ref: str, base: Path | None) -> str:
@@ -118,6 +158,20 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     sensors = dict(doc.get("sensors", {}))
     seed = int(sensors.pop("seed", 0))
     thesis = doc.get("thesis", {})
+    schedule = _parse_schedule(ctl["depth_schedule"], path) if "depth_schedule" in ctl else []
+    if schedule and mode_name != "depth_hold":
+        raise CagetrackError(f"{path}: control.depth_schedule needs mode = \"depth_hold\"")
+    if schedule and ctl.get("follow_cage", False):
+        raise CagetrackError(f"{path}: control.depth_schedule and follow_cage exclude each other")
+    lag = veh.get("planes_lag_tau")
+    repeat = ctl.get("depth_schedule_repeat_s")
+    if repeat is not None:
+        if not schedule:
+            raise CagetrackError(f"{path}: control.depth_schedule_repeat_s needs a depth_schedule")
+        require_finite(depth_schedule_repeat_s=repeat)
+        if repeat <= schedule[-1][0]:
+            raise CagetrackError(f"{path}: control.depth_schedule_repeat_s ({repeat}) must be after the "
+                                 f"schedule's last time ({schedule[-1][0]})")
     s = Scenario(
         name=sc.get("name", path.stem),
         path=path,
@@ -129,6 +183,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         cage=cage,
         mode=MODES[mode_name],
         follow_cage=bool(ctl.get("follow_cage", False)),
+        depth_schedule=schedule,
+        depth_schedule_repeat_s=None if repeat is None else float(repeat),
+        planes_lag_tau=None if lag is None else float(lag),
+        planes_dither_rad=float(ctl.get("planes_dither_rad", 0.0)),
+        planes_dither_hold_s=float(ctl.get("planes_dither_hold_s", 1.0)),
         params=dict(doc.get("params", {})),
         noise=sensors,
         seed=seed,
@@ -137,7 +196,11 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         thesis_reports=thesis.get("reports", ""),
         expect=dict(doc.get("expect", {})),
     )
-    require_finite(duration_s=s.duration_s, dt_s=s.dt_s, initial_depth_m=s.initial_depth_m)
+    require_finite(duration_s=s.duration_s, dt_s=s.dt_s, initial_depth_m=s.initial_depth_m,
+                   planes_dither_rad=s.planes_dither_rad, planes_dither_hold_s=s.planes_dither_hold_s)
+    if not 0.0 <= s.planes_dither_rad <= 0.4 or s.planes_dither_hold_s <= 0:
+        raise OutOfRangeError(f"{path}: planes_dither_rad must be in [0, 0.4] rad and "
+                              "planes_dither_hold_s positive")
     if s.duration_s <= 0 or s.dt_s <= 0:
         raise OutOfRangeError(f"{path}: duration_s and dt_s must be positive")
     return s
