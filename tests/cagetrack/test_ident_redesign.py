@@ -60,3 +60,12 @@ def test_redesigned_controller_tracks_the_cage_on_the_changed_vehicle(identified
     assert m.settle_after_handoff_s is not None and m.settle_after_handoff_s < 30.0
     assert m.rms_last40_m < 0.01
     assert m.peak_last40_m < 0.01
+
+
+def test_identified_design_beats_the_unidentified_one(identified, tmp_path: Path) -> None:
+    """On the changed vehicle the identified design leaves a 10x smaller residual than ARIES's design."""
+    truth, design, _ = identified
+    tuned = run_scenario(_sea_trial(tmp_path, truth, design)).metrics()
+    aries_file = SCENARIO_DIR.parent / "cagetrack" / "data" / "aries.toml"
+    untuned = run_scenario(_sea_trial(tmp_path, truth, aries_file)).metrics()
+    assert tuned.rms_last40_m < 0.1 * untuned.rms_last40_m

@@ -61,7 +61,7 @@ def test_repeating_schedule_wraps_around(tmp_path: Path) -> None:
     'mode = "depth_hold"\nplanes_dither_rad = 0.9',
 ])
 def test_bad_schedules_and_test_signals_are_refused(tmp_path: Path, control: str) -> None:
-    """A schedule outside depth hold, not from 0, not increasing, non-numeric, or too big a signal is refused."""
+    """A schedule outside depth hold, not from 0, unordered, non-numeric, or too big a signal is refused."""
     with pytest.raises(CagetrackError):
         load_scenario(_write(tmp_path, control))
 
