@@ -611,7 +611,10 @@ def fit_output_error(data: IdentData, base: VehicleCoefficients,
     weights = 1.0 / ystd
 
     def residual(x: np.ndarray) -> np.ndarray:
-        return ((sim(x) - Y) * weights).ravel()
+        # a trial step may make the model unstable; a big finite misfit sends it back
+        with np.errstate(over="ignore", invalid="ignore"):
+            r = ((sim(x) - Y) * weights).ravel()
+        return np.clip(np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6), -1e6, 1e6)
 
     x0 = np.concatenate([p0 / pscale, S[0] / sstd, np.zeros(3)])
     nfev = 0

@@ -256,3 +256,36 @@ def test_identified_coefficients_round_trip_through_the_file_format(clean_log: i
     for k, v in result.estimates().items():
         assert getattr(back, k) == pytest.approx(v, rel=1e-12)
     assert back.Zdpl == ARIES.Zdpl and back.Mdpl == ARIES.Mdpl and back.Mtheta == ARIES.Mtheta
+
+
+def test_thesis_method_writes_the_thesis_estimates(clean_log: ident.RunLog) -> None:
+    """With method='thesis' the identified coefficients carry eq 46/49's estimates, not output error's."""
+    result = ident.identify(clean_log, ARIES, window_s=(10.0, None), method="thesis")
+    assert result.output_error is None
+    for k in ident.ESTIMATED:
+        assert getattr(result.coefficients, k) == getattr(result.thesis, k)
+
+
+def test_unknown_method_kinematics_and_lag_are_refused(clean_log: ident.RunLog) -> None:
+    """An unknown method or kinematics, or a lag tau outside (0, 1], is refused with its name."""
+    with pytest.raises(OutOfRangeError, match="method"):
+        ident.identify(clean_log, ARIES, method="magic")
+    with pytest.raises(OutOfRangeError, match="kinematics"):
+        ident.identify(clean_log, ARIES, kinematics="nonlinear-ish")
+    with pytest.raises(OutOfRangeError, match="tau"):
+        ident.identify(clean_log, ARIES, planes_lag_tau=1.5)
+
+
+def test_no_lag_passes_the_commands_through() -> None:
+    """planes_lag_tau=None leaves the planes as commanded (an actuator without lag)."""
+    dsp = np.array([0.1, -0.2, 0.3])
+    np.testing.assert_array_equal(ident.lag_planes(dsp, None), dsp)
+
+
+def test_wrong_lag_is_visible_in_the_fit(tmp_path: Path) -> None:
+    """Identifying the lagged plant as if it had no lag leaves a clear misfit, so the choice matters."""
+    log = _log(tmp_path, _excitation(300.0, noisy=False))
+    good = ident.identify(log, ARIES, window_s=(10.0, None))
+    bad = ident.identify(log, ARIES, window_s=(10.0, None), planes_lag_tau=None)
+    assert max(good.output_error.rel_error_pct.values()) < 1e-6
+    assert max(bad.output_error.rel_error_pct.values()) > 1.0
