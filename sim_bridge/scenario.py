@@ -198,6 +198,10 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     )
     require_finite(duration_s=s.duration_s, dt_s=s.dt_s, initial_depth_m=s.initial_depth_m,
                    planes_dither_rad=s.planes_dither_rad, planes_dither_hold_s=s.planes_dither_hold_s)
+    if s.planes_lag_tau is not None:
+        require_finite(planes_lag_tau=s.planes_lag_tau)
+        if not 0.0 < s.planes_lag_tau <= 1.0:
+            raise OutOfRangeError(f"{path}: vehicle.planes_lag_tau must be in (0, 1], got {s.planes_lag_tau}")
     if not 0.0 <= s.planes_dither_rad <= 0.4 or s.planes_dither_hold_s <= 0:
         raise OutOfRangeError(f"{path}: planes_dither_rad must be in [0, 0.4] rad and "
                               "planes_dither_hold_s positive")

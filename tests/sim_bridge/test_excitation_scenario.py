@@ -95,3 +95,9 @@ def test_test_signal_is_added_at_the_actuator_within_the_limit(tmp_path: Path) -
                                          "planes_dither_rad = 0.3"))
     assert np.max(np.abs(loud.planes_rad)) <= 0.4
     assert np.std(loud.planes_rad) > 0.1 > np.std(quiet.planes_rad)
+
+
+def test_scenario_with_a_bad_planes_lag_is_refused_at_load(tmp_path: Path) -> None:
+    """A scenario asking for planes_lag_tau = 2 is refused when it is read, before anything flies."""
+    with pytest.raises(OutOfRangeError, match="planes_lag_tau"):
+        load_scenario(_write(tmp_path, 'mode = "depth_hold"', extra="planes_lag_tau = 2.0"))
