@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import csv
 import math
+from struct import error as struct_error
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -169,7 +170,9 @@ _TRUE_COLUMNS = ("depth_m", "pitch_rad", "pitch_rate_rad_s", "depth_rate_m_s")
 
 
 def read_run_log(path: str | Path, use_measured: bool = True) -> RunLog:
-    """Read a run: the in-process trace CSV of ``cagetrack sim --out``.
+    """Read a run: the in-process trace CSV of ``cagetrack sim --out``, or a ``.tlog``.
+
+    A ``.tlog`` goes to :func:`read_tlog`.
 
     Parameters
     ----------
@@ -186,9 +189,11 @@ def read_run_log(path: str | Path, use_measured: bool = True) -> RunLog:
     p = Path(path)
     if not p.is_file():
         raise IdentificationError(f"run log not found: {p}")
-    if p.suffix in (".tlog", ".bin"):
-        raise IdentificationError(f"{p}: MAVLink logs are not read yet; give the trace CSV of "
-                                  "`cagetrack sim SCENARIO --out trace.csv`")
+    if p.suffix == ".tlog":
+        return read_tlog(p)
+    if p.suffix == ".bin":
+        raise IdentificationError(f"{p}: dataflash .bin logs are not read; give a MAVLink .tlog or the "
+                                  "trace CSV of `cagetrack sim SCENARIO --out trace.csv`")
     try:
         with open(p, newline="") as fh:
             reader = csv.reader(fh)
@@ -218,6 +223,79 @@ def read_run_log(path: str | Path, use_measured: bool = True) -> RunLog:
         raise IdentificationError(f"{p}: no data rows")
     cols = {key: np.asarray(v, dtype=float) for key, v in values.items()}
     return RunLog(source=str(p), measured=measured, **cols)
+
+
+#: Planes in SERVO_OUTPUT_RAW: 1500 us neutral, 500 us per radian (docs/protocol.md of the
+#: three-process link); used only when no NAMED_VALUE_FLOAT "PLANES" is logged.
+SERVO_NEUTRAL_US = 1500.0
+SERVO_US_PER_RAD = 500.0
+
+
+def read_tlog(path: str | Path, sysid: int = 1) -> RunLog:
+    """Read a run from a MAVLink telemetry log (``.tlog``, as MAVProxy or the ground station record).
+
+    Standard messages from the vehicle ``sysid`` only, joined on their ``time_boot_ms``:
+    ATTITUDE (``pitch`` rad, ``pitchspeed`` rad/s), LOCAL_POSITION_NED (``z`` depth m,
+    ``vz`` depth rate m/s, NED so positive down), and the planes command from
+    NAMED_VALUE_FLOAT ``PLANES`` (rad) or else SERVO_OUTPUT_RAW ``servo1_raw``
+    (``(raw - 1500) / 500`` rad; 1 us steps, i.e. 0.002 rad resolution). These are
+    measurements: what the vehicle's sensors read.
+
+    Raises
+    ------
+    IdentificationError
+        Unreadable file, or no sample with all three quantities.
+    """
+    from pymavlink import mavutil
+
+    p = Path(path)
+    if not p.is_file():
+        raise IdentificationError(f"run log not found: {p}")
+    att: dict[int, tuple[float, float]] = {}
+    pos: dict[int, tuple[float, float]] = {}
+    planes_nvf: dict[int, float] = {}
+    planes_servo: dict[int, float] = {}
+    try:
+        conn = mavutil.mavlink_connection(str(p), dialect="common", robust_parsing=True)
+        while True:
+            m = conn.recv_match(blocking=False)
+            if m is None:
+                break
+            if m.get_srcSystem() != sysid:
+                continue
+            kind = m.get_type()
+            if kind == "ATTITUDE":
+                att[int(m.time_boot_ms)] = (float(m.pitch), float(m.pitchspeed))
+            elif kind == "LOCAL_POSITION_NED":
+                pos[int(m.time_boot_ms)] = (float(m.z), float(m.vz))
+            elif kind == "NAMED_VALUE_FLOAT":
+                name = m.name.decode() if isinstance(m.name, bytes) else str(m.name)
+                if name.rstrip("\x00") == "PLANES":
+                    planes_nvf[int(m.time_boot_ms)] = float(m.value)
+            elif kind == "SERVO_OUTPUT_RAW":
+                t_ms = int(round(m.time_usec / 1000.0))
+                planes_servo[t_ms] = (float(m.servo1_raw) - SERVO_NEUTRAL_US) / SERVO_US_PER_RAD
+        conn.close()
+    except (OSError, ValueError, struct_error) as exc:
+        raise IdentificationError(f"cannot read MAVLink log {p}: {exc}") from exc
+    planes = planes_nvf or planes_servo
+    times = sorted(set(att) & set(pos) & set(planes))
+    if not times:
+        found = ", ".join(f"{k} {len(v)}" for k, v in (("ATTITUDE", att), ("LOCAL_POSITION_NED", pos),
+                                                      ("planes", planes)))
+        raise IdentificationError(f"{p}: no sample of vehicle {sysid} has attitude, depth and planes "
+                                  f"together ({found} messages)")
+    t = np.array(times, dtype=float) / 1000.0
+    return RunLog(
+        t_s=t,
+        depth_m=np.array([pos[k][0] for k in times]),
+        pitch_rad=np.array([att[k][0] for k in times]),
+        pitch_rate_rad_s=np.array([att[k][1] for k in times]),
+        depth_rate_m_s=np.array([pos[k][1] for k in times]),
+        planes_rad=np.array([planes[k] for k in times]),
+        source=str(p),
+        measured=True,
+    )
 
 
 # --------------------------------------------------------------------------------------

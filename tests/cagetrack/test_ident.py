@@ -289,11 +289,3 @@ def test_wrong_lag_is_visible_in_the_fit(tmp_path: Path) -> None:
     bad = ident.identify(log, ARIES, window_s=(10.0, None), planes_lag_tau=None)
     assert max(good.output_error.rel_error_pct.values()) < 1e-6
     assert max(bad.output_error.rel_error_pct.values()) > 1.0
-
-
-def test_tlog_is_refused_with_a_pointer_to_the_trace_csv(tmp_path: Path) -> None:
-    """A MAVLink .tlog is not read yet: the error says so and names the CSV to use instead."""
-    path = tmp_path / "flight.tlog"
-    path.write_bytes(b"\xfd\x00")
-    with pytest.raises(ident.IdentificationError, match="MAVLink logs are not read yet"):
-        ident.read_run_log(path)
