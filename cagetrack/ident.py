@@ -32,9 +32,9 @@ from __future__ import annotations
 
 import csv
 import math
-from struct import error as struct_error
 from dataclasses import dataclass, field
 from pathlib import Path
+from struct import error as struct_error
 
 import numpy as np
 import scipy.linalg

@@ -18,7 +18,7 @@ ARIES = load_coefficients("aries")
 
 
 def write_tlog(trace: Trace, path: Path, planes: str = "named") -> None:
-    """Write the trace's sensor columns as a vehicle (sysid 1) would send them, plus cage noise (sysid 100)."""
+    """Write the trace's sensor columns as the vehicle (sysid 1) sends them, plus the cage's (sysid 100)."""
     vehicle = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     cage = mavlink2.MAVLink(None, srcSystem=100, srcComponent=1)
     with open(path, "wb") as fh:
@@ -47,7 +47,7 @@ def trace() -> Trace:
 
 
 def test_tlog_reader_returns_the_vehicles_measurements(trace: Trace, tmp_path: Path) -> None:
-    """read_run_log on a .tlog gives the vehicle's depth, pitch, rates and planes (float32), not the cage's."""
+    """A .tlog reads as the vehicle's depth, pitch, rates and planes (float32), not the cage's."""
     path = tmp_path / "run.tlog"
     write_tlog(trace, path)
     log = ident.read_run_log(path)
