@@ -285,7 +285,8 @@ def telemetry_msgs(t_s: float, depth_m: float, pitch_rad: float, pitch_rate_rad_
                    depth_rate_m_s: float, planes_rad: float, internals: dict[str, float | None],
                    target: tuple[float, float] | None) -> list[mavlink.MAVLink_message]:
     """One telemetry set (8 Hz): ATTITUDE, LOCAL_POSITION_NED, SERVO_OUTPUT_RAW,
-    NAMED_VALUE_FLOAT per controller internal, POSITION_TARGET_LOCAL_NED if tracking.
+    SCALED_PRESSURE, VFR_HUD, NAMED_VALUE_FLOAT per controller internal,
+    POSITION_TARGET_LOCAL_NED if tracking.
 
     ``internals`` maps :data:`NAMED_VALUES` keys to values (None: not sent).
     """
@@ -296,6 +297,9 @@ def telemetry_msgs(t_s: float, depth_m: float, pitch_rad: float, pitch_rate_rad_
         mavlink.MAVLink_servo_output_raw_message(us(t_s), 0, planes_to_servo_us(planes_rad),
                                                  0, 0, 0, 0, 0, 0, 0),
         mavlink.MAVLink_named_value_float_message(t_ms, b"PLANES", planes_rad),
+        # What ArduSub ground stations read depth from: the pressure sensor and the HUD.
+        mavlink.MAVLink_scaled_pressure_message(t_ms, SURFACE_PRESSURE_HPA + HPA_PER_M * depth_m, 0.0, 1500),
+        mavlink.MAVLink_vfr_hud_message(0.0, 0.0, 0, 0, -depth_m, -depth_rate_m_s),
     ]
     for key, name in NAMED_VALUES.items():
         v = internals.get(key)

@@ -73,6 +73,12 @@ def test_realtime_telemetry_and_mode_change(kind, tmp_path, systems):
     hb = [m for w, m in frames if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 and w > settled]
     assert hb and all(m.custom_mode == Mode.CAGE_TRACKING for m in hb)
     assert all(mavutil.mode_string_v10(m) == "GUIDED" for m in hb)
+    kinds = {m.get_type() for _, m in frames if m.get_srcSystem() == 1}
+    assert {"LOCAL_POSITION_NED", "SERVO_OUTPUT_RAW", "SCALED_PRESSURE", "VFR_HUD", "NAMED_VALUE_FLOAT",
+            "POSITION_TARGET_LOCAL_NED", "STATUSTEXT", "COMMAND_ACK", "MISSION_CURRENT"} <= kinds
+    hud = [m for _, m in frames if m.get_type() == "VFR_HUD"]
+    pos = [m for _, m in frames if m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 1]
+    assert hud[-1].alt == pytest.approx(-pos[-1].z, abs=0.05)
     tr = read_trace(system.trace_path)
     assert tr["t_s"].size >= 160
     assert tr["late"].mean() < 0.1  # start-up steps before the links are up count as late
