@@ -407,3 +407,28 @@ def open_links(node: str, transport: str, inbox: Inbox, identity: dict[str, tupl
             link.close()
         raise
     return links
+
+
+def run_router(listen: tuple[str, ...] = (), config_path: str | None = None, stop: Any = None) -> None:
+    """A Zenoh router in this process (for several hosts; zenohd does the same job).
+
+    ``config_path``: a JSON5 Zenoh config (e.g. ``docs/zenoh-router.json5``); ``listen``
+    replaces its listen endpoints. Runs until ``stop`` (a :class:`cagetrack.node.StopFlag`).
+    """
+    import zenoh
+
+    conf = zenoh.Config.from_file(config_path) if config_path else zenoh.Config()
+    conf.insert_json5("mode", '"router"')
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    try:
+        session = zenoh.open(conf)
+    except Exception as exc:
+        raise CagetrackError(f"cannot start the zenoh router: {exc}") from exc
+    log.info("zenoh router %s listening on %s", session.info.zid(), ", ".join(listen) or "the config's endpoints")
+    try:
+        while stop is None or not stop:
+            time.sleep(0.1)
+    finally:
+        session.close()

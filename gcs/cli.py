@@ -119,6 +119,26 @@ def agent_cmd(
     raise typer.Exit(code)
 
 
+@app.command("router")
+def router_cmd(
+    listen: list[str] = typer.Option([], "--listen", help="endpoint to listen on, e.g. tcp/127.0.0.1:7447"),
+    config: Path | None = typer.Option(None, "--config", help="Zenoh JSON5 config (docs/zenoh-router.json5)"),
+) -> None:
+    """A Zenoh router for several hosts: every process then connects with zenoh:tcp/HOST:PORT?listen=0."""
+    from cagetrack.link import run_router
+    from cagetrack.node import StopFlag, setup_logging
+
+    setup_logging("router")
+    if not listen and config is None:
+        _fail("give --listen ENDPOINT or --config FILE")
+    stop = StopFlag()
+    stop.install()
+    try:
+        run_router(tuple(listen), str(config) if config else None, stop)
+    except CagetrackError as exc:
+        _fail(str(exc))
+
+
 from gcs.commands import gcs_app  # noqa: E402  (the sub-app needs the helpers above)
 
 app.add_typer(gcs_app, name="gcs")

@@ -1,0 +1,39 @@
+"""Zenoh through a router (the multi-host layout), on loopback: every process a client."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs.demo import read_trace
+from gcs.launch import free_port, start_system
+from sim_bridge.inprocess import run_scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.timeout(240)
+def test_sea_trial_lockstep_through_a_zenoh_router(tmp_path, systems):
+    """With `cagetrack router` in the middle and all three as clients the trace still matches."""
+    port = free_port()
+    router = subprocess.Popen([sys.executable, "-m", "gcs.cli", "router", "--config",
+                               str(ROOT / "docs" / "zenoh-router.json5"), "--listen", f"tcp/127.0.0.1:{port}"],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(1.0)
+        assert router.poll() is None
+        system = start_system(f"zenoh:tcp/127.0.0.1:{port}?listen=0", tmp_path, "sea-trial")
+        systems.append(system)
+        assert system.wait_sim(180.0) == 0
+        codes = system.close()
+        assert codes == {"gcs": 0, "agent": 0, "sim": 0}
+        tr = read_trace(system.trace_path)
+        assert np.max(np.abs(tr["depth_m"] - run_scenario("sea-trial").depth_m)) < 1e-6
+    finally:
+        router.terminate()
+        router.wait(timeout=10)
