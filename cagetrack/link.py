@@ -426,7 +426,8 @@ def run_router(listen: tuple[str, ...] = (), config_path: str | None = None, sto
         session = zenoh.open(conf)
     except Exception as exc:
         raise CagetrackError(f"cannot start the zenoh router: {exc}") from exc
-    log.info("zenoh router %s listening on %s", session.info.zid(), ", ".join(listen) or "the config's endpoints")
+    log.info("zenoh router %s listening on %s", session.info.zid(),
+             ", ".join(listen) or "the config's endpoints")
     try:
         while stop is None or not stop:
             time.sleep(0.1)

@@ -21,8 +21,9 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_sea_trial_lockstep_through_a_zenoh_router(tmp_path, systems):
     """With `cagetrack router` in the middle and all three as clients the trace still matches."""
     port = free_port()
-    router = subprocess.Popen([sys.executable, "-m", "gcs.cli", "router", "--config",
-                               str(ROOT / "docs" / "zenoh-router.json5"), "--listen", f"tcp/127.0.0.1:{port}"],
+    config = ROOT / "docs" / "zenoh-router.json5"
+    router = subprocess.Popen([sys.executable, "-m", "gcs.cli", "router", "--config", str(config),
+                               "--listen", f"tcp/127.0.0.1:{port}"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         time.sleep(1.0)
