@@ -71,7 +71,11 @@ def test_gcs_upload_resends_until_the_vehicle_answers(tmp_path):
         assert again is not None and time.monotonic() - t_first > 1.0
         for seq in range(3):
             vehicle.mav.mission_request_int_send(255, 190, seq)
+            # Under load a resend of an earlier item may still be in flight: the protocol
+            # allows duplicates, so wait for the item asked for.
             item = recv("MISSION_ITEM_INT")
+            while item is not None and item.seq < seq:
+                item = recv("MISSION_ITEM_INT")
             assert item is not None and item.seq == seq
         vehicle.mav.mission_ack_send(255, 190, 0)
         gcs.stdin.write("quit\n")
