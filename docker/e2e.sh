@@ -10,6 +10,8 @@
 #                          the Zenoh router; lockstep
 #   --case gcs-restart     the same in real time; the ground station's container is stopped
 #                          for --gap S (20) seconds mid-mission and started again
+#                          (CAGETRACK_RESTART_AFTER_HANDOFF_S=32 s after the hand-off, once
+#                          the tracking has settled)
 #   --case split-networks  HIL over UDP on the vehicle network only; probes prove neither side
 #                          knows the other's containers, only the router
 #
