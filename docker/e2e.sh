@@ -177,8 +177,17 @@ healthy() {
     [ "$(state "$1" Health.Status)" = healthy ]
   fi
 }
+# Docker: through compose, because docker-compose v1 attaches a container's second network
+# (the router's) only when compose itself starts it; podman-compose attaches them at creation.
+start_svc() {
+  if [ "$ENGINE" = docker ]; then
+    "${compose[@]}" up -d --no-deps "$1" >>"$results/logs/compose-up.log" 2>&1
+  else
+    "$ENGINE" start "$(cname "$1")" >>"$results/logs/compose-up.log" 2>&1
+  fi
+}
 start_healthy() {  # start a service and wait until it is healthy; fails if it exits first
-  "$ENGINE" start "$(cname "$1")" >>"$results/logs/compose-up.log" 2>&1 || return 1
+  start_svc "$1" || return 1
   while [ "$(date +%s)" -lt "$deadline" ]; do
     healthy "$1" && return 0
     [ "$(state "$1" Status)" = running ] || return 1
@@ -199,7 +208,7 @@ for s in zenoh-router mission-runner agent sim-bridge; do
 done
 health_s="${health_s%, }}"
 [ "$health_s" = "}" ] && health_s="{}"
-for p in "${probes[@]}"; do "$ENGINE" start "$(cname "$p")" >>"$results/logs/compose-up.log" 2>&1; done
+for p in "${probes[@]}"; do start_svc "$p"; done
 
 # gcs-restart: once the vehicle has handed off to cage tracking and settled (the handoff
 # event + --settle S of wall time; real time, so wall = mission time), stop the ground
