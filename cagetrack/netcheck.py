@@ -36,7 +36,7 @@ def reachable(address: str, timeout_s: float = 2.0, retry_s: float = 10.0) -> st
 def resolves(name: str) -> list[str]:
     """The addresses ``name`` resolves to (empty if it does not)."""
     try:
-        return sorted({ai[4][0] for ai in socket.getaddrinfo(name, None)})
+        return sorted({str(ai[4][0]) for ai in socket.getaddrinfo(name, None)})
     except OSError:
         return []
 
