@@ -425,9 +425,10 @@ def run_router(listen: tuple[str, ...] = (), config_path: str | None = None, sto
     try:
         session = zenoh.open(conf)
     except Exception as exc:
-        raise CagetrackError(f"cannot start the zenoh router: {exc}") from exc
-    log.info("zenoh router %s listening on %s", session.info.zid(),
-             ", ".join(listen) or "the config's endpoints")
+        raise CagetrackError(f"zenoh router cannot listen on {', '.join(listen) or config_path}: {exc}") from exc
+    # On stdout too: scripts and health checks read the router's id from this line.
+    print(f"zenoh router {session.info.zid()} listening on {', '.join(listen) or 'the config endpoints'}",
+          flush=True)
     try:
         while stop is None or not stop:
             time.sleep(0.1)

@@ -5,14 +5,14 @@ Where a container registry is reachable, Zenoh's own router image (``eclipse/zen
 opened in *router* mode routes just the same: clients in client mode connect only to a
 router, so two clients that reach each other do so through it.
 
-Run as ``cagetrack zenoh-router`` or ``python -m cagetrack.zenoh_router router``.
+The router itself is :func:`cagetrack.link.run_router` (``cagetrack router``); this module
+adds the client configs and the echo probe (``python -m cagetrack.zenoh_router serve|ask``).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import signal
 import sys
 import threading
 import time
@@ -80,23 +80,6 @@ def open_client(connect: Sequence[str], timeout_s: float = 30.0) -> zenoh.Sessio
                 raise CagetrackError(f"no zenoh router at {', '.join(connect)} within {timeout_s:.0f} s: "
                                      f"{exc}") from exc
             time.sleep(0.5)
-
-
-def run_router(listen: Sequence[str], stop: threading.Event | None = None) -> None:
-    """Open a router session and keep it until ``stop`` is set or SIGTERM/SIGINT arrives."""
-    stop = stop or threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: stop.set())
-    try:
-        session = zenoh.open(router_config(listen))
-    except Exception as exc:  # zenoh's ZError, e.g. the port is taken
-        raise CagetrackError(f"zenoh router cannot listen on {', '.join(listen)}: {exc}") from exc
-    with session:
-        print(f"zenoh router {session.info.zid()} listening on {', '.join(listen)}", flush=True)
-        while not stop.wait(1.0):
-            pass
-    print("zenoh router stopped", flush=True)
 
 
 def serve_echo(connect: Sequence[str], count: int = 1, timeout_s: float = 60.0,
@@ -167,7 +150,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         if args.cmd == "router":
-            run_router(args.listen or [DEFAULT_LISTEN])
+            from cagetrack.link import run_router
+            from cagetrack.node import StopFlag
+
+            stop = StopFlag()
+            stop.install()
+            run_router(tuple(args.listen or [DEFAULT_LISTEN]), None, stop)
+            print("zenoh router stopped", flush=True)
         elif args.cmd == "serve":
             done = serve_echo(args.connect, args.count, args.timeout)
             print(f"answered {done} of {args.count}", flush=True)

@@ -45,7 +45,7 @@ services:
   zenoh-router:
     <<: *cagetrack
     container_name: ${CAGETRACK_PROJECT:-cagetrack}-zenoh-router
-    command: ["zenoh-router", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
     networks: [vehicle, ground]
     healthcheck:
       test: ["CMD-SHELL", "python3 -c \"import socket; socket.create_connection(('127.0.0.1', 7447), 2)\""]

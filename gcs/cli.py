@@ -200,20 +200,6 @@ def mission_check(
     console.print(f"[bold green]mission {sc.name} passed its criteria[/]")
 
 
-@app.command("zenoh-router")
-def zenoh_router(
-    listen: list[str] = typer.Option(None, "--listen",
-                                     help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447)"),
-) -> None:
-    """Run a Zenoh router (a zenoh session in router mode) until SIGTERM or Ctrl-C."""
-    from cagetrack.zenoh_router import DEFAULT_LISTEN, run_router
-
-    try:
-        run_router(listen or [DEFAULT_LISTEN])
-    except CagetrackError as exc:
-        _fail(str(exc))
-
-
 @app.command()
 def ident(
     log: Annotated[Path, typer.Argument(help="trace CSV of `cagetrack sim SCENARIO --out x.csv`")],
