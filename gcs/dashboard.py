@@ -1,0 +1,179 @@
+"""The live Rerun dashboard of the ground station.
+
+One entity subtree per vehicle, so a fleet shows side by side::
+
+    vehicles/<sysid>/depth/{vehicle,cage,setpoint,target,command}   m, NED down
+    vehicles/<sysid>/error/tracking                                 m (depth - target)
+    vehicles/<sysid>/planes/{angle,limit_hi,limit_lo}               rad (limits +-0.4 drawn)
+    vehicles/<sysid>/attitude/{pitch,pitch_rate}                    rad, rad/s
+    vehicles/<sysid>/controller/{ucomp,ufb,xcom1,xcom2,sigma}       controller internals
+    vehicles/<sysid>/mode                                           custom_mode number (step line)
+    vehicles/<sysid>/events                                         text log (mode changes, handoff, ...)
+    vehicles/<sysid>/link/{loss_pct,rate_hz,latency_ms}             link health
+
+Timelines: ``vehicle_time`` (the vehicle's clock, from the messages' ``time_boot_ms``) and
+``wall_time`` (arrival at the ground station). The blueprint (one column per vehicle) is sent
+from code whenever a vehicle appears, so the layout is right the first time.
+
+Three ways to view, the recording (``.rrd``) is always written:
+
+``record``  only the ``.rrd`` file;
+``serve``   also a gRPC server on 127.0.0.1 plus rerun's web viewer over HTTP: open the URL
+            :attr:`Dashboard.web_url` in a browser;
+``spawn``   also the native viewer, started by rerun (needs a display).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from pathlib import Path
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from cagetrack.errors import CagetrackError
+from gcs.telemetry import Reading
+
+VIEWS = ("record", "serve", "spawn")
+APP_ID = "cagetrack"
+PLANES_LIMIT_RAD = 0.4
+VEHICLE_TIMELINE = "vehicle_time"
+WALL_TIMELINE = "wall_time"
+
+#: reading channel -> (entity path under vehicles/<sysid>/, legend name, RGB)
+CHANNEL_PATHS: dict[str, tuple[str, str, tuple[int, int, int]]] = {
+    "depth_m": ("depth/vehicle", "vehicle depth", (30, 90, 220)),
+    "cage_m": ("depth/cage", "cage depth (sensor)", (220, 40, 40)),
+    "setpoint_m": ("depth/setpoint", "setpoint sent", (240, 150, 40)),
+    "target_m": ("depth/target", "tracked target (predicted)", (150, 60, 200)),
+    "command_m": ("depth/command", "controller command", (120, 120, 120)),
+    "error_m": ("error/tracking", "tracking error", (30, 160, 60)),
+    "planes_rad": ("planes/angle", "planes", (20, 20, 20)),
+    "pitch_rad": ("attitude/pitch", "pitch", (30, 150, 30)),
+    "pitch_rate_rad_s": ("attitude/pitch_rate", "pitch rate", (200, 120, 0)),
+    "ucomp_rad": ("controller/ucomp", "compensator", (90, 90, 200)),
+    "ufb_rad": ("controller/ufb", "state feedback", (200, 90, 90)),
+    "xcom1": ("controller/xcom1", "xcom1", (60, 160, 160)),
+    "xcom2": ("controller/xcom2", "xcom2", (160, 160, 60)),
+    "sigma": ("controller/sigma", "sliding surface", (160, 60, 160)),
+    "mode": ("mode", "mode (custom_mode)", (40, 40, 160)),
+    "loss_pct": ("link/loss_pct", "packet loss %", (220, 40, 40)),
+    "rate_hz": ("link/rate_hz", "frames/s", (30, 90, 220)),
+    "latency_ms": ("link/latency_ms", "latency ms", (30, 160, 60)),
+}
+LIMIT_PATHS = ("planes/limit_hi", "planes/limit_lo")
+
+
+def blueprint(sysids: Iterable[int]) -> rrb.Blueprint:
+    """The layout: one column per vehicle (depth, error, planes, attitude, mode, link, events)."""
+    columns = []
+    for s in sorted(sysids):
+        root = f"vehicles/{s}"
+        columns.append(rrb.Vertical(
+            rrb.TimeSeriesView(origin=f"{root}/depth", name=f"vehicle {s}: depth vs cage (m, down)"),
+            rrb.TimeSeriesView(origin=f"{root}/error", name=f"vehicle {s}: tracking error (m)"),
+            rrb.TimeSeriesView(origin=f"{root}/planes", name=f"vehicle {s}: planes (rad, limits +-0.4)"),
+            rrb.TimeSeriesView(origin=f"{root}/attitude", name=f"vehicle {s}: pitch (rad), pitch rate (rad/s)"),
+            rrb.TimeSeriesView(origin=f"{root}/mode", name=f"vehicle {s}: mode"),
+            rrb.TimeSeriesView(origin=f"{root}/link", name=f"vehicle {s}: link health"),
+            rrb.TextLogView(origin=f"{root}/events", name=f"vehicle {s}: events"),
+            row_shares=[3, 2, 2, 2, 1, 1, 2],
+            name=f"vehicle {s}",
+        ))
+    if not columns:
+        columns.append(rrb.TextLogView(origin="/", name="waiting for vehicles"))
+    return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=True)
+
+
+class Dashboard:
+    """Logs readings of every vehicle to rerun: always to an ``.rrd``, optionally to a viewer.
+
+    Parameters
+    ----------
+    rrd_path : Path
+        The recording; a new file (an existing one is refused, never overwritten).
+    view : {"record", "serve", "spawn"}
+    grpc_port, web_port : int
+        Ports of the gRPC server and the web viewer (``serve``), on 127.0.0.1; ``grpc_port``
+        is also the native viewer's port (``spawn``).
+    """
+
+    def __init__(self, rrd_path: Path, view: str = "record", grpc_port: int = 9876, web_port: int = 9090,
+                 recording_id: str | None = None) -> None:
+        if view not in VIEWS:
+            raise CagetrackError(f"unknown dashboard view {view!r}; use one of {', '.join(VIEWS)}")
+        rrd_path = Path(rrd_path)
+        if rrd_path.exists():
+            raise CagetrackError(f"{rrd_path} exists; recordings are never overwritten: choose a new name")
+        rrd_path.parent.mkdir(parents=True, exist_ok=True)
+        self.rrd_path = rrd_path
+        self.view = view
+        self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id or f"cagetrack-{time.time_ns()}")
+        sinks: list = [rr.FileSink(str(rrd_path))]
+        self.grpc_url = ""
+        self.web_url = ""
+        if view == "serve":
+            server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=grpc_port)
+            sinks.append(server)
+            self.grpc_url = server.uri
+        elif view == "spawn":
+            try:
+                rr.spawn(port=grpc_port, connect=False, hide_welcome_screen=True)
+            except Exception as exc:
+                raise CagetrackError(f"cannot start the native rerun viewer: {exc}; use --view serve "
+                                     "(browser) or --view record instead") from exc
+            self.grpc_url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+            sinks.append(rr.GrpcSink(self.grpc_url))
+        self.rec.set_sinks(*sinks)
+        if view == "serve":
+            rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=self.grpc_url)
+            self.web_url = f"http://127.0.0.1:{web_port}/?url={self.grpc_url}"
+        self.sysids: list[int] = []
+        self.samples: dict[str, int] = {}
+        self.rec.send_blueprint(blueprint([]))
+
+    def add_vehicle(self, sysid: int) -> None:
+        """Declare a vehicle's series (names, colours, limit lines) and resend the layout."""
+        if sysid in self.sysids:
+            return
+        self.sysids.append(sysid)
+        root = f"vehicles/{sysid}"
+        for channel, (path, name, colour) in CHANNEL_PATHS.items():
+            style = rr.SeriesLines(colors=[colour], names=[name])
+            if channel == "mode":
+                style = rr.SeriesLines(colors=[colour], names=[name], interpolation_mode="StepAfter")
+            self.rec.log(f"{root}/{path}", style, static=True)
+        for path, name in zip(LIMIT_PATHS, ("+0.4 rad limit", "-0.4 rad limit"), strict=True):
+            self.rec.log(f"{root}/{path}", rr.SeriesLines(colors=[[230, 60, 60]], names=[name], widths=[1.0]),
+                         static=True)
+        self.rec.send_blueprint(blueprint(self.sysids))
+
+    def log(self, readings: Iterable[Reading], t_wall: float | None = None) -> None:
+        """Log readings (from :meth:`gcs.telemetry.Fleet.feed`)."""
+        t_wall = time.time() if t_wall is None else t_wall
+        for r in readings:
+            if r.sysid not in self.sysids:
+                self.add_vehicle(r.sysid)
+            self.rec.set_time(VEHICLE_TIMELINE, duration=r.t_s)
+            self.rec.set_time(WALL_TIMELINE, timestamp=t_wall)
+            root = f"vehicles/{r.sysid}"
+            if r.channel == "event":
+                self._put(f"{root}/events", rr.TextLog(str(r.value), level=r.level))
+                continue
+            entry = CHANNEL_PATHS.get(r.channel)
+            if entry is None:
+                continue
+            self._put(f"{root}/{entry[0]}", rr.Scalars(float(r.value)))
+            if r.channel == "planes_rad":
+                self._put(f"{root}/{LIMIT_PATHS[0]}", rr.Scalars(PLANES_LIMIT_RAD))
+                self._put(f"{root}/{LIMIT_PATHS[1]}", rr.Scalars(-PLANES_LIMIT_RAD))
+
+    def _put(self, path: str, archetype: object) -> None:
+        self.rec.log(path, archetype)
+        self.samples[path] = self.samples.get(path, 0) + 1
+
+    def close(self) -> None:
+        """Flush the recording to disk and stop serving."""
+        self.rec.flush()
+        self.rec.disconnect()
