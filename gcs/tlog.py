@@ -1,0 +1,161 @@
+"""Telemetry logs (``.tlog``): every MAVLink frame the ground station sends or receives.
+
+Format (MAVProxy's, read by pymavlink's ``mavlogdump.py`` and MAVExplorer): each record is
+an 8-byte big-endian timestamp in microseconds since the Unix epoch followed by the raw
+MAVLink frame. Records are written whole under a lock, so frames from several link threads
+never interleave.
+
+Durability: the file is flushed to the OS (and fsync'ed) at least every ``flush_s`` (0.5 s
+by default, from a background thread as well as on writes), so a crash or SIGKILL loses at
+most the last half second. A new writer always opens a new file (exclusive create, a
+numbered suffix when the name is taken), so a ground station restarted mid-mission never
+overwrites what was recorded before.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from cagetrack.errors import CagetrackError
+
+FLUSH_S = 0.5
+
+
+def new_tlog_path(directory: Path, prefix: str = "gcs") -> Path:
+    """A name for a new log in ``directory``: ``<prefix>-YYYYmmdd-HHMMSS[-N].tlog`` (not yet taken)."""
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    base = Path(directory) / f"{prefix}-{stamp}.tlog"
+    if not base.exists():
+        return base
+    n = 1
+    while (p := base.with_name(f"{prefix}-{stamp}-{n}.tlog")).exists():
+        n += 1
+    return p
+
+
+class TlogWriter:
+    """Append-only ``.tlog`` writer, safe to share between link threads.
+
+    Parameters
+    ----------
+    path : Path, optional
+        Exact file to create (refused if it exists). Otherwise a new name in ``directory``.
+    directory : Path
+        Where new logs go when ``path`` is not given.
+    prefix : str
+        File-name prefix of new logs.
+    flush_s : float
+        Longest time a written record stays in the process before reaching the OS.
+
+    Attributes
+    ----------
+    records : int
+        Records written so far.
+    """
+
+    def __init__(self, path: Path | None = None, directory: Path = Path("runs"), prefix: str = "gcs",
+                 flush_s: float = FLUSH_S) -> None:
+        explicit = path is not None
+        if path is None:
+            Path(directory).mkdir(parents=True, exist_ok=True)
+            path = new_tlog_path(Path(directory), prefix)
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        while True:
+            try:
+                self._fh = open(self.path, "xb")  # exclusive create: never overwrite a recording
+                break
+            except FileExistsError:
+                if explicit:
+                    raise CagetrackError(f"{self.path} exists; telemetry logs are never overwritten: "
+                                         "choose another name, or give a directory (--out-dir)") from None
+                self.path = new_tlog_path(self.path.parent, prefix)  # lost a race: take the next name
+        self.flush_s = flush_s
+        self.records = 0
+        self._lock = threading.Lock()
+        self._dirty = False
+        self._last_flush = time.monotonic()
+        self._closed = False
+        self._stop = threading.Event()
+        self._flusher = threading.Thread(target=self._flush_loop, name="tlog-flush", daemon=True)
+        self._flusher.start()
+
+    # file protocol used by cagetrack.link.Link.tlog: one whole record per write()
+    def write(self, record: bytes) -> None:
+        """Append one whole record (timestamp + frame)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._fh.write(record)
+            self.records += 1
+            self._dirty = True
+            if time.monotonic() - self._last_flush >= self.flush_s:
+                self._flush_locked()
+
+    def write_frame(self, frame: bytes, t_us: int | None = None) -> None:
+        """Append a raw MAVLink frame stamped ``t_us`` (now if omitted)."""
+        t = int(time.time() * 1e6) if t_us is None else int(t_us)
+        self.write(t.to_bytes(8, "big") + bytes(frame))
+
+    def flush(self) -> None:
+        """Push everything written so far to the OS and to disk."""
+        with self._lock:
+            if not self._closed:
+                self._flush_locked()
+
+    def _flush_locked(self) -> None:
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
+        self._dirty = False
+        self._last_flush = time.monotonic()
+
+    def _flush_loop(self) -> None:
+        while not self._stop.wait(self.flush_s / 2):
+            with self._lock:
+                if self._dirty and not self._closed:
+                    self._flush_locked()
+
+    def close(self) -> None:
+        """Flush and close (idempotent)."""
+        self._stop.set()
+        with self._lock:
+            if self._closed:
+                return
+            self._flush_locked()
+            self._fh.close()
+            self._closed = True
+
+    def __enter__(self) -> TlogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_tlog(path: Path) -> Iterator[tuple[float, Any]]:
+    """(timestamp s, message) of every frame of a ``.tlog``, read with pymavlink's mavutil.
+
+    Raises CagetrackError when the file is missing. A record cut short by a crash ends the
+    iteration (everything before it is returned).
+    """
+    from pymavlink import mavutil
+
+    path = Path(path)
+    if not path.is_file():
+        raise CagetrackError(f"no telemetry log at {path}: give the path of a .tlog written by the ground station")
+    conn = mavutil.mavlink_connection(str(path), dialect="common", robust_parsing=True)
+    try:
+        while True:
+            msg = conn.recv_msg()
+            if msg is None:
+                return
+            if msg.get_type() in ("BAD_DATA", "UNKNOWN"):
+                continue
+            yield float(getattr(msg, "_timestamp", 0.0)), msg
+    finally:
+        conn.close()
