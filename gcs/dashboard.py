@@ -4,7 +4,8 @@ One entity subtree per vehicle, so a fleet shows side by side::
 
     vehicles/<sysid>/depth/{vehicle,cage,setpoint,target,command}   m, NED down
     vehicles/<sysid>/error/tracking                                 m (depth - target)
-    vehicles/<sysid>/planes/{angle,limit_hi,limit_lo}               rad (limits +-0.4 drawn)
+    vehicles/<sysid>/planes/{angle,limit_hi,limit_lo}               rad (limits drawn: +-0.4, or the
+                                                                    vehicle's PLANES_LIM_RAD once read)
     vehicles/<sysid>/attitude/{pitch,pitch_rate}                    rad, rad/s
     vehicles/<sysid>/controller/{ucomp,ufb,xcom1,xcom2,sigma}       controller internals
     vehicles/<sysid>/mode                                           custom_mode number (step line)
@@ -130,6 +131,7 @@ class Dashboard:
             rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=self.grpc_url)
             self.web_url = f"http://127.0.0.1:{web_port}/?url={self.grpc_url}"
         self.sysids: list[int] = []
+        self.planes_limit_rad: dict[int, float] = {}
         self.samples: dict[str, int] = {}
         self.rec.send_blueprint(blueprint([]))
 
@@ -158,6 +160,9 @@ class Dashboard:
             self.rec.set_time(VEHICLE_TIMELINE, duration=r.t_s)
             self.rec.set_time(WALL_TIMELINE, timestamp=t_wall)
             root = f"vehicles/{r.sysid}"
+            if r.channel == "planes_limit_rad":
+                self.planes_limit_rad[r.sysid] = float(r.value)
+                continue
             if r.channel == "event":
                 self._put(f"{root}/events", rr.TextLog(str(r.value), level=r.level))
                 continue
@@ -166,8 +171,9 @@ class Dashboard:
                 continue
             self._put(f"{root}/{entry[0]}", rr.Scalars(float(r.value)))
             if r.channel == "planes_rad":
-                self._put(f"{root}/{LIMIT_PATHS[0]}", rr.Scalars(PLANES_LIMIT_RAD))
-                self._put(f"{root}/{LIMIT_PATHS[1]}", rr.Scalars(-PLANES_LIMIT_RAD))
+                lim = self.planes_limit_rad.get(r.sysid, PLANES_LIMIT_RAD)
+                self._put(f"{root}/{LIMIT_PATHS[0]}", rr.Scalars(lim))
+                self._put(f"{root}/{LIMIT_PATHS[1]}", rr.Scalars(-lim))
 
     def _put(self, path: str, archetype: object) -> None:
         self.rec.log(path, archetype)

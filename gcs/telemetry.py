@@ -19,6 +19,8 @@ NAMED_VALUE_FLOAT            ``planes_rad`` (PLANES), ``error_m`` (ERR_M), ``com
                              (CMD_M), controller internals (UCOMP, UFB, XCOM1, XCOM2, SIGMA)
 STATUSTEXT                   ``event`` (text, with its severity)
 TIMESYNC (reply)             ``latency_ms`` (half the round trip)
+PARAM_VALUE                  ``planes_limit_rad`` (PLANES_LIM_RAD); every value kept in
+                             :attr:`VehicleState.params`
 ===========================  ================================================
 
 Time: every reading carries the vehicle's time (``time_boot_ms`` of the message, in s);
@@ -54,7 +56,7 @@ NAMED_CHANNELS = {
 #: Channels that are numbers (the rest: ``mode`` is a Mode number too, ``event`` is text).
 SCALAR_CHANNELS = ("depth_m", "depth_rate_m_s", "cage_m", "setpoint_m", "target_m", "command_m", "error_m",
                    "planes_rad", "pitch_rad", "pitch_rate_rad_s", "ucomp_rad", "ufb_rad", "xcom1", "xcom2",
-                   "sigma", "loss_pct", "rate_hz", "latency_ms")
+                   "sigma", "loss_pct", "rate_hz", "latency_ms", "planes_limit_rad")
 SEVERITY_NAMES = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO",
                   7: "DEBUG"}
 
@@ -128,6 +130,7 @@ class VehicleState:
     sources: dict[int, SeqCounter] = field(default_factory=dict)
     cage_frames: SeqCounter = field(default_factory=SeqCounter)
     latency_ms: float = math.nan
+    params: dict[str, float] = field(default_factory=dict)
     arrivals: deque = field(default_factory=lambda: deque(maxlen=400))
 
     @property
@@ -238,6 +241,11 @@ class Fleet:
             text = _text(msg.text)
             v.last_event = text
             out.append(Reading(sysid, t, "event", text, SEVERITY_NAMES.get(int(msg.severity), "INFO")))
+        elif mtype == "PARAM_VALUE":
+            name = _text(msg.param_id)
+            v.params[name] = float(msg.param_value)
+            if name == "PLANES_LIM_RAD":
+                out.append(Reading(sysid, t, "planes_limit_rad", float(msg.param_value)))
         elif mtype == "TIMESYNC":
             if msg.tc1 != 0 and msg.ts1 > 0:
                 rtt_ms = (time.time_ns() - int(msg.ts1)) / 1e6

@@ -1,0 +1,73 @@
+"""What the ground station keeps of a run: the ``.tlog``, the dashboard and its ``.rrd``.
+
+The recorder is transport-agnostic: the ground station hands it every frame it receives
+or sends (the parsed pymavlink message; its raw bytes are the frame), and the recorder
+writes the frame to the ``.tlog``, decodes it (:class:`gcs.telemetry.Fleet`) and logs the
+readings to the dashboard. Both files share a stem (``<prefix>-YYYYmmdd-HHMMSS[-N]``), so a
+restarted ground station starts a new pair and never overwrites the old one.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from gcs.dashboard import Dashboard
+from gcs.telemetry import Fleet
+from gcs.tlog import TlogWriter
+
+
+class Recorder:
+    """The ``.tlog``, the per-vehicle state and (optionally) the dashboard of one ground-station run.
+
+    Parameters
+    ----------
+    out_dir : Path
+        Where the ``.tlog`` and ``.rrd`` go.
+    prefix : str
+        File-name prefix.
+    view : {"record", "serve", "spawn"} or None
+        Dashboard view (see :mod:`gcs.dashboard`); None: no dashboard, only the ``.tlog``.
+    log_frames : bool
+        Write frames to the ``.tlog`` here; False when the links write it themselves
+        (``cagetrack.link.Link.tlog = recorder.tlog``).
+    """
+
+    def __init__(self, out_dir: Path = Path("runs"), prefix: str = "gcs", view: str | None = "record",
+                 grpc_port: int = 9876, web_port: int = 9090, log_frames: bool = True) -> None:
+        self.tlog = TlogWriter(directory=Path(out_dir), prefix=prefix)
+        self.fleet = Fleet()
+        self.log_frames = log_frames
+        self.dashboard: Dashboard | None = None
+        if view is not None:
+            try:
+                self.dashboard = Dashboard(self.tlog.path.with_suffix(".rrd"), view, grpc_port, web_port)
+            except Exception:
+                self.tlog.close()
+                raise
+
+    @property
+    def rrd_path(self) -> Path | None:
+        """The dashboard's recording, if any."""
+        return self.dashboard.rrd_path if self.dashboard else None
+
+    def frame(self, msg: Any, vehicle: int | None = None, t_wall: float | None = None) -> None:
+        """A frame received or sent: to the ``.tlog`` (unless the links log), the fleet state, the dashboard.
+
+        ``vehicle`` attributes a cage-sensor frame to the vehicle whose cage it is.
+        """
+        t_wall = time.time() if t_wall is None else t_wall
+        if msg.get_type() in ("BAD_DATA", "UNKNOWN"):
+            return
+        if self.log_frames:
+            self.tlog.write_frame(bytes(msg.get_msgbuf()), int(t_wall * 1e6))
+        readings = self.fleet.feed(msg, t_wall, vehicle)
+        if self.dashboard is not None and readings:
+            self.dashboard.log(readings, t_wall)
+
+    def close(self) -> None:
+        """Flush and close both files."""
+        self.tlog.close()
+        if self.dashboard is not None:
+            self.dashboard.close()
