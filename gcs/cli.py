@@ -16,6 +16,15 @@ console = Console()
 err_console = Console(stderr=True)
 
 
+def _register_gcs() -> None:
+    from gcs.operator import gcs_app
+
+    app.add_typer(gcs_app, name="gcs")
+
+
+_register_gcs()
+
+
 def _fail(message: str, hint: str = "") -> None:
     err_console.print(f"[bold red]error:[/] {message}")
     if hint:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterable
 from pathlib import Path
+from urllib.parse import quote
 
 import rerun as rr
 import rerun.blueprint as rrb
@@ -77,14 +78,16 @@ def blueprint(sysids: Iterable[int]) -> rrb.Blueprint:
             rrb.TimeSeriesView(origin=f"{root}/planes", name=f"vehicle {s}: planes (rad, limits +-0.4)"),
             rrb.TimeSeriesView(origin=f"{root}/attitude", name=f"vehicle {s}: pitch (rad), pitch rate (rad/s)"),
             rrb.TimeSeriesView(origin=f"{root}/mode", name=f"vehicle {s}: mode"),
-            rrb.TimeSeriesView(origin=f"{root}/link", name=f"vehicle {s}: link health"),
+            rrb.TimeSeriesView(origin=f"{root}/link", name=f"vehicle {s}: link health (loss %, frames/s, ms)"),
             rrb.TextLogView(origin=f"{root}/events", name=f"vehicle {s}: events"),
-            row_shares=[3, 2, 2, 2, 1, 1, 2],
+            row_shares=[3, 2, 2, 2, 1, 2, 2],
             name=f"vehicle {s}",
         ))
     if not columns:
         columns.append(rrb.TextLogView(origin="/", name="waiting for vehicles"))
-    return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=True)
+    return rrb.Blueprint(rrb.Horizontal(*columns), rrb.BlueprintPanel(state="collapsed"),
+                         rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(state="collapsed", timeline=VEHICLE_TIMELINE, play_state="following"))
 
 
 class Dashboard:
@@ -129,7 +132,7 @@ class Dashboard:
         self.rec.set_sinks(*sinks)
         if view == "serve":
             rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=self.grpc_url)
-            self.web_url = f"http://127.0.0.1:{web_port}/?url={self.grpc_url}"
+            self.web_url = f"http://127.0.0.1:{web_port}/?url={quote(self.grpc_url, safe='')}"
         self.sysids: list[int] = []
         self.planes_limit_rad: dict[int, float] = {}
         self.samples: dict[str, int] = {}

@@ -200,7 +200,13 @@ class Fleet:
         if src == CAGE_SYSID:
             if mtype != "LOCAL_POSITION_NED":
                 return []
-            sysid = vehicle if vehicle is not None else 1
+            if vehicle is None:
+                # The cage sensor does not say whose cage it is: with one vehicle it is that
+                # vehicle's; with several, only the link it came in on can tell (``vehicle``).
+                if len(self.vehicles) != 1:
+                    return []
+                vehicle = next(iter(self.vehicles))
+            sysid = vehicle
             v = self.vehicle(sysid)
             v.cage_frames.add(msg.get_seq())
             return self._set(v, [Reading(sysid, msg.time_boot_ms / 1e3, "cage_m", float(msg.z))])

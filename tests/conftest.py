@@ -28,3 +28,28 @@ def decimals(value: float) -> int:
     """Number of decimals a printed reference number carries (e.g. -0.0361 -> 4)."""
     text = repr(float(value))
     return len(text.split(".")[1]) if "." in text and "e" not in text else 4
+
+
+@pytest.fixture(scope="session")
+def chromium() -> str:
+    """Path of Debian's chromium, installed by tests/prereq.sh when absent (CI runs as root)."""
+    import shutil
+    import subprocess
+
+    exe = shutil.which("chromium")
+    if exe is None:
+        res = subprocess.run(["bash", str(REPO / "tests" / "prereq.sh")], capture_output=True, text=True,
+                             timeout=900)
+        assert res.returncode == 0, f"tests/prereq.sh could not install chromium:\n{res.stderr[-2000:]}"
+        exe = shutil.which("chromium")
+    assert exe is not None, "chromium still missing after tests/prereq.sh"
+    return exe
+
+
+def free_port() -> int:
+    """A free TCP/UDP port on 127.0.0.1 (bound and released)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
