@@ -29,7 +29,7 @@ from cagetrack.errors import CagetrackError
 gcs_app = typer.Typer(help="The ground station: record, dashboard, replay and report (operator commands).",
                       no_args_is_help=True, add_completion=False)
 console = Console()
-err_console = Console(stderr=True)
+err_console = Console(stderr=True, soft_wrap=True)  # messages on one line each, greppable
 
 DEFAULT_LISTEN = "udpin:127.0.0.1:14550"
 VIEW_HELP = "record: .rrd only; serve: gRPC + web viewer on 127.0.0.1 (browser); spawn: native viewer"
@@ -80,19 +80,20 @@ def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port
 
     _check_loopback_udp(listen)
     try:
+        conn = mavutil.mavlink_connection(listen, source_system=255, source_component=190, dialect="common")
+    except OSError as exc:
+        fail(f"cannot listen on {listen}: {exc}", "is another ground station already bound to that port? "
+             "stop it or choose another port")
+        return
+    try:
         rec = Recorder(out_dir, prefix, view, grpc_port, web_port)
     except CagetrackError as exc:
+        conn.close()
         fail(str(exc), "pick another --out-dir or --prefix, or another --view")
         return
     except OSError as exc:
+        conn.close()
         fail(f"cannot open the recording in {out_dir}: {exc}", "check the directory exists and is writable")
-        return
-    try:
-        conn = mavutil.mavlink_connection(listen, source_system=255, source_component=190, dialect="common")
-    except OSError as exc:
-        rec.close()
-        fail(f"cannot listen on {listen}: {exc}", "is another ground station already bound to that port? "
-             "stop it or choose another port")
         return
     if hasattr(conn, "port"):  # a burst of telemetry from a fleet must not overflow the socket
         conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)

@@ -1,0 +1,109 @@
+"""`cagetrack gcs record` as a real process on a real UDP socket: crashes and restarts lose nothing flushed."""
+
+from __future__ import annotations
+
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+
+from gcs.tlog import read_tlog
+from sim_bridge.inprocess import run_scenario
+from tests.conftest import REPO, free_port
+from tests.gcs.trace_frames import trace_frames
+
+
+def start_record(tmp_path, port: int, *extra: str) -> subprocess.Popen:
+    """Start the recorder and wait until it says where it records."""
+    proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "gcs", "record", "--listen", f"udpin:127.0.0.1:{port}",
+                             "--out-dir", str(tmp_path), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=REPO)
+    line = proc.stderr.readline()
+    assert "recording to" in line, line + proc.stderr.read()
+    return proc
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """Raw frames of the sea-trial run (vehicle 1 and its cage)."""
+    return [raw for raw, _m in trace_frames(run_scenario("sea-trial"), 1)]
+
+
+def test_sigkill_leaves_a_log_that_parses_up_to_the_last_flush(tmp_path, frames):
+    """SIGKILL mid-run: the .tlog parses, holds exactly the frames sent, in order, up to at most 1 s before the kill."""
+    port = free_port()
+    proc = start_record(tmp_path, port)
+    sent_at: list[float] = []
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        t0 = time.monotonic()
+        for k, raw in enumerate(frames):
+            sock.sendto(raw, ("127.0.0.1", port))
+            sent_at.append(time.monotonic())
+            if k % 20 == 0:
+                time.sleep(0.01)
+            if time.monotonic() - t0 > 4.0:
+                break
+    time.sleep(0.3)
+    t_kill = time.monotonic()
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    proc.stdout.close()
+    proc.stderr.close()
+    tlogs = list(tmp_path.glob("*.tlog"))
+    assert len(tlogs) == 1
+    back = [bytes(m.get_msgbuf()) for _t, m in read_tlog(tlogs[0])]
+    assert back == frames[:len(back)]  # nothing garbled, nothing reordered
+    # flushed at least every 0.5 s: everything sent more than a second before the kill is on disk
+    must_have = sum(1 for t in sent_at if t < t_kill - 1.0)
+    assert len(back) >= must_have > 0
+    size = tlogs[0].stat().st_size
+    assert size == sum(8 + len(f) for f in back)  # whole records only (the last flush ends on a record)
+
+
+def test_restart_writes_a_new_file_and_keeps_the_old(tmp_path, frames):
+    """A ground station restarted mid-mission records into a new file; the first one is left as it was."""
+    port = free_port()
+    first = start_record(tmp_path, port)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        for raw in frames[:200]:
+            sock.sendto(raw, ("127.0.0.1", port))
+            time.sleep(0.001)
+        time.sleep(1.0)
+        first.send_signal(signal.SIGTERM)
+        assert first.wait(timeout=30) == 0
+        first.stdout.close()
+        first.stderr.close()
+        (old,) = list(tmp_path.glob("*.tlog"))
+        old_bytes = old.read_bytes()
+        second = start_record(tmp_path, port)
+        for raw in frames[200:300]:
+            sock.sendto(raw, ("127.0.0.1", port))
+            time.sleep(0.001)
+        time.sleep(1.0)
+        second.send_signal(signal.SIGTERM)
+        assert second.wait(timeout=30) == 0
+        second.stdout.close()
+        second.stderr.close()
+    logs = sorted(tmp_path.glob("*.tlog"))
+    assert len(logs) == 2 and old.read_bytes() == old_bytes
+    new = [p for p in logs if p != old][0]
+    assert [bytes(m.get_msgbuf()) for _t, m in read_tlog(old)] == frames[:200]
+    assert [bytes(m.get_msgbuf()) for _t, m in read_tlog(new)] == frames[200:300]
+    assert len(list(tmp_path.glob("*.rrd"))) == 2
+
+
+def test_bad_listen_address_and_busy_port_fail_clearly(tmp_path):
+    """A malformed connection string or a port already taken exits 2 with what to do."""
+    res = subprocess.run([sys.executable, "-m", "gcs.cli", "gcs", "record", "--listen", "udpin:nowhere",
+                          "--out-dir", str(tmp_path)], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert res.returncode == 2 and "bad connection string" in res.stderr and "udpin:127.0.0.1:14550" in res.stderr
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
+        busy.bind(("127.0.0.1", 0))
+        port = busy.getsockname()[1]
+        res = subprocess.run([sys.executable, "-m", "gcs.cli", "gcs", "record", "--listen", f"udpin:127.0.0.1:{port}",
+                              "--out-dir", str(tmp_path)], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert res.returncode == 2 and "cannot listen" in res.stderr and "another port" in res.stderr
+    assert not list(tmp_path.glob("*.tlog"))  # a failed start leaves no empty recording behind
