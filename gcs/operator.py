@@ -14,8 +14,8 @@ Errors print what went wrong and what to do, and exit with status 2.
 
 from __future__ import annotations
 
+import math
 import signal
-import socket
 import sys
 import time
 from pathlib import Path
@@ -74,29 +74,26 @@ def status_table(fleet, now: float | None = None) -> Table:
 
 def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port: int, web_port: int,
             duration_s: float, show_status: bool) -> None:
-    from pymavlink import mavutil
-
+    from gcs.fleet_link import FleetLink
     from gcs.recorder import Recorder
 
     _check_loopback_udp(listen)
     try:
-        conn = mavutil.mavlink_connection(listen, source_system=255, source_component=190, dialect="common")
-    except OSError as exc:
-        fail(f"cannot listen on {listen}: {exc}", "is another ground station already bound to that port? "
-             "stop it or choose another port")
+        link = FleetLink(listen)
+    except CagetrackError as exc:
+        fail(str(exc), "is another ground station already bound to that port? stop it or choose another port")
         return
     try:
         rec = Recorder(out_dir, prefix, view, grpc_port, web_port)
     except CagetrackError as exc:
-        conn.close()
+        link.close()
         fail(str(exc), "pick another --out-dir or --prefix, or another --view")
         return
     except OSError as exc:
-        conn.close()
+        link.close()
         fail(f"cannot open the recording in {out_dir}: {exc}", "check the directory exists and is writable")
         return
-    if hasattr(conn, "port"):  # a burst of telemetry from a fleet must not overflow the socket
-        conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+    link.on_frame = lambda msg, _outgoing: rec.frame(msg)
     stopping = {"flag": False}
 
     def _stop(_signum: int, _frame: object) -> None:
@@ -112,14 +109,12 @@ def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port
     last_status = 0.0
     try:
         while not stopping["flag"] and time.monotonic() < t_end:
-            msg = conn.recv_match(blocking=True, timeout=0.2)
-            if msg is not None:
-                rec.frame(msg)
+            link.recv(0.2)  # every frame goes to the recorder through on_frame
             if show_status and time.monotonic() - last_status > 2.0:
                 last_status = time.monotonic()
                 console.print(status_table(rec.fleet))
     finally:
-        conn.close()
+        link.close()
         rec.close()
     console.print(status_table(rec.fleet))
     console.print(f"recorded {rec.tlog.records} frames to {rec.tlog.path}")
@@ -217,3 +212,338 @@ def report(
             table.add_row("metrics", f"not available: {exc}")
         console.print(table)
     console.print(f"report written to {path}")
+
+
+# --- commands on a live vehicle ------------------------------------------------------------
+
+VEHICLE_HELP = "the vehicle's MAVLink system id"
+WAIT_HELP = "how long to wait for the vehicle's heartbeat (s)"
+
+
+class _Session:
+    """An operator command's link: bound, the vehicle heard, closed on exit; errors -> exit 2."""
+
+    def __init__(self, listen: str, sysid: int | None, wait_s: float) -> None:
+        self.listen, self.sysid, self.wait_s = listen, sysid, wait_s
+        self.link = None
+
+    def __enter__(self):
+        from gcs.fleet_link import FleetLink
+
+        try:
+            self.link = FleetLink(self.listen)
+        except CagetrackError as exc:
+            fail(str(exc), "stop the program bound to that port (another ground station?) or use --listen")
+        try:
+            self.link.wait_heartbeat(self.sysid, self.wait_s)
+        except CagetrackError as exc:
+            self.link.close()
+            fail(str(exc), "is the vehicle running and sending to this address? check --vehicle and --listen "
+                 "(`cagetrack gcs status` lists the vehicles heard)")
+        return self.link
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if self.link is not None:
+            self.link.close()
+        if isinstance(exc, CagetrackError):
+            fail(str(exc))
+        return False
+
+
+def _progress(label: str):
+    from rich.progress import Progress
+
+    prog = Progress(console=err_console, transient=True)
+    task = prog.add_task(label, total=None)
+
+    def update(done: int, total: int) -> None:
+        prog.update(task, completed=done, total=total)
+
+    return prog, update
+
+
+@gcs_app.command()
+def status(
+    listen: str = typer.Option(DEFAULT_LISTEN, "--listen", help="where vehicles send telemetry (udpin:HOST:PORT)"),
+    seconds: float = typer.Option(3.0, "--seconds", help="how long to listen before printing"),
+    vehicle: int | None = typer.Option(None, "--vehicle", help="fail unless this vehicle is heard"),
+    watch: bool = typer.Option(False, "--watch", help="keep printing every --seconds until Ctrl-C"),
+) -> None:
+    """Live status of each vehicle heard: mode, depth, cage, error, planes, link health."""
+    from gcs.fleet_link import FleetLink
+    from gcs.telemetry import Fleet
+
+    try:
+        link = FleetLink(listen)
+    except CagetrackError as exc:
+        fail(str(exc), "stop the program bound to that port or use --listen")
+        return
+    fleet = Fleet()
+    try:
+        while True:
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                m = link.recv(end - time.monotonic())
+                if m is not None:
+                    fleet.feed(m)
+            console.print(status_table(fleet))
+            if not watch:
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        link.close()
+    if not fleet.vehicles:
+        fail(f"no vehicle heard on {listen} in {seconds:g} s", "start one (cagetrack agent) or check --listen")
+    if vehicle is not None and vehicle not in fleet.vehicles:
+        fail(f"vehicle {vehicle} not heard (heard: {', '.join(map(str, sorted(fleet.vehicles)))})",
+             "check the vehicle's system id (--vehicle)")
+
+
+@gcs_app.command()
+def mode(
+    name: str = typer.Argument(..., help="depth_hold, mission, cage_tracking, surface, manual (ArduSub names too)"),
+    vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
+    listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
+    wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP),
+) -> None:
+    """Change a vehicle's mode (acknowledged, or refused with the vehicle's reason)."""
+    from cagetrack.modes import Mode
+    from gcs.vehicle_ops import set_mode
+
+    try:
+        Mode.parse(name)
+    except CagetrackError as exc:
+        fail(str(exc))
+    with _Session(listen, vehicle, wait_s) as link:
+        label = set_mode(link, vehicle, name)
+    console.print(f"vehicle {vehicle}: mode {label} (accepted)")
+
+
+params_app = typer.Typer(help="Vehicle parameters: list, get, set, save to / load from a file.", no_args_is_help=True)
+missions_app = typer.Typer(help="Missions: upload, download, start, clear.", no_args_is_help=True)
+gcs_app.add_typer(params_app, name="params")
+gcs_app.add_typer(missions_app, name="missions")
+
+
+@params_app.command("list")
+def params_list(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
+                listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
+                wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+    """List every parameter of a vehicle."""
+    from gcs.vehicle_ops import param_list
+
+    with _Session(listen, vehicle, wait_s) as link:
+        prog, update = _progress("reading parameters")
+        with prog:
+            values = param_list(link, vehicle, update)
+    table = Table(title=f"vehicle {vehicle}: {len(values)} parameters")
+    table.add_column("name")
+    table.add_column("value", justify="right")
+    for k, v in values.items():
+        table.add_row(k, f"{v:.6g}")
+    console.print(table)
+
+
+@params_app.command("get")
+def params_get(name: str = typer.Argument(..., help="parameter name, e.g. PLANES_LIM_RAD"),
+               vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
+               listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
+               wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+    """Read one parameter."""
+    from gcs.vehicle_ops import param_get
+
+    with _Session(listen, vehicle, wait_s) as link:
+        value = param_get(link, vehicle, name)
+    console.print(f"{name} = {value:.6g}")
+
+
+@params_app.command("set")
+def params_set(name: str = typer.Argument(...), value: float = typer.Argument(...),
+               vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
+               listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
+               wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+    """Set one parameter (refused values are reported with the vehicle's reason; the old value stays)."""
+    from gcs.vehicle_ops import param_set
+
+    with _Session(listen, vehicle, wait_s) as link:
+        got = param_set(link, vehicle, name, value)
+    console.print(f"{name} = {got:.6g} (set)")
+
+
+@params_app.command("save")
+def params_save(path: Path = typer.Argument(..., help="file to write (NAME VALUE per line)"),
+                vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
+                listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
+                wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+    """Save every parameter of a vehicle to a file."""
+    from gcs.vehicle_ops import param_list, save_params
+
+    with _Session(listen, vehicle, wait_s) as link:
+        prog, update = _progress("reading parameters")
+        with prog:
+            values = param_list(link, vehicle, update)
+    try:
+        save_params(values, path)
+    except OSError as exc:
+        fail(f"cannot write {path}: {exc}", "check the directory exists and is writable")
+    console.print(f"{len(values)} parameters saved to {path}")
+
+
+@params_app.command("load")
+def params_load(path: Path = typer.Argument(..., help="file written by `params save` (NAME VALUE per line)"),
+                vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
+                listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
+                wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+    """Set every parameter in a file; stops at the first refusal and says which."""
+    from gcs.vehicle_ops import load_params, param_set
+
+    try:
+        values = load_params(path)
+    except CagetrackError as exc:
+        fail(str(exc), "write one with: cagetrack gcs params save FILE")
+        return
+    with _Session(listen, vehicle, wait_s) as link:
+        prog, update = _progress("setting parameters")
+        with prog:
+            for i, (k, v) in enumerate(values.items(), start=1):
+                param_set(link, vehicle, k, v)
+                update(i, len(values))
+    console.print(f"{len(values)} parameters loaded from {path}")
+
+
+@missions_app.command("upload")
+def missions_upload(path: Path = typer.Argument(..., help="QGC WPL 110 mission file (MAVProxy wp save format)"),
+                    vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
+                    listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
+                    wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+    """Upload a mission to a vehicle (MAVLink mission protocol with retries)."""
+    from gcs.vehicle_ops import load_mission, mission_upload
+
+    try:
+        items = load_mission(path)
+    except CagetrackError as exc:
+        fail(str(exc))
+        return
+    with _Session(listen, vehicle, wait_s) as link:
+        prog, update = _progress("uploading mission")
+        with prog:
+            mission_upload(link, vehicle, items, update)
+    console.print(f"mission of {len(items)} items uploaded to vehicle {vehicle}")
+
+
+@missions_app.command("download")
+def missions_download(path: Path = typer.Argument(..., help="file to write (QGC WPL 110)"),
+                      vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
+                      listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
+                      wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+    """Download a vehicle's mission to a file."""
+    from gcs.vehicle_ops import mission_download, save_mission
+
+    with _Session(listen, vehicle, wait_s) as link:
+        prog, update = _progress("downloading mission")
+        with prog:
+            items = mission_download(link, vehicle, update)
+    try:
+        save_mission(items, path)
+    except OSError as exc:
+        fail(f"cannot write {path}: {exc}", "check the directory exists and is writable")
+    console.print(f"mission of {len(items)} items saved to {path}")
+
+
+@missions_app.command("start")
+def missions_start(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
+                   listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
+                   wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+    """Start the uploaded mission (mode MISSION / ArduSub AUTO)."""
+    from gcs.vehicle_ops import set_mode
+
+    with _Session(listen, vehicle, wait_s) as link:
+        set_mode(link, vehicle, "mission")
+    console.print(f"vehicle {vehicle}: mission started")
+
+
+@missions_app.command("clear")
+def missions_clear(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
+                   listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
+                   wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+    """Clear a vehicle's uploaded mission."""
+    from gcs.vehicle_ops import mission_clear
+
+    with _Session(listen, vehicle, wait_s) as link:
+        mission_clear(link, vehicle)
+    console.print(f"vehicle {vehicle}: mission cleared")
+
+
+def parse_source(source: str) -> tuple[str, tuple[float, ...]]:
+    """``relay`` | ``fixed:DEPTH`` | ``sine:MEAN,AMPLITUDE,PERIOD`` (m, m, s) -> (kind, numbers)."""
+    kind, _, rest = source.partition(":")
+    try:
+        nums = tuple(float(x) for x in rest.split(",")) if rest else ()
+    except ValueError:
+        nums = (math.nan,)
+    want = {"relay": 0, "fixed": 1, "sine": 3}
+    if kind not in want or len(nums) != want[kind] or not all(math.isfinite(x) for x in nums) or \
+            (kind == "sine" and nums[2] <= 0):
+        raise CagetrackError(f"bad setpoint source {source!r}: use relay, fixed:DEPTH_M or "
+                             "sine:MEAN_M,AMPLITUDE_M,PERIOD_S (e.g. sine:3,0.5,20)")
+    return kind, nums
+
+
+@gcs_app.command()
+def setpoint(
+    source: str = typer.Argument(..., help="relay | fixed:DEPTH_M | sine:MEAN_M,AMPLITUDE_M,PERIOD_S"),
+    vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
+    listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
+    cage: str = typer.Option("udpin:127.0.0.1:14551", "--cage", help="where the cage sensor sends (relay)"),
+    seconds: float = typer.Option(0.0, "--seconds", help="stop after this long (0: until Ctrl-C)"),
+    rate_hz: float = typer.Option(8.0, "--rate", help="setpoints per second (fixed, sine)"),
+    wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP),
+) -> None:
+    """Feed a vehicle cage-depth setpoints: relayed from the cage sensor, a fixed depth or a sinusoid."""
+    from gcs.fleet_link import FleetLink
+    from gcs.vehicle_ops import setpoint_msg
+
+    try:
+        kind, nums = parse_source(source)
+    except CagetrackError as exc:
+        fail(str(exc))
+        return
+    cage_link = None
+    sent = 0
+    with _Session(listen, vehicle, wait_s) as link:
+        if kind == "relay":
+            try:
+                cage_link = FleetLink(cage)
+            except CagetrackError as exc:
+                fail(str(exc), "is another ground station relaying already? stop it or use --cage")
+        t_end = time.monotonic() + seconds if seconds > 0 else math.inf
+        veh_t, veh_wall = 0.0, time.monotonic()
+        next_send = time.monotonic()
+        try:
+            while time.monotonic() < t_end:
+                m = link.recv(0.01)
+                if m is not None and m.get_srcSystem() == vehicle and m.get_type() == "ATTITUDE":
+                    veh_t, veh_wall = m.time_boot_ms / 1e3, time.monotonic()
+                if kind == "relay":
+                    c = cage_link.recv(0.01)
+                    if c is not None and c.get_type() == "LOCAL_POSITION_NED" and c.get_srcSystem() == 100:
+                        link.send(setpoint_msg(vehicle, float(c.z), float(c.vz), c.time_boot_ms / 1e3), vehicle)
+                        sent += 1
+                elif time.monotonic() >= next_send:
+                    next_send += 1.0 / rate_hz
+                    t = veh_t + (time.monotonic() - veh_wall)  # the vehicle's clock, now
+                    if kind == "fixed":
+                        depth, rate = nums[0], 0.0
+                    else:
+                        mean, amp, period = nums
+                        w = 2 * math.pi / period
+                        depth, rate = mean + amp * math.sin(w * t), amp * w * math.cos(w * t)
+                    link.send(setpoint_msg(vehicle, depth, rate, t), vehicle)
+                    sent += 1
+        except KeyboardInterrupt:
+            pass
+        finally:
+            if cage_link is not None:
+                cage_link.close()
+    console.print(f"{sent} setpoints sent to vehicle {vehicle} ({source})")

@@ -1,0 +1,127 @@
+"""The ground station's link to a fleet: one socket, each vehicle answered at its own address.
+
+A ground station binds the port vehicles send to (``udpin:127.0.0.1:14550``) and hears
+every vehicle there; to command one it must answer at *that* vehicle's address, not at
+whoever spoke last. :class:`FleetLink` keeps the address of each system id it has heard
+and sends a vehicle's frames there. Frames are pymavlink MAVLink 2 (``common``), sent as
+the ground station (system 255, component 190); frames that do not parse are counted in
+``bad_frames`` and never stop the link.
+"""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections import deque
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from cagetrack.errors import CagetrackError
+
+GCS_SYSID = 255
+GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER
+
+
+def parse_udpin(conn: str) -> tuple[str, int]:
+    """(host, port) of ``udpin:HOST:PORT`` (``udp:`` means the same); CagetrackError otherwise."""
+    scheme, _, rest = conn.partition(":")
+    host, _, port = rest.rpartition(":")
+    if scheme not in ("udpin", "udp") or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise CagetrackError(f"bad connection string {conn!r}: expected udpin:HOST:PORT, e.g. udpin:127.0.0.1:14550")
+    return host, int(port)
+
+
+class FleetLink:
+    """Bound UDP socket; per-vehicle reply addresses; every frame in and out passed to ``on_frame``.
+
+    Parameters
+    ----------
+    conn : str
+        ``udpin:HOST:PORT``.
+    on_frame : callable(msg, outgoing: bool), optional
+        Called for every parsed frame received and every frame sent (recording).
+    """
+
+    def __init__(self, conn: str, on_frame: Any = None) -> None:
+        host, port = parse_udpin(conn)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        try:
+            self.sock.bind((host, port))
+        except OSError as exc:
+            self.sock.close()
+            raise CagetrackError(f"cannot listen on {conn}: {exc}") from exc
+        self.sock.settimeout(0.05)
+        self.addr: dict[int, tuple[str, int]] = {}
+        self.tx = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
+        self.parser = mavlink.MAVLink(None)
+        self.parser.robust_parsing = True
+        self.on_frame = on_frame
+        self.pending: deque = deque()
+        self.bad_frames = 0
+        self.rx_frames = 0
+
+    def recv(self, timeout_s: float = 0.1) -> Any | None:
+        """The next parsed frame, or None after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while not self.pending:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            self.sock.settimeout(max(0.001, left))
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (TimeoutError, BlockingIOError):
+                return None
+            except OSError:
+                continue  # ICMP port unreachable from an earlier send: the vehicle is not up (yet)
+            try:
+                msgs = self.parser.parse_buffer(data) or []
+            except Exception:  # pymavlink raises on some corrupt input even in robust mode
+                msgs = []
+                self.bad_frames += 1
+            # a frame never spans datagrams: reset so garbage cannot poison the next one
+            self.parser.buf = bytearray()
+            self.parser.buf_index = 0
+            self.parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+            for m in msgs:
+                if m.get_type() in ("BAD_DATA", "UNKNOWN"):
+                    self.bad_frames += 1
+                    continue
+                self.rx_frames += 1
+                src = m.get_srcSystem()
+                if src != GCS_SYSID:
+                    self.addr[src] = addr
+                if self.on_frame is not None:
+                    self.on_frame(m, False)
+                self.pending.append(m)
+        return self.pending.popleft()
+
+    def send(self, msg: Any, sysid: int) -> None:
+        """Send ``msg`` to vehicle ``sysid`` (CagetrackError if it has never been heard)."""
+        addr = self.addr.get(sysid)
+        if addr is None:
+            heard = ", ".join(str(s) for s in sorted(self.addr)) or "none"
+            raise CagetrackError(f"vehicle {sysid} has not been heard on this link (heard: {heard})")
+        buf = msg.pack(self.tx)
+        self.tx.seq = (self.tx.seq + 1) % 256
+        self.sock.sendto(bytes(buf), addr)
+        if self.on_frame is not None:
+            self.on_frame(msg, True)
+
+    def wait_heartbeat(self, sysid: int | None, timeout_s: float) -> Any:
+        """Wait for a vehicle heartbeat (from ``sysid``, or any vehicle); CagetrackError on timeout."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            m = self.recv(deadline - time.monotonic())
+            if m is not None and m.get_type() == "HEARTBEAT" and m.autopilot != mavlink.MAV_AUTOPILOT_INVALID \
+                    and (sysid is None or m.get_srcSystem() == sysid):
+                return m
+        heard = ", ".join(str(s) for s in sorted(self.addr)) or "none"
+        who = f"vehicle {sysid}" if sysid is not None else "any vehicle"
+        raise CagetrackError(f"no heartbeat from {who} within {timeout_s:g} s (heard: {heard})")
+
+    def close(self) -> None:
+        """Release the socket."""
+        self.sock.close()
