@@ -28,7 +28,8 @@ from cagetrack.errors import CagetrackError
 
 gcs_app = typer.Typer(help="The ground station: record, dashboard, replay and report (operator commands).",
                       no_args_is_help=True, add_completion=False)
-console = Console()
+# Tables stay readable when the output is a pipe or a log (no terminal: 80 columns otherwise).
+console = Console(width=None if sys.stdout.isatty() else 160)
 err_console = Console(stderr=True, soft_wrap=True)  # messages on one line each, greppable
 
 DEFAULT_LISTEN = "udpin:127.0.0.1:14550"

@@ -131,6 +131,7 @@ class VehicleState:
     cage_frames: SeqCounter = field(default_factory=SeqCounter)
     latency_ms: float = math.nan
     params: dict[str, float] = field(default_factory=dict)
+    chunks: dict[int, list[str]] = field(default_factory=dict)
     arrivals: deque = field(default_factory=lambda: deque(maxlen=400))
 
     @property
@@ -245,6 +246,12 @@ class Fleet:
                 out.append(Reading(sysid, t, ch, float(msg.value)))
         elif mtype == "STATUSTEXT":
             text = _text(msg.text)
+            if getattr(msg, "id", 0):  # MAVLink 2 chunked text: one event when the last chunk is in
+                parts = v.chunks.setdefault(int(msg.id), [])
+                parts.append(text)
+                if len(text) == 50 and len(parts) < 8:
+                    return self._set(v, out)
+                text = "".join(v.chunks.pop(int(msg.id)))
             v.last_event = text
             out.append(Reading(sysid, t, "event", text, SEVERITY_NAMES.get(int(msg.severity), "INFO")))
         elif mtype == "PARAM_VALUE":

@@ -39,6 +39,14 @@ def _text(v: Any) -> str:
     return str(v).rstrip("\x00")
 
 
+def _add_text(texts: list[str], m: Any) -> None:
+    """Append a STATUSTEXT's text; MAVLink 2 chunks (same ``id``, chunk_seq > 0) continue the previous text."""
+    if getattr(m, "id", 0) and getattr(m, "chunk_seq", 0) > 0 and texts:
+        texts[-1] += _text(m.text)
+    else:
+        texts.append(_text(m.text))
+
+
 def _wait(link: FleetLink, sysid: int, pred: Callable[[Any], bool], timeout_s: float,
           texts: list[str] | None = None) -> Any | None:
     """The first frame from ``sysid`` satisfying ``pred`` within ``timeout_s`` (STATUSTEXTs collected)."""
@@ -48,7 +56,7 @@ def _wait(link: FleetLink, sysid: int, pred: Callable[[Any], bool], timeout_s: f
         if m is None or m.get_srcSystem() != sysid:
             continue
         if texts is not None and m.get_type() == "STATUSTEXT":
-            texts.append(_text(m.text))
+            _add_text(texts, m)
         if pred(m):
             return m
     return None
