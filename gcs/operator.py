@@ -500,13 +500,18 @@ def setpoint(
     seconds: float = typer.Option(0.0, "--seconds", help="stop after this long (0: until Ctrl-C)"),
     rate_hz: float = typer.Option(8.0, "--rate", help="setpoints per second (fixed, sine)"),
     wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP),
+    then_mode: str | None = typer.Option(None, "--mode", help="enter this mode once setpoints flow "
+                                         "(e.g. cage_tracking, which needs a setpoint first)"),
 ) -> None:
     """Feed a vehicle cage-depth setpoints: relayed from the cage sensor, a fixed depth or a sinusoid."""
+    from cagetrack.modes import Mode
     from gcs.fleet_link import FleetLink
-    from gcs.vehicle_ops import setpoint_msg
+    from gcs.vehicle_ops import set_mode, setpoint_msg
 
     try:
         kind, nums = parse_source(source)
+        if then_mode is not None:
+            Mode.parse(then_mode)
     except CagetrackError as exc:
         fail(str(exc))
         return
@@ -542,6 +547,10 @@ def setpoint(
                         depth, rate = mean + amp * math.sin(w * t), amp * w * math.cos(w * t)
                     link.send(setpoint_msg(vehicle, depth, rate, t), vehicle)
                     sent += 1
+                if then_mode is not None and sent >= 4:
+                    label = set_mode(link, vehicle, then_mode)
+                    console.print(f"vehicle {vehicle}: mode {label} (accepted)")
+                    then_mode = None
         except KeyboardInterrupt:
             pass
         finally:
