@@ -21,11 +21,18 @@ Three ways to view, the recording (``.rrd``) is always written:
 ``record``  only the ``.rrd`` file;
 ``serve``   also a gRPC server on 127.0.0.1 plus rerun's web viewer over HTTP: open the URL
             :attr:`Dashboard.web_url` in a browser;
-``spawn``   also the native viewer, started by rerun (needs a display).
+``spawn``   also rerun's native viewer (needs a display), listening on 127.0.0.1 only.
 """
 
 from __future__ import annotations
 
+import logging
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -37,6 +44,7 @@ import rerun.blueprint as rrb
 from cagetrack.errors import CagetrackError
 from gcs.telemetry import Reading
 
+log = logging.getLogger("gcs.dashboard")
 VIEWS = ("record", "serve", "spawn")
 APP_ID = "cagetrack"
 PLANES_LIMIT_RAD = 0.4
@@ -90,6 +98,46 @@ def blueprint(sysids: Iterable[int]) -> rrb.Blueprint:
                          rrb.TimePanel(state="collapsed", timeline=VEHICLE_TIMELINE, play_state="following"))
 
 
+def spawn_viewer(port: int, timeout_s: float = 15.0) -> subprocess.Popen:
+    """Start rerun's native viewer listening on 127.0.0.1:``port`` and wait until it accepts connections.
+
+    Raises CagetrackError without a display (DISPLAY / WAYLAND_DISPLAY unset) or if the viewer
+    exits or does not come up, saying what to use instead.
+    """
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise CagetrackError("no display for the native viewer (DISPLAY and WAYLAND_DISPLAY are unset): use "
+                             "--view serve and open the printed URL in a browser, or --view record")
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    errlog = tempfile.TemporaryFile()  # a file, not a pipe: a long-running viewer must never block on it
+    proc = subprocess.Popen([exe, "--port", str(port), "--bind", "127.0.0.1", "--hide-welcome-screen"],
+                            stdout=subprocess.DEVNULL, stderr=errlog, start_new_session=True)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if proc.poll() is not None:
+            errlog.seek(0)
+            lines = errlog.read().decode("utf-8", "replace").splitlines()
+            why = [ln.strip() for ln in lines if "Error" in ln or "panicked" in ln][-2:] or lines[-2:]
+            raise CagetrackError(f"the native rerun viewer exited ({proc.returncode}): {' '.join(why)}; "
+                                 "use --view serve (browser) or --view record")
+        if time.monotonic() > deadline:
+            break
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                pass
+        except OSError:
+            time.sleep(0.1)
+            continue
+        # Its gRPC server is up before its window: a viewer that cannot open one exits right after.
+        try:
+            proc.wait(timeout=3.0)
+        except subprocess.TimeoutExpired:
+            return proc
+        deadline = 0.0
+    proc.kill()
+    raise CagetrackError(f"the native rerun viewer did not listen on 127.0.0.1:{port} within {timeout_s:g} s; "
+                         "use --view serve (browser) or --view record")
+
+
 class Dashboard:
     """Logs readings of every vehicle to rerun: always to an ``.rrd``, optionally to a viewer.
 
@@ -113,6 +161,7 @@ class Dashboard:
         rrd_path.parent.mkdir(parents=True, exist_ok=True)
         self.rrd_path = rrd_path
         self.view = view
+        self.viewer: subprocess.Popen | None = None
         self.rec = rr.RecordingStream(APP_ID, recording_id=recording_id or f"cagetrack-{time.time_ns()}")
         sinks: list = [rr.FileSink(str(rrd_path))]
         self.grpc_url = ""
@@ -122,11 +171,7 @@ class Dashboard:
             sinks.append(server)
             self.grpc_url = server.uri
         elif view == "spawn":
-            try:
-                rr.spawn(port=grpc_port, connect=False, hide_welcome_screen=True)
-            except Exception as exc:
-                raise CagetrackError(f"cannot start the native rerun viewer: {exc}; use --view serve "
-                                     "(browser) or --view record instead") from exc
+            self.viewer = spawn_viewer(grpc_port)
             self.grpc_url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
             sinks.append(rr.GrpcSink(self.grpc_url))
         self.rec.set_sinks(*sinks)
@@ -183,6 +228,9 @@ class Dashboard:
         self.samples[path] = self.samples.get(path, 0) + 1
 
     def close(self) -> None:
-        """Flush the recording to disk and stop serving."""
-        self.rec.flush()
+        """Flush the recording to disk and stop serving (a viewer that went away loses nothing on disk)."""
+        try:
+            self.rec.flush(timeout_sec=10.0)
+        except RuntimeError as exc:  # the gRPC peer (spawned viewer) is gone; the FileSink still flushed
+            log.warning("dashboard viewer unreachable at close: %s", exc)
         self.rec.disconnect()

@@ -88,7 +88,7 @@ def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port
         rec = Recorder(out_dir, prefix, view, grpc_port, web_port)
     except CagetrackError as exc:
         link.close()
-        fail(str(exc), "pick another --out-dir or --prefix, or another --view")
+        fail(str(exc))  # the message says what to do (another name, another view)
         return
     except OSError as exc:
         link.close()

@@ -45,6 +45,8 @@ class Recorder:
                 self.dashboard = Dashboard(self.tlog.path.with_suffix(".rrd"), view, grpc_port, web_port)
             except Exception:
                 self.tlog.close()
+                if self.tlog.records == 0:
+                    self.tlog.path.unlink()  # a start that failed leaves no empty recording behind
                 raise
 
     @property

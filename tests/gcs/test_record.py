@@ -107,3 +107,20 @@ def test_bad_listen_address_and_busy_port_fail_clearly(tmp_path):
                               "--out-dir", str(tmp_path)], capture_output=True, text=True, timeout=60, cwd=REPO)
     assert res.returncode == 2 and "cannot listen" in res.stderr and "another port" in res.stderr
     assert not list(tmp_path.glob("*.tlog"))  # a failed start leaves no empty recording behind
+
+
+@pytest.mark.parametrize("display", [None, ":97"])
+def test_spawn_without_a_usable_display_fails_clearly(tmp_path, display):
+    """`--view spawn` with no display (or one nobody serves) exits 2, points to --view serve, leaves no files."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    if display:
+        env["DISPLAY"] = display
+    res = subprocess.run([sys.executable, "-m", "gcs.cli", "gcs", "dashboard", "--view", "spawn", "--listen",
+                          f"udpin:127.0.0.1:{free_port()}", "--grpc-port", str(free_port()), "--out-dir",
+                          str(tmp_path)], capture_output=True, text=True, timeout=120, cwd=REPO, env=env)
+    assert res.returncode == 2, res.stderr
+    assert "--view serve" in res.stderr
+    assert ("no display" in res.stderr) if display is None else ("viewer exited" in res.stderr)
+    assert list(tmp_path.iterdir()) == []
