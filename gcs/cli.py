@@ -17,15 +17,6 @@ console = Console()
 err_console = Console(stderr=True)
 
 
-def _register_gcs() -> None:
-    from gcs.operator import gcs_app
-
-    app.add_typer(gcs_app, name="gcs")
-
-
-_register_gcs()
-
-
 def _fail(message: str, hint: str = "") -> None:
     # escape: messages quote TOML tables like [expect], which rich would take for markup
     err_console.print(f"[bold red]error:[/] {escape(message)}")
@@ -130,6 +121,7 @@ def agent_cmd(
     raise typer.Exit(code)
 
 
+import gcs.operator  # noqa: E402, F401, I001  (adds the operator commands to gcs_app)
 from gcs.commands import gcs_app  # noqa: E402  (the sub-app needs the helpers above)
 
 app.add_typer(gcs_app, name="gcs")

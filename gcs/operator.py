@@ -25,9 +25,8 @@ from rich.console import Console
 from rich.table import Table
 
 from cagetrack.errors import CagetrackError
+from gcs.commands import gcs_app  # noqa: E402  (one `cagetrack gcs` app: the node's `run` and these)
 
-gcs_app = typer.Typer(help="The ground station: record, dashboard, replay and report (operator commands).",
-                      no_args_is_help=True, add_completion=False)
 # Tables stay readable when the output is a pipe or a log (no terminal: 80 columns otherwise).
 console = Console(width=None if sys.stdout.isatty() else 160)
 err_console = Console(stderr=True, soft_wrap=True)  # messages on one line each, greppable
