@@ -102,6 +102,7 @@ class Link:
         self.bad_frames = 0
         self.tx_frames = 0
         self.tlog: Any = None  # optional file: every frame in and out, .tlog format
+        self.on_send: Any = None  # optional callable(msg): every frame sent (the ground station's dashboard)
         self._lock = threading.Lock()
         self._rx_lock = threading.Lock()
 
@@ -116,6 +117,8 @@ class Link:
             self.tx_frames += 1
             if self.tlog is not None:
                 _tlog_write(self.tlog, msg.get_msgbuf())
+        if self.on_send is not None:
+            self.on_send(msg)
 
     def send_all(self, msgs: list[Any]) -> None:
         """Send several messages (each its own frame)."""

@@ -25,6 +25,11 @@ def run(
     commands: bool = typer.Option(True, "--commands/--no-commands", help="read operator commands on stdin"),
     peer_timeout: float = typer.Option(10.0, "--peer-timeout",
                                        help="exit when the vehicle is silent this long (s)"),
+    dashboard: str | None = typer.Option(None, "--dashboard",
+                                         help="Rerun dashboard: record (.rrd only), serve (browser), spawn (native)"),
+    rrd: Path | None = typer.Option(None, "--rrd", help="the dashboard's recording (default: beside the .tlog)"),
+    grpc_port: int = typer.Option(9876, "--grpc-port", help="rerun gRPC port (serve/spawn)"),
+    web_port: int = typer.Option(9090, "--web-port", help="web viewer port (serve)"),
     verbose: bool = typer.Option(False, "-v"),
 ) -> None:
     """Run the ground station. Stdin commands: mode NAME, param-list, param-get NAME,
@@ -36,7 +41,7 @@ def run(
     setup_logging("gcs", verbose)
     try:
         code = serve(link, sysid, {k: v for k, v in (("ground", ground), ("cage", cage)) if v}, tlog, events,
-                     commands, peer_timeout)
+                     commands, peer_timeout, dashboard, rrd, grpc_port, web_port)
     except CagetrackError as exc:
         _fail(str(exc))
         return

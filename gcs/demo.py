@@ -52,7 +52,8 @@ def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path
     busy = free_port_at(port, 11 if transport == "udp" else 1) is None
     conn = transport_string(transport, None if busy else port)
     t0 = time.monotonic()
-    system = start_system(conn, out, scenario, realtime, new_session=False)
+    # the ground station also records its Rerun dashboard (flight.rrd beside flight.tlog)
+    system = start_system(conn, out, scenario, realtime, new_session=False, gcs_args=("--dashboard", "record"))
     interrupted = False
     try:
         sim_code = system.wait_sim(sc.duration_s * (1.5 if realtime else 1.0) + 120.0)
@@ -65,7 +66,8 @@ def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path
     wall = time.monotonic() - t0
     notes = [f"default port {port} busy: used {conn}"] if busy else []
     notes += [f"logs, trace, events and telemetry log in {out}/ "
-             f"(mavlogdump.py {system.tlog_path} reads the .tlog)"]
+             f"(mavlogdump.py {system.tlog_path} reads the .tlog; `rerun {system.tlog_path.with_suffix('.rrd')}` "
+             f"shows the dashboard; `cagetrack gcs report {system.tlog_path}` writes the run report)"]
     if not system.trace_path.exists():
         return DemoResult(f"{sc.name}: no trace", [], notes, 1)
     tr = read_trace(system.trace_path)

@@ -76,9 +76,13 @@ class GcsNode:
 
     def __init__(self, links: dict[str, Link], inbox: Inbox, vehicle_sysid: int = mm.VEHICLE_SYSID,
                  out: TextIO | None = sys.stdout, events_path: Path | None = None,
-                 peer_timeout_s: float = 10.0, commands: bool = False) -> None:
+                 peer_timeout_s: float = 10.0, commands: bool = False, recorder: Any = None) -> None:
         self.links = links
         self.inbox = inbox
+        self.recorder = recorder  # gcs.recorder.Recorder: fleet state and dashboard (frames in and out)
+        if recorder is not None:
+            for lk in links.values():
+                lk.on_send = recorder.frame
         self.vehicle = vehicle_sysid
         self.out = out
         self.events_fh = open(events_path, "w") if events_path else None
@@ -201,6 +205,9 @@ class GcsNode:
 
     def handle(self, link: str, msg: Any) -> None:
         """Dispatch one frame."""
+        if self.recorder is not None:
+            # the cage sensor does not say whose cage it is: it is this ground station's vehicle's
+            self.recorder.frame(msg, vehicle=self.vehicle if link == "cage" else None)
         kind = msg.get_type()
         if kind in ("BAD_DATA", "UNKNOWN"):
             log.warning("%s link: dropped bad frame: %s", link, getattr(msg, "reason", kind))
@@ -267,28 +274,51 @@ class GcsNode:
 
 def serve(transport: str, sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, str] | None = None,
           tlog: Path | None = None, events: Path | None = None, commands: bool = True,
-          peer_timeout_s: float = 10.0) -> int:
-    """Open the links and run the ground station; the ``cagetrack gcs run`` command."""
+          peer_timeout_s: float = 10.0, dashboard: str | None = None, rrd: Path | None = None,
+          grpc_port: int = 9876, web_port: int = 9090) -> int:
+    """Open the links and run the ground station; the ``cagetrack gcs run`` command.
+
+    ``tlog``: every frame in and out (:class:`gcs.tlog.TlogWriter`: flushed every 0.5 s; an
+    existing file is never overwritten, a restart writes ``<stem>-N.tlog``). ``dashboard``
+    (record | serve | spawn): the Rerun dashboard, recorded to ``rrd`` (default: beside the
+    ``.tlog``).
+    """
     from cagetrack.link import open_links
+    from gcs.recorder import Recorder
+    from gcs.tlog import TlogWriter, new_tlog_path, numbered
 
     stop = StopFlag()
     stop.install()
     inbox = Inbox()
     ids = (mm.GCS_SYSID, mm.GCS_COMPID)
     links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides)
-    fh = None
-    if tlog is not None:
-        Path(tlog).parent.mkdir(parents=True, exist_ok=True)
-        fh = open(tlog, "wb")
-        for link in links.values():
-            link.tlog = fh
+    writer = None
+    recorder = None
     try:
+        if tlog is not None:
+            writer = TlogWriter(Path(tlog), if_exists="number")
+            if writer.path != Path(tlog):
+                log.warning("%s exists: recording to %s instead (nothing is overwritten)", tlog, writer.path)
+            for link in links.values():
+                link.tlog = writer
+        if dashboard is not None:
+            if rrd is None:
+                rrd = writer.path.with_suffix(".rrd") if writer else new_tlog_path(Path("runs"), "gcs", ".rrd")
+            recorder = Recorder(view=dashboard, log_frames=False, rrd_path=numbered(Path(rrd)),
+                                grpc_port=grpc_port, web_port=web_port)
+            if recorder.dashboard is not None and recorder.dashboard.web_url:
+                log.info("dashboard in the browser: %s", recorder.dashboard.web_url)
         node = GcsNode(links, inbox, sysid, events_path=events, peer_timeout_s=peer_timeout_s,
-                       commands=commands)
+                       commands=commands, recorder=recorder)
+        if writer is not None:
+            node.emit("recording", tlog=str(writer.path), rrd=str(recorder.rrd_path) if recorder else None)
         return node.run(stop)
     finally:
         for link in links.values():
             link.tlog = None
+            link.on_send = None
             link.close()
-        if fh is not None:
-            fh.close()
+        if writer is not None:
+            writer.close()
+        if recorder is not None:
+            recorder.close()

@@ -35,18 +35,23 @@ class Recorder:
     """
 
     def __init__(self, out_dir: Path = Path("runs"), prefix: str = "gcs", view: str | None = "record",
-                 grpc_port: int = 9876, web_port: int = 9090, log_frames: bool = True) -> None:
-        self.tlog = TlogWriter(directory=Path(out_dir), prefix=prefix)
+                 grpc_port: int = 9876, web_port: int = 9090, log_frames: bool = True,
+                 rrd_path: Path | None = None) -> None:
+        self.tlog: TlogWriter | None = TlogWriter(directory=Path(out_dir), prefix=prefix) if log_frames else None
         self.fleet = Fleet()
         self.log_frames = log_frames
         self.dashboard: Dashboard | None = None
         if view is not None:
+            if rrd_path is None:
+                rrd_path = self.tlog.path.with_suffix(".rrd") if self.tlog else \
+                    TlogWriter.free_name(Path(out_dir), prefix, ".rrd")
             try:
-                self.dashboard = Dashboard(self.tlog.path.with_suffix(".rrd"), view, grpc_port, web_port)
+                self.dashboard = Dashboard(Path(rrd_path), view, grpc_port, web_port)
             except Exception:
-                self.tlog.close()
-                if self.tlog.records == 0:
-                    self.tlog.path.unlink()  # a start that failed leaves no empty recording behind
+                if self.tlog is not None:
+                    self.tlog.close()
+                    if self.tlog.records == 0:
+                        self.tlog.path.unlink()  # a start that failed leaves no empty recording behind
                 raise
 
     @property
@@ -62,7 +67,7 @@ class Recorder:
         t_wall = time.time() if t_wall is None else t_wall
         if msg.get_type() in ("BAD_DATA", "UNKNOWN"):
             return
-        if self.log_frames:
+        if self.tlog is not None:
             self.tlog.write_frame(bytes(msg.get_msgbuf()), int(t_wall * 1e6))
         readings = self.fleet.feed(msg, t_wall, vehicle)
         if self.dashboard is not None and readings:
@@ -70,6 +75,7 @@ class Recorder:
 
     def close(self) -> None:
         """Flush and close both files."""
-        self.tlog.close()
+        if self.tlog is not None:
+            self.tlog.close()
         if self.dashboard is not None:
             self.dashboard.close()

@@ -26,14 +26,19 @@ from cagetrack.errors import CagetrackError
 FLUSH_S = 0.5
 
 
-def new_tlog_path(directory: Path, prefix: str = "gcs") -> Path:
+def new_tlog_path(directory: Path, prefix: str = "gcs", suffix: str = ".tlog") -> Path:
     """A name for a new log in ``directory``: ``<prefix>-YYYYmmdd-HHMMSS[-N].tlog`` (not yet taken)."""
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    base = Path(directory) / f"{prefix}-{stamp}.tlog"
-    if not base.exists():
-        return base
+    return numbered(Path(directory) / f"{prefix}-{stamp}{suffix}")
+
+
+def numbered(path: Path) -> Path:
+    """``path`` if it is free, else the first free ``<stem>-N<suffix>`` beside it."""
+    path = Path(path)
     n = 1
-    while (p := base.with_name(f"{prefix}-{stamp}-{n}.tlog")).exists():
+    p = path
+    while p.exists() or p.with_suffix(".rrd").exists() and p.suffix == ".tlog":
+        p = path.with_name(f"{path.stem}-{n}{path.suffix}")
         n += 1
     return p
 
@@ -47,6 +52,8 @@ class TlogWriter:
         Exact file to create (refused if it exists). Otherwise a new name in ``directory``.
     directory : Path
         Where new logs go when ``path`` is not given.
+    if_exists : {"refuse", "number"}
+        When ``path`` exists: refuse (CagetrackError), or write ``<stem>-N.tlog`` beside it.
     prefix : str
         File-name prefix of new logs.
     flush_s : float
@@ -58,8 +65,12 @@ class TlogWriter:
         Records written so far.
     """
 
+    free_name = staticmethod(new_tlog_path)
+
     def __init__(self, path: Path | None = None, directory: Path = Path("runs"), prefix: str = "gcs",
-                 flush_s: float = FLUSH_S) -> None:
+                 flush_s: float = FLUSH_S, if_exists: str = "refuse") -> None:
+        if path is not None and if_exists == "number":
+            path = numbered(Path(path))  # a restarted ground station: the next free name, never overwrite
         explicit = path is not None
         if path is None:
             Path(directory).mkdir(parents=True, exist_ok=True)
