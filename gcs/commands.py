@@ -32,7 +32,7 @@ def run(
     web_port: int = typer.Option(9090, "--web-port", help="web viewer port (serve)"),
     verbose: bool = typer.Option(False, "-v"),
 ) -> None:
-    """Run the ground station. Stdin commands: mode NAME, param-list, param-get NAME,
+    """Run the ground station. Stdin commands: mode NAME, set-mode NAME, param-list, param-get NAME,
     param-set NAME VALUE, upload FILE, quit. Events go to stdout as JSON lines."""
     from cagetrack.node import setup_logging
     from gcs.cli import _fail

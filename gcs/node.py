@@ -182,6 +182,9 @@ class GcsNode:
             ground.send(mav.MAVLink_command_long_message(
                 self.vehicle, mm.VEHICLE_COMPID, mav.MAV_CMD_DO_SET_MODE, 0,
                 mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number, 0, 0, 0, 0, 0))
+        elif op == "set-mode" and len(args) == 1:  # the legacy SET_MODE message (MAVProxy, old tools)
+            ground.send(mav.MAVLink_set_mode_message(self.vehicle, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                     int(Mode.parse(args[0]))))
         elif op == "param-list":
             ground.send(mav.MAVLink_param_request_list_message(self.vehicle, mm.VEHICLE_COMPID))
         elif op == "param-get" and len(args) == 1:
@@ -193,8 +196,8 @@ class GcsNode:
         elif op == "upload" and len(args) == 1:
             self.start_upload(load_mission_file(args[0]))
         else:
-            raise CagetrackError(f"unknown command {line!r}: mode NAME | param-list | param-get NAME | "
-                                 "param-set NAME VALUE | upload FILE | quit")
+            raise CagetrackError(f"unknown command {line!r}: mode NAME | set-mode NAME | param-list | "
+                                 "param-get NAME | param-set NAME VALUE | upload FILE | quit")
 
     def start_upload(self, items: list[MissionItem]) -> None:
         """Begin a mission upload."""

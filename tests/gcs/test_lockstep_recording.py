@@ -1,0 +1,96 @@
+"""What the ground station records of a real lockstep mission (three processes over UDP)."""
+
+from __future__ import annotations
+
+import re
+import time
+from collections import Counter
+
+import pytest
+
+from gcs.demo import read_trace
+from gcs.launch import start_system, transport_string
+from gcs.runreport import load_run
+from gcs.tlog import read_tlog
+from sim_bridge.inprocess import run_scenario
+from tests.conftest import REPO
+from tests.gcs.test_dashboard import blueprint_view_origins, rrd_rows
+
+
+def protocol_messages() -> dict[str, str]:
+    """Message names of docs/protocol.md's message table -> their direction column."""
+    out = {}
+    text = (REPO / "docs" / "protocol.md").read_text()
+    table = text.split("## Messages", 1)[1].split("###", 1)[0]
+    for line in table.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) < 3 or cells[0] in ("message", "---") or set(cells[0]) <= {"-", " "}:
+            continue
+        first = re.sub(r"\(.*?\)", "", cells[0]).split()[0:]
+        names = []
+        for word in " ".join(first).replace("/", " ").split():
+            if word.startswith("_") and names:  # "PARAM_REQUEST_LIST / _READ" -> PARAM_REQUEST_READ
+                word = names[-1].rsplit("_", 1)[0] + word
+            if re.fullmatch(r"[A-Z][A-Z0-9_]+", word) and not word.startswith("MAV_CMD"):
+                names.append(word)
+        for n in names:
+            out[n] = cells[1]
+    return out
+
+
+@pytest.mark.timeout(300)
+def test_lockstep_mission_recording_holds_every_step_and_the_blueprint(tmp_path, systems):
+    """The sea-trial mission in lockstep: the .rrd has vehicles/1/... with one row per step, and the layout."""
+    system = start_system(transport_string("udp"), tmp_path, "sea-trial", gcs_args=("--dashboard", "record"))
+    systems.append(system)
+    assert system.wait_sim(180.0) == 0
+    time.sleep(0.5)
+    codes = system.close()
+    assert codes["gcs"] == 0
+    steps = read_trace(system.trace_path)["t_s"].size
+    assert steps == 1200
+    rrd = system.tlog_path.with_suffix(".rrd")
+    rows = rrd_rows(rrd)
+    for path in ("depth/vehicle", "error/tracking", "planes/angle", "planes/limit_hi", "planes/limit_lo",
+                 "attitude/pitch", "attitude/pitch_rate"):
+        assert rows[f"/vehicles/1/{path}"] == steps, path
+    # every cage measurement relayed is drawn twice: as the sensor read it and as the setpoint sent
+    assert rows["/vehicles/1/depth/cage"] == rows["/vehicles/1/depth/setpoint"] >= steps - 1
+    assert rows["/vehicles/1/depth/target"] > 0 and rows["/vehicles/1/mode"] > 0
+    assert rows["/vehicles/1/events"] >= 3  # mode, handoff, gate at least
+    assert {f"vehicles/1/{p}" for p in ("depth", "error", "planes", "attitude", "mode", "link", "events")} \
+        <= max(blueprint_view_origins(rrd), key=len)
+    # and the run report from the same .tlog and .rrd: the handoff at 40 s, settling as in process
+    ref = run_scenario("sea-trial").metrics()
+    for rec in (system.tlog_path, rrd):
+        m = load_run(rec)[1].metrics()
+        assert m.handoff_s == pytest.approx(40.0, abs=0.13)
+        assert m.settle_after_handoff_s == pytest.approx(ref.settle_after_handoff_s, abs=0.26)
+
+
+@pytest.mark.timeout(300)
+def test_tlog_holds_every_ground_message_of_the_protocol(tmp_path, systems):
+    """A mission with every operator command: the .tlog parses and holds each message the protocol doc lists."""
+    system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True,
+                          gcs_args=("--dashboard", "record"))
+    systems.append(system)
+    deadline = time.monotonic() + 60
+    while not any(e["event"] == "mode" for e in system.events()) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    for line in ("param-list", "param-get HANDOFF_S", "param-set SP_STALE_S 1.5",
+                 f"upload {REPO / 'missions' / 'sea-trial.waypoints'}"):
+        system.send(line)
+        time.sleep(1.0)
+    system.send("mode depth_hold")
+    time.sleep(1.0)
+    system.send("set-mode mission")
+    time.sleep(3.0)
+    system.close()
+    seen = Counter(m.get_type() for _t, m in read_tlog(system.tlog_path))
+    doc = protocol_messages()
+    ground = {n for n, d in doc.items() if "gcs" in d or "every" in d or d == "both"}
+    assert {"SET_POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "PARAM_SET", "MISSION_ITEM_INT", "SET_MODE"} <= ground
+    missing = sorted(n for n in ground if seen[n] == 0)
+    assert not missing, (missing, seen)
+    # the HIL messages stay between sim and vehicle: not the ground station's to record
+    assert all(seen[n] == 0 for n in doc if n.startswith("HIL_"))
