@@ -94,3 +94,24 @@ def test_tlog_holds_every_ground_message_of_the_protocol(tmp_path, systems):
     assert not missing, (missing, seen)
     # the HIL messages stay between sim and vehicle: not the ground station's to record
     assert all(seen[n] == 0 for n in doc if n.startswith("HIL_"))
+
+
+@pytest.mark.timeout(300)
+def test_sigkill_of_the_ground_station_keeps_its_tlog_up_to_the_last_flush(tmp_path, systems):
+    """SIGKILL the `gcs run` process mid-mission: its .tlog parses to the end and reaches within 1 s of the kill."""
+    import signal
+
+    system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True)
+    systems.append(system)
+    deadline = time.monotonic() + 60
+    while not any(e["event"] == "mode" for e in system.events()) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    time.sleep(4.0)
+    t_kill = time.time()
+    system.procs["gcs"].send_signal(signal.SIGKILL)
+    system.procs["gcs"].wait(timeout=10)
+    frames = list(read_tlog(system.tlog_path))
+    assert len(frames) > 8 * 4 * 5  # seconds of 8 Hz telemetry sets
+    size = system.tlog_path.stat().st_size
+    assert size == sum(8 + len(m.get_msgbuf()) for _t, m in frames)  # whole records only, all parsed
+    assert frames[-1][0] >= t_kill - 1.0  # flushed at least every 0.5 s
