@@ -141,6 +141,8 @@ class GcsNode:
             hb = mm.heartbeat_other(mav.MAV_TYPE_GCS)
             self.links["ground"].send(hb)
             self.links["cage"].send(hb)
+            # link latency for the dashboard: the vehicle echoes ts1 (MAVLink time-sync protocol)
+            self.links["ground"].send(mav.MAVLink_timesync_message(0, time.time_ns()))
         while True:
             try:
                 line = self.cmdq.get_nowait()

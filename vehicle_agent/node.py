@@ -321,6 +321,11 @@ class AgentNode:
         self.ack(cmd, mav.MAV_RESULT_ACCEPTED)
         self.links["ground"].send(mm.heartbeat_vehicle(new))
 
+    def on_timesync(self, msg: mav.MAVLink_message) -> None:
+        """Answer a TIMESYNC request (tc1 = 0) as MAVLink's time-sync protocol asks: our clock, their ts1 back."""
+        if msg.tc1 == 0:
+            self.links["ground"].send(mav.MAVLink_timesync_message(time.time_ns(), msg.ts1))
+
     def on_command_long(self, msg: MAVLink_message) -> None:
         if msg.command == mav.MAV_CMD_DO_SET_MODE:
             self._set_mode(msg.param2, "ground station DO_SET_MODE")

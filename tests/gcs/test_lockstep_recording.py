@@ -94,6 +94,9 @@ def test_tlog_holds_every_ground_message_of_the_protocol(tmp_path, systems):
     assert not missing, (missing, seen)
     # the HIL messages stay between sim and vehicle: not the ground station's to record
     assert all(seen[n] == 0 for n in doc if n.startswith("HIL_"))
+    # link health on the dashboard: packet loss and the TIMESYNC latency, once a second
+    rows = rrd_rows(system.tlog_path.with_suffix(".rrd"))
+    assert rows["/vehicles/1/link/latency_ms"] >= 5 and rows["/vehicles/1/link/loss_pct"] >= 5
 
 
 @pytest.mark.timeout(300)
