@@ -70,3 +70,29 @@ def test_bad_recordings_are_refused_clearly(tmp_path):
     (tmp_path / "junk.rrd").write_bytes(b"not rerun")
     with pytest.raises(ValueError, match="not a readable rerun recording"):
         load_run(tmp_path / "junk.rrd")
+
+
+def test_report_and_replay_commands(recorded, tmp_path):
+    """`gcs report` prints the table and writes the files; `gcs replay` writes a new .rrd; bad paths exit 2."""
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO
+    from tests.gcs.test_dashboard import rrd_rows
+
+    trace, tlog, _rrd = recorded
+    cli = [sys.executable, "-m", "gcs.cli", "gcs"]
+    res = subprocess.run([*cli, "report", str(tlog), "--out-dir", str(tmp_path)], capture_output=True, text=True,
+                         timeout=120, cwd=REPO)
+    assert res.returncode == 0, res.stderr
+    assert "handoff at" in res.stdout and "40.000 s" in res.stdout
+    assert (tmp_path / f"{tlog.stem}-report.md").is_file() and (tmp_path / f"{tlog.stem}-vehicle1.png").is_file()
+    out = tmp_path / "replayed.rrd"
+    res = subprocess.run([*cli, "replay", str(tlog), "--out", str(out)], capture_output=True, text=True,
+                         timeout=120, cwd=REPO)
+    assert res.returncode == 0, res.stderr
+    assert rrd_rows(out)["/vehicles/1/depth/vehicle"] == trace.t_s.size
+    for args in (["report", str(tmp_path / "none.tlog")], ["replay", str(tmp_path / "none.tlog")],
+                 ["report", str(tmp_path / "x.csv")]):
+        res = subprocess.run([*cli, *args], capture_output=True, text=True, timeout=120, cwd=REPO)
+        assert res.returncode == 2 and "error:" in res.stderr, args
