@@ -5,12 +5,14 @@ One real ground-station process (``cagetrack gcs record``: UDP socket, decoding,
 vehicles, each sending what the protocol sends per 8 Hz step (ATTITUDE, LOCAL_POSITION_NED,
 NAMED_VALUE_FLOATs, POSITION_TARGET_LOCAL_NED, a 1 Hz HEARTBEAT, events, and its cage
 sensor's LOCAL_POSITION_NED; the frames of the sea-trial run) in real time from a separate
-sender process over loopback UDP. A run counts, per vehicle, the frames sent and the frames
-the ground station wrote to its ``.tlog``; "nothing dropped" means equal for every vehicle.
+sender process over loopback UDP, the vehicles spread over each 125 ms step as unsynchronised
+vehicles are (``--burst``: all at the same instant, the worst case for the socket buffer).
+A run counts, per vehicle, the frames sent and the frames the ground station wrote to its
+``.tlog``; "nothing dropped" means equal for every vehicle.
 N doubles until frames are dropped; the figure is the largest N with none dropped (and the
 first N that drops, bisected). Prints figures; asserts nothing. Run with::
 
-    .venv/bin/python benchmarks/bench_gcs.py [--seconds 10] [--max 512] [--view record]
+    .venv/bin/python benchmarks/bench_gcs.py [--seconds 10] [--max 512] [--view record] [--burst]
 
 The sender is synthetic (recorded frames, not N vehicle agents and sim bridges: those would
 measure the 2-core machine, not the ground station). Cage frames are attributed to a vehicle
@@ -51,7 +53,7 @@ def steps_of(sysid: int, trace) -> list[list[bytes]]:
     return steps
 
 
-def run(n: int, seconds: float, view: str, trace) -> dict:
+def run(n: int, seconds: float, view: str, trace, burst: bool = False) -> dict:
     """One run with ``n`` vehicles for ``seconds`` of real time; returns sent/recorded counts."""
     port = _free_port()
     out = Path(tempfile.mkdtemp(prefix="bench-gcs-"))
@@ -69,7 +71,9 @@ def run(n: int, seconds: float, view: str, trace) -> dict:
         t0 = time.monotonic()
         cpu0 = _cpu_s(gcs.pid)
         for k in range(k_steps):
-            for s in sysids:
+            for i, s in enumerate(sysids):
+                if not burst:  # vehicles are not in phase: vehicle i sends at i/n of the step
+                    time.sleep(max(0.0, t0 + (k + i / n) * 0.125 - time.monotonic()))
                 for raw in streams[s][k % len(streams[s])]:
                     sock.sendto(raw, ("127.0.0.1", port))
                     sent[s] += 1
@@ -115,16 +119,18 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0, help="real time per run")
     ap.add_argument("--max", type=int, default=512, help="largest fleet tried")
     ap.add_argument("--view", default="record", help="dashboard view of the ground station (record)")
+    ap.add_argument("--burst", action="store_true",
+                    help="every vehicle sends its step at the same instant (worst case; default: spread over the step)")
     args = ap.parse_args()
     trace = run_scenario("sea-trial")
     print(f"python {platform.python_version()}, {os.cpu_count()} cores, {args.seconds:.0f} s per run, "
-          f"dashboard view {args.view!r}")
+          f"dashboard view {args.view!r}, vehicles {'in phase (burst)' if args.burst else 'spread over the step'}")
     print(f"{'vehicles':>8} {'frames/s':>9} {'sent':>8} {'recorded':>9} {'dropped':>8} {'gcs cpu':>8} "
           f"{'sender late':>11}")
     results = {}
 
     def one(n: int) -> dict:
-        r = run(n, args.seconds, args.view, trace)
+        r = run(n, args.seconds, args.view, trace, args.burst)
         results[n] = r
         print(f"{n:>8} {r['frames_per_s']:>9.0f} {r['sent']:>8} {r['recorded']:>9} {r['dropped']:>8} "
               f"{r['gcs_cpu_share'] * 100:>7.0f}% {r['sender_late_steps']:>11}", flush=True)
