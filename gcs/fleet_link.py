@@ -44,6 +44,7 @@ class FleetLink:
     """
 
     def __init__(self, conn: str, on_frame: Any = None) -> None:
+        self._init_common(on_frame)
         host, port = parse_udpin(conn)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
@@ -53,7 +54,9 @@ class FleetLink:
             self.sock.close()
             raise CagetrackError(f"cannot listen on {conn}: {exc}") from exc
         self.sock.settimeout(0.05)
-        self.addr: dict[int, tuple[str, int]] = {}
+
+    def _init_common(self, on_frame: Any) -> None:
+        self.addr: dict[int, Any] = {}  # vehicle sysid -> where to answer it
         self.tx = mavlink.MAVLink(None, srcSystem=GCS_SYSID, srcComponent=GCS_COMPID)
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
@@ -62,6 +65,23 @@ class FleetLink:
         self.bad_frames = 0
         self.rx_frames = 0
 
+    def _next_datagram(self, timeout_s: float) -> tuple[bytes, Any] | None:
+        """One datagram and its sender's address, or None after ``timeout_s``."""
+        self.sock.settimeout(max(0.001, timeout_s))
+        try:
+            return self.sock.recvfrom(65535)
+        except (TimeoutError, BlockingIOError):
+            return None
+        except OSError:
+            return b"", None  # ICMP port unreachable from an earlier send: the vehicle is not up (yet)
+
+    def _send_bytes(self, sysid: int, buf: bytes) -> None:
+        addr = self.addr.get(sysid)
+        if addr is None:
+            heard = ", ".join(str(s) for s in sorted(self.addr)) or "none"
+            raise CagetrackError(f"vehicle {sysid} has not been heard on this link (heard: {heard})")
+        self.sock.sendto(buf, addr)
+
     def recv(self, timeout_s: float = 0.1) -> Any | None:
         """The next parsed frame, or None after ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
@@ -69,13 +89,12 @@ class FleetLink:
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
-            self.sock.settimeout(max(0.001, left))
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (TimeoutError, BlockingIOError):
+            got = self._next_datagram(left)
+            if got is None:
                 return None
-            except OSError:
-                continue  # ICMP port unreachable from an earlier send: the vehicle is not up (yet)
+            data, addr = got
+            if not data:
+                continue
             try:
                 msgs = self.parser.parse_buffer(data) or []
             except Exception:  # pymavlink raises on some corrupt input even in robust mode
@@ -100,13 +119,12 @@ class FleetLink:
 
     def send(self, msg: Any, sysid: int) -> None:
         """Send ``msg`` to vehicle ``sysid`` (CagetrackError if it has never been heard)."""
-        addr = self.addr.get(sysid)
-        if addr is None:
+        if sysid not in self.addr:
             heard = ", ".join(str(s) for s in sorted(self.addr)) or "none"
             raise CagetrackError(f"vehicle {sysid} has not been heard on this link (heard: {heard})")
         buf = msg.pack(self.tx)
         self.tx.seq = (self.tx.seq + 1) % 256
-        self.sock.sendto(bytes(buf), addr)
+        self._send_bytes(sysid, bytes(buf))
         if self.on_frame is not None:
             self.on_frame(msg, True)
 
@@ -125,3 +143,68 @@ class FleetLink:
     def close(self) -> None:
         """Release the socket."""
         self.sock.close()
+
+
+class ZenohFleetLink(FleetLink):
+    """The same over Zenoh: every vehicle's ``cagetrack/<sysid>/mavlink/veh2gcs``, answers on its ``gcs2veh``.
+
+    ``zenoh:ENDPOINT[?listen=0|1]``: by default a peer listening on the endpoint (as the
+    ground station is); ``?listen=0`` connects as a client to a listening ground station or
+    a router, so an operator command can run beside a recording ground station.
+    """
+
+    def __init__(self, conn: str, on_frame: Any = None) -> None:
+        import queue
+
+        from cagetrack.link import ZenohSession, parse
+
+        self._init_common(on_frame)
+        spec = parse(conn, listen_default=True)
+        if spec.kind != "zenoh":
+            raise CagetrackError(f"not a zenoh connection string: {conn!r}")
+        self._q: queue.Queue[tuple[bytes, Any]] = queue.Queue()
+        self.zs = ZenohSession.get(spec.endpoints, spec.listen)
+        self._pubs: dict[int, Any] = {}
+
+        def on_sample(sample: Any) -> None:
+            parts = str(sample.key_expr).split("/")
+            self._q.put((bytes(sample.payload.to_bytes()), parts[1] if len(parts) > 1 else None))
+
+        try:
+            self.sub = self.zs.session.declare_subscriber("cagetrack/*/mavlink/veh2gcs", on_sample)
+        except Exception as exc:
+            self.zs.release()
+            raise CagetrackError(f"cannot subscribe on {conn}: {exc}") from exc
+
+    def _next_datagram(self, timeout_s: float) -> tuple[bytes, Any] | None:
+        import queue
+
+        try:
+            return self._q.get(timeout=max(0.001, timeout_s))
+        except queue.Empty:
+            return None
+
+    def _send_bytes(self, sysid: int, buf: bytes) -> None:
+        from cagetrack.link import key
+
+        pub = self._pubs.get(sysid)
+        if pub is None:
+            pub = self._pubs[sysid] = self.zs.session.declare_publisher(key(sysid, "gcs2veh"))
+        pub.put(buf)
+
+    def close(self) -> None:
+        """Undeclare and release the session."""
+        try:
+            self.sub.undeclare()
+            for p in self._pubs.values():
+                p.undeclare()
+        except Exception:  # the session may already be closing
+            pass
+        self.zs.release()
+
+
+def open_fleet_link(conn: str, on_frame: Any = None) -> FleetLink:
+    """A :class:`FleetLink` (``udpin:``/``udp:``) or :class:`ZenohFleetLink` (``zenoh:``)."""
+    if conn.startswith("zenoh:"):
+        return ZenohFleetLink(conn, on_frame)
+    return FleetLink(conn, on_frame)

@@ -31,7 +31,7 @@ from gcs.commands import gcs_app  # noqa: E402  (one `cagetrack gcs` app: the no
 console = Console(width=None if sys.stdout.isatty() else 160)
 err_console = Console(stderr=True, soft_wrap=True)  # messages on one line each, greppable
 
-DEFAULT_LISTEN = "udpin:127.0.0.1:14550"
+DEFAULT_LISTEN = "udpin:127.0.0.1:14550"  # or zenoh:tcp/127.0.0.1:7447 (?listen=0 beside a running gcs)
 VIEW_HELP = "record: .rrd only; serve: gRPC + web viewer on 127.0.0.1 (browser); spawn: native viewer"
 
 
@@ -44,6 +44,8 @@ def fail(message: str, hint: str = "") -> None:
 
 
 def _check_loopback_udp(conn: str) -> None:
+    if conn.startswith("zenoh:"):
+        return  # checked by cagetrack.link.parse when the session opens
     scheme, _, rest = conn.partition(":")
     host, _, port = rest.rpartition(":")
     if scheme not in ("udpin", "udp", "udpout") or not host or not port.isdigit():
@@ -74,12 +76,12 @@ def status_table(fleet, now: float | None = None) -> Table:
 
 def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port: int, web_port: int,
             duration_s: float, show_status: bool) -> None:
-    from gcs.fleet_link import FleetLink
+    from gcs.fleet_link import open_fleet_link
     from gcs.recorder import Recorder
 
     _check_loopback_udp(listen)
     try:
-        link = FleetLink(listen)
+        link = open_fleet_link(listen)
     except CagetrackError as exc:
         fail(str(exc), "is another ground station already bound to that port? stop it or choose another port")
         return
@@ -228,10 +230,10 @@ class _Session:
         self.link = None
 
     def __enter__(self):
-        from gcs.fleet_link import FleetLink
+        from gcs.fleet_link import open_fleet_link
 
         try:
-            self.link = FleetLink(self.listen)
+            self.link = open_fleet_link(self.listen)
         except CagetrackError as exc:
             fail(str(exc), "stop the program bound to that port (another ground station?) or use --listen")
         try:
@@ -270,11 +272,11 @@ def status(
     watch: bool = typer.Option(False, "--watch", help="keep printing every --seconds until Ctrl-C"),
 ) -> None:
     """Live status of each vehicle heard: mode, depth, cage, error, planes, link health."""
-    from gcs.fleet_link import FleetLink
+    from gcs.fleet_link import open_fleet_link
     from gcs.telemetry import Fleet
 
     try:
-        link = FleetLink(listen)
+        link = open_fleet_link(listen)
     except CagetrackError as exc:
         fail(str(exc), "stop the program bound to that port or use --listen")
         return
@@ -504,7 +506,7 @@ def setpoint(
 ) -> None:
     """Feed a vehicle cage-depth setpoints: relayed from the cage sensor, a fixed depth or a sinusoid."""
     from cagetrack.modes import Mode
-    from gcs.fleet_link import FleetLink
+    from gcs.fleet_link import open_fleet_link
     from gcs.vehicle_ops import set_mode, setpoint_msg
 
     try:
@@ -519,7 +521,7 @@ def setpoint(
     with _Session(listen, vehicle, wait_s) as link:
         if kind == "relay":
             try:
-                cage_link = FleetLink(cage)
+                cage_link = open_fleet_link(cage)
             except CagetrackError as exc:
                 fail(str(exc), "is another ground station relaying already? stop it or use --cage")
         t_end = time.monotonic() + seconds if seconds > 0 else math.inf
