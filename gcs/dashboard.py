@@ -36,6 +36,7 @@ import tempfile
 import time
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 from urllib.parse import quote
 
 import rerun as rr
@@ -77,7 +78,7 @@ LIMIT_PATHS = ("planes/limit_hi", "planes/limit_lo")
 
 def blueprint(sysids: Iterable[int]) -> rrb.Blueprint:
     """The layout: one column per vehicle (depth, error, planes, attitude, mode, link, events)."""
-    columns = []
+    columns: list[Any] = []
     for s in sorted(sysids):
         root = f"vehicles/{s}"
         columns.append(rrb.Vertical(
@@ -223,7 +224,7 @@ class Dashboard:
                 self._put(f"{root}/{LIMIT_PATHS[0]}", rr.Scalars(lim))
                 self._put(f"{root}/{LIMIT_PATHS[1]}", rr.Scalars(-lim))
 
-    def _put(self, path: str, archetype: object) -> None:
+    def _put(self, path: str, archetype: Any) -> None:
         self.rec.log(path, archetype)
         self.samples[path] = self.samples.get(path, 0) + 1
 

@@ -19,6 +19,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -103,7 +104,9 @@ def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
-    err_console.print(f"recording to {rec.tlog.path}" + (f" and {rec.rrd_path}" if rec.rrd_path else ""))
+    tlog = rec.tlog
+    assert tlog is not None  # this recorder writes the frames itself
+    err_console.print(f"recording to {tlog.path}" + (f" and {rec.rrd_path}" if rec.rrd_path else ""))
     if rec.dashboard is not None and rec.dashboard.web_url:
         err_console.print(f"dashboard in the browser: {rec.dashboard.web_url}")
     sys.stderr.flush()
@@ -119,7 +122,7 @@ def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port
         link.close()
         rec.close()
     console.print(status_table(rec.fleet))
-    console.print(f"recorded {rec.tlog.records} frames to {rec.tlog.path}")
+    console.print(f"recorded {tlog.records} frames to {tlog.path}")
 
 
 @gcs_app.command()
@@ -244,12 +247,11 @@ class _Session:
                  "(`cagetrack gcs status` lists the vehicles heard)")
         return self.link
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(self, exc_type, exc, tb) -> None:
         if self.link is not None:
             self.link.close()
         if isinstance(exc, CagetrackError):
             fail(str(exc))
-        return False
 
 
 def _progress(label: str):
@@ -516,7 +518,7 @@ def setpoint(
     except CagetrackError as exc:
         fail(str(exc))
         return
-    cage_link = None
+    cage_link: Any = None
     sent = 0
     with _Session(listen, vehicle, wait_s) as link:
         if kind == "relay":
@@ -532,7 +534,7 @@ def setpoint(
                 m = link.recv(0.01)
                 if m is not None and m.get_srcSystem() == vehicle and m.get_type() == "ATTITUDE":
                     veh_t, veh_wall = m.time_boot_ms / 1e3, time.monotonic()
-                if kind == "relay":
+                if cage_link is not None:  # relay
                     c = cage_link.recv(0.01)
                     if c is not None and c.get_type() == "LOCAL_POSITION_NED" and c.get_srcSystem() == 100:
                         link.send(setpoint_msg(vehicle, float(c.z), float(c.vz), c.time_boot_ms / 1e3), vehicle)

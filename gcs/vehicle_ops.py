@@ -265,7 +265,10 @@ def mission_download(link: FleetLink, sysid: int, progress: Callable[[int, int],
         seq = len(items)
         link.send(mavlink.MAVLink_mission_request_int_message(sysid, COMPID, seq, mavlink.MAV_MISSION_TYPE_MISSION),
                   sysid)
-        m = _wait(link, sysid, lambda m, s=seq: m.get_type() == "MISSION_ITEM_INT" and m.seq == s, TIMEOUT_S)
+        def is_item(m: Any, s: int = seq) -> bool:
+            return m.get_type() == "MISSION_ITEM_INT" and m.seq == s
+
+        m = _wait(link, sysid, is_item, TIMEOUT_S)
         if m is None:
             retries += 1
             if retries > RETRIES:

@@ -321,7 +321,7 @@ class AgentNode:
         self.ack(cmd, mav.MAV_RESULT_ACCEPTED)
         self.links["ground"].send(mm.heartbeat_vehicle(new))
 
-    def on_timesync(self, msg: mav.MAVLink_message) -> None:
+    def on_timesync(self, msg: MAVLink_message) -> None:
         """Answer a TIMESYNC request (tc1 = 0) as MAVLink's time-sync protocol asks: our clock, their ts1 back."""
         if msg.tc1 == 0:
             self.links["ground"].send(mav.MAVLink_timesync_message(time.time_ns(), msg.ts1))
