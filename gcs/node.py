@@ -130,6 +130,10 @@ class GcsNode:
                         time.monotonic() - self.last_vehicle_wall > self.peer_timeout_s:
                     log.error("vehicle silent for %.1f s: exiting", self.peer_timeout_s)
                     return 3
+            # Frames already received (an ACK that raced the quit) are still handled and reported.
+            end = time.monotonic() + 0.2
+            while time.monotonic() < end and (r := self.inbox.get(0.02)) is not None:
+                self.handle(r.link, r.msg)
             log.info("stopping (%s): %d setpoints relayed", stop.reason, self.relayed)
             return 0
         finally:

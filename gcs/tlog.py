@@ -5,11 +5,11 @@ an 8-byte big-endian timestamp in microseconds since the Unix epoch followed by 
 MAVLink frame. Records are written whole under a lock, so frames from several link threads
 never interleave.
 
-Durability: the file is flushed to the OS (and fsync'ed) at least every ``flush_s`` (0.5 s
-by default, from a background thread as well as on writes), so a crash or SIGKILL loses at
-most the last half second. A new writer always opens a new file (exclusive create, a
-numbered suffix when the name is taken), so a ground station restarted mid-mission never
-overwrites what was recorded before.
+Durability: a background thread flushes the file to the OS (and fsyncs it, outside the
+lock, so the link threads never wait for the disk) every ``flush_s / 2`` (0.25 s by
+default), so a crash or SIGKILL loses at most the last half second. A new writer always
+opens a new file (exclusive create, a numbered suffix when the name is taken), so a ground
+station restarted mid-mission never overwrites what was recorded before.
 """
 
 from __future__ import annotations
@@ -90,7 +90,6 @@ class TlogWriter:
         self.records = 0
         self._lock = threading.Lock()
         self._dirty = False
-        self._last_flush = time.monotonic()
         self._closed = False
         self._stop = threading.Event()
         self._flusher = threading.Thread(target=self._flush_loop, name="tlog-flush", daemon=True)
@@ -98,15 +97,13 @@ class TlogWriter:
 
     # file protocol used by cagetrack.link.Link.tlog: one whole record per write()
     def write(self, record: bytes) -> None:
-        """Append one whole record (timestamp + frame)."""
+        """Append one whole record (timestamp + frame); the background thread flushes it."""
         with self._lock:
             if self._closed:
                 return
             self._fh.write(record)
             self.records += 1
             self._dirty = True
-            if time.monotonic() - self._last_flush >= self.flush_s:
-                self._flush_locked()
 
     def write_frame(self, frame: bytes, t_us: int | None = None) -> None:
         """Append a raw MAVLink frame stamped ``t_us`` (now if omitted)."""
@@ -114,22 +111,23 @@ class TlogWriter:
         self.write(t.to_bytes(8, "big") + bytes(frame))
 
     def flush(self) -> None:
-        """Push everything written so far to the OS and to disk."""
+        """Push everything written so far to the OS, then to disk."""
         with self._lock:
-            if not self._closed:
-                self._flush_locked()
-
-    def _flush_locked(self) -> None:
-        self._fh.flush()
-        os.fsync(self._fh.fileno())
-        self._dirty = False
-        self._last_flush = time.monotonic()
+            if self._closed:
+                return
+            self._fh.flush()
+            self._dirty = False
+            fd = self._fh.fileno()
+        # fsync outside the lock: the link threads writing frames never wait for the disk
+        try:
+            os.fsync(fd)
+        except OSError:
+            pass  # closed meanwhile: close() synced
 
     def _flush_loop(self) -> None:
         while not self._stop.wait(self.flush_s / 2):
-            with self._lock:
-                if self._dirty and not self._closed:
-                    self._flush_locked()
+            if self._dirty:
+                self.flush()
 
     def close(self) -> None:
         """Flush and close (idempotent)."""
@@ -137,7 +135,8 @@ class TlogWriter:
         with self._lock:
             if self._closed:
                 return
-            self._flush_locked()
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
             self._fh.close()
             self._closed = True
 
