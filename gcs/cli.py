@@ -142,6 +142,7 @@ def router_cmd(
         _fail(str(exc))
 
 
+import gcs.operator  # noqa: E402, F401, I001  (adds the operator commands to gcs_app)
 from gcs.commands import gcs_app  # noqa: E402  (the sub-app needs the helpers above)
 
 app.add_typer(gcs_app, name="gcs")

@@ -76,9 +76,13 @@ class GcsNode:
 
     def __init__(self, links: dict[str, Link], inbox: Inbox, vehicle_sysid: int = mm.VEHICLE_SYSID,
                  out: TextIO | None = sys.stdout, events_path: Path | None = None,
-                 peer_timeout_s: float = 10.0, commands: bool = False) -> None:
+                 peer_timeout_s: float = 10.0, commands: bool = False, recorder: Any = None) -> None:
         self.links = links
         self.inbox = inbox
+        self.recorder = recorder  # gcs.recorder.Recorder: fleet state and dashboard (frames in and out)
+        if recorder is not None:
+            for lk in links.values():
+                lk.on_send = recorder.frame
         self.vehicle = vehicle_sysid
         self.out = out
         self.events_fh = open(events_path, "w") if events_path else None
@@ -126,6 +130,10 @@ class GcsNode:
                         time.monotonic() - self.last_vehicle_wall > self.peer_timeout_s:
                     log.error("vehicle silent for %.1f s: exiting", self.peer_timeout_s)
                     return 3
+            # Frames already received (an ACK that raced the quit) are still handled and reported.
+            end = time.monotonic() + 0.2
+            while time.monotonic() < end and (r := self.inbox.get(0.02)) is not None:
+                self.handle(r.link, r.msg)
             log.info("stopping (%s): %d setpoints relayed", stop.reason, self.relayed)
             return 0
         finally:
@@ -137,6 +145,8 @@ class GcsNode:
             hb = mm.heartbeat_other(mav.MAV_TYPE_GCS)
             self.links["ground"].send(hb)
             self.links["cage"].send(hb)
+            # link latency for the dashboard: the vehicle echoes ts1 (MAVLink time-sync protocol)
+            self.links["ground"].send(mav.MAVLink_timesync_message(0, time.time_ns()))
         while True:
             try:
                 line = self.cmdq.get_nowait()
@@ -178,6 +188,9 @@ class GcsNode:
             ground.send(mav.MAVLink_command_long_message(
                 self.vehicle, mm.VEHICLE_COMPID, mav.MAV_CMD_DO_SET_MODE, 0,
                 mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, number, 0, 0, 0, 0, 0))
+        elif op == "set-mode" and len(args) == 1:  # the legacy SET_MODE message (MAVProxy, old tools)
+            ground.send(mav.MAVLink_set_mode_message(self.vehicle, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                                     int(Mode.parse(args[0]))))
         elif op == "param-list":
             ground.send(mav.MAVLink_param_request_list_message(self.vehicle, mm.VEHICLE_COMPID))
         elif op == "param-get" and len(args) == 1:
@@ -189,8 +202,8 @@ class GcsNode:
         elif op == "upload" and len(args) == 1:
             self.start_upload(load_mission_file(args[0]))
         else:
-            raise CagetrackError(f"unknown command {line!r}: mode NAME | param-list | param-get NAME | "
-                                 "param-set NAME VALUE | upload FILE | quit")
+            raise CagetrackError(f"unknown command {line!r}: mode NAME | set-mode NAME | param-list | "
+                                 "param-get NAME | param-set NAME VALUE | upload FILE | quit")
 
     def start_upload(self, items: list[MissionItem]) -> None:
         """Begin a mission upload."""
@@ -201,6 +214,9 @@ class GcsNode:
 
     def handle(self, link: str, msg: Any) -> None:
         """Dispatch one frame."""
+        if self.recorder is not None:
+            # the cage sensor does not say whose cage it is: it is this ground station's vehicle's
+            self.recorder.frame(msg, vehicle=self.vehicle if link == "cage" else None)
         kind = msg.get_type()
         if kind in ("BAD_DATA", "UNKNOWN"):
             log.warning("%s link: dropped bad frame: %s", link, getattr(msg, "reason", kind))
@@ -267,28 +283,51 @@ class GcsNode:
 
 def serve(transport: str, sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, str] | None = None,
           tlog: Path | None = None, events: Path | None = None, commands: bool = True,
-          peer_timeout_s: float = 10.0) -> int:
-    """Open the links and run the ground station; the ``cagetrack gcs run`` command."""
+          peer_timeout_s: float = 10.0, dashboard: str | None = None, rrd: Path | None = None,
+          grpc_port: int = 9876, web_port: int = 9090) -> int:
+    """Open the links and run the ground station; the ``cagetrack gcs run`` command.
+
+    ``tlog``: every frame in and out (:class:`gcs.tlog.TlogWriter`: flushed every 0.5 s; an
+    existing file is never overwritten, a restart writes ``<stem>-N.tlog``). ``dashboard``
+    (record | serve | spawn): the Rerun dashboard, recorded to ``rrd`` (default: beside the
+    ``.tlog``).
+    """
     from cagetrack.link import open_links
+    from gcs.recorder import Recorder
+    from gcs.tlog import TlogWriter, new_tlog_path, numbered
 
     stop = StopFlag()
     stop.install()
     inbox = Inbox()
     ids = (mm.GCS_SYSID, mm.GCS_COMPID)
     links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides)
-    fh = None
-    if tlog is not None:
-        Path(tlog).parent.mkdir(parents=True, exist_ok=True)
-        fh = open(tlog, "wb")
-        for link in links.values():
-            link.tlog = fh
+    writer = None
+    recorder = None
     try:
+        if tlog is not None:
+            writer = TlogWriter(Path(tlog), if_exists="number")
+            if writer.path != Path(tlog):
+                log.warning("%s exists: recording to %s instead (nothing is overwritten)", tlog, writer.path)
+            for link in links.values():
+                link.tlog = writer
+        if dashboard is not None:
+            if rrd is None:
+                rrd = writer.path.with_suffix(".rrd") if writer else new_tlog_path(Path("runs"), "gcs", ".rrd")
+            recorder = Recorder(view=dashboard, log_frames=False, rrd_path=numbered(Path(rrd)),
+                                grpc_port=grpc_port, web_port=web_port)
+            if recorder.dashboard is not None and recorder.dashboard.web_url:
+                log.info("dashboard in the browser: %s", recorder.dashboard.web_url)
         node = GcsNode(links, inbox, sysid, events_path=events, peer_timeout_s=peer_timeout_s,
-                       commands=commands)
+                       commands=commands, recorder=recorder)
+        if writer is not None:
+            node.emit("recording", tlog=str(writer.path), rrd=str(recorder.rrd_path) if recorder else None)
         return node.run(stop)
     finally:
         for link in links.values():
             link.tlog = None
+            link.on_send = None
             link.close()
-        if fh is not None:
-            fh.close()
+        if writer is not None:
+            writer.close()
+        if recorder is not None:
+            recorder.close()
