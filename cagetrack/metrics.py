@@ -2,11 +2,26 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
 SETTLE_BAND_M = 0.01  # "zero error": |e| under 1 cm
+
+
+class _TimedEvent(Protocol):
+    kind: str
+    t_s: float
+
+
+def handoff_time_s(events: Iterable[_TimedEvent]) -> float | None:
+    """Time of the first ``handoff`` event (vehicle time, s), or None if there was none."""
+    for ev in events:
+        if ev.kind == "handoff":
+            return ev.t_s
+    return None
 
 
 @dataclass(frozen=True)

@@ -35,7 +35,7 @@ import numpy as np
 
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
-from cagetrack.metrics import TrackingMetrics, tracking_metrics
+from cagetrack.metrics import TrackingMetrics, handoff_time_s, tracking_metrics
 from cagetrack.node import StopFlag
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.scenario import Scenario, load_scenario
@@ -91,10 +91,8 @@ class TlogTrace:
 
     @property
     def handoff_s(self) -> float | None:
-        for ev in self.events:
-            if ev.kind == "handoff":
-                return ev.t_s
-        return None
+        """Time of the first hand-off event, if any."""
+        return handoff_time_s(self.events)
 
     def metrics(self) -> TrackingMetrics:
         """Tracking metrics over the steps recorded (a gap in the recording is a gap here)."""

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cagetrack.metrics import TrackingMetrics, tracking_metrics
+from cagetrack.metrics import TrackingMetrics, handoff_time_s, tracking_metrics
 from cagetrack.modes import Mode
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.plant import LinearPlant
@@ -64,10 +64,7 @@ class Trace:
     @property
     def handoff_s(self) -> float | None:
         """Time of the first hand-off event, if any."""
-        for ev in self.events:
-            if ev.kind == "handoff":
-                return ev.t_s
-        return None
+        return handoff_time_s(self.events)
 
     def metrics(self) -> TrackingMetrics:
         """Tracking metrics of the run."""
