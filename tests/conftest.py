@@ -53,3 +53,12 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+@pytest.fixture
+def systems():
+    """A list to register started Systems in; every child is stopped after the test."""
+    started: list = []  # gcs.launch.System
+    yield started
+    for s in started:
+        s.close(grace_s=3.0)
