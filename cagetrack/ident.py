@@ -31,6 +31,7 @@ simulator's linear plant, eq 36 (``kinematics="linear"``, the default).
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,9 +49,13 @@ from cagetrack.vehicle import VehicleCoefficients
 THESIS_LAG_TAU = 0.5
 #: H (or the output-error Jacobian, columns scaled) is refused beyond this condition number.
 COND_LIMIT = 1e8
-#: An estimate whose one-sigma standard error exceeds this share of its value is refused:
-#: the data do not even fix its sign.
+#: An estimate whose one-sigma standard error exceeds this share of its size is refused:
+#: the data do not even fix its sign. Its size is the smaller of the estimate and the
+#: base (prior) value, so a wild estimate cannot make its own error look small.
 MAX_RELATIVE_STD_ERROR = 1.0
+#: An estimate more than this many times its starting value is refused: the model does
+#: not fit the data (a wrong planes lag, kinematics or fixed coefficient), it is not noise.
+RUNAWAY_FACTOR = 10.0
 #: An estimate whose one-sigma standard error exceeds this share is reported as poorly
 #: determined (kept, with a warning).
 WARN_RELATIVE_STD_ERROR = 0.10
@@ -60,6 +65,10 @@ KINEMATICS = ("linear", "eq35")
 
 class IdentificationError(CagetrackError):
     """Identification cannot be done on these data (the message says why)."""
+
+
+class ModelMismatchError(IdentificationError):
+    """The fitted model cannot describe the data (its estimates run away)."""
 
 
 class IllConditionedError(IdentificationError):
@@ -536,19 +545,25 @@ def fit_thesis(data: IdentData, base: VehicleCoefficients) -> ThesisFit:
 
 
 def _continuous(base: VehicleCoefficients, p: np.ndarray, U: float) -> tuple[np.ndarray, np.ndarray]:
-    """``M^-1 A`` and ``M^-1 B`` of eq 36 restricted to (w, q, theta), for p = (Zw, Zq, Mw, Mq)."""
+    """``M^-1 A`` and ``M^-1 B`` of eq 36, states (w, q, theta, z), for p = (Zw, Zq, Mw, Mq).
+
+    Inputs: the planes, then four constants (heave force, pitch moment, pitch-rate offset,
+    depth-rate offset) that stand for what de-meaning leaves in the equations; they are
+    fitted, not known.
+    """
     Zw, Zq, Mw, Mq = p
-    M = np.array([[base.m - base.Zw_dot, -base.Zq_dot, 0.0],
-                  [-base.Mw_dot, base.Iyy - base.Mq_dot, 0.0],
-                  [0.0, 0.0, 1.0]])
-    A = np.array([[Zw, base.m * U + Zq, 0.0],
-                  [Mw, Mq, base.Mtheta],
-                  [0.0, 1.0, 0.0]])
-    B = np.array([[base.Zdpl, 1.0, 0.0, 0.0],
-                  [base.Mdpl, 0.0, 1.0, 0.0],
+    M = np.array([[base.m - base.Zw_dot, -base.Zq_dot, 0.0, 0.0],
+                  [-base.Mw_dot, base.Iyy - base.Mq_dot, 0.0, 0.0],
+                  [0.0, 0.0, 1.0, 0.0],
                   [0.0, 0.0, 0.0, 1.0]])
-    # inputs: planes, and constant heave force, pitch moment, pitch-rate offset (the
-    # constants de-meaning leaves behind; they are fitted, not known)
+    A = np.array([[Zw, base.m * U + Zq, 0.0, 0.0],
+                  [Mw, Mq, base.Mtheta, 0.0],
+                  [0.0, 1.0, 0.0, 0.0],
+                  [1.0, 0.0, -U, 0.0]])
+    B = np.array([[base.Zdpl, 1.0, 0.0, 0.0, 0.0],
+                  [base.Mdpl, 0.0, 1.0, 0.0, 0.0],
+                  [0.0, 0.0, 0.0, 1.0, 0.0],
+                  [0.0, 0.0, 0.0, 0.0, 1.0]])
     return np.linalg.solve(M, A), np.linalg.solve(M, B)
 
 
@@ -592,6 +607,18 @@ def simulate_states(Ad: np.ndarray, Bd: np.ndarray, x0: np.ndarray, u: np.ndarra
     return out
 
 
+def _central_jacobian(fun: Callable[[np.ndarray], np.ndarray], x: np.ndarray) -> np.ndarray:
+    """d fun / d x by central differences, shape (len(fun(x)), len(x))."""
+    cols = []
+    for i in range(x.size):
+        h = 1e-6 * max(abs(float(x[i])), 1.0)
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        cols.append((fun(xp) - fun(xm)) / (2.0 * h))
+    return np.column_stack(cols)
+
+
 @dataclass(frozen=True)
 class OutputErrorFit:
     """Result of :func:`fit_output_error`.
@@ -605,11 +632,11 @@ class OutputErrorFit:
     cond_J : float
         Condition number of the weighted Jacobian with columns scaled to unit norm.
     rel_error_pct : dict of str to float
-        Per fitted channel (``depth_rate, q, theta``):
+        Per fitted channel (``depth_rate, q, theta`` and, when fitted, ``depth``):
         ``sqrt(mean(residual^2)) / std(measured) * 100``, Appendix C's definition applied
         to the simulated outputs.
-    modelled : ndarray, shape (n, 3)
-        Simulated (w, q, theta), de-meaned like the data.
+    modelled : ndarray, shape (n, 4)
+        Simulated (w, q, theta, z), de-meaned like the data.
     nfev : int
     poorly_determined : tuple of str
         Estimates whose standard error exceeds :data:`WARN_RELATIVE_STD_ERROR` of their value.
@@ -632,15 +659,23 @@ class OutputErrorFit:
 
 
 def fit_output_error(data: IdentData, base: VehicleCoefficients,
-                     initial: dict[str, float] | None = None) -> OutputErrorFit:
+                     initial: dict[str, float] | None = None, use_depth: bool = True) -> OutputErrorFit:
     """Fit Zw, Zq, Mw, Mq with the exact ZOH model of eq 36 (cross terms known).
 
     The model is simulated from the (lagged, de-meaned) planes and fitted to the measured
-    depth rate (modelled as ``w - U theta``, eq 36), pitch rate and pitch with
-    ``scipy.optimize.least_squares``. Besides the four parameters the
-    fit estimates the initial state (3) and three constant inputs (what de-meaning leaves
-    in the equations). Each channel is weighted by the inverse of its residual spread
-    (two passes: first by the measured spread).
+    depth rate (modelled as ``w - U theta``, eq 36), pitch rate, pitch and depth with
+    ``scipy.optimize.least_squares``. Besides the four parameters the fit estimates the
+    initial state (4) and four constant inputs (what de-meaning leaves in the equations).
+    Each channel is weighted by the inverse of its residual spread (first by the measured
+    spread), which is maximum likelihood for independent white sensor noise.
+
+    Depth matters for Mw. Heave is slaved to pitch rate (``Zdpl`` is small), so in the
+    rate channels ``Mw w`` looks almost like a 2 % change of ``Mq q``. Depth integrates
+    ``w - U theta``: the slow part of the planes' effect on the depth rate, where
+    ``Mw w`` shifts the pitch the planes hold against the small ``Mtheta``, builds up in
+    depth over tens of seconds. With Appendix A noise this cuts Mw's standard error about
+    3.5 times (Mq's 5, Zw's and Zq's 2; docs/ident.md). The fit first runs without depth (a
+    nearby start), then with it.
 
     Parameters
     ----------
@@ -650,38 +685,45 @@ def fit_output_error(data: IdentData, base: VehicleCoefficients,
         ``Zw, Zq, Mw, Mq`` seed the iteration unless ``initial`` is given.
     initial : dict, optional
         Starting values for some of Zw, Zq, Mw, Mq.
+    use_depth : bool
+        Fit the depth channel too (default); False fits the rates and pitch only.
 
     Raises
     ------
+    ModelMismatchError
+        If an estimate ends more than :data:`RUNAWAY_FACTOR` times its starting value.
     IllConditionedError
         If the Jacobian is rank-deficient, its condition exceeds :data:`COND_LIMIT`, or an
-        estimate's standard error exceeds :data:`MAX_RELATIVE_STD_ERROR` of its value.
+        estimate's standard error exceeds :data:`MAX_RELATIVE_STD_ERROR` of the smaller of
+        its value and its base value.
     """
     U, dt = data.U_m_s, data.dt_s
     p0 = np.array([(initial or {}).get(k, getattr(base, k)) for k in ESTIMATED], dtype=float)
     pscale = np.maximum(np.abs(p0), 1.0)
-    # Fitted channels: depth rate, pitch rate, pitch - the sensors' own, whose noises are
-    # independent (the derived w carries the pitch noise too).
-    Y = np.column_stack([data.depth_rate, data.q, data.theta])
-    S = np.column_stack([data.w, data.q, data.theta])
-    u = np.column_stack([data.planes, np.ones((data.n, 3))])
-    if np.all(Y == 0.0):
+    depth = data.depth_m - np.mean(data.depth_m)
+    # Fitted channels: the sensors' own, whose noises are independent (the derived w
+    # carries the pitch noise too).
+    Y = np.column_stack([data.depth_rate, data.q, data.theta, depth])
+    S = np.column_stack([data.w, data.q, data.theta, depth])
+    u = np.column_stack([data.planes, np.ones((data.n, 4))])
+    if np.all(Y[:, :3] == 0.0):
         raise IllConditionedError(
             "output-error fit: the measured states are constant; H is ill-conditioned and the run "
             "does not excite the model; fly depth changes (scenarios/ident-excitation.toml)")
     sstd = np.maximum(np.std(S, axis=0), 1e-12)
     ystd = np.maximum(np.std(Y, axis=0), 1e-12)
+    n_par = 4 + 4 + 4
 
     def states(x: np.ndarray) -> np.ndarray:
         p = x[:4] * pscale
         As, Bs = _continuous(base, p, U)
         Ad, Bd = _zoh(As, Bs, dt)
         Bd = Bd.copy()
-        Bd[:, 1:] *= x[7:10]
-        return simulate_states(Ad, Bd, x[4:7] * sstd, u)
+        Bd[:, 1:] *= x[8:12]
+        return simulate_states(Ad, Bd, x[4:8] * sstd, u)
 
     def outputs(xs: np.ndarray) -> np.ndarray:
-        return np.column_stack([xs[:, 0] - U * xs[:, 2], xs[:, 1], xs[:, 2]])
+        return np.column_stack([xs[:, 0] - U * xs[:, 2], xs[:, 1], xs[:, 2], xs[:, 3]])
 
     def sim(x: np.ndarray) -> np.ndarray:
         return outputs(states(x))
@@ -694,43 +736,81 @@ def fit_output_error(data: IdentData, base: VehicleCoefficients,
             r = ((sim(x) - Y) * weights).ravel()
         return np.clip(np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6), -1e6, 1e6)
 
-    x0 = np.concatenate([p0 / pscale, S[0] / sstd, np.zeros(3)])
+    def solve(x_start: np.ndarray) -> scipy.optimize.OptimizeResult:
+        return scipy.optimize.least_squares(residual, x_start, x_scale="jac", method="trf",
+                                            xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=400)
+
+    def reweight(x: np.ndarray, depth_on: bool) -> np.ndarray:
+        spread = np.std(sim(x) - Y, axis=0)
+        w = 1.0 / np.maximum(spread, 1e-6 * ystd)
+        if not depth_on:
+            w[3] = 0.0
+        return w
+
+    x0 = np.concatenate([p0 / pscale, S[0] / sstd, np.zeros(4)])
     nfev = 0
+    # Stage 1, rates and pitch: the depth residual grows with any error in the slow
+    # dynamics, so a far start is brought near on the channels that do not integrate.
+    weights = weights.copy()
+    weights[3] = 0.0
     for _ in range(2):
-        sol = scipy.optimize.least_squares(residual, x0, x_scale="jac", method="trf",
-                                           xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=400)
+        sol = solve(x0)
         nfev += int(sol.nfev)
         x0 = sol.x
-        res = (sim(x0) - Y)
-        spread = np.std(res, axis=0)
-        weights = 1.0 / np.maximum(spread, 1e-6 * ystd)
-    sol = scipy.optimize.least_squares(residual, x0, x_scale="jac", method="trf",
-                                       xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=400)
+        weights = reweight(x0, depth_on=False)
+    if use_depth:
+        # the initial depth was not fitted in stage 1: start it from the measurement
+        x0[7] = S[0, 3] / sstd[3]
+        weights = reweight(x0, depth_on=True)
+        for _ in range(2):
+            sol = solve(x0)
+            nfev += int(sol.nfev)
+            x0 = sol.x
+            weights = reweight(x0, depth_on=True)
+    sol = solve(x0)
     nfev += int(sol.nfev)
     x = sol.x
     p = x[:4] * pscale
     modelled_states = states(x)
     modelled = outputs(modelled_states)
-    J = sol.jac
+    # Central differences for the covariance: least_squares' forward-difference Jacobian
+    # is good enough to step with, but the weakly determined direction (Mw against Mq)
+    # makes the covariance sensitive to its 1e-4 relative errors.
+    J = _central_jacobian(residual, x)
+    if not use_depth:
+        J = np.delete(J, [7, 11], axis=1)  # initial depth and depth-rate offset: no effect
     col = np.linalg.norm(J, axis=0)
     if np.any(col == 0):
         raise IllConditionedError("output-error fit: a parameter has no effect on the outputs; "
                                   "H is ill-conditioned: the run does not excite the model")
-    sv = np.linalg.svd(J / col, compute_uv=False)
+    runaway = [f"{k} {v:.4g} (start {v0:.4g})" for k, v, v0 in zip(ESTIMATED, p, p0, strict=True)
+               if abs(v) > RUNAWAY_FACTOR * abs(v0)]
+    if runaway:
+        detail = ", ".join(runaway)
+        raise ModelMismatchError(
+            f"output-error fit: the model does not fit the data, the estimates ran away: {detail}; "
+            "check the planes lag (--planes-lag), the kinematics, the window and the fixed "
+            "coefficients (--coeffs)")
+    _, sv, Vt = np.linalg.svd(J / col, full_matrices=False)
     cond = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
-    dof = max(J.shape[0] - J.shape[1], 1)
+    n_used = 4 if use_depth else 3
+    dof = max(data.n * n_used - (n_par if use_depth else n_par - 2), 1)
+    # weights are 1 / residual spread, so sum(fun^2) / dof is close to 1; kept for honesty
     s2 = float(np.sum(sol.fun**2)) / dof
     std_error: dict[str, float] = {}
     if math.isfinite(cond) and cond < COND_LIMIT:
-        cov = np.linalg.pinv(J.T @ J) * s2
+        # from the SVD of the column-scaled J: forming J'J would square a condition
+        # number of 1e5 and a pseudo-inverse would then drop the weak direction
+        cov = (Vt.T / sv**2) @ Vt / np.outer(col, col) * s2
         for i, name in enumerate(ESTIMATED):
             std_error[name] = float(math.sqrt(max(cov[i, i], 0.0)) * pscale[i])
     if not std_error or cond > COND_LIMIT:
         raise IllConditionedError(
             f"output-error fit: the Jacobian is ill-conditioned (cond {cond:.3g}): the run does not "
             "excite the model; fly depth changes (scenarios/ident-excitation.toml)")
-    loose = {k: std_error[k] / abs(v) for k, v in zip(ESTIMATED, p, strict=True)
-             if std_error[k] > MAX_RELATIVE_STD_ERROR * abs(v)}
+    size = {k: max(min(abs(v), abs(v0)), 1e-12) for k, v, v0 in zip(ESTIMATED, p, p0, strict=True)}
+    loose = {k: std_error[k] / size[k] for k in ESTIMATED
+             if std_error[k] > MAX_RELATIVE_STD_ERROR * size[k]}
     if loose:
         detail = ", ".join(f"{k} +-{100 * r:.0f} %" for k, r in loose.items())
         raise IllConditionedError(
@@ -738,8 +818,9 @@ def fit_output_error(data: IdentData, base: VehicleCoefficients,
             "the run does not excite the model above the sensor noise; fly depth changes "
             "(scenarios/ident-excitation.toml) or a longer window")
     resid = modelled - Y
+    names = ("depth_rate", "q", "theta", "depth")[:n_used]
     rel = {name: float(np.sqrt(np.mean(resid[:, i] ** 2)) / np.std(Y[:, i]) * 100.0)
-           for i, name in enumerate(("depth_rate", "q", "theta"))}
+           for i, name in enumerate(names)}
     return OutputErrorFit(Zw=float(p[0]), Zq=float(p[1]), Mw=float(p[2]), Mq=float(p[3]),
                           std_error=std_error, cond_J=cond, rel_error_pct=rel, modelled=modelled_states,
                           nfev=nfev, poorly_determined=tuple(
@@ -828,8 +909,9 @@ def modelled_response(ident: Identification) -> dict[str, np.ndarray]:
 
     The modelled states come from simulating the identified model from the measured
     initial state with the lagged planes (Appendix C's check); for the output-error method
-    that is the fit itself. Depth integrates the modelled ``w - U theta`` plus the
-    measured mean depth rate (Appendix C adds a linear trend the same way).
+    that is the fit itself, depth included. For the thesis method depth integrates the
+    modelled ``w - U theta`` plus the measured mean depth rate (Appendix C adds a linear
+    trend the same way).
 
     Returns
     -------
@@ -840,16 +922,19 @@ def modelled_response(ident: Identification) -> dict[str, np.ndarray]:
     d = ident.data
     if ident.output_error is not None:
         sim = ident.output_error.modelled
+        w_abs = sim[:, 0] + d.means["w"]
+        th_abs = sim[:, 2] + d.means["theta"]
+        depth = sim[:, 3] + np.mean(d.depth_m)
     else:
         c = ident.coefficients
         As, Bs = _continuous(c, np.array([c.Zw, c.Zq, c.Mw, c.Mq]), d.U_m_s)
-        Ad, Bd = _zoh(As[:, :], Bs[:, :1], d.dt_s)
+        Ad, Bd = _zoh(As[:3, :3], Bs[:3, :1], d.dt_s)
         sim = simulate_states(Ad, Bd, np.array([d.w[0], d.q[0], d.theta[0]]), d.planes[:, None])
-    w_abs = sim[:, 0] + d.means["w"]
-    th_abs = sim[:, 2] + d.means["theta"]
-    zdot = w_abs - d.U_m_s * th_abs
-    zdot = zdot - np.mean(zdot) + d.means["depth_rate"]
-    depth = d.depth_m[0] + np.concatenate([[0.0], np.cumsum(zdot[:-1]) * d.dt_s])
+        w_abs = sim[:, 0] + d.means["w"]
+        th_abs = sim[:, 2] + d.means["theta"]
+        zdot = w_abs - d.U_m_s * th_abs
+        zdot = zdot - np.mean(zdot) + d.means["depth_rate"]
+        depth = d.depth_m[0] + np.concatenate([[0.0], np.cumsum(zdot[:-1]) * d.dt_s])
     return {"t_s": d.t_s, "w_meas": d.w + d.means["w"], "w_model": w_abs,
             "q_meas": d.q + d.means["q"], "q_model": sim[:, 1] + d.means["q"],
             "theta_meas": d.theta + d.means["theta"], "theta_model": th_abs,

@@ -231,7 +231,7 @@ def ident(
         run = idm.read_run_log(log, use_measured=not true_states)
         name = f"{base.name} identified from {log.name}"
         result = idm.identify(run, base, window_s, tau, kinematics, method, name)
-    except idm.IllConditionedError as exc:
+    except (idm.IllConditionedError, idm.ModelMismatchError) as exc:
         _fail(f"refused: {exc}")
         return
     except (CagetrackError, ValueError) as exc:

@@ -151,23 +151,34 @@ def test_literal_thesis_regression_is_biased_on_the_exact_plant(clean_log: ident
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(600)
-def test_noisy_six_hour_run_identifies_zw_zq_mq_to_10_percent() -> None:
-    """With Appendix A noise, a 6 h run gives Zw, Zq, Mq within 10 %; Mw is the least determined estimate."""
+@pytest.mark.timeout(900)
+def test_noisy_six_hour_run_identifies_all_four_to_10_percent() -> None:
+    """With Appendix A noise, a 6 h run gives Zw, Zq, Mw and Mq within 10 %, each within 3 sigma."""
     tr = run_scenario(_excitation(6 * 3600.0, noisy=True))
     # straight from the trace's sensor columns (the CSV path is tested above; 6 h of CSV is slow)
     log = ident.RunLog(t_s=tr.t_s, depth_m=tr.meas_depth_m, pitch_rad=tr.meas_pitch_rad,
                        pitch_rate_rad_s=tr.meas_pitch_rate_rad_s, depth_rate_m_s=tr.meas_depth_rate_m_s,
                        planes_rad=tr.planes_rad)
     oe = ident.identify(log, ARIES, window_s=(10.0, None)).output_error
-    for k in ("Zw", "Zq", "Mq"):
+    for k in ident.ESTIMATED:
         assert getattr(oe, k) == pytest.approx(TRUTH[k], rel=0.10), k
-    # Mw's moment is a few per cent of Mq's at these frequencies: with this noise it stays
-    # uncertain by about +-10 % (one sigma) after 6 h, and errors of 30-40 % were measured
-    # (docs/ident.md), so it is not asserted to 10 %; the fit must at least rank it last.
-    rel_sd = {k: oe.std_error[k] / abs(getattr(oe, k)) for k in ident.ESTIMATED}
-    assert max(rel_sd, key=rel_sd.__getitem__) == "Mw"
-    assert rel_sd["Mw"] > 0.05
+        # the reported uncertainty is honest: the truth lies within 3 of its sigmas
+        assert abs(getattr(oe, k) - TRUTH[k]) < 3.0 * oe.std_error[k], k
+    # and it says the run was long enough: Mw, the weakest, is known to better than 10 %
+    assert oe.std_error["Mw"] < 0.10 * abs(oe.Mw)
+
+
+def test_depth_channel_is_what_pins_mw() -> None:
+    """On a noisy 30 min run, fitting depth too shrinks Mw's standard error at least threefold."""
+    tr = run_scenario(_excitation(1800.0, noisy=True))
+    log = ident.RunLog(t_s=tr.t_s, depth_m=tr.meas_depth_m, pitch_rad=tr.meas_pitch_rad,
+                       pitch_rate_rad_s=tr.meas_pitch_rate_rad_s, depth_rate_m_s=tr.meas_depth_rate_m_s,
+                       planes_rad=tr.planes_rad)
+    data = ident.prepare(log, ARIES.U, (10.0, None))
+    with_depth = ident.fit_output_error(data, ARIES)
+    rates_only = ident.fit_output_error(data, ARIES, use_depth=False)
+    assert with_depth.std_error["Mw"] < rates_only.std_error["Mw"] / 3.0
+    assert abs(with_depth.Mw - ARIES.Mw) < 3.0 * with_depth.std_error["Mw"]
 
 
 # ---- refusals ---------------------------------------------------------------------------
@@ -282,10 +293,11 @@ def test_no_lag_passes_the_commands_through() -> None:
     np.testing.assert_array_equal(ident.lag_planes(dsp, None), dsp)
 
 
-def test_wrong_lag_is_visible_in_the_fit(tmp_path: Path) -> None:
-    """Identifying the lagged plant as if it had no lag leaves a clear misfit, so the choice matters."""
+def test_wrong_lag_is_refused_as_a_model_mismatch(tmp_path: Path) -> None:
+    """Identifying the lagged plant as if it had no lag is refused, naming the planes lag, not the excitation."""
     log = _log(tmp_path, _excitation(300.0, noisy=False))
     good = ident.identify(log, ARIES, window_s=(10.0, None))
-    bad = ident.identify(log, ARIES, window_s=(10.0, None), planes_lag_tau=None)
     assert max(good.output_error.rel_error_pct.values()) < 1e-6
-    assert max(bad.output_error.rel_error_pct.values()) > 1.0
+    with pytest.raises(ident.ModelMismatchError, match="planes lag") as err:
+        ident.identify(log, ARIES, window_s=(10.0, None), planes_lag_tau=None)
+    assert "ill-conditioned" not in str(err.value)
