@@ -31,8 +31,8 @@ simulator's linear plant, eq 36 (``kinematics="linear"``, the default).
 from __future__ import annotations
 
 import csv
-from collections.abc import Callable
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from struct import error as struct_error
