@@ -5,8 +5,8 @@ through this module, so the units, scalings and frames of the whole system are d
 here and documented in ``docs/protocol.md``. Messages are pymavlink's MAVLink 2 ``common``
 dialect; nothing custom, so mavutil, MAVProxy and mavlogdump read every frame.
 
-Precision: MAVLink floats are float32. Depth, pitch rate, the planes and the cage depth
-are carried as float32 (depth 3 m is resolved to 2.4e-7 m); pitch as a float32
+Precision: MAVLink floats are float32. Depth, depth rate, pitch rate, the planes and the
+cage depth are carried as float32 (depth 3 m is resolved to 2.4e-7 m); pitch as a float32
 quaternion. Times are integers (``time_usec``, ``time_boot_ms``) and exact at the 8 Hz
 step (0.125 s = 125 ms = 125000 us). Applying exactly these roundings at the same
 boundaries in the in-process loop moves the sea-trial depth trace by at most 4.1e-8 m
@@ -137,12 +137,15 @@ class HilSample:
 
 def hil_sensor_msgs(t_s: float, depth_m: float, pitch_rad: float, pitch_rate_rad_s: float,
                     depth_rate_m_s: float) -> list[mavlink.MAVLink_message]:
-    """The two frames of one sensor step, both stamped ``time_usec``.
+    """The three frames of one sensor step, all stamped ``time_usec``.
 
     HIL_STATE_QUATERNION (attitude): quaternion of (roll 0, pitch, yaw 0), pitchspeed =
-    pitch rate (rad/s), vz = depth rate (cm/s, telemetry only), alt = -depth (mm, for tools).
-    HIL_SENSOR (the step trigger, as PX4's lockstep): pressure_alt = -depth (m, float32),
-    ygyro = pitch rate (rad/s), abs_pressure = hydrostatic pressure (hPa).
+    pitch rate (rad/s), vz = depth rate (cm/s, for tools only), alt = -depth (mm, for tools).
+    VISION_SPEED_ESTIMATE (the velocity sensor, as a DVL reports to ArduSub): z = depth rate
+    (m/s, NED down, float32); HIL_STATE_QUATERNION's int16 cm/s would quantise it to
+    0.01 m/s, too coarse for identification (heave comes from the depth rate).
+    HIL_SENSOR (the step trigger, as PX4's lockstep, sent last): pressure_alt = -depth (m,
+    float32), ygyro = pitch rate (rad/s), abs_pressure = hydrostatic pressure (hPa).
     """
     _finite(t_s=t_s, depth_m=depth_m, pitch_rad=pitch_rad, pitch_rate_rad_s=pitch_rate_rad_s,
             depth_rate_m_s=depth_rate_m_s)
@@ -151,44 +154,59 @@ def hil_sensor_msgs(t_s: float, depth_m: float, pitch_rad: float, pitch_rate_rad
     vz_cm = max(-32767, min(32767, int(round(depth_rate_m_s * 100.0))))
     state = mavlink.MAVLink_hil_state_quaternion_message(
         t, q, 0.0, pitch_rate_rad_s, 0.0, 0, 0, int(round(-depth_m * 1000.0)), 0, 0, vz_cm, 0, 0, 0, 0, 0)
+    speed = mavlink.MAVLink_vision_speed_estimate_message(t, 0.0, 0.0, depth_rate_m_s)
     sensor = mavlink.MAVLink_hil_sensor_message(
         t, 0.0, 0.0, 0.0, 0.0, pitch_rate_rad_s, 0.0, 0.0, 0.0, 0.0,
         SURFACE_PRESSURE_HPA + HPA_PER_M * depth_m, 0.0, -depth_m, 15.0, HIL_SENSOR_FIELDS, 0)
-    return [state, sensor]
+    return [state, speed, sensor]
+
+
+#: The frames of one sensor step (:func:`hil_sensor_msgs`).
+HIL_STEP_MESSAGES = ("HIL_STATE_QUATERNION", "VISION_SPEED_ESTIMATE", "HIL_SENSOR")
+
+
+def _stamp_us(msg: mavlink.MAVLink_message) -> int:
+    """A HIL step frame's ``time_usec`` (VISION_SPEED_ESTIMATE calls it ``usec``)."""
+    return int(msg.usec if msg.get_type() == "VISION_SPEED_ESTIMATE" else msg.time_usec)
 
 
 class HilAssembler:
-    """Pairs HIL_STATE_QUATERNION and HIL_SENSOR of the same ``time_usec`` into a sample."""
+    """Joins the frames of one sensor step (:data:`HIL_STEP_MESSAGES`, same ``time_usec``) into a sample."""
 
     def __init__(self, keep: int = 64) -> None:
-        self._state: dict[int, mavlink.MAVLink_message] = {}
-        self._sensor: dict[int, mavlink.MAVLink_message] = {}
+        self._books: dict[str, dict[int, mavlink.MAVLink_message]] = {k: {} for k in HIL_STEP_MESSAGES}
         self._keep = keep
 
     def add(self, msg: mavlink.MAVLink_message) -> HilSample | None:
-        """Feed a frame; returns the sample once both halves of its step are in.
+        """Feed a frame; returns the sample once every frame of its step is in.
 
-        Raises NonFiniteInputError for a sensor value that is not finite.
+        Raises NonFiniteInputError for a sensor value that is not finite; CagetrackError
+        for a frame that is not part of a sensor step.
         """
-        t = int(msg.time_usec)
-        book = self._state if msg.get_type() == "HIL_STATE_QUATERNION" else self._sensor
-        book[t] = msg
-        for b in (self._state, self._sensor):
+        kind = msg.get_type()
+        if kind not in self._books:
+            raise CagetrackError(f"{kind} is not a sensor-step frame ({', '.join(HIL_STEP_MESSAGES)})")
+        t = _stamp_us(msg)
+        self._books[kind][t] = msg
+        for b in self._books.values():
             while len(b) > self._keep:
                 del b[min(b)]
-        if t in self._state and t in self._sensor:
-            return decode_hil(self._state.pop(t), self._sensor.pop(t))
+        if all(t in b for b in self._books.values()):
+            b = self._books
+            return decode_hil(b["HIL_STATE_QUATERNION"].pop(t), b["HIL_SENSOR"].pop(t),
+                              b["VISION_SPEED_ESTIMATE"].pop(t))
         return None
 
 
-def decode_hil(state: mavlink.MAVLink_message, sensor: mavlink.MAVLink_message) -> HilSample:
+def decode_hil(state: mavlink.MAVLink_message, sensor: mavlink.MAVLink_message,
+               speed: mavlink.MAVLink_message) -> HilSample:
     """The sample of a sensor step (see :func:`hil_sensor_msgs` for the fields)."""
     q = state.attitude_quaternion
     pitch = 2.0 * math.atan2(float(q[2]), float(q[0]))
     sample = HilSample(int(sensor.time_usec) / 1e6, -float(sensor.pressure_alt), pitch,
-                       float(sensor.ygyro), float(state.vz) / 100.0)
+                       float(sensor.ygyro), float(speed.z))
     _finite(depth_m=sample.depth_m, pitch_rad=sample.pitch_rad,
-            pitch_rate_rad_s=sample.pitch_rate_rad_s)
+            pitch_rate_rad_s=sample.pitch_rate_rad_s, depth_rate_m_s=sample.depth_rate_m_s)
     return sample
 
 

@@ -14,7 +14,6 @@ from pathlib import Path
 import numpy as np
 
 from cagetrack.metrics import TrackingMetrics, handoff_time_s, tracking_metrics
-from cagetrack.modes import Mode
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.plant import LinearPlant
 from sim_bridge.scenario import Scenario, load_scenario
@@ -23,6 +22,7 @@ from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import Event, SensorSample
 from vehicle_agent.core import VehicleCore
 from vehicle_agent.params import default_params
+from vehicle_agent.scenario_program import ScenarioProgram
 
 TRACE_COLUMNS = ("t_s", "depth_m", "command_m", "cage_m", "planes_rad", "mode", "error_m",
                  "pitch_rad", "pitch_rate_rad_s", "heave_m_s", "depth_rate_m_s", "saturated",
@@ -89,27 +89,14 @@ def make_core(scenario: Scenario) -> VehicleCore:
     return VehicleCore(load_coefficients(scenario.design), default_params(**scenario.params))
 
 
-def planes_dither(sc: Scenario) -> np.ndarray | None:
-    """The scenario's identification test signal per step, shape (steps,), or None.
-
-    A pseudo-random binary sequence of +-``planes_dither_rad``, each level held
-    ``planes_dither_hold_s``; seeded from the scenario's sensor seed, so runs repeat.
-    """
-    if sc.planes_dither_rad <= 0:
-        return None
-    hold = max(1, int(round(sc.planes_dither_hold_s / sc.dt_s)))
-    levels = np.random.default_rng(sc.seed + 7919).choice([-1.0, 1.0], size=sc.steps // hold + 1)
-    return sc.planes_dither_rad * np.repeat(levels, hold)[: sc.steps]
-
-
 def run_scenario(scenario: Scenario | str | Path) -> Trace:
     """Run a scenario in process and return its trace."""
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     plant = LinearPlant(load_coefficients(sc.truth), sc.dt_s, sc.initial_depth_m, sc.planes_lag_tau)
     sensors = SensorModel(sc.noise, sc.seed)
     core = make_core(sc)
+    program = ScenarioProgram(sc, core.ctx.coeffs.planes_limit_rad)
     n = sc.steps
-    dither = planes_dither(sc)
     cols = {c: np.zeros(n) for c in TRACE_COLUMNS if c not in ("mode", "saturated")}
     saturated = np.zeros(n, dtype=bool)
     modes: list[str] = []
@@ -120,24 +107,14 @@ def run_scenario(scenario: Scenario | str | Path) -> Trace:
         cage_m = sc.cage.depth_m(t)
         core.push_setpoint(CageSetpoint(cage_m, sc.cage.rate_m_s(t), t))
         core.sense(SensorSample(t, r.depth_m, r.pitch_rad, r.pitch_rate_rad_s, r.depth_rate_m_s))
-        scheduled = sc.scheduled_depth_m(t)
+        program.before_control(core, t, cage_m, starting=k == 0)
         if k == 0:
-            if sc.mode is Mode.DEPTH_HOLD:
-                core.set_hold_depth(cage_m if sc.follow_cage else
-                                    scheduled if scheduled is not None else sc.cage.mean_m)
             core.set_mode(sc.mode, f"scenario {sc.name} start")
-        elif sc.follow_cage:
-            core.set_hold_depth(cage_m)
-        elif scheduled is not None:
-            core.set_hold_depth(scheduled)
         res = core.control()
         events.extend(res.events)
         out = res.output
-        planes = res.planes_rad
-        if dither is not None:
-            # the test signal is added at the actuator, limited like any command
-            limit = plant.coeffs.planes_limit_rad
-            planes = max(-limit, min(limit, planes + dither[k]))
+        # the test signal is the vehicle's: added to its command, clipped to its planes limit
+        planes = program.planes_rad(t, res.planes_rad)
         cols["t_s"][k] = t
         cols["depth_m"][k] = plant.depth_m
         cols["command_m"][k] = out.command_m if out.command_m is not None else np.nan

@@ -2,7 +2,8 @@
 
 Each step k (t = k dt):
 
-1. read the sensors and send HIL_STATE_QUATERNION + HIL_SENSOR stamped t to the vehicle;
+1. read the sensors and send HIL_STATE_QUATERNION + VISION_SPEED_ESTIMATE + HIL_SENSOR
+   stamped t to the vehicle;
 2. send the cage depth at t (LOCAL_POSITION_NED from the cage system) to the ground station,
    which relays it to the vehicle as the setpoint stamped t;
 3. *lockstep*: wait for HIL_ACTUATOR_CONTROLS echoing t, resending 1 and 2 every
@@ -82,7 +83,9 @@ class SimNode:
         self.lockstep = lockstep
         self.resend_s = resend_s
         self.peer_timeout_s = peer_timeout_s
-        self.plant = LinearPlant(load_coefficients(scenario.truth), scenario.dt_s, scenario.initial_depth_m)
+        # the planes actuator (and its lag, if the scenario has one) is the plant's
+        self.plant = LinearPlant(load_coefficients(scenario.truth), scenario.dt_s, scenario.initial_depth_m,
+                                 scenario.planes_lag_tau)
         self.sensors = SensorModel(scenario.noise, scenario.seed)
         self.trace = SimTrace()
         self._heartbeat = Every(1.0)

@@ -36,6 +36,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from cagetrack.errors import CagetrackError, OutOfRangeError, require_finite
 from cagetrack.modes import Mode
 from sim_bridge.cage import CageMotion
@@ -85,6 +87,21 @@ class Scenario:
             if t_s + 1e-9 >= t_from:
                 target = depth
         return target
+
+
+def planes_dither(sc: Scenario) -> np.ndarray | None:
+    """The scenario's identification test signal per step, shape (steps,), or None.
+
+    A pseudo-random binary sequence of +-``planes_dither_rad``, each level held
+    ``planes_dither_hold_s``; seeded from the scenario's sensor seed, so runs repeat.
+    The vehicle's software adds it to its planes command
+    (:class:`vehicle_agent.scenario_program.ScenarioProgram`).
+    """
+    if sc.planes_dither_rad <= 0:
+        return None
+    hold = max(1, int(round(sc.planes_dither_hold_s / sc.dt_s)))
+    levels = np.random.default_rng(sc.seed + 7919).choice([-1.0, 1.0], size=sc.steps // hold + 1)
+    return sc.planes_dither_rad * np.repeat(levels, hold)[: sc.steps]
 
 
 def _parse_schedule(raw: object, path: Path) -> list[tuple[float, float]]:

@@ -2,7 +2,8 @@
 
 Boundary (all frames through :mod:`cagetrack.messages`):
 
-- ``hil`` link (sim bridge or hardware driver): HIL_STATE_QUATERNION + HIL_SENSOR in,
+- ``hil`` link (sim bridge or hardware driver): HIL_STATE_QUATERNION +
+  VISION_SPEED_ESTIMATE + HIL_SENSOR in,
   HIL_ACTUATOR_CONTROLS out (time_usec echoed), HEARTBEAT.
 - ``ground`` link (ground station): SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG
   (MAV_CMD_DO_SET_MODE), SET_MODE, PARAM_*, MISSION_* in; HEARTBEAT, telemetry,
@@ -37,6 +38,7 @@ from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import SensorSample
 from vehicle_agent.core import VehicleCore
 from vehicle_agent.mission import MissionItem
+from vehicle_agent.scenario_program import ScenarioProgram
 
 mav = mm.mavlink
 log = logging.getLogger("agent")
@@ -68,6 +70,10 @@ class AgentNode:
     lockstep : bool
     start_mode : Mode, optional
         Mode entered at the first sensor step (as a scenario's start).
+    program : ScenarioProgram, optional
+        The scenario's test programme: hold-depth targets (fixed, following the cage, or a
+        schedule) set before each step, and the planes test signal added to the command.
+        The planes sent to the actuator and reported in telemetry are that sum.
     """
 
     MISSION_TIMEOUT_S = 1.0
@@ -76,12 +82,14 @@ class AgentNode:
     def __init__(self, links: dict[str, Link], inbox: Inbox, core: VehicleCore, lockstep: bool = True,
                  start_mode: Mode | None = None, sysid: int = mm.VEHICLE_SYSID,
                  setpoint_wait_s: float = 2.0, peer_timeout_s: float = 10.0,
-                 startup_timeout_s: float = 60.0, telemetry_hz: float = 8.0) -> None:
+                 startup_timeout_s: float = 60.0, telemetry_hz: float = 8.0,
+                 program: ScenarioProgram | None = None) -> None:
         self.links = links
         self.inbox = inbox
         self.core = core
         self.lockstep = lockstep
         self.start_mode = start_mode
+        self.program = program
         self.sysid = sysid
         self.setpoint_wait_s = setpoint_wait_s
         self.peer_timeout_s = peer_timeout_s
@@ -176,7 +184,7 @@ class AgentNode:
             return
         if link == "hil":
             self.last_hil_wall = time.monotonic()
-            if kind in ("HIL_STATE_QUATERNION", "HIL_SENSOR"):
+            if kind in mm.HIL_STEP_MESSAGES:
                 self.on_hil(msg)
             return
         if kind == "HEARTBEAT":
@@ -261,6 +269,13 @@ class AgentNode:
         if sp is not None:
             core.push_setpoint(sp)
         core.sense(SensorSample(s.t_s, s.depth_m, s.pitch_rad, s.pitch_rate_rad_s, s.depth_rate_m_s))
+        if self.program is not None:
+            latest = core.ctx.cage.latest
+            try:
+                self.program.before_control(core, s.t_s, latest.depth_m if latest is not None else None,
+                                            starting=self.start_mode is not None)
+            except ValueError as exc:  # a target outside the depth limits: refused, the old one kept
+                self.say(f"scenario hold depth refused at t = {s.t_s:.3f} s: {exc}", "warning")
         if self.start_mode is not None:
             # Entered at the first step whose preconditions hold (in real time the first
             # cage setpoint may come a step after the first sensor data).
@@ -272,20 +287,24 @@ class AgentNode:
                 if self.steps == 0:
                     log.warning("start mode not yet possible (%s): retrying each step", exc)
         res = core.control()
+        planes = res.planes_rad if self.program is None else self.program.planes_rad(s.t_s, res.planes_rad)
         self.steps += 1
         self.last_t_us = s.time_usec
-        self.last_reply = (s.time_usec, res.planes_rad)
-        self.links["hil"].send(mm.actuator_msg(s.time_usec, res.planes_rad))
+        self.last_reply = (s.time_usec, planes)
+        self.links["hil"].send(mm.actuator_msg(s.time_usec, planes))
         for t in [t for t in self.setpoints if t * 1000 <= s.time_usec]:
             del self.setpoints[t]
         if s.t_s - self.last_tel_s >= self.telemetry_period_s - 1e-9:
             self.last_tel_s = s.t_s
-            self.telemetry(s, res)
+            self.telemetry(s, res, planes)
         for ev in res.events:
             self.say(ev.text, ev.severity)
 
-    def telemetry(self, s: mm.HilSample, res) -> None:
-        """The 8 Hz telemetry set, plus MISSION_CURRENT when the item changes."""
+    def telemetry(self, s: mm.HilSample, res, planes_rad: float) -> None:
+        """The 8 Hz telemetry set, plus MISSION_CURRENT when the item changes.
+
+        ``planes_rad`` is what was sent to the actuator (the command plus any test signal).
+        """
         out = res.output
         internals = {k: getattr(out, k) for k in mm.NAMED_VALUES}
         latest = self.core.ctx.cage.latest
@@ -295,7 +314,7 @@ class AgentNode:
                       else 0.0)
         ground = self.links["ground"]
         ground.send_all(mm.telemetry_msgs(s.t_s, s.depth_m, s.pitch_rad, s.pitch_rate_rad_s,
-                                          s.depth_rate_m_s, res.planes_rad, internals, target))
+                                          s.depth_rate_m_s, planes_rad, internals, target))
         mission = self.core.modes.mission
         idx = mission.index if self.core.mode is Mode.MISSION else -1
         if idx != self.last_mission_item and idx >= 0:
@@ -454,8 +473,9 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
           startup_timeout_s: float = 60.0, start_mode: str | None = None) -> int:
     """Open the links and run the agent until stopped; the ``cagetrack agent`` command.
 
-    ``scenario`` configures the core as the scenario does (design coefficients, parameters)
-    and enters its mode at the first sensor step; ``start_mode`` overrides that mode.
+    ``scenario`` configures the core as the scenario does (design coefficients, parameters),
+    enters its mode at the first sensor step and flies its test programme (hold-depth
+    targets, planes test signal: :class:`ScenarioProgram`); ``start_mode`` overrides the mode.
     """
     from cagetrack.link import open_links
     from sim_bridge.inprocess import make_core
@@ -464,10 +484,12 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
     stop = StopFlag()
     stop.install()
     mode: Mode | None = None
+    program: ScenarioProgram | None = None
     if scenario is not None:
         sc = load_scenario(scenario)
         core = make_core(sc)
         mode = sc.mode
+        program = ScenarioProgram(sc, core.ctx.coeffs.planes_limit_rad)
     else:
         core = VehicleCore()
     if start_mode is not None:
@@ -477,7 +499,7 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
     links = open_links("agent", transport, inbox, {"hil": ids, "ground": ids}, sysid, overrides)
     try:
         node = AgentNode(links, inbox, core, lockstep, mode, sysid, peer_timeout_s=peer_timeout_s,
-                         startup_timeout_s=startup_timeout_s)
+                         startup_timeout_s=startup_timeout_s, program=program)
         return node.run(stop)
     finally:
         for link in links.values():

@@ -27,16 +27,33 @@ def _wire(msgs):
 
 
 def test_hil_round_trip_keeps_depth_pitch_and_rate():
-    """A sensor step survives the wire to float32 precision, paired by time_usec."""
+    """A sensor step survives the wire to float32 precision (depth rate too), joined by time_usec."""
     asm = mm.HilAssembler()
-    got = [asm.add(m) for m in _wire(mm.hil_sensor_msgs(40.125, 3.2345678, -0.0123, 0.0456, 0.2))]
-    assert got[0] is None
-    s = got[1]
+    msgs = _wire(mm.hil_sensor_msgs(40.125, 3.2345678, -0.0123, 0.0456, 0.2034567))
+    assert [m.get_type() for m in msgs] == list(mm.HIL_STEP_MESSAGES)
+    got = [asm.add(m) for m in msgs]
+    assert got[:2] == [None, None]
+    s = got[2]
     assert s.t_s == 40.125
     assert s.depth_m == pytest.approx(3.2345678, abs=3e-7)
     assert s.pitch_rad == pytest.approx(-0.0123, abs=1e-8)
     assert s.pitch_rate_rad_s == pytest.approx(0.0456, rel=1e-7)
-    assert s.depth_rate_m_s == pytest.approx(0.2, abs=0.005)
+    # float32 in VISION_SPEED_ESTIMATE, not HIL_STATE_QUATERNION's cm/s
+    assert s.depth_rate_m_s == pytest.approx(0.2034567, rel=1e-7)
+
+
+def test_hil_step_waits_for_every_frame_of_its_own_stamp():
+    """Frames of two steps interleaved join by time_usec; a step yields only once its last frame is in."""
+    asm = mm.HilAssembler()
+    a = _wire(mm.hil_sensor_msgs(1.0, 3.0, 0.01, 0.02, 0.1))
+    b = _wire(mm.hil_sensor_msgs(1.125, 3.5, 0.02, 0.03, -0.1))
+    got = [asm.add(m) for m in (b[0], a[0], a[2], b[1], b[2])]  # step 1.0 lacks its speed frame
+    assert got[:4] == [None] * 4
+    assert got[4] is not None and got[4].t_s == 1.125 and got[4].depth_rate_m_s == pytest.approx(-0.1, rel=1e-7)
+    late = asm.add(a[1])
+    assert late is not None and late.t_s == 1.0 and late.depth_m == pytest.approx(3.0, abs=3e-7)
+    with pytest.raises(CagetrackError, match="not a sensor-step frame"):
+        asm.add(_wire([mm.actuator_msg(125000, 0.1)])[0])
 
 
 def test_actuator_and_setpoint_round_trip():

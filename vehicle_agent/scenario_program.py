@@ -1,0 +1,76 @@
+"""What a scenario asks of the vehicle's own software, step by step.
+
+A scenario (``sim_bridge.scenario``) describes the plant, the cage and the sensors, which the
+simulator owns, and also a test programme that runs on the vehicle: the depth-hold target
+(a fixed depth, the cage's depth, or a schedule of depth changes) and an identification test
+signal added to the planes command. This class is that programme. The in-process loop
+(``sim_bridge.inprocess.run_scenario``) and the agent process (``vehicle_agent.node``) both
+call it, so a scenario flies the same in process and over three processes.
+
+No I/O; the caller passes the time and the cage depth it has.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from cagetrack.modes import Mode
+from vehicle_agent.core import VehicleCore
+
+if TYPE_CHECKING:
+    from sim_bridge.scenario import Scenario
+
+
+class ScenarioProgram:
+    """Hold-depth targets and the planes test signal of one scenario.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    planes_limit_rad : float
+        The vehicle's planes limit: the command plus the test signal is clipped to it
+        (the vehicle's software never commands beyond it).
+    """
+
+    def __init__(self, scenario: Scenario, planes_limit_rad: float) -> None:
+        from sim_bridge.scenario import planes_dither
+
+        self.sc = scenario
+        self.planes_limit_rad = float(planes_limit_rad)
+        self.dither = planes_dither(scenario)  # shape (steps,) or None
+
+    def before_control(self, core: VehicleCore, t_s: float, cage_m: float | None, starting: bool) -> None:
+        """Set the hold-depth target for the step at ``t_s`` (before the mode runs).
+
+        ``starting``: the scenario's mode is about to be entered (the first step), so a
+        depth-hold scenario gets its initial target (the cage's depth, the schedule's, or
+        the cage's mean depth). Later steps follow the cage or the schedule.
+        ``cage_m``: the cage depth the vehicle has for this step (None: none yet).
+        """
+        sc = self.sc
+        scheduled = sc.scheduled_depth_m(t_s)
+        if starting:
+            if sc.mode is Mode.DEPTH_HOLD:
+                if sc.follow_cage:
+                    if cage_m is not None:
+                        core.set_hold_depth(cage_m)
+                else:
+                    core.set_hold_depth(scheduled if scheduled is not None else sc.cage.mean_m)
+        elif sc.follow_cage:
+            if cage_m is not None:
+                core.set_hold_depth(cage_m)
+        elif scheduled is not None:
+            core.set_hold_depth(scheduled)
+
+    def planes_rad(self, t_s: float, command_rad: float) -> float:
+        """The planes the vehicle commands at ``t_s``: the controller's plus the test signal, clipped.
+
+        Outside the scenario's duration (or without a test signal) the command is unchanged.
+        """
+        if self.dither is None:
+            return command_rad
+        k = int(round(t_s / self.sc.dt_s))
+        if not 0 <= k < self.dither.size:
+            return command_rad
+        limit = self.planes_limit_rad
+        return max(-limit, min(limit, command_rad + float(self.dither[k])))
