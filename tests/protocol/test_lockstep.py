@@ -29,3 +29,20 @@ def test_sea_trial_lockstep_matches_in_process(kind, tmp_path, systems):
     assert handoff_from_events(system.events()) == 40.0
     assert ref.handoff_s == 40.0
     assert system.tlog_path.stat().st_size > 100_000
+
+
+@pytest.mark.timeout(240)
+def test_depth_hold_following_the_cage_lockstep_matches_in_process(tmp_path, systems):
+    """fig03 (depth hold whose target follows the cage, set by the agent each step) equals in process to 1e-6 m."""
+    system = start_system(transport_string("udp"), tmp_path, "fig03")
+    systems.append(system)
+    assert system.wait_sim(180.0) == 0
+    system.close()
+    ref = run_scenario("fig03")
+    tr = read_trace(system.trace_path)
+    np.testing.assert_array_equal(tr["t_s"], ref.t_s)
+    assert np.max(np.abs(tr["depth_m"] - ref.depth_m)) < 1e-6
+    assert np.max(np.abs(tr["planes_rad"] - ref.planes_rad)) < 1e-5
+    # it did follow: the depth swings with the cage (0.72 m against the cage's 2 m; Figure 3's
+    # lag), where an agent ignoring follow_cage holds one depth (swing 0)
+    assert np.ptp(tr["depth_m"][tr["t_s"] > 60.0]) > 0.25 * np.ptp(ref.cage_m)
