@@ -169,10 +169,12 @@ class RunLog:
 _TRUE_COLUMNS = ("depth_m", "pitch_rad", "pitch_rate_rad_s", "depth_rate_m_s")
 
 
-def read_run_log(path: str | Path, use_measured: bool = True) -> RunLog:
+def read_run_log(path: str | Path, use_measured: bool = True,
+                 window_s: tuple[float | None, float | None] = (None, None)) -> RunLog:
     """Read a run: the in-process trace CSV of ``cagetrack sim --out``, or a ``.tlog``.
 
-    A ``.tlog`` goes to :func:`read_tlog`.
+    A ``.tlog`` goes to :func:`read_tlog` (with ``window_s``, which lets it skip telemetry
+    gaps outside the window; a CSV is read whole).
 
     Parameters
     ----------
@@ -190,7 +192,7 @@ def read_run_log(path: str | Path, use_measured: bool = True) -> RunLog:
     if not p.is_file():
         raise IdentificationError(f"run log not found: {p}")
     if p.suffix == ".tlog":
-        return read_tlog(p)
+        return read_tlog(p, window_s=window_s)
     if p.suffix == ".bin":
         raise IdentificationError(f"{p}: dataflash .bin logs are not read; give a MAVLink .tlog or the "
                                   "trace CSV of `cagetrack sim SCENARIO --out trace.csv`")
@@ -231,7 +233,8 @@ SERVO_NEUTRAL_US = 1500.0
 SERVO_US_PER_RAD = 500.0
 
 
-def read_tlog(path: str | Path, sysid: int = 1) -> RunLog:
+def read_tlog(path: str | Path, sysid: int = 1,
+              window_s: tuple[float | None, float | None] = (None, None)) -> RunLog:
     """Read a run from a MAVLink telemetry log (``.tlog``, as MAVProxy or the ground station record).
 
     Standard messages from the vehicle ``sysid`` only, joined on their ``time_boot_ms``:
@@ -241,10 +244,16 @@ def read_tlog(path: str | Path, sysid: int = 1) -> RunLog:
     (``(raw - 1500) / 500`` rad; 1 us steps, i.e. 0.002 rad resolution). These are
     measurements: what the vehicle's sensors read.
 
+    A sample seen twice (the same ``time_boot_ms``) counts once. Telemetry lost on the
+    link leaves gaps; the identification needs evenly spaced samples, so a log with gaps
+    is refused, naming them and the longest unbroken stretch, unless ``window_s`` lies
+    inside one unbroken stretch: then that whole stretch is returned (the whole of it, so
+    that the planes lag of :func:`prepare` still starts before the window).
+
     Raises
     ------
     IdentificationError
-        Unreadable file, or no sample with all three quantities.
+        Unreadable file, no sample with all three quantities, or gaps across the window.
     """
     from pymavlink import mavutil
 
@@ -286,6 +295,9 @@ def read_tlog(path: str | Path, sysid: int = 1) -> RunLog:
         raise IdentificationError(f"{p}: no sample of vehicle {sysid} has attitude, depth and planes "
                                   f"together ({found} messages)")
     t = np.array(times, dtype=float) / 1000.0
+    sel = _unbroken_stretch(t, window_s, p)
+    times = [times[i] for i in np.nonzero(sel)[0]]
+    t = t[sel]
     return RunLog(
         t_s=t,
         depth_m=np.array([pos[k][0] for k in times]),
@@ -296,6 +308,35 @@ def read_tlog(path: str | Path, sysid: int = 1) -> RunLog:
         source=str(p),
         measured=True,
     )
+
+
+def _unbroken_stretch(t: np.ndarray, window_s: tuple[float | None, float | None], p: Path) -> np.ndarray:
+    """Mask of the samples to keep: all of them, or the gap-free stretch holding the window."""
+    if t.size < 3:
+        return np.ones(t.size, dtype=bool)
+    dt = np.diff(t)
+    step = float(np.median(dt))
+    gaps = np.nonzero(dt > 1.5 * step)[0]  # a gap after sample i
+    if gaps.size == 0:
+        return np.ones(t.size, dtype=bool)
+    edges = np.concatenate([[0], gaps + 1, [t.size]])
+    stretches = [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]  # [a, b)
+    start = t[0] if window_s[0] is None else window_s[0]
+    end = t[-1] if window_s[1] is None else window_s[1]
+    tol = 0.5 * step
+    for a, b in stretches:
+        if start >= t[a] - tol and end <= t[b - 1] + tol:
+            mask = np.zeros(t.size, dtype=bool)
+            mask[a:b] = True
+            return mask
+    missing = int(round(float(np.sum(dt[gaps] / step - 1.0))))
+    first = int(gaps[0])
+    a, b = max(stretches, key=lambda s: t[s[1] - 1] - t[s[0]])
+    raise IdentificationError(
+        f"{p}: about {missing} telemetry sample(s) missing in {gaps.size} gap(s), the first between "
+        f"t = {t[first]:g} and {t[first + 1]:g} s; the samples must be evenly spaced over the "
+        f"window. Longest unbroken stretch: {t[a]:g} to {t[b - 1]:g} s (give it as the window, "
+        f"e.g. --window {t[a] + 10.0:g}:{t[b - 1]:g})")
 
 
 # --------------------------------------------------------------------------------------

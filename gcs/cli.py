@@ -203,7 +203,8 @@ def mission_check(
 
 @app.command()
 def ident(
-    log: Annotated[Path, typer.Argument(help="trace CSV of `cagetrack sim SCENARIO --out x.csv`")],
+    log: Annotated[Path, typer.Argument(
+        help="trace CSV of `cagetrack sim SCENARIO --out x.csv`, or a MAVLink .tlog (the gcs's flight.tlog)")],
     window: Annotated[str, typer.Option("--window", help="START:END, seconds (either may be empty)")] = "",
     coeffs: Annotated[str, typer.Option(
         "--coeffs", help="base coefficients (name or TOML path): the fixed m, Zw_dot, Iyy, Mq_dot, Zdpl, "
@@ -228,7 +229,7 @@ def ident(
         base = load_coefficients(coeffs)
         window_s = idm.parse_window(window) if window else (None, None)
         tau = None if planes_lag.strip().lower() == "none" else float(planes_lag)
-        run = idm.read_run_log(log, use_measured=not true_states)
+        run = idm.read_run_log(log, use_measured=not true_states, window_s=window_s)
         name = f"{base.name} identified from {log.name}"
         result = idm.identify(run, base, window_s, tau, kinematics, method, name)
     except idm.IllConditionedError as exc:

@@ -17,14 +17,19 @@ from sim_bridge.scenario import load_scenario
 ARIES = load_coefficients("aries")
 
 
-def write_tlog(trace: Trace, path: Path, planes: str = "named") -> None:
-    """Write the trace's sensor columns as the vehicle (sysid 1) sends them, plus the cage's (sysid 100)."""
+def write_tlog(trace: Trace, path: Path, planes: str = "named", drop: range | set[int] = frozenset(),
+               twice: range | set[int] = frozenset()) -> None:
+    """Write the trace's sensor columns as the vehicle (sysid 1) sends them, plus the cage's (sysid 100).
+
+    Steps in ``drop`` are left out (telemetry lost); steps in ``twice`` are written twice.
+    """
     vehicle = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     cage = mavlink2.MAVLink(None, srcSystem=100, srcComponent=1)
     with open(path, "wb") as fh:
         def put(mav: mavlink2.MAVLink, msg: mavlink2.MAVLink_message, t_s: float) -> None:
             fh.write(struct.pack(">Q", int(1.7e15 + t_s * 1e6)) + msg.pack(mav))
-        for k in range(trace.t_s.size):
+        steps = [k for k in range(trace.t_s.size) if k not in drop for _ in range(2 if k in twice else 1)]
+        for k in steps:
             t = float(trace.t_s[k])
             ms = int(round(t * 1000))
             put(vehicle, vehicle.attitude_encode(ms, 0.0, trace.meas_pitch_rad[k], 0.0, 0.0,
@@ -84,3 +89,31 @@ def test_tlog_without_vehicle_telemetry_is_refused(tmp_path: Path) -> None:
     path.write_bytes(bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8)))
     with pytest.raises(ident.IdentificationError, match="no sample of vehicle 1"):
         ident.read_run_log(path)
+
+
+def test_duplicated_telemetry_counts_once(trace: Trace, tmp_path: Path) -> None:
+    """Samples recorded twice (same time_boot_ms) read as one: the log equals the clean one."""
+    path = tmp_path / "twice.tlog"
+    write_tlog(trace, path, twice=range(100, 200))
+    log = ident.read_run_log(path)
+    np.testing.assert_array_equal(log.t_s, trace.t_s)
+    np.testing.assert_allclose(log.depth_m, trace.meas_depth_m, rtol=1e-6)
+
+
+def test_telemetry_gap_is_refused_naming_it_unless_the_window_skips_it(trace: Trace, tmp_path: Path) -> None:
+    """Steps 400-402 lost: refused with the gap and the longest stretch; a window after it identifies."""
+    path = tmp_path / "gap.tlog"
+    write_tlog(trace, path, drop=range(400, 403))
+    with pytest.raises(ident.IdentificationError, match=r"about 3 telemetry sample\(s\) missing in 1 gap.*"
+                                                        r"between t = 49.875 and 50.375 s.*"
+                                                        r"Longest unbroken stretch: 50.375 to 1799.88 s"):
+        ident.read_run_log(path)
+    with pytest.raises(ident.IdentificationError, match="missing"):
+        ident.read_run_log(path, window_s=(10.0, 100.0))  # across the gap
+    log = ident.read_run_log(path, window_s=(60.0, None))
+    # the whole stretch after the gap, so the planes lag starts before the window
+    np.testing.assert_array_equal(log.t_s, trace.t_s[403:])
+    a = ident.identify(log, ARIES, window_s=(60.0, None)).estimates()
+    assert a["Mq"] == pytest.approx(ARIES.Mq, rel=0.02)
+    early = ident.read_run_log(path, window_s=(None, 40.0))
+    np.testing.assert_array_equal(early.t_s, trace.t_s[:400])
