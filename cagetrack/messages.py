@@ -192,9 +192,9 @@ class HilAssembler:
             while len(b) > self._keep:
                 del b[min(b)]
         if all(t in b for b in self._books.values()):
-            b = self._books
-            return decode_hil(b["HIL_STATE_QUATERNION"].pop(t), b["HIL_SENSOR"].pop(t),
-                              b["VISION_SPEED_ESTIMATE"].pop(t))
+            books = self._books
+            return decode_hil(books["HIL_STATE_QUATERNION"].pop(t), books["HIL_SENSOR"].pop(t),
+                              books["VISION_SPEED_ESTIMATE"].pop(t))
         return None
 
 

@@ -95,7 +95,7 @@ def run_scenario(scenario: Scenario | str | Path) -> Trace:
     plant = LinearPlant(load_coefficients(sc.truth), sc.dt_s, sc.initial_depth_m, sc.planes_lag_tau)
     sensors = SensorModel(sc.noise, sc.seed)
     core = make_core(sc)
-    program = ScenarioProgram(sc, core.ctx.coeffs.planes_limit_rad)
+    program = ScenarioProgram(sc, core)
     n = sc.steps
     cols = {c: np.zeros(n) for c in TRACE_COLUMNS if c not in ("mode", "saturated")}
     saturated = np.zeros(n, dtype=bool)

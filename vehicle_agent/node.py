@@ -90,6 +90,7 @@ class AgentNode:
         self.lockstep = lockstep
         self.start_mode = start_mode
         self.program = program
+        self._program_refusal: str | None = None
         self.sysid = sysid
         self.setpoint_wait_s = setpoint_wait_s
         self.peer_timeout_s = peer_timeout_s
@@ -274,8 +275,12 @@ class AgentNode:
             try:
                 self.program.before_control(core, s.t_s, latest.depth_m if latest is not None else None,
                                             starting=self.start_mode is not None)
-            except ValueError as exc:  # a target outside the depth limits: refused, the old one kept
-                self.say(f"scenario hold depth refused at t = {s.t_s:.3f} s: {exc}", "warning")
+            except ValueError as exc:
+                # e.g. DEPTH_MAX_M lowered in flight below a scheduled depth: the old target is
+                # kept, and said once per reason (not at every step the schedule asks again)
+                if str(exc) != self._program_refusal:
+                    self.say(f"scenario hold depth refused at t = {s.t_s:.3f} s, target kept: {exc}", "warning")
+                self._program_refusal = str(exc)
         if self.start_mode is not None:
             # Entered at the first step whose preconditions hold (in real time the first
             # cage setpoint may come a step after the first sensor data).
@@ -489,7 +494,7 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
         sc = load_scenario(scenario)
         core = make_core(sc)
         mode = sc.mode
-        program = ScenarioProgram(sc, core.ctx.coeffs.planes_limit_rad)
+        program = ScenarioProgram(sc, core)
     else:
         core = VehicleCore()
     if start_mode is not None:

@@ -27,17 +27,27 @@ class ScenarioProgram:
     Parameters
     ----------
     scenario : Scenario
-    planes_limit_rad : float
-        The vehicle's planes limit: the command plus the test signal is clipped to it
-        (the vehicle's software never commands beyond it).
+    core : VehicleCore
+        The vehicle it runs on: its planes limit (design coefficients) clips the command
+        plus the test signal; its depth limits must hold every scheduled depth.
+
+    Raises
+    ------
+    OutOfRangeError
+        A scheduled depth (or the initial hold depth) outside the vehicle's depth limits.
     """
 
-    def __init__(self, scenario: Scenario, planes_limit_rad: float) -> None:
+    def __init__(self, scenario: Scenario, core: VehicleCore) -> None:
         from sim_bridge.scenario import planes_dither
 
         self.sc = scenario
-        self.planes_limit_rad = float(planes_limit_rad)
+        self.planes_limit_rad = float(core.ctx.coeffs.planes_limit_rad)
         self.dither = planes_dither(scenario)  # shape (steps,) or None
+        # refused before the run, not half-way through it
+        for t_s, depth_m in scenario.depth_schedule:
+            core.ctx.check_depth(depth_m, f"scenario {scenario.name}: depth_schedule at {t_s:g} s:")
+        if scenario.mode is Mode.DEPTH_HOLD and not scenario.follow_cage and not scenario.depth_schedule:
+            core.ctx.check_depth(scenario.cage.mean_m, f"scenario {scenario.name}: hold depth (cage mean)")
 
     def before_control(self, core: VehicleCore, t_s: float, cage_m: float | None, starting: bool) -> None:
         """Set the hold-depth target for the step at ``t_s`` (before the mode runs).

@@ -168,3 +168,31 @@ def test_mode_whose_precondition_fails_is_denied_with_the_reason(vehicle):
     hb = _recv(m, "HEARTBEAT", 3, lambda h: h.get_srcSystem() == 1)
     assert mavutil.mode_string_v10(hb) == "AUTO"
     _alive_and_flying(m, system)
+
+
+@pytest.mark.timeout(240)
+def test_scheduled_depth_refused_in_flight_is_said_once_and_the_run_goes_on(tmp_path, systems):
+    """DEPTH_MAX_M lowered to 8 m mid-run: the schedule's 10 m is refused once with the reason, the run completes."""
+    path = tmp_path / "steps.toml"
+    path.write_text('[scenario]\nname = "steps"\nduration_s = 600.0\n[vehicle]\ninitial_depth_m = 4.0\n'
+                    '[control]\nmode = "depth_hold"\ndepth_schedule = [[0, 4.0], [10, 10.0]]\n'
+                    'depth_schedule_repeat_s = 20.0\n')
+    system = start_system(transport_string("udp"), tmp_path, str(path))
+    systems.append(system)
+    end = time.monotonic() + 30
+    while not any(e["event"] == "mode" for e in system.events()):
+        assert time.monotonic() < end
+        time.sleep(0.05)
+    system.send("param-set DEPTH_MAX_M 8")
+    assert system.wait_sim(180.0) == 0
+    assert system.alive("agent") and system.alive("gcs")
+    time.sleep(0.5)
+    codes = system.close()
+    assert codes == {"gcs": 0, "agent": 0, "sim": 0}
+    said = [e for e in system.events() if e["event"] == "statustext" and "hold depth refused" in e.get("text", "")]
+    assert len(said) == 1, said
+    assert "10 m outside the depth limits [0, 8] m" in said[0]["text"]
+    tr = read_trace(system.trace_path)
+    assert tr["t_s"].size == 4800
+    late = tr["t_s"] > said[0]["t_s"] + 30.0
+    assert late.sum() > 100 and tr["depth_m"][late].max() < 6.0  # kept at 4 m from then on
