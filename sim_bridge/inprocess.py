@@ -114,7 +114,7 @@ def run_scenario(scenario: Scenario | str | Path) -> Trace:
         events.extend(res.events)
         out = res.output
         # the test signal is the vehicle's: added to its command, clipped to its planes limit
-        planes = program.planes_rad(t, res.planes_rad)
+        planes = program.planes_rad(t, res.planes_rad, res.mode)
         cols["t_s"][k] = t
         cols["depth_m"][k] = plant.depth_m
         cols["command_m"][k] = out.command_m if out.command_m is not None else np.nan

@@ -91,6 +91,7 @@ class AgentNode:
         self.start_mode = start_mode
         self.program = program
         self._program_refusal: str | None = None
+        self._program_end_said = False
         self.sysid = sysid
         self.setpoint_wait_s = setpoint_wait_s
         self.peer_timeout_s = peer_timeout_s
@@ -292,7 +293,13 @@ class AgentNode:
                 if self.steps == 0:
                     log.warning("start mode not yet possible (%s): retrying each step", exc)
         res = core.control()
-        planes = res.planes_rad if self.program is None else self.program.planes_rad(s.t_s, res.planes_rad)
+        planes = res.planes_rad
+        if self.program is not None:
+            planes = self.program.planes_rad(s.t_s, res.planes_rad, res.mode)
+            if self.program.ended is not None and not self._program_end_said:
+                self._program_end_said = True
+                self.say(f"scenario programme ended ({self.program.ended}): no more scenario hold "
+                         "targets or planes test signal")
         self.steps += 1
         self.last_t_us = s.time_usec
         self.last_reply = (s.time_usec, planes)

@@ -7,7 +7,11 @@ signal added to the planes command. This class is that programme. The in-process
 (``sim_bridge.inprocess.run_scenario``) and the agent process (``vehicle_agent.node``) both
 call it, so a scenario flies the same in process and over three processes.
 
-No I/O; the caller passes the time and the cage depth it has.
+The programme runs while the vehicle is in the scenario's mode. Once it has been in it and
+leaves it (an operator's mode change, a failsafe), the programme ends for good: no more
+hold targets, no test signal (a vehicle told to surface must not keep dithering its planes).
+
+No I/O; the caller passes the time, the mode and the cage depth it has.
 """
 
 from __future__ import annotations
@@ -43,11 +47,24 @@ class ScenarioProgram:
         self.sc = scenario
         self.planes_limit_rad = float(core.ctx.coeffs.planes_limit_rad)
         self.dither = planes_dither(scenario)  # shape (steps,) or None
+        self.started = False
+        self.ended: str | None = None  # why the programme stopped, once it has
         # refused before the run, not half-way through it
         for t_s, depth_m in scenario.depth_schedule:
             core.ctx.check_depth(depth_m, f"scenario {scenario.name}: depth_schedule at {t_s:g} s:")
         if scenario.mode is Mode.DEPTH_HOLD and not scenario.follow_cage and not scenario.depth_schedule:
             core.ctx.check_depth(scenario.cage.mean_m, f"scenario {scenario.name}: hold depth (cage mean)")
+
+    def _on(self, mode: Mode) -> bool:
+        """Whether the programme acts in ``mode`` (and note its start and end)."""
+        if self.ended is not None:
+            return False
+        if mode is self.sc.mode:
+            self.started = True
+            return True
+        if self.started:
+            self.ended = f"the vehicle left {self.sc.mode.label} for {mode.label}"
+        return False
 
     def before_control(self, core: VehicleCore, t_s: float, cage_m: float | None, starting: bool) -> None:
         """Set the hold-depth target for the step at ``t_s`` (before the mode runs).
@@ -58,6 +75,8 @@ class ScenarioProgram:
         ``cage_m``: the cage depth the vehicle has for this step (None: none yet).
         """
         sc = self.sc
+        if not starting and not self._on(core.mode):
+            return
         scheduled = sc.scheduled_depth_m(t_s)
         if starting:
             if sc.mode is Mode.DEPTH_HOLD:
@@ -72,12 +91,12 @@ class ScenarioProgram:
         elif scheduled is not None:
             core.set_hold_depth(scheduled)
 
-    def planes_rad(self, t_s: float, command_rad: float) -> float:
-        """The planes the vehicle commands at ``t_s``: the controller's plus the test signal, clipped.
+    def planes_rad(self, t_s: float, command_rad: float, mode: Mode) -> float:
+        """The planes the vehicle commands at ``t_s`` in ``mode``: the controller's plus the test signal, clipped.
 
-        Outside the scenario's duration (or without a test signal) the command is unchanged.
+        Outside the scenario's duration or mode (or without a test signal) the command is unchanged.
         """
-        if self.dither is None:
+        if not self._on(mode) or self.dither is None:
             return command_rad
         k = int(round(t_s / self.sc.dt_s))
         if not 0 <= k < self.dither.size:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from cagetrack.errors import OutOfRangeError
+from cagetrack.modes import Mode
 from sim_bridge.inprocess import make_core, run_scenario
 from sim_bridge.scenario import load_scenario
 from vehicle_agent.context import SensorSample
@@ -23,16 +24,17 @@ def test_test_signal_is_a_held_plus_minus_level_added_to_the_command_and_clipped
     core = make_core(sc)
     prog = ScenarioProgram(sc, core)
     t = np.arange(sc.steps) * sc.dt_s
-    added = np.array([prog.planes_rad(float(tk), 0.0) for tk in t])
+    added = np.array([prog.planes_rad(float(tk), 0.0, Mode.DEPTH_HOLD) for tk in t])
     assert set(np.unique(added)) == {-0.3, 0.3}
     # held 8 steps (1 s at 8 Hz): levels change only on whole seconds
     changes = np.nonzero(np.diff(added))[0] + 1
     assert changes.size > 100 and np.all(changes % 8 == 0)
-    assert prog.planes_rad(float(t[changes[0] - 1]), 0.25) == pytest.approx(0.25 + added[changes[0] - 1])
-    assert abs(prog.planes_rad(0.0, 0.4 * np.sign(added[0]))) == 0.4  # clipped at the limit
-    assert prog.planes_rad(sc.duration_s + 1.0, 0.123) == 0.123
+    k = int(changes[0]) - 1
+    assert prog.planes_rad(float(t[k]), 0.05, Mode.DEPTH_HOLD) == pytest.approx(0.05 + added[k])
+    assert abs(prog.planes_rad(0.0, 0.4 * np.sign(added[0]), Mode.DEPTH_HOLD)) == 0.4  # clipped at the limit
+    assert prog.planes_rad(sc.duration_s + 1.0, 0.123, Mode.DEPTH_HOLD) == 0.123
     plain = ScenarioProgram(load_scenario("sea-trial"), core)
-    assert plain.planes_rad(10.0, 0.7) == 0.7  # no test signal: the command untouched
+    assert plain.planes_rad(10.0, 0.7, Mode.MISSION) == 0.7  # no test signal: the command untouched
 
 
 def test_schedule_sets_the_hold_target_and_follow_cage_takes_the_cage_depth() -> None:
@@ -43,14 +45,17 @@ def test_schedule_sets_the_hold_target_and_follow_cage_takes_the_cage_depth() ->
     prog = ScenarioProgram(sc, core)
     prog.before_control(core, 0.0, None, starting=True)
     assert core.ctx.hold_depth_m == 4.0
+    core.set_mode(Mode.DEPTH_HOLD, "test")
     for t_s, want in ((9.875, 4.0), (10.0, 10.0), (19.875, 10.0), (20.0, 4.0), (1230.0, 10.0)):
         prog.before_control(core, t_s, None, starting=False)
         assert core.ctx.hold_depth_m == want, t_s
     fig03 = load_scenario("fig03")
     core = make_core(fig03)
+    core.sense(SensorSample(0.0, 2.0, 0.0, 0.0))
     prog = ScenarioProgram(fig03, core)
     prog.before_control(core, 0.0, 2.75, starting=True)
     assert core.ctx.hold_depth_m == 2.75
+    core.set_mode(Mode.DEPTH_HOLD, "test")
     prog.before_control(core, 0.125, None, starting=False)  # no cage depth yet: target kept
     assert core.ctx.hold_depth_m == 2.75
     prog.before_control(core, 0.25, 3.4, starting=False)
@@ -76,3 +81,26 @@ def test_scheduled_depth_beyond_the_vehicles_limits_is_refused_before_the_run(tm
     # with the limit raised in the scenario's parameters the same schedule is accepted
     sc = dataclasses.replace(load_scenario(path), params={"DEPTH_MAX_M": 200.0}, duration_s=1.0)
     assert run_scenario(sc).command_m[0] == 4.0
+
+
+def test_programme_ends_for_good_when_the_vehicle_leaves_the_scenarios_mode() -> None:
+    """Surfaced mid-run by an operator: no more schedule targets and no test signal, even back in depth hold."""
+    sc = load_scenario("ident-excitation")
+    core = make_core(sc)
+    core.sense(SensorSample(0.0, 4.0, 0.0, 0.0))
+    prog = ScenarioProgram(sc, core)
+    prog.before_control(core, 0.0, None, starting=True)
+    core.set_mode(Mode.DEPTH_HOLD, "scenario start")
+    assert prog.planes_rad(0.0, 0.0, Mode.DEPTH_HOLD) != 0.0 and prog.ended is None
+    core.set_mode(Mode.SURFACE, "operator")
+    prog.before_control(core, 10.0, None, starting=False)
+    assert core.ctx.hold_depth_m == 4.0  # the schedule's 10 m not taken
+    assert prog.planes_rad(10.0, 0.05, Mode.SURFACE) == 0.05
+    assert prog.ended == "the vehicle left depth_hold for surface"
+    core.set_mode(Mode.DEPTH_HOLD, "operator")
+    prog.before_control(core, 10.125, None, starting=False)
+    assert core.ctx.hold_depth_m == 4.0
+    assert prog.planes_rad(10.125, 0.05, Mode.DEPTH_HOLD) == 0.05
+    # before the scenario's mode is first entered (a refused start) nothing is added and nothing ends
+    fresh = ScenarioProgram(sc, make_core(sc))
+    assert fresh.planes_rad(0.0, 0.05, Mode.SURFACE) == 0.05 and fresh.ended is None
