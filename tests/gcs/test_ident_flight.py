@@ -22,6 +22,7 @@ import dataclasses
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -140,3 +141,29 @@ def test_noise_free_excitation_flight_tlog_identifies_aries_to_1_percent(tmp_pat
         assert flown[k] == pytest.approx(truth, rel=0.01), k
         assert getattr(written, k) == pytest.approx(truth, rel=0.01), k
         assert flown[k] == pytest.approx(inproc[k], rel=1e-5), k
+
+
+@pytest.mark.timeout(240)
+def test_operator_surfacing_mid_excitation_ends_the_test_signal(tmp_path, systems):
+    """`mode surface` mid-excitation: the agent says once that the programme ended, and surfaces without the signal."""
+    scenario = excitation_copy(tmp_path, 600.0, noise=False)
+    system = start_system(transport_string("udp"), tmp_path / "flight", str(scenario))
+    systems.append(system)
+    end = time.monotonic() + 30
+    while not any(e["event"] == "mode" for e in system.events()):
+        assert time.monotonic() < end
+        time.sleep(0.05)
+    time.sleep(1.0)
+    system.send("mode surface")
+    assert system.wait_sim(150.0) == 0
+    time.sleep(0.5)
+    assert system.close() == {"gcs": 0, "agent": 0, "sim": 0}
+    ended = [e for e in system.events() if "scenario programme ended" in e.get("text", "")]
+    assert len(ended) == 1
+    assert "left depth_hold for surface" in ended[0]["text"]
+    tr = read_trace(system.trace_path)
+    before, after = tr["t_s"] < ended[0]["t_s"], tr["t_s"] > ended[0]["t_s"] + 1.0
+    jumps = np.abs(np.diff(tr["planes_rad"]))
+    # the test signal flips by 0.6 rad (clipped: at least 0.5) between steps; the controller alone does not
+    assert jumps[before[1:]].max() > 0.5 and jumps[after[1:]].max() < 0.5
+    assert tr["depth_m"][-1] < 0.5  # surfaced
