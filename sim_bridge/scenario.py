@@ -1,5 +1,8 @@
 """Scenario files (TOML): the plant, the cage, the vehicle's mode and parameters.
 
+The vehicle's part ([control]: mode, hold targets, test signal) is flown by
+:class:`vehicle_agent.scenario_program.ScenarioProgram`, in process and in the agent.
+
 Example (``scenarios/sea-trial.toml``)::
 
     [scenario]
@@ -19,7 +22,7 @@ Example (``scenarios/sea-trial.toml``)::
     follow_cage = false        # depth_hold only: hold target follows the cage (Figure 3)
     depth_schedule = [[0, 4.0], [40, 10.0]]  # depth_hold only: [t_s, depth_m] steps
     depth_schedule_repeat_s = 80.0  # optional: the schedule repeats with this period
-    planes_dither_rad = 0.1    # identification test signal added at the actuator: a
+    planes_dither_rad = 0.1    # identification test signal the vehicle adds to its planes: a
     planes_dither_hold_s = 1.0 #   pseudo-random binary sequence, +-amplitude, held this long
     [params]                   # vehicle-agent tunables (validated)
     ES_ANTIWINDUP = 0
