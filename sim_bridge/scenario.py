@@ -1,5 +1,8 @@
 """Scenario files (TOML): the plant, the cage, the vehicle's mode and parameters.
 
+The vehicle's part ([control]: mode, hold targets, test signal) is flown by
+:class:`vehicle_agent.scenario_program.ScenarioProgram`, in process and in the agent.
+
 Example (``scenarios/sea-trial.toml``)::
 
     [scenario]
@@ -19,7 +22,7 @@ Example (``scenarios/sea-trial.toml``)::
     follow_cage = false        # depth_hold only: hold target follows the cage (Figure 3)
     depth_schedule = [[0, 4.0], [40, 10.0]]  # depth_hold only: [t_s, depth_m] steps
     depth_schedule_repeat_s = 80.0  # optional: the schedule repeats with this period
-    planes_dither_rad = 0.1    # identification test signal added at the actuator: a
+    planes_dither_rad = 0.1    # identification test signal the vehicle adds to its planes: a
     planes_dither_hold_s = 1.0 #   pseudo-random binary sequence, +-amplitude, held this long
     [params]                   # vehicle-agent tunables (validated)
     ES_ANTIWINDUP = 0
@@ -35,6 +38,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from cagetrack.errors import CagetrackError, OutOfRangeError, require_finite
 from cagetrack.modes import Mode
@@ -85,6 +90,21 @@ class Scenario:
             if t_s + 1e-9 >= t_from:
                 target = depth
         return target
+
+
+def planes_dither(sc: Scenario) -> np.ndarray | None:
+    """The scenario's identification test signal per step, shape (steps,), or None.
+
+    A pseudo-random binary sequence of +-``planes_dither_rad``, each level held
+    ``planes_dither_hold_s``; seeded from the scenario's sensor seed, so runs repeat.
+    The vehicle's software adds it to its planes command
+    (:class:`vehicle_agent.scenario_program.ScenarioProgram`).
+    """
+    if sc.planes_dither_rad <= 0:
+        return None
+    hold = max(1, int(round(sc.planes_dither_hold_s / sc.dt_s)))
+    levels = np.random.default_rng(sc.seed + 7919).choice([-1.0, 1.0], size=sc.steps // hold + 1)
+    return sc.planes_dither_rad * np.repeat(levels, hold)[: sc.steps]
 
 
 def _parse_schedule(raw: object, path: Path) -> list[tuple[float, float]]:
