@@ -12,7 +12,8 @@ Pure estimation, no I/O beyond :func:`read_run_log`. The pipeline:
    same four estimated) but fits the model the plant really is: eq 36 with its added-mass
    cross terms (``Zq_dot``, ``Mw_dot`` known, from the base coefficients), discretised
    exactly (zero-order hold) at the sample time, simulated from the lagged planes and fitted
-   to the measured heave, pitch rate and pitch (output error, ``scipy.optimize.least_squares``).
+   to the measured depth rate, pitch rate, pitch and depth (output error,
+   ``scipy.optimize.least_squares``).
 
 Why (3): at 8 Hz the pitch mode (about -9 rad/s) is far too fast for Euler's
 ``(1 + a dt)`` (``exp(-9.2 * 0.125) = 0.32`` against ``1 - 1.15 = -0.15``), the cross terms

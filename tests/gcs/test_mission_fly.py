@@ -127,13 +127,15 @@ def test_each_start_records_to_a_new_file(tmp_path):
 
 
 def split_tlog(src: Path, out: Path, stop_s: float, start_s: float) -> None:
-    """Write src's records up to vehicle time stop_s to flight-01 and from start_s to flight-02."""
+    """Write src's records stamped up to vehicle time stop_s to flight-01, from start_s to flight-02."""
     data = src.read_bytes()
     conn = mavutil.mavlink_connection(str(src))
     first, second = bytearray(), bytearray()
     t = 0.0
     while (m := conn.recv_match()) is not None:
-        if m.get_type() == "ATTITUDE":
+        # each stamped message goes by its own vehicle time: the cage readings run a few
+        # steps ahead of the vehicle's telemetry in the stream, more so on a loaded machine
+        if hasattr(m, "time_boot_ms"):
             t = m.time_boot_ms / 1e3
         rec = int(m._timestamp * 1e6).to_bytes(8, "big") + bytes(m.get_msgbuf())
         if t <= stop_s:
@@ -152,10 +154,8 @@ def test_recordings_around_a_gap_merge_and_pass_the_restart_check(flown, tmp_pat
     split_tlog(out / "mission" / "flight-01.tlog", tmp_path, 75.0, 95.0)
     sc = load_scenario("sea-trial")
     merged = read_recordings(recordings(tmp_path), sc)
-    # the split goes by the vehicle's ATTITUDE time, which follows the cage reading of its
-    # step, so the second file may start a step or two after 95 s
     [(gap_from, gap_to)] = merged.gaps()
-    assert gap_from == 75.0 and 95.0 < gap_to <= 95.5
+    assert gap_from == 75.0 and gap_to == 95.0
     assert set(np.unique(merged.source)) == {0, 1}
     assert merged.handoff_s == pytest.approx(40.0)
     assert check_restart(tmp_path, "sea-trial", out / "vehicle" / "trace.csv") == []
