@@ -181,7 +181,8 @@ _TRUE_COLUMNS = ("depth_m", "pitch_rad", "pitch_rate_rad_s", "depth_rate_m_s")
 
 def read_run_log(path: str | Path, use_measured: bool = True,
                  window_s: tuple[float | None, float | None] = (None, None)) -> RunLog:
-    """Read a run: the in-process trace CSV of ``cagetrack sim --out``, or a ``.tlog``.
+    """Read a run: a trace CSV (``cagetrack sim --out``, the vehicle's own log of
+    ``cagetrack agent --log``) or the ground station's ``.tlog``.
 
     A ``.tlog`` goes to :func:`read_tlog` (with ``window_s``, which lets it skip telemetry
     gaps outside the window; a CSV is read whole).

@@ -106,6 +106,8 @@ def agent_cmd(
                                        help="exit when the sim is silent this long (s)"),
     startup_timeout: float = typer.Option(60.0, "--startup-timeout",
                                           help="exit if no sensor data this long (s)"),
+    log: Path | None = typer.Option(None, "--log", help="write the vehicle's own log (CSV, every step; "
+                                    "`cagetrack ident` reads it); must not exist"),
     verbose: bool = typer.Option(False, "-v"),
 ) -> None:
     """The vehicle agent: modes and controllers behind MAVLink."""
@@ -115,7 +117,7 @@ def agent_cmd(
     setup_logging("agent", verbose)
     try:
         code = serve(link, scenario, not realtime, sysid, _overrides(hil=hil, ground=ground), peer_timeout,
-                     startup_timeout, mode)
+                     startup_timeout, mode, log)
     except CagetrackError as exc:
         _fail(str(exc))
         return

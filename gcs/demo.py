@@ -67,7 +67,8 @@ def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path
     notes = [f"default port {port} busy: used {conn}"] if busy else []
     notes += [f"logs, trace, events and telemetry log in {out}/ "
              f"(mavlogdump.py {system.tlog_path} reads the .tlog; `rerun {system.tlog_path.with_suffix('.rrd')}` "
-             f"shows the dashboard; `cagetrack gcs report {system.tlog_path}` writes the run report)"]
+             f"shows the dashboard; `cagetrack gcs report {system.tlog_path}` writes the run report; "
+             f"`cagetrack ident {system.vehicle_log_path}` identifies the vehicle from its own log)"]
     if not system.trace_path.exists():
         return DemoResult(f"{sc.name}: no trace", [], notes, 1)
     tr = read_trace(system.trace_path)

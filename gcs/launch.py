@@ -60,6 +60,15 @@ def transport_string(kind: str, port: int | None = None) -> str:
     raise CagetrackError(f"unknown transport {kind!r}: udp or zenoh")
 
 
+def _fresh(out_dir: Path, stem: str, suffix: str) -> Path:
+    """``out_dir/stem.suffix``, or ``stem-2``, ``stem-3`` ... if taken (never written over)."""
+    path, n = out_dir / f"{stem}{suffix}", 1
+    while path.exists():
+        n += 1
+        path = out_dir / f"{stem}-{n}{suffix}"
+    return path
+
+
 def _cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "gcs.cli", *args]
 
@@ -71,6 +80,8 @@ class System:
     transport: str
     out_dir: Path
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+    #: the agent's own log (set by :func:`start_system`: vehicle.csv, or vehicle-N.csv if taken)
+    vehicle_log_path: Path | None = None
 
     @property
     def trace_path(self) -> Path:
@@ -164,7 +175,9 @@ def start_system(transport: str, out_dir: Path, scenario: str = "sea-trial", rea
             spawn("gcs", _cmd("gcs", "run", "--link", transport, "--tlog", str(system.tlog_path),
                               "--events", str(system.events_path), *gcs_args), stdin=True)
             time.sleep(0.3)  # the zenoh listener first, so the clients connect at once
-        spawn("agent", _cmd("agent", "--link", transport, "--scenario", scenario, *rt, *agent_args))
+        system.vehicle_log_path = _fresh(out_dir, "vehicle", ".csv")
+        spawn("agent", _cmd("agent", "--link", transport, "--scenario", scenario, *rt,
+                            "--log", str(system.vehicle_log_path), *agent_args))
         if sim:
             spawn("sim", _cmd("sim-bridge", scenario, "--link", transport, "--trace", str(system.trace_path),
                               *rt, *sim_args))

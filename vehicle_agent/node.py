@@ -26,6 +26,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 from pymavlink.dialects.v20.common import MAVLink_message
 
@@ -38,6 +39,7 @@ from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import SensorSample
 from vehicle_agent.core import VehicleCore
 from vehicle_agent.mission import MissionItem
+from vehicle_agent.onboard_log import OnboardLog
 from vehicle_agent.scenario_program import ScenarioProgram
 
 mav = mm.mavlink
@@ -74,6 +76,8 @@ class AgentNode:
         The scenario's test programme: hold-depth targets (fixed, following the cage, or a
         schedule) set before each step, and the planes test signal added to the command.
         The planes sent to the actuator and reported in telemetry are that sum.
+    onboard_log : OnboardLog, optional
+        The vehicle's own log: every step's sensor readings and the planes sent.
     """
 
     MISSION_TIMEOUT_S = 1.0
@@ -83,8 +87,9 @@ class AgentNode:
                  start_mode: Mode | None = None, sysid: int = mm.VEHICLE_SYSID,
                  setpoint_wait_s: float = 2.0, peer_timeout_s: float = 10.0,
                  startup_timeout_s: float = 60.0, telemetry_hz: float = 8.0,
-                 program: ScenarioProgram | None = None) -> None:
+                 program: ScenarioProgram | None = None, onboard_log: OnboardLog | None = None) -> None:
         self.links = links
+        self.onboard_log = onboard_log
         self.inbox = inbox
         self.core = core
         self.lockstep = lockstep
@@ -304,6 +309,9 @@ class AgentNode:
         self.last_t_us = s.time_usec
         self.last_reply = (s.time_usec, planes)
         self.links["hil"].send(mm.actuator_msg(s.time_usec, planes))
+        if self.onboard_log is not None:
+            self.onboard_log.write(SensorSample(s.t_s, s.depth_m, s.pitch_rad, s.pitch_rate_rad_s,
+                                                s.depth_rate_m_s), planes, res.mode, res.output.command_m)
         for t in [t for t in self.setpoints if t * 1000 <= s.time_usec]:
             del self.setpoints[t]
         if s.t_s - self.last_tel_s >= self.telemetry_period_s - 1e-9:
@@ -482,8 +490,11 @@ class AgentNode:
 
 def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sysid: int = mm.VEHICLE_SYSID,
           overrides: dict[str, str] | None = None, peer_timeout_s: float = 10.0,
-          startup_timeout_s: float = 60.0, start_mode: str | None = None) -> int:
+          startup_timeout_s: float = 60.0, start_mode: str | None = None,
+          log_path: Path | None = None) -> int:
     """Open the links and run the agent until stopped; the ``cagetrack agent`` command.
+
+    ``log_path``: write the vehicle's own log there (:class:`OnboardLog`; must not exist).
 
     ``scenario`` configures the core as the scenario does (design coefficients, parameters),
     enters its mode at the first sensor step and flies its test programme (hold-depth
@@ -506,13 +517,21 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
         core = VehicleCore()
     if start_mode is not None:
         mode = Mode.parse(start_mode)
+    onboard = OnboardLog(log_path) if log_path is not None else None
     inbox = Inbox()
     ids = (sysid, mm.VEHICLE_COMPID)
-    links = open_links("agent", transport, inbox, {"hil": ids, "ground": ids}, sysid, overrides)
+    try:
+        links = open_links("agent", transport, inbox, {"hil": ids, "ground": ids}, sysid, overrides)
+    except BaseException:
+        if onboard is not None:
+            onboard.close()
+        raise
     try:
         node = AgentNode(links, inbox, core, lockstep, mode, sysid, peer_timeout_s=peer_timeout_s,
-                         startup_timeout_s=startup_timeout_s, program=program)
+                         startup_timeout_s=startup_timeout_s, program=program, onboard_log=onboard)
         return node.run(stop)
     finally:
         for link in links.values():
             link.close()
+        if onboard is not None:
+            onboard.close()

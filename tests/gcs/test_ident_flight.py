@@ -102,7 +102,7 @@ def cli_ident(tlog: Path, out: Path) -> subprocess.CompletedProcess[str]:
 
 @pytest.mark.timeout(240)
 def test_noisy_excitation_flight_tlog_identifies_as_the_in_process_run(tmp_path, systems):
-    """10 min with Appendix A noise over three processes: the .tlog's estimates equal in-process to 0.01 sigma."""
+    """10 min with noise, three processes: .tlog and vehicle-log estimates equal in-process's to 0.01 sigma."""
     scenario = excitation_copy(tmp_path, 600.0, noise=True)
     tlog = fly(tmp_path, scenario, systems)
     ref = run_scenario(scenario)
@@ -113,6 +113,17 @@ def test_noisy_excitation_flight_tlog_identifies_as_the_in_process_run(tmp_path,
     a, b, sigma = flown.estimates(), inproc.estimates(), inproc.output_error.std_error
     for k in ident.ESTIMATED:
         assert abs(a[k] - b[k]) <= 1e-2 * sigma[k], (k, a[k], b[k], sigma[k])
+    # the vehicle's own log holds the same steps (sensors as received, planes as sent)
+    onboard = ident.read_run_log(tlog.parent / "vehicle.csv")
+    assert onboard.measured
+    np.testing.assert_array_equal(onboard.t_s, ref.t_s)
+    for name in ("depth_m", "pitch_rad", "pitch_rate_rad_s", "depth_rate_m_s"):
+        np.testing.assert_allclose(getattr(onboard, name), getattr(ref, f"meas_{name}"), rtol=0, atol=2e-6)
+    # the agent computes from float32 sensor values, so its planes differ from in-process in the 7th digit
+    np.testing.assert_allclose(onboard.planes_rad, ref.planes_rad, rtol=0, atol=1e-5)
+    from_vehicle = ident.identify(onboard, ARIES, window_s=WINDOW).estimates()
+    for k in ident.ESTIMATED:
+        assert abs(from_vehicle[k] - b[k]) <= 1e-2 * sigma[k], (k, from_vehicle[k], b[k], sigma[k])
     # and the CLI, as an operator runs it on the recording, writes those coefficients
     out = tmp_path / "identified.toml"
     done = cli_ident(tlog, out)
