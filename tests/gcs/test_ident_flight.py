@@ -94,6 +94,17 @@ def check_flight_equals_in_process(tlog: Path, ref: Trace) -> ident.RunLog:
     return log
 
 
+def fly_and_identify(tmp_path: Path, duration_s: float, noise: bool, systems: list
+                     ) -> tuple[Path, Trace, ident.Identification, ident.Identification]:
+    """Fly an excitation copy, check it against in-process, identify both: (tlog, ref, flown, in-process)."""
+    scenario = excitation_copy(tmp_path, duration_s, noise=noise)
+    tlog = fly(tmp_path, scenario, systems)
+    ref = run_scenario(scenario)
+    log = check_flight_equals_in_process(tlog, ref)
+    return (tlog, ref, ident.identify(log, ARIES, window_s=WINDOW),
+            ident.identify(in_process_log(ref), ARIES, window_s=WINDOW))
+
+
 def cli_ident(tlog: Path, out: Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "gcs.cli", "ident", str(tlog), "--window", "10:",
                            "--out", str(out)], capture_output=True, text=True, timeout=120,
@@ -103,12 +114,7 @@ def cli_ident(tlog: Path, out: Path) -> subprocess.CompletedProcess[str]:
 @pytest.mark.timeout(240)
 def test_noisy_excitation_flight_tlog_identifies_as_the_in_process_run(tmp_path, systems):
     """10 min with noise, three processes: .tlog and vehicle-log estimates equal in-process's to 0.01 sigma."""
-    scenario = excitation_copy(tmp_path, 600.0, noise=True)
-    tlog = fly(tmp_path, scenario, systems)
-    ref = run_scenario(scenario)
-    log = check_flight_equals_in_process(tlog, ref)
-    flown = ident.identify(log, ARIES, window_s=WINDOW)
-    inproc = ident.identify(in_process_log(ref), ARIES, window_s=WINDOW)
+    tlog, ref, flown, inproc = fly_and_identify(tmp_path, 600.0, True, systems)
     assert flown.output_error is not None and inproc.output_error is not None
     a, b, sigma = flown.estimates(), inproc.estimates(), inproc.output_error.std_error
     for k in ident.ESTIMATED:
@@ -137,12 +143,8 @@ def test_noisy_excitation_flight_tlog_identifies_as_the_in_process_run(tmp_path,
 @pytest.mark.timeout(240)
 def test_noise_free_excitation_flight_tlog_identifies_aries_to_1_percent(tmp_path, systems):
     """4 min without sensor noise over three processes: Zw, Zq, Mw, Mq from the .tlog within 1 % of ARIES."""
-    scenario = excitation_copy(tmp_path, 240.0, noise=False)
-    tlog = fly(tmp_path, scenario, systems)
-    ref = run_scenario(scenario)
-    log = check_flight_equals_in_process(tlog, ref)
-    flown = ident.identify(log, ARIES, window_s=WINDOW).estimates()
-    inproc = ident.identify(in_process_log(ref), ARIES, window_s=WINDOW).estimates()
+    tlog, _, flown_id, inproc_id = fly_and_identify(tmp_path, 240.0, False, systems)
+    flown, inproc = flown_id.estimates(), inproc_id.estimates()
     out = tmp_path / "identified.toml"
     done = cli_ident(tlog, out)
     assert done.returncode == 0, done.stderr

@@ -13,8 +13,9 @@ import pytest
 from cagetrack.errors import OutOfRangeError
 from cagetrack.modes import Mode
 from sim_bridge.inprocess import make_core, run_scenario
-from sim_bridge.scenario import load_scenario
+from sim_bridge.scenario import Scenario, load_scenario
 from vehicle_agent.context import SensorSample
+from vehicle_agent.core import VehicleCore
 from vehicle_agent.scenario_program import ScenarioProgram
 
 
@@ -37,13 +38,19 @@ def test_test_signal_is_a_held_plus_minus_level_added_to_the_command_and_clipped
     assert plain.planes_rad(10.0, 0.7, Mode.MISSION) == 0.7  # no test signal: the command untouched
 
 
-def test_schedule_sets_the_hold_target_and_follow_cage_takes_the_cage_depth() -> None:
-    """The schedule's 4 m / 10 m at its times; follow_cage takes the cage depth the vehicle has."""
+def _started_excitation() -> tuple[Scenario, VehicleCore, ScenarioProgram]:
+    """The excitation scenario's programme after its first step at 4 m."""
     sc = load_scenario("ident-excitation")
     core = make_core(sc)
     core.sense(SensorSample(0.0, 4.0, 0.0, 0.0))
     prog = ScenarioProgram(sc, core)
     prog.before_control(core, 0.0, None, starting=True)
+    return sc, core, prog
+
+
+def test_schedule_sets_the_hold_target_and_follow_cage_takes_the_cage_depth() -> None:
+    """The schedule's 4 m / 10 m at its times; follow_cage takes the cage depth the vehicle has."""
+    sc, core, prog = _started_excitation()
     assert core.ctx.hold_depth_m == 4.0
     core.set_mode(Mode.DEPTH_HOLD, "test")
     for t_s, want in ((9.875, 4.0), (10.0, 10.0), (19.875, 10.0), (20.0, 4.0), (1230.0, 10.0)):
@@ -85,11 +92,7 @@ def test_scheduled_depth_beyond_the_vehicles_limits_is_refused_before_the_run(tm
 
 def test_programme_ends_for_good_when_the_vehicle_leaves_the_scenarios_mode() -> None:
     """Surfaced mid-run by an operator: no more schedule targets and no test signal, even back in depth hold."""
-    sc = load_scenario("ident-excitation")
-    core = make_core(sc)
-    core.sense(SensorSample(0.0, 4.0, 0.0, 0.0))
-    prog = ScenarioProgram(sc, core)
-    prog.before_control(core, 0.0, None, starting=True)
+    sc, core, prog = _started_excitation()
     core.set_mode(Mode.DEPTH_HOLD, "scenario start")
     assert prog.planes_rad(0.0, 0.0, Mode.DEPTH_HOLD) != 0.0 and prog.ended is None
     core.set_mode(Mode.SURFACE, "operator")
