@@ -68,7 +68,7 @@ def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path
     notes += [f"logs, trace, events and telemetry log in {out}/ "
              f"(mavlogdump.py {system.tlog_path} reads the .tlog; `rerun {system.tlog_path.with_suffix('.rrd')}` "
              f"shows the dashboard; `cagetrack gcs report {system.tlog_path}` writes the run report; "
-             f"`cagetrack ident {system.vehicle_log_path}` identifies the vehicle from its own log)"]
+             f"{system.vehicle_log_path} is the vehicle's own log, which `cagetrack ident` reads)"]
     if not system.trace_path.exists():
         return DemoResult(f"{sc.name}: no trace", [], notes, 1)
     tr = read_trace(system.trace_path)
