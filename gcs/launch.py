@@ -14,6 +14,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -117,6 +118,16 @@ class System:
                 pass  # a line being written
         return out
 
+    def wait_event(self, pred: Callable[[dict], bool], timeout_s: float) -> dict | None:
+        """The first event line for which ``pred`` holds, polled until ``timeout_s``; None if none."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for ev in self.events():
+                if pred(ev):
+                    return ev
+            time.sleep(0.1)
+        return None
+
     def wait_sim(self, timeout_s: float) -> int:
         """Wait for the sim bridge to finish the scenario; its exit code."""
         try:
@@ -130,23 +141,32 @@ class System:
 
     def close(self, grace_s: float = 5.0) -> dict[str, int]:
         """Stop every child still running (SIGINT, then SIGKILL); their exit codes."""
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-        codes = {}
-        end = time.monotonic() + grace_s
-        for name, p in self.procs.items():
-            try:
-                codes[name] = p.wait(timeout=max(0.1, end - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                codes[name] = p.wait()
-            if p.stdin:
+        return dict(zip(self.procs, stop_processes(list(self.procs.values()), grace_s), strict=True))
+
+
+def stop_processes(procs: list[subprocess.Popen], grace_s: float = 5.0) -> list[int]:
+    """SIGINT every process still running, SIGKILL those not out within ``grace_s``, close their pipes.
+
+    Returns the exit codes in the order given.
+    """
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    codes = []
+    end = time.monotonic() + grace_s
+    for p in procs:
+        try:
+            codes.append(p.wait(timeout=max(0.1, end - time.monotonic())))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            codes.append(p.wait())
+        for pipe in (p.stdin, p.stdout, p.stderr):
+            if pipe:
                 try:
-                    p.stdin.close()
+                    pipe.close()
                 except OSError:
                     pass
-        return codes
+    return codes
 
 
 def start_system(transport: str, out_dir: Path, scenario: str = "sea-trial", realtime: bool = False,

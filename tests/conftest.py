@@ -46,15 +46,6 @@ def chromium() -> str:
     return exe
 
 
-def free_port() -> int:
-    """A free TCP/UDP port on 127.0.0.1 (bound and released)."""
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture
 def systems():
     """A list to register started Systems in; every child is stopped after the test."""

@@ -12,8 +12,9 @@ import time
 from collections import Counter
 from urllib.parse import urlparse
 
+from gcs.launch import free_port
 from sim_bridge.inprocess import run_scenario
-from tests.conftest import REPO, free_port
+from tests.conftest import REPO
 from tests.gcs.headless_chromium import Chromium
 from tests.gcs.test_dashboard import blueprint_view_origins, rrd_rows
 from tests.gcs.trace_frames import trace_frames

@@ -17,35 +17,25 @@ from gcs.launch import start_system, transport_string
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _wait_event(system, pred, timeout_s: float):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        for ev in system.events():
-            if pred(ev):
-                return ev
-        time.sleep(0.1)
-    return None
-
-
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("kind", ["udp", "zenoh"])
 def test_operator_commands_upload_and_params(kind, tmp_path, systems):
     """`upload FILE` is accepted by the vehicle; a refused param-set reports the kept value and why."""
     system = start_system(transport_string(kind), tmp_path, "sea-trial", realtime=True)
     systems.append(system)
-    assert _wait_event(system, lambda e: e["event"] == "mode" and e["mode"] == "mission", 20.0)
+    assert system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 20.0)
     system.send(f"upload {ROOT / 'missions' / 'sea-trial.waypoints'}")
-    up = _wait_event(system, lambda e: e["event"] == "mission_upload", 10.0)
+    up = system.wait_event(lambda e: e["event"] == "mission_upload", 10.0)
     assert up is not None and up["result"] == "accepted" and up["items"] == 3
     system.send("param-set PLANES_LIM_RAD 5")
-    p = _wait_event(system, lambda e: e["event"] == "param" and e["name"] == "PLANES_LIM_RAD", 5.0)
+    p = system.wait_event(lambda e: e["event"] == "param" and e["name"] == "PLANES_LIM_RAD", 5.0)
     assert p is not None and p["value"] == pytest.approx(0.4)
-    assert _wait_event(system, lambda e: e["event"] == "statustext" and "PLANES_LIM_RAD refused" in e["text"],
+    assert system.wait_event(lambda e: e["event"] == "statustext" and "PLANES_LIM_RAD refused" in e["text"],
                        5.0)
     system.send("param-get NO_SUCH_PARAM")
-    assert _wait_event(system, lambda e: e["event"] == "statustext" and "unknown parameter" in e["text"], 5.0)
+    assert system.wait_event(lambda e: e["event"] == "statustext" and "unknown parameter" in e["text"], 5.0)
     system.send("fly to the moon")
-    err = _wait_event(system, lambda e: e["event"] == "command_error", 5.0)
+    err = system.wait_event(lambda e: e["event"] == "command_error", 5.0)
     assert err is not None and "unknown command" in err["error"]
     assert all(system.alive(n) for n in ("sim", "agent", "gcs"))
 
@@ -56,7 +46,7 @@ def test_processes_exit_when_their_peer_dies(tmp_path, systems):
     system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True,
                           agent_args=("--peer-timeout", "2"), gcs_args=("--peer-timeout", "3"))
     systems.append(system)
-    assert _wait_event(system, lambda e: e["event"] == "mode" and e["mode"] == "mission", 20.0)
+    assert system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 20.0)
     system.procs["sim"].kill()
     assert system.procs["agent"].wait(timeout=15) == 3
     assert system.procs["gcs"].wait(timeout=15) == 3

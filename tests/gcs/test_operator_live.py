@@ -6,7 +6,6 @@ in real time, both sending their telemetry to the ground port the operator comma
 
 from __future__ import annotations
 
-import signal
 import subprocess
 import sys
 import time
@@ -15,7 +14,8 @@ from collections import Counter
 import pytest
 
 from gcs.fleet_link import FleetLink
-from tests.conftest import REPO, free_port
+from gcs.launch import free_port, stop_processes
+from tests.conftest import REPO
 
 AGENT_CWD = REPO  # where `python -m gcs.cli agent` / `sim-bridge` come from
 
@@ -23,20 +23,6 @@ AGENT_CWD = REPO  # where `python -m gcs.cli agent` / `sim-bridge` come from
 def _start(*args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "gcs.cli", *args], cwd=AGENT_CWD, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
-
-
-def _stop(procs: list[subprocess.Popen]) -> None:
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    for p in procs:
-        try:
-            p.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-        if p.stderr:
-            p.stderr.close()
 
 
 @pytest.fixture(scope="module")
@@ -60,7 +46,7 @@ def fleet():
     finally:
         link.close()
     yield listen
-    _stop(procs)
+    stop_processes(procs, grace_s=10.0)
 
 
 def gcs(*args: str, timeout: float = 90) -> subprocess.CompletedProcess:

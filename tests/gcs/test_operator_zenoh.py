@@ -10,7 +10,7 @@ from collections import Counter
 
 import pytest
 
-from gcs.launch import free_port
+from gcs.launch import free_port, stop_processes
 from gcs.tlog import read_tlog
 from tests.conftest import REPO
 from tests.gcs.test_dashboard import rrd_rows
@@ -52,14 +52,7 @@ def test_two_vehicles_over_zenoh_record_status_and_mode(tmp_path):
     finally:
         rec.send_signal(signal.SIGTERM)
         rec.communicate(timeout=60)
-        for p in procs:
-            p.send_signal(signal.SIGINT)
-        for p in procs:
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
+        stop_processes(procs, grace_s=10.0)
     assert rec.returncode == 0
     (tlog,) = list(tmp_path.glob("*.tlog"))
     msgs = [m for _t, m in read_tlog(tlog)]

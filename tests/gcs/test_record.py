@@ -10,9 +10,10 @@ import time
 
 import pytest
 
+from gcs.launch import free_port
 from gcs.tlog import read_tlog
 from sim_bridge.inprocess import run_scenario
-from tests.conftest import REPO, free_port
+from tests.conftest import REPO
 from tests.gcs.trace_frames import trace_frames
 
 

@@ -12,17 +12,9 @@ from pymavlink import mavutil
 
 from cagetrack import messages as mm
 from gcs.demo import read_trace
-from gcs.launch import free_port, start_system, transport_string
+from gcs.launch import start_system, transport_string
 from sim_bridge.inprocess import run_scenario
-
-
-def _recv(m, types, timeout_s=5.0, cond=lambda msg: True):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        msg = m.recv_match(type=types, blocking=True, timeout=0.2)
-        if msg is not None and cond(msg):
-            return msg
-    return None
+from tests.protocol.conftest import recv as _recv
 
 
 def _texts(m, needle, timeout_s=5.0):
@@ -31,17 +23,12 @@ def _texts(m, needle, timeout_s=5.0):
 
 
 @pytest.fixture
-def vehicle(tmp_path, systems):
-    """Agent + sim bridge in real time, a mavutil ground station on the agent's ground link."""
-    port = free_port()
-    system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True, gcs=False,
-                          agent_args=("--ground", f"udpout:127.0.0.1:{port}"))
-    systems.append(system)
-    m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+def vehicle(mavutil_ground):
+    """Agent + sim bridge in real time, a mavutil ground station on the agent's ground link, in AUTO."""
+    m, system = mavutil_ground
     assert m.wait_heartbeat(timeout=20) is not None
     assert _recv(m, "HEARTBEAT", 20, lambda h: mavutil.mode_string_v10(h) == "AUTO")
-    yield m, system
-    m.close()
+    return m, system
 
 
 def _alive_and_flying(m, system):

@@ -8,31 +8,16 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil, mavwp
 
-from gcs.launch import free_port, start_system, transport_string
+from tests.protocol.conftest import recv as _recv
 from vehicle_agent.params import SPECS
 
 MISSION = Path(__file__).resolve().parents[2] / "missions" / "sea-trial.waypoints"
 
 
-def _recv(m, types, timeout_s=5.0, cond=lambda msg: True):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        msg = m.recv_match(type=types, blocking=True, timeout=0.2)
-        if msg is not None and cond(msg):
-            return msg
-    return None
-
-
 @pytest.fixture
-def client(tmp_path, systems):
+def client(mavutil_ground):
     """Agent + sim bridge in real time; the agent's ground link points at a mavutil udpin."""
-    port = free_port()
-    system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True, gcs=False,
-                          agent_args=("--ground", f"udpout:127.0.0.1:{port}"))
-    systems.append(system)
-    m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
-    yield m, system
-    m.close()
+    return mavutil_ground
 
 
 @pytest.mark.timeout(120)

@@ -13,16 +13,6 @@ from gcs.demo import read_trace
 from gcs.launch import start_system, transport_string
 
 
-def _wait_event(system, pred, timeout_s: float):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        for ev in system.events():
-            if pred(ev):
-                return ev
-        time.sleep(0.1)
-    return None
-
-
 def _tlog(path):
     """(wall time, message) of every frame in a .tlog, read by pymavlink."""
     m = mavutil.mavlink_connection(str(path), dialect="common")
@@ -38,13 +28,13 @@ def test_realtime_telemetry_and_mode_change(kind, tmp_path, systems):
     """Over >= 20 s of wall clock telemetry comes at ~8 Hz and GUIDED from the gcs is acked and flown."""
     system = start_system(transport_string(kind), tmp_path, "sea-trial", realtime=True)
     systems.append(system)
-    assert _wait_event(system, lambda e: e["event"] == "mode" and e["mode"] == "mission", 20.0)
+    assert system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 20.0)
     time.sleep(8.0)
     sent_wall = time.time()
     system.send("mode cage_tracking")
-    ack = _wait_event(system, lambda e: e["event"] == "ack" and e["wall"] >= sent_wall, 5.0)
+    ack = system.wait_event(lambda e: e["event"] == "ack" and e["wall"] >= sent_wall, 5.0)
     assert ack is not None and ack["accepted"] and ack["command"] == 176
-    mode = _wait_event(system, lambda e: e["event"] == "mode" and e["mode"] == "cage_tracking", 3.0)
+    mode = system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "cage_tracking", 3.0)
     assert mode is not None and mode["ardusub"] == "GUIDED"
     while time.time() - sent_wall < 14.0:
         time.sleep(0.2)

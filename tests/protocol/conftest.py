@@ -1,0 +1,32 @@
+"""Shared for protocol tests: a real-time vehicle (agent + sim bridge) with mavutil as its ground station."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from pymavlink import mavutil
+
+from gcs.launch import free_port, start_system, transport_string
+
+
+def recv(m, types, timeout_s=5.0, cond=lambda msg: True):
+    """The first message of ``types`` for which ``cond`` holds within ``timeout_s``; None if none."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        msg = m.recv_match(type=types, blocking=True, timeout=0.2)
+        if msg is not None and cond(msg):
+            return msg
+    return None
+
+
+@pytest.fixture
+def mavutil_ground(tmp_path, systems):
+    """Agent + sim bridge in real time; the agent's ground link points at a mavutil udpin: (conn, system)."""
+    port = free_port()
+    system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True, gcs=False,
+                          agent_args=("--ground", f"udpout:127.0.0.1:{port}"))
+    systems.append(system)
+    m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    yield m, system
+    m.close()
