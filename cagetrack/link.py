@@ -41,7 +41,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from cagetrack.errors import CagetrackError
-from cagetrack.messages import mavlink, new_mav
+from cagetrack.messages import is_bad, mavlink, new_mav
 
 log = logging.getLogger("cagetrack.link")
 
@@ -152,10 +152,11 @@ class Link:
         p.have_prefix_error = False
         now = time.time()
         good = 0
-        if any(m.get_type() not in ("BAD_DATA", "UNKNOWN") for m in msgs):
+        bad = [is_bad(m) for m in msgs]
+        if not all(bad):
             self._on_valid()
-        for m in msgs:
-            if m.get_type() in ("BAD_DATA", "UNKNOWN") or isinstance(m, mavlink.MAVLink_unknown):
+        for m, m_bad in zip(msgs, bad, strict=True):
+            if m_bad:
                 self.bad_frames += 1
             else:
                 self.rx_frames += 1

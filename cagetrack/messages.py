@@ -340,6 +340,14 @@ def statustext_msgs(text: str, severity: str = "info", msg_id: int = 0) -> list[
     return [mavlink.MAVLink_statustext_message(sev, c, msg_id or 1, i) for i, c in enumerate(chunks)]
 
 
+def is_bad(msg: mavlink.MAVLink_message) -> bool:
+    """A frame that did not decode: bad CRC, truncated, garbage, or an id not in ``common``.
+
+    (pymavlink names an unknown id ``UNKNOWN_<id>``, so its type string cannot be matched.)
+    """
+    return isinstance(msg, (mavlink.MAVLink_bad_data, mavlink.MAVLink_unknown))
+
+
 def text_of(msg: mavlink.MAVLink_message) -> str:
     """Text of a STATUSTEXT (or PARAM/NAMED_VALUE name) as str."""
     v = msg.text if hasattr(msg, "text") else msg.name

@@ -218,7 +218,7 @@ class GcsNode:
             # the cage sensor does not say whose cage it is: it is this ground station's vehicle's
             self.recorder.frame(msg, vehicle=self.vehicle if link == "cage" else None)
         kind = msg.get_type()
-        if kind in ("BAD_DATA", "UNKNOWN"):
+        if mm.is_bad(msg):
             log.warning("%s link: dropped bad frame: %s", link, getattr(msg, "reason", kind))
             return
         src = msg.get_srcSystem()

@@ -112,7 +112,7 @@ class SimNode:
                     log.warning("refused actuator reply: %s", exc)
                 else:
                     self.replies.setdefault(t_us, (planes, r.t_wall))
-            elif kind in ("BAD_DATA", "UNKNOWN"):
+            elif mm.is_bad(m):
                 log.warning("%s link: dropped bad frame: %s", r.link, getattr(m, "reason", kind))
             r = self.inbox.get(0.0)
         if self._heartbeat.due():

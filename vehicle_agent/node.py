@@ -182,7 +182,7 @@ class AgentNode:
     def handle(self, link: str, msg: MAVLink_message) -> None:
         """Dispatch one frame."""
         kind = msg.get_type()
-        if kind in ("BAD_DATA", "UNKNOWN") or isinstance(msg, mav.MAVLink_unknown):
+        if mm.is_bad(msg):
             self.refused += 1
             what = getattr(msg, "reason", "") or f"unknown message id {getattr(msg, 'id', '?')}"
             log.warning("%s link: dropped bad frame: %s", link, what)

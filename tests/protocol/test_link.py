@@ -9,7 +9,7 @@ import pytest
 
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
-from cagetrack.link import Inbox, open_links, parse, plan_links
+from cagetrack.link import Inbox, open_link, open_links, parse, plan_links
 
 
 def _free_port() -> int:
@@ -89,3 +89,28 @@ def test_connection_strings():
     for bad in ("tcp:1.2.3.4:5", "udp:127.0.0.1:x", "zenoh:", "zenoh:tcp/127.0.0.1:1?mode=x"):
         with pytest.raises(CagetrackError):
             parse(bad)
+
+
+def test_unknown_id_frames_do_not_take_over_a_udpin_peer():
+    """A datagram of only unknown-id frames is counted bad and the udpin link keeps answering its real peer."""
+    port = _free_port()
+    inbox = Inbox()
+    link = open_link("ground", parse(f"udpin:127.0.0.1:{port}"), inbox, 1, 1)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer, \
+                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as intruder:
+            peer.settimeout(5.0)
+            peer.sendto(mm.heartbeat_vehicle(mm.Mode.MISSION).pack(mm.new_mav(255, 190)), ("127.0.0.1", port))
+            assert _wait(inbox, "HEARTBEAT") is not None
+            unknown = bytearray(mm.heartbeat_vehicle(mm.Mode.MISSION).pack(mm.new_mav(7, 1)))
+            unknown[7:10] = b"\xf0\xf0\x00"  # message id 0x00f0f0: not in common
+            intruder.sendto(bytes(unknown), ("127.0.0.1", port))
+            end = time.time() + 5.0
+            while link.bad_frames == 0 and time.time() < end:
+                inbox.get(0.1)
+            assert link.bad_frames == 1
+            link.send(mm.heartbeat_vehicle(mm.Mode.SURFACE))
+            data, _ = peer.recvfrom(4096)  # the real peer still gets the answer
+            assert data
+    finally:
+        link.close()
