@@ -7,10 +7,10 @@ from typing import Annotated
 
 import typer
 from rich.console import Console
-from rich.markup import escape
 from rich.table import Table
 
 from cagetrack.errors import CagetrackError
+from gcs.commands import fail
 
 app = typer.Typer(help="cagetrack: bring an AUV home into a heaving recovery cage.",
                   no_args_is_help=True, add_completion=False)
@@ -18,12 +18,6 @@ console = Console()
 err_console = Console(stderr=True)
 
 
-def _fail(message: str, hint: str = "") -> None:
-    # escape: messages quote TOML tables like [expect], which rich would take for markup
-    err_console.print(f"[bold red]error:[/] {escape(message)}")
-    if hint:
-        err_console.print(f"[dim]{escape(hint)}[/]")
-    raise typer.Exit(2)
 
 
 def metrics_table(title: str, rows: list[tuple[str, str]]) -> Table:
@@ -47,7 +41,7 @@ def sim(
     try:
         trace = run_scenario(scenario)
     except CagetrackError as exc:
-        _fail(str(exc), "list the bundled scenarios with: cagetrack scenarios")
+        fail(str(exc), "list the bundled scenarios with: cagetrack scenarios")
         return
     sc = trace.scenario
     console.print(metrics_table(f"{sc.name}: {sc.title}", trace.metrics().rows()))
@@ -85,7 +79,7 @@ def sim_bridge_cmd(
     try:
         code = serve(link, scenario, not realtime, trace, sysid, _overrides(hil=hil, cage=cage), peer_timeout)
     except CagetrackError as exc:
-        _fail(str(exc))
+        fail(str(exc))
         return
     raise typer.Exit(code)
 
@@ -119,7 +113,7 @@ def agent_cmd(
         code = serve(link, scenario, not realtime, sysid, _overrides(hil=hil, ground=ground), peer_timeout,
                      startup_timeout, mode, log)
     except CagetrackError as exc:
-        _fail(str(exc))
+        fail(str(exc))
         return
     raise typer.Exit(code)
 
@@ -135,13 +129,13 @@ def router_cmd(
 
     setup_logging("router")
     if not listen and config is None:
-        _fail("give --listen ENDPOINT or --config FILE")
+        fail("give --listen ENDPOINT or --config FILE")
     stop = StopFlag()
     stop.install()
     try:
         run_router(tuple(listen), str(config) if config else None, stop)
     except CagetrackError as exc:
-        _fail(str(exc))
+        fail(str(exc))
 
 
 import gcs.operator  # noqa: E402, F401, I001  (adds the operator commands to gcs_app)
@@ -163,7 +157,7 @@ def demo(
     try:
         result = run_demo(transport, realtime, runs, scenario)
     except CagetrackError as exc:
-        _fail(str(exc))
+        fail(str(exc))
         return
     console.print(metrics_table(result.title, result.rows))
     for line in result.notes:
@@ -191,7 +185,7 @@ def mission_check(
         verdicts = judge(trace.metrics(), sc.expect, source)
         doc = write_results(trace, verdicts, out, rrd=rrd)
     except CagetrackError as exc:
-        _fail(str(exc), "criteria go in the scenario's [expect] table; see gcs/mission_check.py")
+        fail(str(exc), "criteria go in the scenario's [expect] table; see gcs/mission_check.py")
         return
     console.print(metrics_table(f"{sc.name}: {sc.title}", trace.metrics().rows()))
     for v in verdicts:
@@ -235,10 +229,10 @@ def ident(
         name = f"{base.name} identified from {log.name}"
         result = idm.identify(run, base, window_s, tau, kinematics, method, name)
     except (idm.IllConditionedError, idm.ModelMismatchError) as exc:
-        _fail(f"refused: {exc}")
+        fail(f"refused: {exc}")
         return
     except (CagetrackError, ValueError) as exc:
-        _fail(str(exc), "usage: cagetrack ident TRACE.csv [--window 20:600] [--coeffs aries] [--out x.toml]")
+        fail(str(exc), "usage: cagetrack ident TRACE.csv [--window 20:600] [--coeffs aries] [--out x.toml]")
         return
     d = result.data
     th = result.thesis
@@ -273,7 +267,7 @@ def ident(
         try:
             save_coefficients(result.coefficients, out, source=f"cagetrack ident {log} ({result.method})")
         except OSError as exc:
-            _fail(f"cannot write {out}: {exc}")
+            fail(f"cannot write {out}: {exc}")
             return
         console.print(f"identified coefficients written to {out}")
     if plot is not None:
@@ -282,7 +276,7 @@ def ident(
         try:
             plot_identification(result, plot)
         except OSError as exc:
-            _fail(f"cannot write {plot}: {exc}")
+            fail(f"cannot write {plot}: {exc}")
             return
         console.print(f"plot written to {plot}")
 
@@ -316,10 +310,10 @@ def report(
         path = build_report(out_dir, with_envelope=with_envelope,
                             progress=lambda msg: err_console.print(f"[dim]{msg}[/]"))
     except CagetrackError as exc:
-        _fail(str(exc))
+        fail(str(exc))
         return
     except OSError as exc:
-        _fail(f"cannot write the report to {out_dir}: {exc}")
+        fail(f"cannot write the report to {out_dir}: {exc}")
         return
     console.print(f"report written to {path} (plots in {path.parent / 'img'})")
 

@@ -3,10 +3,25 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NoReturn
 
 import typer
+from rich.console import Console
+from rich.markup import escape
 
 from cagetrack.errors import CagetrackError
+
+err_console = Console(stderr=True, soft_wrap=True)  # messages on one line each, greppable
+
+
+def fail(message: str, hint: str = "") -> NoReturn:
+    """Print an operator-facing error (and what to do) and exit 2; every command's one way out."""
+    # escape: messages quote TOML tables like [expect], which rich would take for markup
+    err_console.print(f"[bold red]error:[/] {escape(message)}")
+    if hint:
+        err_console.print(f"[dim]{escape(hint)}[/]")
+    raise typer.Exit(2)
+
 
 gcs_app = typer.Typer(help="The ground station: relays the cage depth, commands the vehicle, records.",
                       no_args_is_help=True, add_completion=False)
@@ -35,7 +50,6 @@ def run(
     """Run the ground station. Stdin commands: mode NAME, set-mode NAME, param-list, param-get NAME,
     param-set NAME VALUE, upload FILE, quit. Events go to stdout as JSON lines."""
     from cagetrack.node import setup_logging
-    from gcs.cli import _fail
     from gcs.node import serve
 
     setup_logging("gcs", verbose)
@@ -43,7 +57,7 @@ def run(
         code = serve(link, sysid, {k: v for k, v in (("ground", ground), ("cage", cage)) if v}, tlog, events,
                      commands, peer_timeout, dashboard, rrd, grpc_port, web_port)
     except CagetrackError as exc:
-        _fail(str(exc))
+        fail(str(exc))
         return
     raise typer.Exit(code)
 
@@ -51,13 +65,13 @@ def run(
 @gcs_app.command("mission")
 def mission(path: Path = typer.Argument(..., help="QGC WPL 110 mission file")) -> None:
     """Check a mission file and print its items."""
-    from gcs.cli import _fail, console
+    from gcs.cli import console
     from gcs.node import load_mission_file
 
     try:
         items = load_mission_file(path)
     except CagetrackError as exc:
-        _fail(str(exc))
+        fail(str(exc))
         return
     for i, it in enumerate(items):
         console.print(f"{i}: {it.kind} duration {it.duration_s:g} s depth {it.depth_m:g} m")
@@ -82,7 +96,7 @@ def fly(
     """Fly a mission as the ground station and judge it by the scenario's [expect] criteria
     on what was recorded. Exit 0 pass, 1 failed criteria, 2 bad input, 3 no mission to judge."""
     from cagetrack.node import setup_logging
-    from gcs.cli import _fail, console, err_console
+    from gcs.cli import console, err_console
     from gcs.mission_fly import fly_and_judge
 
     setup_logging("gcs", verbose)
@@ -91,7 +105,7 @@ def fly(
                                   startup_timeout_s=startup_timeout, peer_timeout_s=peer_timeout,
                                   ready_file=ready_file)
     except CagetrackError as exc:
-        _fail(str(exc), "criteria go in the scenario's [expect] table; see gcs/mission_check.py")
+        fail(str(exc), "criteria go in the scenario's [expect] table; see gcs/mission_check.py")
         return
     if doc is None:
         err_console.print(f"[bold red]no mission to judge (exit {code}); recordings in {out}/[/]")
@@ -119,14 +133,14 @@ def check_restart_cmd(
     """Check what a ground-station restart left: two readable recordings around a gap, the
     vehicle picked up again, and (with --trace) the vehicle tracking on through the gap."""
     from cagetrack.node import setup_logging
-    from gcs.cli import _fail, console, err_console
+    from gcs.cli import console, err_console
     from gcs.mission_fly import check_restart
 
     setup_logging("check-restart")
     try:
         failures = check_restart(out, scenario, trace, min_gap)
     except CagetrackError as exc:
-        _fail(str(exc))
+        fail(str(exc))
         return
     for f in failures:
         err_console.print(f"[bold red]{f}[/]")

@@ -26,7 +26,7 @@ from rich.console import Console
 from rich.table import Table
 
 from cagetrack.errors import CagetrackError
-from gcs.commands import gcs_app  # noqa: E402  (one `cagetrack gcs` app: the node's `run` and these)
+from gcs.commands import fail, gcs_app  # noqa: E402  (one `cagetrack gcs` app: the node's `run` and these)
 
 # Tables stay readable when the output is a pipe or a log (no terminal: 80 columns otherwise).
 console = Console(width=None if sys.stdout.isatty() else 160)
@@ -34,14 +34,6 @@ err_console = Console(stderr=True, soft_wrap=True)  # messages on one line each,
 
 DEFAULT_LISTEN = "udpin:127.0.0.1:14550"  # or zenoh:tcp/127.0.0.1:7447 (?listen=0 beside a running gcs)
 VIEW_HELP = "record: .rrd only; serve: gRPC + web viewer on 127.0.0.1 (browser); spawn: native viewer"
-
-
-def fail(message: str, hint: str = "") -> None:
-    """Print an operator-facing error (and what to do) and exit 2."""
-    err_console.print(f"[bold red]error:[/] {message}")
-    if hint:
-        err_console.print(f"[dim]{hint}[/]")
-    raise typer.Exit(2)
 
 
 def _check_loopback_udp(conn: str) -> None:
@@ -507,9 +499,10 @@ def setpoint(
                                          "(e.g. cage_tracking, which needs a setpoint first)"),
 ) -> None:
     """Feed a vehicle cage-depth setpoints: relayed from the cage sensor, a fixed depth or a sinusoid."""
+    from cagetrack import messages as mm
     from cagetrack.modes import Mode
     from gcs.fleet_link import open_fleet_link
-    from gcs.vehicle_ops import set_mode, setpoint_msg
+    from gcs.vehicle_ops import set_mode
 
     try:
         kind, nums = parse_source(source)
@@ -536,9 +529,14 @@ def setpoint(
                     veh_t, veh_wall = m.time_boot_ms / 1e3, time.monotonic()
                 if cage_link is not None:  # relay
                     c = cage_link.recv(0.01)
-                    if c is not None and c.get_type() == "LOCAL_POSITION_NED" and c.get_srcSystem() == 100:
-                        link.send(setpoint_msg(vehicle, float(c.z), float(c.vz), c.time_boot_ms / 1e3), vehicle)
-                        sent += 1
+                    if c is not None and c.get_type() == "LOCAL_POSITION_NED" and c.get_srcSystem() == mm.CAGE_SYSID:
+                        try:  # as the ground station node relays: a non-finite reading is not passed on
+                            sp = mm.decode_setpoint(c)
+                        except CagetrackError as exc:
+                            err_console.print(f"cage sensor reading refused: {exc}")
+                        else:
+                            link.send(mm.setpoint_msg(vehicle, sp.depth_m, sp.rate_m_s, sp.stamp_s), vehicle)
+                            sent += 1
                 elif time.monotonic() >= next_send:
                     next_send += 1.0 / rate_hz
                     t = veh_t + (time.monotonic() - veh_wall)  # the vehicle's clock, now
@@ -548,7 +546,7 @@ def setpoint(
                         mean, amp, period = nums
                         w = 2 * math.pi / period
                         depth, rate = mean + amp * math.sin(w * t), amp * w * math.cos(w * t)
-                    link.send(setpoint_msg(vehicle, depth, rate, t), vehicle)
+                    link.send(mm.setpoint_msg(vehicle, depth, rate, t), vehicle)
                     sent += 1
                 if then_mode is not None and sent >= 4:
                     label = set_mode(link, vehicle, then_mode)

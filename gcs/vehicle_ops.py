@@ -18,19 +18,14 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
 from cagetrack.modes import Mode
 from gcs.fleet_link import FleetLink
 
-COMPID = mavlink.MAV_COMP_ID_AUTOPILOT1
+COMPID = mm.VEHICLE_COMPID
 TIMEOUT_S = 1.5
 RETRIES = 5
-#: SET_POSITION_TARGET_LOCAL_NED type_mask: z and vz only
-SETPOINT_MASK = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
-                 | mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
-                 | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
-                 | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
-                 | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
 
 
 def _text(v: Any) -> str:
@@ -293,10 +288,3 @@ def mission_clear(link: FleetLink, sysid: int) -> None:
                 raise CagetrackError(f"vehicle {sysid} refused to clear its mission (result {m.type})")
             return
     raise CagetrackError(f"vehicle {sysid} did not acknowledge MISSION_CLEAR_ALL")
-
-
-def setpoint_msg(sysid: int, depth_m: float, rate_m_s: float, stamp_s: float) -> Any:
-    """SET_POSITION_TARGET_LOCAL_NED: z = cage depth (NED down), vz = its rate, stamped with the measurement time."""
-    return mavlink.MAVLink_set_position_target_local_ned_message(
-        int(round(stamp_s * 1e3)), sysid, COMPID, mavlink.MAV_FRAME_LOCAL_NED, SETPOINT_MASK, 0.0, 0.0, depth_m,
-        0.0, 0.0, rate_m_s, 0.0, 0.0, 0.0, 0.0, 0.0)

@@ -28,3 +28,10 @@ def test_sim_unknown_scenario_fails_clearly():
     res = run("sim", "fig99")
     assert res.returncode != 0
     assert "not found" in res.stderr and "sea-trial" in res.stderr
+
+
+def test_operator_errors_keep_bracketed_text():
+    """An operator command's error quotes what was typed even when it looks like rich markup ('[x]')."""
+    res = run("gcs", "setpoint", "[x]")
+    assert res.returncode == 2
+    assert "'[x]'" in res.stderr, res.stderr
