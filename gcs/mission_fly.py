@@ -196,6 +196,7 @@ def fly(transport: str, scenario: Scenario, out_dir: Path, sysid: int = mm.VEHIC
     """
     from cagetrack.link import Inbox, open_links
     from gcs.node import GcsNode
+    from gcs.tlog import TlogWriter
 
     out_dir.mkdir(parents=True, exist_ok=True)
     n = next_recording(out_dir)
@@ -206,8 +207,14 @@ def fly(transport: str, scenario: Scenario, out_dir: Path, sysid: int = mm.VEHIC
     stop.install()
     inbox = Inbox()
     ids = (mm.GCS_SYSID, mm.GCS_COMPID)
-    links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides)
-    fh = open(tlog, "wb")
+    # the recorder's writer: flushed and fsynced every 0.25 s (a killed station keeps its
+    # record up to then, which the restart check relies on), never over an existing file
+    fh = TlogWriter(tlog)
+    try:
+        links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides)
+    except BaseException:
+        fh.close()
+        raise
     for link in links.values():
         link.tlog = fh
     log.info("recording to %s; flying %s until vehicle time %.3f s", tlog, scenario.name, last_t_s)
