@@ -44,7 +44,7 @@ import scipy.optimize
 import scipy.signal
 
 from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError, require_finite
-from cagetrack.vehicle import VehicleCoefficients
+from cagetrack.vehicle import VehicleCoefficients, mass_matrices
 
 #: Appendix C's planes lag (per sample).
 THESIS_LAG_TAU = 0.5
@@ -238,12 +238,6 @@ def read_run_log(path: str | Path, use_measured: bool = True,
     return RunLog(source=str(p), measured=measured, **cols)
 
 
-#: Planes in SERVO_OUTPUT_RAW: 1500 us neutral, 500 us per radian (docs/protocol.md of the
-#: three-process link); used only when no NAMED_VALUE_FLOAT "PLANES" is logged.
-SERVO_NEUTRAL_US = 1500.0
-SERVO_US_PER_RAD = 500.0
-
-
 def read_tlog(path: str | Path, sysid: int = 1,
               window_s: tuple[float | None, float | None] = (None, None)) -> RunLog:
     """Read a run from a MAVLink telemetry log (``.tlog``, as MAVProxy or the ground station record).
@@ -268,6 +262,8 @@ def read_tlog(path: str | Path, sysid: int = 1,
     """
     from pymavlink import mavutil
 
+    from cagetrack.messages import servo_us_to_planes, text_of
+
     p = Path(path)
     if not p.is_file():
         raise IdentificationError(f"run log not found: {p}")
@@ -289,12 +285,11 @@ def read_tlog(path: str | Path, sysid: int = 1,
             elif kind == "LOCAL_POSITION_NED":
                 pos[int(m.time_boot_ms)] = (float(m.z), float(m.vz))
             elif kind == "NAMED_VALUE_FLOAT":
-                name = m.name.decode() if isinstance(m.name, bytes) else str(m.name)
-                if name.rstrip("\x00") == "PLANES":
+                if text_of(m) == "PLANES":
                     planes_nvf[int(m.time_boot_ms)] = float(m.value)
             elif kind == "SERVO_OUTPUT_RAW":
-                t_ms = int(round(m.time_usec / 1000.0))
-                planes_servo[t_ms] = (float(m.servo1_raw) - SERVO_NEUTRAL_US) / SERVO_US_PER_RAD
+                # used only when no NAMED_VALUE_FLOAT "PLANES" is logged
+                planes_servo[int(round(m.time_usec / 1000.0))] = servo_us_to_planes(m.servo1_raw)
         conn.close()
     except (OSError, ValueError, struct_error) as exc:
         raise IdentificationError(f"cannot read MAVLink log {p}: {exc}") from exc
@@ -594,20 +589,8 @@ def _continuous(base: VehicleCoefficients, p: np.ndarray, U: float) -> tuple[np.
     depth-rate offset) that stand for what de-meaning leaves in the equations; they are
     fitted, not known.
     """
-    Zw, Zq, Mw, Mq = p
-    M = np.array([[base.m - base.Zw_dot, -base.Zq_dot, 0.0, 0.0],
-                  [-base.Mw_dot, base.Iyy - base.Mq_dot, 0.0, 0.0],
-                  [0.0, 0.0, 1.0, 0.0],
-                  [0.0, 0.0, 0.0, 1.0]])
-    A = np.array([[Zw, base.m * U + Zq, 0.0, 0.0],
-                  [Mw, Mq, base.Mtheta, 0.0],
-                  [0.0, 1.0, 0.0, 0.0],
-                  [1.0, 0.0, -U, 0.0]])
-    B = np.array([[base.Zdpl, 1.0, 0.0, 0.0, 0.0],
-                  [base.Mdpl, 0.0, 1.0, 0.0, 0.0],
-                  [0.0, 0.0, 0.0, 1.0, 0.0],
-                  [0.0, 0.0, 0.0, 0.0, 1.0]])
-    return np.linalg.solve(M, A), np.linalg.solve(M, B)
+    M, A, B = mass_matrices(base.replace(U=U, **dict(zip(ESTIMATED, map(float, p), strict=True))))
+    return np.linalg.solve(M, A), np.linalg.solve(M, np.hstack([B, np.eye(4)]))
 
 
 def _zoh(As: np.ndarray, Bs: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -299,6 +299,11 @@ def planes_to_servo_us(planes_rad: float) -> int:
     return int(round(SERVO_CENTRE_US + SERVO_HALF_RANGE_US * planes_rad / PLANES_FULL_SCALE_RAD))
 
 
+def servo_us_to_planes(raw_us: float) -> float:
+    """Planes angle (rad) of a SERVO_OUTPUT_RAW value: the inverse of :func:`planes_to_servo_us`."""
+    return (float(raw_us) - SERVO_CENTRE_US) / SERVO_HALF_RANGE_US * PLANES_FULL_SCALE_RAD
+
+
 def telemetry_msgs(t_s: float, depth_m: float, pitch_rad: float, pitch_rate_rad_s: float,
                    depth_rate_m_s: float, planes_rad: float, internals: dict[str, float | None],
                    target: tuple[float, float] | None) -> list[mavlink.MAVLink_message]:
