@@ -275,7 +275,8 @@ class AgentNode:
         core = self.core
         if sp is not None:
             core.push_setpoint(sp)
-        core.sense(SensorSample(s.t_s, s.depth_m, s.pitch_rad, s.pitch_rate_rad_s, s.depth_rate_m_s))
+        sensed = SensorSample(s.t_s, s.depth_m, s.pitch_rad, s.pitch_rate_rad_s, s.depth_rate_m_s)
+        core.sense(sensed)
         if self.program is not None:
             latest = core.ctx.cage.latest
             try:
@@ -305,14 +306,14 @@ class AgentNode:
                 self._program_end_said = True
                 self.say(f"scenario programme ended ({self.program.ended}): no more scenario hold "
                          "targets or planes test signal")
+        t_us = s.time_usec
         self.steps += 1
-        self.last_t_us = s.time_usec
-        self.last_reply = (s.time_usec, planes)
-        self.links["hil"].send(mm.actuator_msg(s.time_usec, planes))
+        self.last_t_us = t_us
+        self.last_reply = (t_us, planes)
+        self.links["hil"].send(mm.actuator_msg(t_us, planes))
         if self.onboard_log is not None:
-            self.onboard_log.write(SensorSample(s.t_s, s.depth_m, s.pitch_rad, s.pitch_rate_rad_s,
-                                                s.depth_rate_m_s), planes, res.mode, res.output.command_m)
-        for t in [t for t in self.setpoints if t * 1000 <= s.time_usec]:
+            self.onboard_log.write(sensed, planes, res.mode, res.output.command_m)
+        for t in [t for t in self.setpoints if t * 1000 <= t_us]:
             del self.setpoints[t]
         if s.t_s - self.last_tel_s >= self.telemetry_period_s - 1e-9:
             self.last_tel_s = s.t_s

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import csv
 import math
-import time
 from pathlib import Path
 
 from cagetrack.errors import CagetrackError
@@ -69,7 +68,7 @@ class OnboardLog:
         command = "" if command_m is None or not math.isfinite(command_m) else repr(float(command_m))
         self._csv.writerow([*(repr(float(v)) for v in values), mode.label, command])
         self.rows += 1
-        if self._flush.due(time.monotonic()):
+        if self._flush.due():
             self._fh.flush()
 
     def close(self) -> None:

@@ -77,19 +77,16 @@ class ScenarioProgram:
         sc = self.sc
         if not starting and not self._on(core.mode):
             return
+        if starting and sc.mode is not Mode.DEPTH_HOLD:
+            return  # another mode takes its targets from elsewhere; later steps follow below
         scheduled = sc.scheduled_depth_m(t_s)
-        if starting:
-            if sc.mode is Mode.DEPTH_HOLD:
-                if sc.follow_cage:
-                    if cage_m is not None:
-                        core.set_hold_depth(cage_m)
-                else:
-                    core.set_hold_depth(scheduled if scheduled is not None else sc.cage.mean_m)
-        elif sc.follow_cage:
+        if sc.follow_cage:
             if cage_m is not None:
                 core.set_hold_depth(cage_m)
         elif scheduled is not None:
             core.set_hold_depth(scheduled)
+        elif starting:
+            core.set_hold_depth(sc.cage.mean_m)
 
     def planes_rad(self, t_s: float, command_rad: float, mode: Mode) -> float:
         """The planes the vehicle commands at ``t_s`` in ``mode``: the controller's plus the test signal, clipped.
