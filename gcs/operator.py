@@ -190,8 +190,8 @@ def report(
     from gcs.runreport import load_run, metrics_rows, write_report
 
     try:
-        path = write_report(recording, out_dir)
         runs = load_run(recording)
+        path = write_report(recording, out_dir, runs)
     except CagetrackError as exc:
         fail(str(exc), "record a mission with `cagetrack gcs record` (or `cagetrack demo`) first")
         return

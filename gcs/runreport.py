@@ -262,10 +262,14 @@ def metrics_rows(run: VehicleRun) -> list[tuple[str, str]]:
     return rows
 
 
-def write_report(recording: Path, out_dir: Path | None = None) -> Path:
-    """Write ``<stem>-report.md`` and its PNGs (``<stem>-vehicle<sysid>.png``); returns the Markdown path."""
+def write_report(recording: Path, out_dir: Path | None = None,
+                 runs: dict[int, VehicleRun] | None = None) -> Path:
+    """Write ``<stem>-report.md`` and its PNGs (``<stem>-vehicle<sysid>.png``); returns the Markdown path.
+
+    ``runs``: the recording already read by :func:`load_run` (it is read here otherwise).
+    """
     recording = Path(recording)
-    runs = load_run(recording)
+    runs = load_run(recording) if runs is None else runs
     out_dir = Path(out_dir) if out_dir is not None else recording.parent
     out_dir.mkdir(parents=True, exist_ok=True)
     stem = recording.stem
