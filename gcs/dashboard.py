@@ -181,7 +181,6 @@ class Dashboard:
             self.web_url = f"http://127.0.0.1:{web_port}/?url={quote(self.grpc_url, safe='')}"
         self.sysids: list[int] = []
         self.planes_limit_rad: dict[int, float] = {}
-        self.samples: dict[str, int] = {}
         self.rec.send_blueprint(blueprint([]))
 
     def add_vehicle(self, sysid: int) -> None:
@@ -213,20 +212,16 @@ class Dashboard:
                 self.planes_limit_rad[r.sysid] = float(r.value)
                 continue
             if r.channel == "event":
-                self._put(f"{root}/events", rr.TextLog(str(r.value), level=r.level))
+                self.rec.log(f"{root}/events", rr.TextLog(str(r.value), level=r.level))
                 continue
             entry = CHANNEL_PATHS.get(r.channel)
             if entry is None:
                 continue
-            self._put(f"{root}/{entry[0]}", rr.Scalars(float(r.value)))
+            self.rec.log(f"{root}/{entry[0]}", rr.Scalars(float(r.value)))
             if r.channel == "planes_rad":
                 lim = self.planes_limit_rad.get(r.sysid, PLANES_LIMIT_RAD)
-                self._put(f"{root}/{LIMIT_PATHS[0]}", rr.Scalars(lim))
-                self._put(f"{root}/{LIMIT_PATHS[1]}", rr.Scalars(-lim))
-
-    def _put(self, path: str, archetype: Any) -> None:
-        self.rec.log(path, archetype)
-        self.samples[path] = self.samples.get(path, 0) + 1
+                self.rec.log(f"{root}/{LIMIT_PATHS[0]}", rr.Scalars(lim))
+                self.rec.log(f"{root}/{LIMIT_PATHS[1]}", rr.Scalars(-lim))
 
     def close(self) -> None:
         """Flush the recording to disk and stop serving (a viewer that went away loses nothing on disk)."""

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cagetrack.errors import CagetrackError
+from gcs.tlog import numbered
 
 
 def free_port(span: int = 1) -> int:
@@ -59,15 +60,6 @@ def transport_string(kind: str, port: int | None = None) -> str:
     if kind == "zenoh":
         return f"zenoh:tcp/127.0.0.1:{port or free_port()}"
     raise CagetrackError(f"unknown transport {kind!r}: udp or zenoh")
-
-
-def _fresh(out_dir: Path, stem: str, suffix: str) -> Path:
-    """``out_dir/stem.suffix``, or ``stem-2``, ``stem-3`` ... if taken (never written over)."""
-    path, n = out_dir / f"{stem}{suffix}", 1
-    while path.exists():
-        n += 1
-        path = out_dir / f"{stem}-{n}{suffix}"
-    return path
 
 
 def _cmd(*args: str) -> list[str]:
@@ -195,7 +187,7 @@ def start_system(transport: str, out_dir: Path, scenario: str = "sea-trial", rea
             spawn("gcs", _cmd("gcs", "run", "--link", transport, "--tlog", str(system.tlog_path),
                               "--events", str(system.events_path), *gcs_args), stdin=True)
             time.sleep(0.3)  # the zenoh listener first, so the clients connect at once
-        system.vehicle_log_path = _fresh(out_dir, "vehicle", ".csv")
+        system.vehicle_log_path = numbered(out_dir / "vehicle.csv")
         spawn("agent", _cmd("agent", "--link", transport, "--scenario", scenario, *rt,
                             "--log", str(system.vehicle_log_path), *agent_args))
         if sim:

@@ -15,7 +15,7 @@ from typing import Any
 
 from gcs.dashboard import Dashboard
 from gcs.telemetry import Fleet
-from gcs.tlog import TlogWriter
+from gcs.tlog import TlogWriter, new_tlog_path
 
 
 class Recorder:
@@ -39,12 +39,11 @@ class Recorder:
                  rrd_path: Path | None = None) -> None:
         self.tlog: TlogWriter | None = TlogWriter(directory=Path(out_dir), prefix=prefix) if log_frames else None
         self.fleet = Fleet()
-        self.log_frames = log_frames
         self.dashboard: Dashboard | None = None
         if view is not None:
             if rrd_path is None:
                 rrd_path = self.tlog.path.with_suffix(".rrd") if self.tlog else \
-                    TlogWriter.free_name(Path(out_dir), prefix, ".rrd")
+                    new_tlog_path(Path(out_dir), prefix, ".rrd")
             try:
                 self.dashboard = Dashboard(Path(rrd_path), view, grpc_port, web_port)
             except Exception:

@@ -65,8 +65,6 @@ class TlogWriter:
         Records written so far.
     """
 
-    free_name = staticmethod(new_tlog_path)
-
     def __init__(self, path: Path | None = None, directory: Path = Path("runs"), prefix: str = "gcs",
                  flush_s: float = FLUSH_S, if_exists: str = "refuse") -> None:
         if path is not None and if_exists == "number":
