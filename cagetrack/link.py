@@ -45,7 +45,8 @@ from cagetrack.messages import is_bad, mavlink, new_mav
 
 log = logging.getLogger("cagetrack.link")
 
-DIRECTIONS = ("sim2veh", "veh2sim", "veh2gcs", "gcs2veh", "cage2gcs")
+#: "unused": the side of a one-way link (the cage sensor) that nobody publishes or reads
+DIRECTIONS = ("sim2veh", "veh2sim", "veh2gcs", "gcs2veh", "cage2gcs", "unused")
 #: UDP port offsets from the base port of ``udp:HOST:PORT`` (see :func:`plan_links`).
 UDP_OFFSETS = {"ground": 0, "cage": 1, "hil": 10}
 DEFAULT_UDP = "udp:127.0.0.1:14550"
@@ -101,7 +102,7 @@ class Link:
         self.rx_frames = 0
         self.bad_frames = 0
         self.tx_frames = 0
-        self.tlog: Any = None  # optional file: every frame in and out, .tlog format
+        self.tlog: Any = None  # optional gcs.tlog.TlogWriter (write_frame): every frame in and out
         self.on_send: Any = None  # optional callable(msg): every frame sent (the ground station's dashboard)
         self._lock = threading.Lock()
         self._rx_lock = threading.Lock()
@@ -116,7 +117,7 @@ class Link:
             self.tx.send(msg)
             self.tx_frames += 1
             if self.tlog is not None:
-                _tlog_write(self.tlog, msg.get_msgbuf())
+                self.tlog.write_frame(msg.get_msgbuf())
         if self.on_send is not None:
             self.on_send(msg)
 
@@ -162,18 +163,12 @@ class Link:
                 self.rx_frames += 1
                 good += 1
                 if self.tlog is not None:
-                    _tlog_write(self.tlog, m.get_msgbuf())
+                    self.tlog.write_frame(m.get_msgbuf())
             self.inbox.q.put(Received(self.name, m, now))
         return good
 
     def close(self) -> None:
         """Stop receiving and release the transport."""
-
-
-def _tlog_write(fh: Any, frame: bytes) -> None:
-    """A .tlog record: 8-byte big-endian microseconds since the epoch, then the frame."""
-    t = int(time.time() * 1e6)
-    fh.write(t.to_bytes(8, "big") + bytes(frame))
 
 
 class UdpLink(Link):
@@ -388,9 +383,7 @@ def plan_links(node: str, transport: str, sysid: int = 1, overrides: dict[str, s
             conn = f"{udp_mode}:{base.host}:{base.port + UDP_OFFSETS[name]}"
         elif conn is None:
             conn = transport
-        pub = f"cagetrack/{sysid}/mavlink/{pub_dir}"
-        sub = f"cagetrack/{sysid}/mavlink/{sub_dir}"
-        out[name] = parse(conn, pub, sub, listen_default=(node == "gcs"))
+        out[name] = parse(conn, key(sysid, pub_dir), key(sysid, sub_dir), listen_default=(node == "gcs"))
     return out
 
 

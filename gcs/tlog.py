@@ -93,7 +93,7 @@ class TlogWriter:
         self._flusher = threading.Thread(target=self._flush_loop, name="tlog-flush", daemon=True)
         self._flusher.start()
 
-    # file protocol used by cagetrack.link.Link.tlog: one whole record per write()
+    # one whole record per write(); cagetrack.link.Link.tlog calls write_frame
     def write(self, record: bytes) -> None:
         """Append one whole record (timestamp + frame); the background thread flushes it."""
         with self._lock:
