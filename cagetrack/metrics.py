@@ -12,8 +12,24 @@ SETTLE_BAND_M = 0.01  # "zero error": |e| under 1 cm
 
 
 class _TimedEvent(Protocol):
-    kind: str
+    @property
+    def kind(self) -> str: ...
+
+    @property
+    def t_s(self) -> float: ...
+
+
+@dataclass(frozen=True)
+class TextEvent:
+    """An event known only by its text (a STATUSTEXT): ``kind`` is the text's first word."""
+
     t_s: float
+    text: str
+
+    @property
+    def kind(self) -> str:
+        """``"handoff"`` for ``"handoff: depth hold -> ..."`` (the vehicle writes ``kind: detail``)."""
+        return self.text.split(":", 1)[0].split(" ", 1)[0]
 
 
 def handoff_time_s(events: Iterable[_TimedEvent]) -> float | None:

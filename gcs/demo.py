@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cagetrack.metrics import tracking_metrics
+from cagetrack.metrics import TextEvent, handoff_time_s, tracking_metrics
 from cagetrack.vehicle import load_coefficients
 from gcs.launch import free_port_at, start_system, transport_string
 from sim_bridge.scenario import load_scenario
@@ -35,11 +35,9 @@ def read_trace(path: Path) -> dict[str, np.ndarray]:
 
 
 def handoff_from_events(events: list[dict]) -> float | None:
-    """Vehicle time of the handoff STATUSTEXT, if one came."""
-    for ev in events:
-        if ev.get("event") == "statustext" and ev.get("text", "").startswith("handoff"):
-            return float(ev["t_s"])
-    return None
+    """Vehicle time of the handoff STATUSTEXT, if one came (the ground station's event lines)."""
+    return handoff_time_s(TextEvent(float(ev["t_s"]), ev.get("text", "")) for ev in events
+                          if ev.get("event") == "statustext")
 
 
 def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path("runs"),

@@ -35,7 +35,7 @@ import numpy as np
 
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
-from cagetrack.metrics import TrackingMetrics, handoff_time_s, tracking_metrics
+from cagetrack.metrics import TextEvent, TrackingMetrics, handoff_time_s, tracking_metrics
 from cagetrack.node import StopFlag
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.scenario import Scenario, load_scenario
@@ -165,7 +165,7 @@ def read_recordings(files: list[Path], scenario: Scenario, vehicle: int = mm.VEH
                         if len(text) == 50:
                             continue
                         text = "".join(chunks.pop(msg.id))
-                    ev_kind = text.split(":", 1)[0].split(" ", 1)[0]
+                    ev_kind = TextEvent(t_ms / 1e3, text).kind
                     if not any(e.text == text and abs(e.t_s - t_ms / 1e3) < 1e-9 for e in events):
                         events.append(Ev(t_ms / 1e3, ev_kind, text))
         finally:

@@ -26,7 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cagetrack.errors import CagetrackError  # noqa: E402
-from cagetrack.metrics import TrackingMetrics, tracking_metrics  # noqa: E402
+from cagetrack.metrics import TextEvent, TrackingMetrics, handoff_time_s, tracking_metrics  # noqa: E402
 from gcs.telemetry import Fleet, Reading  # noqa: E402
 
 PLANES_LIMIT_RAD = 0.4
@@ -54,9 +54,10 @@ class VehicleRun:
     @property
     def handoff_s(self) -> float | None:
         """Vehicle time of the handoff event (STATUSTEXT "handoff..."), else of the first cage-tracking mode."""
-        for t, text in self.events:
-            if text.lower().startswith("handoff"):
-                return t
+        handoff = handoff_time_s(TextEvent(t, text) for t, text in self.events)
+        if handoff is not None:
+            return handoff
+        # an operator-flown run has no handoff: its reference is the switch to cage tracking
         for t, text in self.events:
             if text == "mode cage_tracking":
                 return t
