@@ -44,11 +44,13 @@ import rerun.blueprint as rrb
 
 from cagetrack.errors import CagetrackError
 from gcs.telemetry import Reading
+from vehicle_agent.params import default_params
 
 log = logging.getLogger("gcs.dashboard")
 VIEWS = ("record", "serve", "spawn")
 APP_ID = "cagetrack"
-PLANES_LIMIT_RAD = 0.4
+#: until the vehicle reports its own: the agent's default PLANES_LIM_RAD
+PLANES_LIMIT_RAD = float(default_params()["PLANES_LIM_RAD"])
 VEHICLE_TIMELINE = "vehicle_time"
 WALL_TIMELINE = "wall_time"
 

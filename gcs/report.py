@@ -30,9 +30,11 @@ from sim_bridge.envelope import (  # noqa: E402
 )
 from sim_bridge.inprocess import Trace, run_scenario  # noqa: E402
 from sim_bridge.scenario import Scenario, list_scenarios, load_scenario, with_params  # noqa: E402
+from vehicle_agent.params import default_params  # noqa: E402
 
 REPORT_NAME = "thesis-reproduction.md"
-PLANES_LIMIT_RAD = 0.4
+#: until the vehicle reports its own: the agent's default PLANES_LIM_RAD
+PLANES_LIMIT_RAD = float(default_params()["PLANES_LIM_RAD"])
 ENVELOPE_PERIODS_S = (12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 60.0)
 #: Option variants compared on each options scenario: (label, ES_ANTIWINDUP, ES_BUMPLESS).
 VARIANTS = (("thesis (both off)", 0, 0), ("anti-windup only", 1, 0), ("bumpless only", 0, 1),

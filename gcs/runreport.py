@@ -28,8 +28,10 @@ import numpy as np  # noqa: E402
 from cagetrack.errors import CagetrackError  # noqa: E402
 from cagetrack.metrics import TextEvent, TrackingMetrics, handoff_time_s, tracking_metrics  # noqa: E402
 from gcs.telemetry import Fleet, Reading  # noqa: E402
+from vehicle_agent.params import default_params  # noqa: E402
 
-PLANES_LIMIT_RAD = 0.4
+#: until the vehicle reports its own: the agent's default PLANES_LIM_RAD
+PLANES_LIMIT_RAD = float(default_params()["PLANES_LIM_RAD"])
 _PNG_META = {"Software": None}  # no matplotlib version in the PNG: regenerated files are identical
 
 
