@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import time
 
 import numpy as np
@@ -33,7 +34,6 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[6])
     ap.add_argument("--open-loop", action="store_true")
     args = ap.parse_args()
-    ident.MAX_RELATIVE_STD_ERROR = float("inf")  # measure, do not refuse
     aries = load_coefficients("aries")
     base = load_scenario("ident-excitation")
     print(f"{'min':>6} {'seed':>4} " + " ".join(f"{k + ' err % (z)':>18}" for k in ident.ESTIMATED)
@@ -53,7 +53,7 @@ def main() -> None:
                 noisy = {k: getattr(tr, f"meas_{k}")
                          for k in ("depth_m", "pitch_rad", "pitch_rate_rad_s", "depth_rate_m_s")}
             log = ident.RunLog(t_s=tr.t_s, planes_rad=tr.planes_rad, **noisy)
-            res = ident.identify(log, aries, window_s=(10.0, None))
+            res = ident.identify(log, aries, window_s=(10.0, None), max_rel_std_error=math.inf)  # measure
             oe = res.output_error
             assert oe is not None
             cells = []

@@ -685,7 +685,8 @@ class OutputErrorFit:
 
 
 def fit_output_error(data: IdentData, base: VehicleCoefficients,
-                     initial: dict[str, float] | None = None, use_depth: bool = True) -> OutputErrorFit:
+                     initial: dict[str, float] | None = None, use_depth: bool = True,
+                     max_rel_std_error: float = MAX_RELATIVE_STD_ERROR) -> OutputErrorFit:
     """Fit Zw, Zq, Mw, Mq with the exact ZOH model of eq 36 (cross terms known).
 
     The model is simulated from the (lagged, de-meaned) planes and fitted to the measured
@@ -713,6 +714,9 @@ def fit_output_error(data: IdentData, base: VehicleCoefficients,
         Starting values for some of Zw, Zq, Mw, Mq.
     use_depth : bool
         Fit the depth channel too (default); False fits the rates and pitch only.
+    max_rel_std_error : float
+        The refusal threshold (default :data:`MAX_RELATIVE_STD_ERROR`); ``inf`` measures
+        without refusing (the noise benchmark).
 
     Raises
     ------
@@ -777,7 +781,6 @@ def fit_output_error(data: IdentData, base: VehicleCoefficients,
     nfev = 0
     # Stage 1, rates and pitch: the depth residual grows with any error in the slow
     # dynamics, so a far start is brought near on the channels that do not integrate.
-    weights = weights.copy()
     weights[3] = 0.0
     for _ in range(2):
         sol = solve(x0)
@@ -823,20 +826,17 @@ def fit_output_error(data: IdentData, base: VehicleCoefficients,
     dof = max(data.n * n_used - (n_par if use_depth else n_par - 2), 1)
     # weights are 1 / residual spread, so sum(fun^2) / dof is close to 1; kept for honesty
     s2 = float(np.sum(sol.fun**2)) / dof
-    std_error: dict[str, float] = {}
-    if math.isfinite(cond) and cond < COND_LIMIT:
-        # from the SVD of the column-scaled J: forming J'J would square a condition
-        # number of 1e5 and a pseudo-inverse would then drop the weak direction
-        cov = (Vt.T / sv**2) @ Vt / np.outer(col, col) * s2
-        for i, name in enumerate(ESTIMATED):
-            std_error[name] = float(math.sqrt(max(cov[i, i], 0.0)) * pscale[i])
-    if not std_error or cond > COND_LIMIT:
+    if not (math.isfinite(cond) and cond < COND_LIMIT):
         raise IllConditionedError(
             f"output-error fit: the Jacobian is ill-conditioned (cond {cond:.3g}): the run does not "
             "excite the model; fly depth changes (scenarios/ident-excitation.toml)")
+    # from the SVD of the column-scaled J: forming J'J would square a condition number of
+    # 1e5 and a pseudo-inverse would then drop the weak direction
+    cov = (Vt.T / sv**2) @ Vt / np.outer(col, col) * s2
+    std_error = {name: float(math.sqrt(max(cov[i, i], 0.0)) * pscale[i]) for i, name in enumerate(ESTIMATED)}
     size = {k: max(min(abs(v), abs(v0)), 1e-12) for k, v, v0 in zip(ESTIMATED, p, p0, strict=True)}
     loose = {k: std_error[k] / size[k] for k in ESTIMATED
-             if std_error[k] > MAX_RELATIVE_STD_ERROR * size[k]}
+             if std_error[k] > max_rel_std_error * size[k]}
     if loose:
         detail = ", ".join(f"{k} +-{100 * r:.0f} %" for k, r in loose.items())
         raise IllConditionedError(
@@ -894,7 +894,8 @@ METHODS = ("output-error", "thesis")
 def identify(log: RunLog, base: VehicleCoefficients,
              window_s: tuple[float | None, float | None] = (None, None),
              planes_lag_tau: float | None = THESIS_LAG_TAU, kinematics: str = "linear",
-             method: str = "output-error", name: str | None = None) -> Identification:
+             method: str = "output-error", name: str | None = None,
+             max_rel_std_error: float = MAX_RELATIVE_STD_ERROR) -> Identification:
     """Identify Zw, Zq, Mw, Mq from a run log (IV.B) and return new coefficients.
 
     Parameters
@@ -909,6 +910,8 @@ def identify(log: RunLog, base: VehicleCoefficients,
         (its ill-conditioning check guards both).
     name : str, optional
         Name of the identified vehicle.
+    max_rel_std_error : float
+        See :func:`fit_output_error`.
 
     Raises
     ------
@@ -921,7 +924,7 @@ def identify(log: RunLog, base: VehicleCoefficients,
         raise OutOfRangeError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     data = prepare(log, base.U, window_s, planes_lag_tau, kinematics)
     thesis = fit_thesis(data, base)
-    oe = fit_output_error(data, base) if method == "output-error" else None
+    oe = fit_output_error(data, base, max_rel_std_error=max_rel_std_error) if method == "output-error" else None
     est = oe.estimates() if oe is not None else thesis.estimates()
     try:
         coeffs = base.replace(name=name or f"{base.name} identified", **est)
