@@ -8,6 +8,9 @@ against the ARIES truth, the reported one-sigma standard error, and the z-score
     .venv/bin/python benchmarks/ident_noise.py --minutes 30 360 --seeds 6 11 12
     .venv/bin/python benchmarks/ident_noise.py --open-loop ...   # noise added after the run
 
+With several seeds it also prints, per run length, the RMS error over the seeds with the
+RMS z-score in brackets, and the worst error.
+
 ``--open-loop`` flies the run without noise and adds the same noise to the log afterwards,
 so the planes do not react to the noise (the closed-loop effect, see docs/ident.md).
 """
@@ -39,6 +42,8 @@ def main() -> None:
     print(f"{'min':>6} {'seed':>4} " + " ".join(f"{k + ' err % (z)':>18}" for k in ident.ESTIMATED)
           + f" {'thesis Zw/Zq/Mw/Mq err %':>28} {'s':>5}")
     for minutes in args.minutes:
+        rel_err: dict[str, list[float]] = {k: [] for k in ident.ESTIMATED}
+        z: dict[str, list[float]] = {k: [] for k in ident.ESTIMATED}
         for seed in args.seeds:
             t0 = time.perf_counter()
             sc = dataclasses.replace(base, duration_s=60.0 * minutes, seed=seed,
@@ -59,11 +64,20 @@ def main() -> None:
             cells = []
             for k in ident.ESTIMATED:
                 err = getattr(oe, k) - getattr(aries, k)
+                rel_err[k].append(100 * err / abs(getattr(aries, k)))
+                z[k].append(err / oe.std_error[k])
                 cells.append(f"{100 * err / abs(getattr(aries, k)):+8.1f} ({err / oe.std_error[k]:+5.1f})   ")
             th = " / ".join(f"{100 * (getattr(res.thesis, k) / getattr(aries, k) - 1):+.0f}"
                             for k in ident.ESTIMATED)
             print(f"{minutes:6.0f} {seed:4d} " + " ".join(f"{c:>18}" for c in cells)
                   + f" {th:>28} {time.perf_counter() - t0:5.1f}", flush=True)
+        if len(args.seeds) > 1:  # over the seeds: RMS error (%), worst |error| (%), RMS z-score
+            def rms(v: list[float]) -> float:
+                return float(np.sqrt(np.mean(np.square(v))))
+            print(f"{minutes:6.0f}  RMS " + " ".join(f"{rms(rel_err[k]):8.2f} ({rms(z[k]):5.2f})   "
+                                                      for k in ident.ESTIMATED))
+            print(f"{minutes:6.0f} worst " + " ".join(f"{max(rel_err[k], key=abs):+8.1f}           "
+                                                       for k in ident.ESTIMATED), flush=True)
 
 
 if __name__ == "__main__":

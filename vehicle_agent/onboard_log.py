@@ -47,7 +47,11 @@ class OnboardLog:
     def __init__(self, path: str | Path, flush_s: float = 0.5) -> None:
         self.path = Path(path)
         try:
+            # apart from the open: mkdir under a regular file raises FileExistsError too
             self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise CagetrackError(f"cannot create vehicle log {self.path}: {exc}") from exc
+        try:
             self._fh = open(self.path, "x", newline="")
         except FileExistsError:
             raise CagetrackError(f"vehicle log {self.path} exists already; it is never written over: "

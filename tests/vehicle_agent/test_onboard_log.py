@@ -57,3 +57,12 @@ def test_agent_with_an_existing_log_path_exits_2_before_flying(tmp_path: Path) -
     assert done.returncode == 2, done.stderr
     assert "exists already" in done.stderr
     assert path.read_text() == "an earlier flight\n"
+
+
+def test_an_uncreatable_log_path_is_a_clear_error(tmp_path: Path) -> None:
+    """A log path under a regular file cannot be created: a CagetrackError says so, naming the path."""
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("a file")
+    with pytest.raises(CagetrackError, match="cannot create vehicle log .*not-a-dir"):
+        OnboardLog(blocker / "vehicle.csv")
+    assert blocker.read_text() == "a file"
