@@ -15,6 +15,11 @@ from pathlib import Path
 
 from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError
 
+#: The planes saturation the thesis flies (0.4 rad): the agent's PLANES_LIM_RAD default, and
+#: what ground tools assume until a vehicle reports its own. Here, not in vehicle_agent, so
+#: the ground station can know it without importing the controllers (python-control, ~1 s).
+PLANES_LIMIT_DEFAULT_RAD = 0.4
+
 MAX_NAME_LEN = 16
 
 

@@ -43,14 +43,12 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from cagetrack.errors import CagetrackError
+from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD
 from gcs.telemetry import Reading
-from vehicle_agent.params import default_params
 
 log = logging.getLogger("gcs.dashboard")
 VIEWS = ("record", "serve", "spawn")
 APP_ID = "cagetrack"
-#: until the vehicle reports its own: the agent's default PLANES_LIM_RAD
-PLANES_LIMIT_RAD = float(default_params()["PLANES_LIM_RAD"])
 VEHICLE_TIMELINE = "vehicle_time"
 WALL_TIMELINE = "wall_time"
 
@@ -221,7 +219,7 @@ class Dashboard:
                 continue
             self.rec.log(f"{root}/{entry[0]}", rr.Scalars(float(r.value)))
             if r.channel == "planes_rad":
-                lim = self.planes_limit_rad.get(r.sysid, PLANES_LIMIT_RAD)
+                lim = self.planes_limit_rad.get(r.sysid, PLANES_LIMIT_DEFAULT_RAD)
                 self.rec.log(f"{root}/{LIMIT_PATHS[0]}", rr.Scalars(lim))
                 self.rec.log(f"{root}/{LIMIT_PATHS[1]}", rr.Scalars(-lim))
 

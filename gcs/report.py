@@ -21,6 +21,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cagetrack.metrics import TrackingMetrics  # noqa: E402
+from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD  # noqa: E402
 from sim_bridge.envelope import (  # noqa: E402
     PRODUCT_PARAMS,
     THESIS_PARAMS,
@@ -30,11 +31,8 @@ from sim_bridge.envelope import (  # noqa: E402
 )
 from sim_bridge.inprocess import Trace, run_scenario  # noqa: E402
 from sim_bridge.scenario import Scenario, list_scenarios, load_scenario, with_params  # noqa: E402
-from vehicle_agent.params import default_params  # noqa: E402
 
 REPORT_NAME = "thesis-reproduction.md"
-#: until the vehicle reports its own: the agent's default PLANES_LIM_RAD
-PLANES_LIMIT_RAD = float(default_params()["PLANES_LIM_RAD"])
 ENVELOPE_PERIODS_S = (12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 60.0)
 #: Option variants compared on each options scenario: (label, ES_ANTIWINDUP, ES_BUMPLESS).
 VARIANTS = (("thesis (both off)", 0, 0), ("anti-windup only", 1, 0), ("bumpless only", 0, 1),
@@ -102,7 +100,7 @@ def plot_trace(trace: Trace, path: Path) -> None:
     ax.set_title(f"{sc.name}: {sc.title}", fontsize=9)
     ax = axes[1]
     ax.plot(t, np.degrees(trace.planes_rad), "k-", lw=1.0)
-    lim = math.degrees(PLANES_LIMIT_RAD)
+    lim = math.degrees(PLANES_LIMIT_DEFAULT_RAD)
     for s in (lim, -lim):
         ax.axhline(s, color="r", ls="--", lw=0.8)
     ax.set_ylabel("planes (deg)")
@@ -153,7 +151,7 @@ def plot_options(pairs: Sequence[tuple[str, dict[str, Trace]]], path: Path, ncol
     """Thesis settings against the product's: per options scenario, depth above planes."""
     nrows = math.ceil(len(pairs) / ncols)
     fig, axes = plt.subplots(2 * nrows, ncols, figsize=(4.0 * ncols, 3.6 * nrows), squeeze=False)
-    lim = math.degrees(PLANES_LIMIT_RAD)
+    lim = math.degrees(PLANES_LIMIT_DEFAULT_RAD)
     for j, (name, traces) in enumerate(pairs):
         off, on = traces[VARIANTS[0][0]], traces[VARIANTS[-1][0]]
         r, c = 2 * (j // ncols), j % ncols

@@ -27,11 +27,9 @@ import numpy as np  # noqa: E402
 
 from cagetrack.errors import CagetrackError  # noqa: E402
 from cagetrack.metrics import TextEvent, TrackingMetrics, handoff_time_s, tracking_metrics  # noqa: E402
+from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD  # noqa: E402
 from gcs.telemetry import Fleet, Reading  # noqa: E402
-from vehicle_agent.params import default_params  # noqa: E402
 
-#: until the vehicle reports its own: the agent's default PLANES_LIM_RAD
-PLANES_LIMIT_RAD = float(default_params()["PLANES_LIM_RAD"])
 _PNG_META = {"Software": None}  # no matplotlib version in the PNG: regenerated files are identical
 
 
@@ -47,7 +45,7 @@ class VehicleRun:
     events: list[tuple[float, str]] = field(default_factory=list)
     loss_pct: float = math.nan
     frames: int = 0
-    planes_limit_rad: float = PLANES_LIMIT_RAD
+    planes_limit_rad: float = PLANES_LIMIT_DEFAULT_RAD
 
     def get(self, channel: str) -> tuple[np.ndarray, np.ndarray]:
         """(t_s, value) of a channel; empty arrays if never recorded."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cagetrack.params import ParamSpec, ParamStore
+from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD, ParamSpec, ParamStore
 from vehicle_agent.controllers.error_space import POLE_SETS
 
 POLE_SET_NAMES = ("tracking", "damped", "custom")
@@ -31,7 +31,7 @@ SPECS: tuple[ParamSpec, ...] = (
               "anti-windup: rate at which the saturated compensator is pulled back"),
     ParamSpec("ES_BUMPLESS", "bool", 0, 1, 1, "initialise the compensator so handover does not jump",
               integer=True),
-    ParamSpec("PLANES_LIM_RAD", "rad", 0.05, 0.6, 0.4, "symmetric saturation of the planes"),
+    ParamSpec("PLANES_LIM_RAD", "rad", 0.05, 0.6, PLANES_LIMIT_DEFAULT_RAD, "symmetric saturation of the planes"),
     ParamSpec("SMC_GAIN", "-", 0.1, 5.0, 1.2801, "sliding-mode leading gain (C code 1.2801, eq 19 0.4994)"),
     ParamSpec("SMC_ETA", "rad", 0.0, 5.0, 1.0, "sliding-mode switching gain eta"),
     ParamSpec("SMC_PHI", "-", 0.01, 10.0, 0.5, "sliding-mode boundary layer phi"),
