@@ -62,6 +62,28 @@ def transport_string(kind: str, port: int | None = None) -> str:
     raise CagetrackError(f"unknown transport {kind!r}: udp or zenoh")
 
 
+def _wait_listening(transport: str, gcs: subprocess.Popen, timeout_s: float = 30.0) -> None:
+    """Return once the ground station's Zenoh listener accepts TCP (the clients fail if they
+    connect first); over UDP nothing to wait for but a moment for the binds."""
+    from cagetrack.link import parse
+
+    spec = parse(transport, listen_default=True)
+    tcp = [e.split("/", 1)[1] for e in spec.endpoints if e.startswith("tcp/")]
+    if spec.kind != "zenoh" or not tcp:
+        time.sleep(0.3)
+        return
+    host, _, port = tcp[0].rpartition(":")
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end and gcs.poll() is None:
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.2):
+                return
+        except OSError:
+            time.sleep(0.05)
+    raise CagetrackError(f"the ground station is not listening on {tcp[0]} after {timeout_s:.0f} s "
+                         f"(exit code {gcs.poll()}); see its log")
+
+
 def _cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "gcs.cli", *args]
 
@@ -186,7 +208,7 @@ def start_system(transport: str, out_dir: Path, scenario: str = "sea-trial", rea
         if gcs:
             spawn("gcs", _cmd("gcs", "run", "--link", transport, "--tlog", str(system.tlog_path),
                               "--events", str(system.events_path), *gcs_args), stdin=True)
-            time.sleep(0.3)  # the zenoh listener first, so the clients connect at once
+            _wait_listening(transport, system.procs["gcs"])
         system.vehicle_log_path = numbered(out_dir / "vehicle.csv")
         spawn("agent", _cmd("agent", "--link", transport, "--scenario", scenario, *rt,
                             "--log", str(system.vehicle_log_path), *agent_args))
