@@ -37,8 +37,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from gcs.tlog import read_tlog  # noqa: E402
-from sim_bridge.inprocess import run_scenario  # noqa: E402
+from cagetrack.app.simulate import run_scenario  # noqa: E402
+from gcs.recordings.tlog import read_tlog  # noqa: E402
 from tests.gcs.trace_frames import trace_frames  # noqa: E402
 
 
@@ -57,7 +57,8 @@ def run(n: int, seconds: float, view: str, trace, burst: bool = False) -> dict:
     """One run with ``n`` vehicles for ``seconds`` of real time; returns sent/recorded counts."""
     port = _free_port()
     out = Path(tempfile.mkdtemp(prefix="bench-gcs-"))
-    gcs = subprocess.Popen([sys.executable, "-m", "gcs.cli", "gcs", "record", "--listen", f"udpin:127.0.0.1:{port}",
+    gcs = subprocess.Popen([sys.executable, "-m", "cagetrack.app",
+                            "gcs", "record", "--listen", f"udpin:127.0.0.1:{port}",
                             "--out-dir", str(out), "--view", view], cwd=REPO, stdout=subprocess.DEVNULL,
                            stderr=subprocess.PIPE, text=True)
     assert "recording to" in gcs.stderr.readline()

@@ -1,7 +1,7 @@
 """Link benchmark: lockstep speed of the 150 s sea-trial mission over UDP and Zenoh, and the
 setpoint-to-planes latency in real time.
 
-Three real processes on loopback each run (gcs.launch.start_system).
+Three real processes on loopback each run (gcs.station.launch.start_system).
 
 - Lockstep speed: 150 s of mission divided by the sim bridge's wall time from the first
   step to the last (process start-up excluded), median of ``--runs`` runs.
@@ -27,9 +27,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from gcs.demo import read_trace  # noqa: E402
-from gcs.launch import start_system, transport_string  # noqa: E402
-from sim_bridge.scenario import find_scenario  # noqa: E402
+from cagetrack.scenario import find_scenario  # noqa: E402
+from gcs.station.demo import read_trace  # noqa: E402
+from gcs.station.launch import start_system, transport_string  # noqa: E402
 
 
 def lockstep_speed(kind: str, out: Path) -> float:

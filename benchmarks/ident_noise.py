@@ -25,9 +25,9 @@ import time
 import numpy as np
 
 from cagetrack import ident
+from cagetrack.app.simulate import run_scenario
+from cagetrack.scenario import load_scenario
 from cagetrack.vehicle import load_coefficients
-from sim_bridge.inprocess import run_scenario
-from sim_bridge.scenario import load_scenario
 from sim_bridge.sensors import APPENDIX_A_NOISE
 
 

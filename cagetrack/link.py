@@ -102,7 +102,7 @@ class Link:
         self.rx_frames = 0
         self.bad_frames = 0
         self.tx_frames = 0
-        self.tlog: Any = None  # optional gcs.tlog.TlogWriter (write_frame): every frame in and out
+        self.tlog: Any = None  # optional gcs.recordings.tlog.TlogWriter (write_frame): every frame in and out
         self.on_send: Any = None  # optional callable(msg): every frame sent (the ground station's dashboard)
         self._lock = threading.Lock()
         self._rx_lock = threading.Lock()

@@ -1,149 +1,18 @@
-"""``cagetrack gcs ...``: the ground station as its own process."""
+"""``cagetrack gcs ...``: the ground station's commands in one typer app.
+
+The station process and mission flying (:mod:`gcs.station.commands`) and the operator's
+commands to vehicles, recordings and reports (:mod:`gcs.operator.commands`).
+"""
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import NoReturn
-
 import typer
-from rich.console import Console
-from rich.markup import escape
 
-from cagetrack.errors import CagetrackError
-
-err_console = Console(stderr=True, soft_wrap=True)  # messages on one line each, greppable
-
-
-def fail(message: str, hint: str = "") -> NoReturn:
-    """Print an operator-facing error (and what to do) and exit 2; every command's one way out."""
-    # escape: messages quote TOML tables like [expect], which rich would take for markup
-    err_console.print(f"[bold red]error:[/] {escape(message)}")
-    if hint:
-        err_console.print(f"[dim]{escape(hint)}[/]")
-    raise typer.Exit(2)
-
+from gcs.operator.commands import operator_app
+from gcs.station.commands import station_app
 
 gcs_app = typer.Typer(help="The ground station: relays the cage depth, commands the vehicle, records.",
                       no_args_is_help=True, add_completion=False)
-
-
-@gcs_app.command("run")
-def run(
-    link: str = typer.Option("udp:127.0.0.1:14550", "--link", help="udp:HOST:PORT or zenoh:ENDPOINT"),
-    sysid: int = typer.Option(1, "--sysid", help="the vehicle's system id"),
-    ground: str | None = typer.Option(None, "--ground",
-                                      help="override the ground link (e.g. udpin:127.0.0.1:14550)"),
-    cage: str | None = typer.Option(None, "--cage", help="override the cage-sensor link"),
-    tlog: Path | None = typer.Option(None, "--tlog",
-                                     help="record every frame here (.tlog, mavlogdump reads it)"),
-    events: Path | None = typer.Option(None, "--events", help="write the JSON event lines here too"),
-    commands: bool = typer.Option(True, "--commands/--no-commands", help="read operator commands on stdin"),
-    peer_timeout: float = typer.Option(10.0, "--peer-timeout",
-                                       help="exit when the vehicle is silent this long (s)"),
-    dashboard: str | None = typer.Option(None, "--dashboard",
-                                         help="Rerun dashboard: record (.rrd only), serve (browser), spawn (native)"),
-    rrd: Path | None = typer.Option(None, "--rrd", help="the dashboard's recording (default: beside the .tlog)"),
-    grpc_port: int = typer.Option(9876, "--grpc-port", help="rerun gRPC port (serve/spawn)"),
-    web_port: int = typer.Option(9090, "--web-port", help="web viewer port (serve)"),
-    verbose: bool = typer.Option(False, "-v"),
-) -> None:
-    """Run the ground station. Stdin commands: mode NAME, set-mode NAME, param-list, param-get NAME,
-    param-set NAME VALUE, upload FILE, quit. Events go to stdout as JSON lines."""
-    from cagetrack.node import setup_logging
-    from gcs.node import serve
-
-    setup_logging("gcs", verbose)
-    try:
-        code = serve(link, sysid, {k: v for k, v in (("ground", ground), ("cage", cage)) if v}, tlog, events,
-                     commands, peer_timeout, dashboard, rrd, grpc_port, web_port)
-    except CagetrackError as exc:
-        fail(str(exc))
-        return
-    raise typer.Exit(code)
-
-
-@gcs_app.command("mission")
-def mission(path: Path = typer.Argument(..., help="QGC WPL 110 mission file")) -> None:
-    """Check a mission file and print its items."""
-    from gcs.cli import console
-    from gcs.node import load_mission_file
-
-    try:
-        items = load_mission_file(path)
-    except CagetrackError as exc:
-        fail(str(exc))
-        return
-    for i, it in enumerate(items):
-        console.print(f"{i}: {it.kind} duration {it.duration_s:g} s depth {it.depth_m:g} m")
-
-
-@gcs_app.command("fly")
-def fly(
-    scenario: str = typer.Argument(..., help="scenario name or TOML file with an [expect] table"),
-    link: str = typer.Option("udp:127.0.0.1:14550", "--link", help="udp:HOST:PORT or zenoh:ENDPOINT"),
-    out: Path = typer.Option(Path("runs/mission"), "--out",
-                             help="results: flight-NN.tlog, events-NN.jsonl, metrics.json, report.md, ..."),
-    sysid: int = typer.Option(1, "--sysid", help="the vehicle's system id"),
-    timeout: float = typer.Option(600.0, "--timeout", help="give up after this long (s, wall)"),
-    startup_timeout: float = typer.Option(120.0, "--startup-timeout",
-                                          help="give up if no vehicle heartbeat this long (s)"),
-    peer_timeout: float = typer.Option(10.0, "--peer-timeout", help="vehicle silent this long: lost (s)"),
-    ready_file: Path | None = typer.Option(None, "--ready-file",
-                                           help="written once the links are open, removed at exit"),
-    rrd: bool = typer.Option(True, "--rrd/--no-rrd", help="also write a Rerun recording"),
-    verbose: bool = typer.Option(False, "-v"),
-) -> None:
-    """Fly a mission as the ground station and judge it by the scenario's [expect] criteria
-    on what was recorded. Exit 0 pass, 1 failed criteria, 2 bad input, 3 no mission to judge."""
-    from cagetrack.node import setup_logging
-    from gcs.cli import console, err_console
-    from gcs.mission_fly import fly_and_judge
-
-    setup_logging("gcs", verbose)
-    try:
-        code, doc = fly_and_judge(link, scenario, out, rrd=rrd, sysid=sysid, timeout_s=timeout,
-                                  startup_timeout_s=startup_timeout, peer_timeout_s=peer_timeout,
-                                  ready_file=ready_file)
-    except CagetrackError as exc:
-        fail(str(exc), "criteria go in the scenario's [expect] table; see gcs/mission_check.py")
-        return
-    if doc is None:
-        err_console.print(f"[bold red]no mission to judge (exit {code}); recordings in {out}/[/]")
-        raise typer.Exit(code)
-    for c in doc["criteria"]:
-        ok = c["passed"]
-        console.print(("[green]" if ok else "[bold red]") + f"{c['metric']} = {c['measured']} "
-                      f"(limit {c['limit']}): {'pass' if ok else 'FAIL'}[/]")
-    console.print(f"{doc['steps_recorded']} of {doc['steps_flown']} steps recorded; gaps {doc['gaps_s']}; "
-                  f"results in {out}/")
-    if code:
-        err_console.print(f"[bold red]mission {doc['scenario']} FAILED its criteria[/]")
-    else:
-        console.print(f"[bold green]mission {doc['scenario']} passed its criteria[/]")
-    raise typer.Exit(code)
-
-
-@gcs_app.command("check-restart")
-def check_restart_cmd(
-    out: Path = typer.Argument(..., help="the mission runner's results folder"),
-    scenario: str = typer.Option("sea-trial", "--scenario", help="the scenario flown"),
-    trace: Path | None = typer.Option(None, "--trace", help="the sim bridge's trace CSV (vehicle side)"),
-    min_gap: float = typer.Option(10.0, "--min-gap", help="vehicle time the station must have missed (s)"),
-) -> None:
-    """Check what a ground-station restart left: two readable recordings around a gap, the
-    vehicle picked up again, and (with --trace) the vehicle tracking on through the gap."""
-    from cagetrack.node import setup_logging
-    from gcs.cli import console, err_console
-    from gcs.mission_fly import check_restart
-
-    setup_logging("check-restart")
-    try:
-        failures = check_restart(out, scenario, trace, min_gap)
-    except CagetrackError as exc:
-        fail(str(exc))
-        return
-    for f in failures:
-        err_console.print(f"[bold red]{f}[/]")
-    if failures:
-        raise typer.Exit(1)
-    console.print("[bold green]restart: both recordings readable, vehicle picked up again, tracking held[/]")
+for part in (station_app, operator_app):
+    gcs_app.registered_commands.extend(part.registered_commands)
+    gcs_app.registered_groups.extend(part.registered_groups)

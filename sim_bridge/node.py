@@ -29,9 +29,9 @@ from pathlib import Path
 from cagetrack import messages as mm
 from cagetrack.link import Inbox, Link
 from cagetrack.node import Every, StopFlag
+from cagetrack.scenario import Scenario
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.plant import LinearPlant
-from sim_bridge.scenario import Scenario
 from sim_bridge.sensors import SensorModel
 
 mav = mm.mavlink
@@ -182,7 +182,7 @@ def serve(transport: str, scenario: str, lockstep: bool = True, trace_path: Path
           peer_timeout_s: float = 15.0) -> int:
     """Open the links, fly the scenario, write the trace; the ``cagetrack sim-bridge`` command."""
     from cagetrack.link import open_links
-    from sim_bridge.scenario import load_scenario
+    from cagetrack.scenario import load_scenario
 
     stop = StopFlag()
     stop.install()

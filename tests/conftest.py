@@ -49,7 +49,7 @@ def chromium() -> str:
 @pytest.fixture
 def systems():
     """A list to register started Systems in; every child is stopped after the test."""
-    started: list = []  # gcs.launch.System
+    started: list = []  # gcs.station.launch.System
     yield started
     for s in started:
         s.close(grace_s=3.0)

@@ -33,14 +33,15 @@ from pymavlink.dialects.v20.common import MAVLink_message
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError, ModeChangeRefused
 from cagetrack.link import Inbox, Link
+from cagetrack.mission import MissionItem
 from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
 from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import SensorSample
 from vehicle_agent.core import VehicleCore
-from vehicle_agent.mission import MissionItem
 from vehicle_agent.onboard_log import OnboardLog
 from vehicle_agent.scenario_program import ScenarioProgram
+from vehicle_agent.step import StepRunner
 
 mav = mm.mavlink
 log = logging.getLogger("agent")
@@ -93,10 +94,7 @@ class AgentNode:
         self.inbox = inbox
         self.core = core
         self.lockstep = lockstep
-        self.start_mode = start_mode
-        self.program = program
-        self._program_refusal: str | None = None
-        self._program_end_said = False
+        self.runner = StepRunner(core, program, start_mode)
         self.sysid = sysid
         self.setpoint_wait_s = setpoint_wait_s
         self.peer_timeout_s = peer_timeout_s
@@ -272,40 +270,13 @@ class AgentNode:
 
     def step(self, s: mm.HilSample, sp: CageSetpoint | None) -> None:
         """One control step on a sensor sample (and its setpoint in lockstep)."""
-        core = self.core
-        if sp is not None:
-            core.push_setpoint(sp)
         sensed = SensorSample(s.t_s, s.depth_m, s.pitch_rad, s.pitch_rate_rad_s, s.depth_rate_m_s)
-        core.sense(sensed)
-        if self.program is not None:
-            latest = core.ctx.cage.latest
-            try:
-                self.program.before_control(core, s.t_s, latest.depth_m if latest is not None else None,
-                                            starting=self.start_mode is not None)
-            except ValueError as exc:
-                # e.g. DEPTH_MAX_M lowered in flight below a scheduled depth: the old target is
-                # kept, and said once per reason (not at every step the schedule asks again)
-                if str(exc) != self._program_refusal:
-                    self.say(f"scenario hold depth refused at t = {s.t_s:.3f} s, target kept: {exc}", "warning")
-                self._program_refusal = str(exc)
-        if self.start_mode is not None:
-            # Entered at the first step whose preconditions hold (in real time the first
-            # cage setpoint may come a step after the first sensor data).
-            try:
-                core.set_mode(self.start_mode, "start mode")
-                self.start_mode = None
-            except ModeChangeRefused as exc:
-                core.ctx.events.clear()
-                if self.steps == 0:
-                    log.warning("start mode not yet possible (%s): retrying each step", exc)
-        res = core.control()
-        planes = res.planes_rad
-        if self.program is not None:
-            planes = self.program.planes_rad(s.t_s, res.planes_rad, res.mode)
-            if self.program.ended is not None and not self._program_end_said:
-                self._program_end_said = True
-                self.say(f"scenario programme ended ({self.program.ended}): no more scenario hold "
-                         "targets or planes test signal")
+        stepped = self.runner.step(sensed, sp)
+        if stepped.start_refusal is not None:
+            log.warning("start mode not yet possible (%s): retrying each step", stepped.start_refusal)
+        for text, severity in stepped.notes:
+            self.say(text, severity)
+        res, planes = stepped.result, stepped.planes_rad
         t_us = s.time_usec
         self.steps += 1
         self.last_t_us = t_us
@@ -502,8 +473,8 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
     targets, planes test signal: :class:`ScenarioProgram`); ``start_mode`` overrides the mode.
     """
     from cagetrack.link import open_links
-    from sim_bridge.inprocess import make_core
-    from sim_bridge.scenario import load_scenario
+    from cagetrack.scenario import load_scenario
+    from vehicle_agent.step import core_for
 
     stop = StopFlag()
     stop.install()
@@ -511,7 +482,7 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
     program: ScenarioProgram | None = None
     if scenario is not None:
         sc = load_scenario(scenario)
-        core = make_core(sc)
+        core = core_for(sc)
         mode = sc.mode
         program = ScenarioProgram(sc, core)
     else:

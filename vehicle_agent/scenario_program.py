@@ -1,11 +1,11 @@
 """What a scenario asks of the vehicle's own software, step by step.
 
-A scenario (``sim_bridge.scenario``) describes the plant, the cage and the sensors, which the
-simulator owns, and also a test programme that runs on the vehicle: the depth-hold target
+A scenario (``cagetrack.scenario``, the shared format) describes the plant, the cage and the
+sensors, which the simulator owns, and also a test programme that runs on the vehicle: the depth-hold target
 (a fixed depth, the cage's depth, or a schedule of depth changes) and an identification test
-signal added to the planes command. This class is that programme. The in-process loop
-(``sim_bridge.inprocess.run_scenario``) and the agent process (``vehicle_agent.node``) both
-call it, so a scenario flies the same in process and over three processes.
+signal added to the planes command. This class is that programme. The vehicle's step
+(:class:`vehicle_agent.step.StepRunner`), taken by the in-process simulation and by the agent
+process alike, calls it, so a scenario flies the same in process and over three processes.
 
 The programme runs while the vehicle is in the scenario's mode. Once it has been in it and
 leaves it (an operator's mode change, a failsafe), the programme ends for good: no more
@@ -16,13 +16,9 @@ No I/O; the caller passes the time, the mode and the cage depth it has.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 from cagetrack.modes import Mode
+from cagetrack.scenario import Scenario, planes_dither
 from vehicle_agent.core import VehicleCore
-
-if TYPE_CHECKING:
-    from sim_bridge.scenario import Scenario
 
 
 class ScenarioProgram:
@@ -42,8 +38,6 @@ class ScenarioProgram:
     """
 
     def __init__(self, scenario: Scenario, core: VehicleCore) -> None:
-        from sim_bridge.scenario import planes_dither
-
         self.sc = scenario
         self.planes_limit_rad = float(core.ctx.coeffs.planes_limit_rad)
         self.dither = planes_dither(scenario)  # shape (steps,) or None

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from cagetrack import ident
+from cagetrack.app.simulate import run_scenario
 from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError
+from cagetrack.scenario import load_scenario
 from cagetrack.vehicle import load_coefficients, save_coefficients
-from sim_bridge.inprocess import run_scenario
-from sim_bridge.scenario import load_scenario
 
 ARIES = load_coefficients("aries")
 TRUTH = {k: getattr(ARIES, k) for k in ident.ESTIMATED}

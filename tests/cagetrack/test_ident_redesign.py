@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 
 from cagetrack import ident
+from cagetrack.app.simulate import run_scenario
+from cagetrack.scenario import SCENARIO_DIR, load_scenario
 from cagetrack.vehicle import load_coefficients, save_coefficients
-from sim_bridge.inprocess import run_scenario
-from sim_bridge.scenario import SCENARIO_DIR, load_scenario
 
 ARIES = load_coefficients("aries")
 #: The changed vehicle: each identified coefficient 20 % away from ARIES (a heavier,

@@ -10,9 +10,9 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from cagetrack import ident
+from cagetrack.app.simulate import Trace, run_scenario
+from cagetrack.scenario import load_scenario
 from cagetrack.vehicle import load_coefficients
-from sim_bridge.inprocess import Trace, run_scenario
-from sim_bridge.scenario import load_scenario
 
 ARIES = load_coefficients("aries")
 

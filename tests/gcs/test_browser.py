@@ -12,8 +12,8 @@ import time
 from collections import Counter
 from urllib.parse import urlparse
 
-from gcs.launch import free_port
-from sim_bridge.inprocess import run_scenario
+from cagetrack.app.simulate import run_scenario
+from gcs.station.launch import free_port
 from tests.conftest import REPO
 from tests.gcs.headless_chromium import Chromium
 from tests.gcs.test_dashboard import blueprint_view_origins, rrd_rows
@@ -50,7 +50,8 @@ def send_frames(port: int, sysids: tuple[int, ...], steps: int, speedup: float =
 def test_web_viewer_shows_two_vehicles_without_errors(tmp_path, chromium):
     """`cagetrack gcs dashboard --view serve` serves the viewer; Chromium loads it without errors; screenshot kept."""
     udp, grpc, web = free_port(), free_port(), free_port()
-    gcs = subprocess.Popen([sys.executable, "-m", "gcs.cli", "gcs", "dashboard", "--listen", f"udpin:127.0.0.1:{udp}",
+    gcs = subprocess.Popen([sys.executable, "-m", "cagetrack.app",
+                            "gcs", "dashboard", "--listen", f"udpin:127.0.0.1:{udp}",
                             "--view", "serve", "--grpc-port", str(grpc), "--web-port", str(web),
                             "--out-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                            text=True, cwd=REPO)
@@ -101,7 +102,7 @@ def test_web_viewer_shows_two_vehicles_without_errors(tmp_path, chromium):
     for s in (1, 2):
         assert rows[f"/vehicles/{s}/depth/vehicle"] == 400
     assert {"vehicles/1/depth", "vehicles/2/depth"} <= max(blueprint_view_origins(rrds[0]), key=len)
-    from gcs.tlog import read_tlog
+    from gcs.recordings.tlog import read_tlog
 
     srcs = Counter(m.get_srcSystem() for _t, m in read_tlog(tlogs[0]))
     assert srcs[1] > 0 and srcs[2] > 0 and sum(srcs.values()) == sent

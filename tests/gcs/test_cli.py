@@ -6,7 +6,7 @@ import csv
 import subprocess
 import sys
 
-CLI = [sys.executable, "-m", "gcs.cli"]
+CLI = [sys.executable, "-m", "cagetrack.app"]
 
 
 def run(*args: str, cwd=None) -> subprocess.CompletedProcess:

@@ -14,7 +14,7 @@ ARIES = load_coefficients("aries")
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "gcs.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "cagetrack.app", *args], capture_output=True, text=True,
                           timeout=240, env={"COLUMNS": "200", "PATH": "/usr/bin:/bin"})
 
 

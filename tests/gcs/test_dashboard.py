@@ -7,9 +7,9 @@ from collections import Counter
 import pytest
 from rerun.chunk import RrdReader
 
-from gcs.dashboard import Dashboard
-from gcs.telemetry import Fleet
-from sim_bridge.inprocess import run_scenario
+from cagetrack.app.simulate import run_scenario
+from gcs.dashboard.rerun_dashboard import Dashboard
+from gcs.dashboard.telemetry import Fleet
 from tests.gcs.trace_frames import trace_frames
 
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
-from gcs.launch import start_system, transport_string
+from gcs.station.launch import start_system, transport_string
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -57,7 +57,7 @@ def test_processes_exit_when_their_peer_dies(tmp_path, systems):
 @pytest.mark.timeout(200)
 def test_demo_flies_sea_trial_and_leaves_a_tlog(tmp_path):
     """`cagetrack demo` prints the table (handoff at 40 s) and leaves a .tlog mavutil can read."""
-    out = subprocess.run([sys.executable, "-m", "gcs.cli", "demo", "--transport", "udp",
+    out = subprocess.run([sys.executable, "-m", "cagetrack.app", "demo", "--transport", "udp",
                           "--runs", str(tmp_path)], capture_output=True, text=True, timeout=180, cwd=ROOT)
     assert out.returncode == 0, out.stderr
     assert "handoff at" in out.stdout and "40.000 s" in out.stdout
@@ -73,7 +73,7 @@ def test_demo_flies_sea_trial_and_leaves_a_tlog(tmp_path):
 @pytest.mark.timeout(120)
 def test_demo_ctrl_c_stops_every_process(tmp_path):
     """Ctrl-C (SIGINT to the process group) stops the demo and its three children promptly."""
-    p = subprocess.Popen([sys.executable, "-m", "gcs.cli", "demo", "--realtime", "--transport", "udp",
+    p = subprocess.Popen([sys.executable, "-m", "cagetrack.app", "demo", "--realtime", "--transport", "udp",
                           "--runs", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, cwd=ROOT, start_new_session=True)
     try:

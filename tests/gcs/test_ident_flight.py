@@ -29,11 +29,11 @@ import numpy as np
 import pytest
 
 from cagetrack import ident
+from cagetrack.app.simulate import Trace, run_scenario
+from cagetrack.scenario import SCENARIO_DIR, load_scenario
 from cagetrack.vehicle import load_coefficients
-from gcs.demo import read_trace
-from gcs.launch import start_system, transport_string
-from sim_bridge.inprocess import Trace, run_scenario
-from sim_bridge.scenario import SCENARIO_DIR, load_scenario
+from gcs.station.demo import read_trace
+from gcs.station.launch import start_system, transport_string
 
 ARIES = load_coefficients("aries")
 WINDOW = (10.0, None)  # as docs/ident.md: skip the first approach to the schedule
@@ -106,7 +106,7 @@ def fly_and_identify(tmp_path: Path, duration_s: float, noise: bool, systems: li
 
 
 def cli_ident(tlog: Path, out: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "gcs.cli", "ident", str(tlog), "--window", "10:",
+    return subprocess.run([sys.executable, "-m", "cagetrack.app", "ident", str(tlog), "--window", "10:",
                            "--out", str(out)], capture_output=True, text=True, timeout=120,
                           env={"COLUMNS": "200", "PATH": "/usr/bin:/bin"})
 

@@ -8,11 +8,11 @@ from collections import Counter
 
 import pytest
 
-from gcs.demo import read_trace
-from gcs.launch import start_system, transport_string
-from gcs.runreport import load_run
-from gcs.tlog import read_tlog
-from sim_bridge.inprocess import run_scenario
+from cagetrack.app.simulate import run_scenario
+from gcs.recordings.runreport import load_run
+from gcs.recordings.tlog import read_tlog
+from gcs.station.demo import read_trace
+from gcs.station.launch import start_system, transport_string
 from tests.conftest import REPO
 from tests.gcs.test_dashboard import blueprint_view_origins, rrd_rows
 

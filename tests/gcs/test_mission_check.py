@@ -11,11 +11,11 @@ import pytest
 
 from cagetrack.errors import CagetrackError
 from cagetrack.metrics import TrackingMetrics
-from gcs.mission_check import judge, parse_expect
+from gcs.station.judge import judge, parse_expect
 
 REPO = Path(__file__).resolve().parents[2]
 MUST_FAIL = REPO / "docker" / "scenarios" / "must-fail-cage-period.toml"
-CLI = [sys.executable, "-m", "gcs.cli"]
+CLI = [sys.executable, "-m", "cagetrack.app"]
 
 
 def run(*args: str) -> subprocess.CompletedProcess:

@@ -12,8 +12,8 @@ import pytest
 from pymavlink import mavutil
 
 from cagetrack.errors import CagetrackError
-from gcs.launch import free_port
-from gcs.node import load_mission_file
+from gcs.station.launch import free_port
+from gcs.station.node import load_mission_file
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = ROOT / "missions" / "sea-trial.waypoints"
@@ -46,7 +46,7 @@ def test_bad_mission_files_are_refused(tmp_path, text, why):
 def test_gcs_upload_resends_until_the_vehicle_answers(tmp_path):
     """The gcs resends MISSION_COUNT when unanswered, then completes the handshake."""
     port, cage = free_port(), free_port()
-    gcs = subprocess.Popen([sys.executable, "-m", "gcs.cli", "gcs", "run",
+    gcs = subprocess.Popen([sys.executable, "-m", "cagetrack.app", "gcs", "run",
                             "--ground", f"udpin:127.0.0.1:{port}", "--cage", f"udpin:127.0.0.1:{cage}"],
                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                            text=True, cwd=ROOT)

@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from gcs.launch import start_system, transport_string
-from gcs.mission_fly import check_restart, next_recording, read_recordings, recordings
-from sim_bridge.inprocess import run_scenario
-from sim_bridge.scenario import load_scenario
+from cagetrack.app.simulate import run_scenario
+from cagetrack.scenario import load_scenario
+from gcs.station.fly import check_restart, next_recording, read_recordings, recordings
+from gcs.station.launch import start_system, transport_string
 
 REPO = Path(__file__).resolve().parents[2]
 MUST_FAIL = REPO / "docker" / "scenarios" / "must-fail-cage-period.toml"
-CLI = [sys.executable, "-m", "gcs.cli"]
+CLI = [sys.executable, "-m", "cagetrack.app"]
 
 
 def fly(scenario: str, out: Path, *extra: str) -> subprocess.Popen:
@@ -53,7 +53,7 @@ def fly_mission(scenario: str, out: Path, systems: list) -> tuple[int, str]:
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory):
     """One sea-trial mission flown by the three processes, the ground station judging it."""
-    from gcs.launch import System
+    from gcs.station.launch import System
 
     out = tmp_path_factory.mktemp("sea-trial")
     started: list[System] = []

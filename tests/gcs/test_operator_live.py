@@ -13,15 +13,15 @@ from collections import Counter
 
 import pytest
 
-from gcs.fleet_link import FleetLink
-from gcs.launch import free_port, stop_processes
+from gcs.operator.fleet_link import FleetLink
+from gcs.station.launch import free_port, stop_processes
 from tests.conftest import REPO
 
-AGENT_CWD = REPO  # where `python -m gcs.cli agent` / `sim-bridge` come from
+AGENT_CWD = REPO  # where `python -m cagetrack.app agent` / `sim-bridge` come from
 
 
 def _start(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "gcs.cli", *args], cwd=AGENT_CWD, stdout=subprocess.DEVNULL,
+    return subprocess.Popen([sys.executable, "-m", "cagetrack.app", *args], cwd=AGENT_CWD, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
 
 
@@ -51,7 +51,7 @@ def fleet():
 
 def gcs(*args: str, timeout: float = 90) -> subprocess.CompletedProcess:
     """Run `cagetrack gcs ...` to completion."""
-    return subprocess.run([sys.executable, "-m", "gcs.cli", "gcs", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=REPO)
 
 
@@ -186,7 +186,7 @@ def test_record_holds_both_vehicles(fleet, tmp_path):
     """`gcs record` for 3 s writes a .tlog and an .rrd with both vehicles' telemetry."""
     res = gcs("record", "--listen", fleet, "--out-dir", str(tmp_path), "--duration", "3")
     assert res.returncode == 0, res.stderr
-    from gcs.tlog import read_tlog
+    from gcs.recordings.tlog import read_tlog
     from tests.gcs.test_dashboard import rrd_rows
 
     (tlog,) = list(tmp_path.glob("*.tlog"))

@@ -10,14 +10,14 @@ from collections import Counter
 
 import pytest
 
-from gcs.launch import free_port, stop_processes
-from gcs.tlog import read_tlog
+from gcs.recordings.tlog import read_tlog
+from gcs.station.launch import free_port, stop_processes
 from tests.conftest import REPO
 from tests.gcs.test_dashboard import rrd_rows
 
 
 def _cli(*args: str, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "gcs.cli", *args], cwd=REPO, text=True, **kw)
+    return subprocess.Popen([sys.executable, "-m", "cagetrack.app", *args], cwd=REPO, text=True, **kw)
 
 
 @pytest.mark.timeout(240)
@@ -38,14 +38,14 @@ def test_two_vehicles_over_zenoh_record_status_and_mode(tmp_path):
         status = None
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
-            status = subprocess.run([sys.executable, "-m", "gcs.cli", "gcs", "status", "--listen", client,
+            status = subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", "status", "--listen", client,
                                      "--seconds", "2"], capture_output=True, text=True, timeout=60, cwd=REPO)
             rows = [ln for ln in status.stdout.splitlines() if ln.startswith("│")]
             if len(rows) == 2:
                 break
         assert status is not None and status.returncode == 0, status.stderr if status else ""
         assert [r.split("│")[1].strip() for r in rows] == ["1", "2"]
-        mode = subprocess.run([sys.executable, "-m", "gcs.cli", "gcs", "mode", "depth_hold", "--vehicle", "2",
+        mode = subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", "mode", "depth_hold", "--vehicle", "2",
                                "--listen", client], capture_output=True, text=True, timeout=60, cwd=REPO)
         assert mode.returncode == 0 and "accepted" in mode.stdout, mode.stderr
         time.sleep(1.5)

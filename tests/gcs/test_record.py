@@ -10,16 +10,17 @@ import time
 
 import pytest
 
-from gcs.launch import free_port
-from gcs.tlog import read_tlog
-from sim_bridge.inprocess import run_scenario
+from cagetrack.app.simulate import run_scenario
+from gcs.recordings.tlog import read_tlog
+from gcs.station.launch import free_port
 from tests.conftest import REPO
 from tests.gcs.trace_frames import trace_frames
 
 
 def start_record(tmp_path, port: int, *extra: str) -> subprocess.Popen:
     """Start the recorder and wait until it says where it records."""
-    proc = subprocess.Popen([sys.executable, "-m", "gcs.cli", "gcs", "record", "--listen", f"udpin:127.0.0.1:{port}",
+    proc = subprocess.Popen([sys.executable, "-m", "cagetrack.app",
+                             "gcs", "record", "--listen", f"udpin:127.0.0.1:{port}",
                              "--out-dir", str(tmp_path), *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, cwd=REPO)
     line = proc.stderr.readline()
@@ -98,14 +99,16 @@ def test_restart_writes_a_new_file_and_keeps_the_old(tmp_path, frames):
 
 def test_bad_listen_address_and_busy_port_fail_clearly(tmp_path):
     """A malformed connection string or a port already taken exits 2 with what to do."""
-    res = subprocess.run([sys.executable, "-m", "gcs.cli", "gcs", "record", "--listen", "udpin:nowhere",
-                          "--out-dir", str(tmp_path)], capture_output=True, text=True, timeout=60, cwd=REPO)
+    res = subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", "record", "--listen", "udpin:nowhere",
+                          "--out-dir", str(tmp_path)],
+                             capture_output=True, text=True, timeout=60, cwd=REPO)
     assert res.returncode == 2 and "bad connection string" in res.stderr and "udpin:127.0.0.1:14550" in res.stderr
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as busy:
         busy.bind(("127.0.0.1", 0))
         port = busy.getsockname()[1]
-        res = subprocess.run([sys.executable, "-m", "gcs.cli", "gcs", "record", "--listen", f"udpin:127.0.0.1:{port}",
-                              "--out-dir", str(tmp_path)], capture_output=True, text=True, timeout=60, cwd=REPO)
+        res = subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", "record",
+                              "--listen", f"udpin:127.0.0.1:{port}", "--out-dir", str(tmp_path)],
+                             capture_output=True, text=True, timeout=60, cwd=REPO)
     assert res.returncode == 2 and "cannot listen" in res.stderr and "another port" in res.stderr
     assert not list(tmp_path.glob("*.tlog"))  # a failed start leaves no empty recording behind
 
@@ -118,7 +121,7 @@ def test_spawn_without_a_usable_display_fails_clearly(tmp_path, display):
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     if display:
         env["DISPLAY"] = display
-    res = subprocess.run([sys.executable, "-m", "gcs.cli", "gcs", "dashboard", "--view", "spawn", "--listen",
+    res = subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", "dashboard", "--view", "spawn", "--listen",
                           f"udpin:127.0.0.1:{free_port()}", "--grpc-port", str(free_port()), "--out-dir",
                           str(tmp_path)], capture_output=True, text=True, timeout=120, cwd=REPO, env=env)
     assert res.returncode == 2, res.stderr

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from gcs.report import REPORT_NAME, build_report, handoff_jump_rad, max_planes_step_rad, overshoot_m
-from sim_bridge.inprocess import run_scenario
-from sim_bridge.scenario import list_scenarios, load_scenario, with_params
+from cagetrack.app.report import REPORT_NAME, build_report, handoff_jump_rad, max_planes_step_rad, overshoot_m
+from cagetrack.app.simulate import run_scenario
+from cagetrack.scenario import list_scenarios, load_scenario, with_params
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 CAGETRACK = Path(sys.executable).with_name("cagetrack")

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from gcs.recorder import Recorder
-from gcs.runreport import load_run, metrics_rows, write_report
-from sim_bridge.inprocess import run_scenario
+from cagetrack.app.simulate import run_scenario
+from gcs.recordings.recorder import Recorder
+from gcs.recordings.runreport import load_run, metrics_rows, write_report
 from tests.gcs.trace_frames import trace_frames
 
 
@@ -81,7 +81,7 @@ def test_report_and_replay_commands(recorded, tmp_path):
     from tests.gcs.test_dashboard import rrd_rows
 
     trace, tlog, _rrd = recorded
-    cli = [sys.executable, "-m", "gcs.cli", "gcs"]
+    cli = [sys.executable, "-m", "cagetrack.app", "gcs"]
     res = subprocess.run([*cli, "report", str(tlog), "--out-dir", str(tmp_path)], capture_output=True, text=True,
                          timeout=120, cwd=REPO)
     assert res.returncode == 0, res.stderr

@@ -12,7 +12,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from cagetrack import messages as mm
-from gcs.launch import free_port
+from gcs.station.launch import free_port
 from tests.conftest import REPO
 
 
@@ -21,7 +21,7 @@ def test_relay_forwards_finite_cage_readings_only():
     """A NaN cage depth is refused with a message; the finite readings around it reach the vehicle as setpoints."""
     ground, cage = free_port(), free_port()
     vehicle_mav, cage_mav = mm.new_mav(1, mm.VEHICLE_COMPID), mm.new_mav(mm.CAGE_SYSID, 1)
-    relay = subprocess.Popen([sys.executable, "-m", "gcs.cli", "gcs", "setpoint", "relay", "--vehicle", "1",
+    relay = subprocess.Popen([sys.executable, "-m", "cagetrack.app", "gcs", "setpoint", "relay", "--vehicle", "1",
                               "--listen", f"udpin:127.0.0.1:{ground}", "--cage", f"udpin:127.0.0.1:{cage}",
                               "--seconds", "6", "--wait", "20"], cwd=REPO, stdout=subprocess.PIPE,
                              stderr=subprocess.PIPE, text=True)

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from gcs.tlog import TlogWriter, read_tlog
-from sim_bridge.inprocess import run_scenario
+from cagetrack.app.simulate import run_scenario
+from gcs.recordings.tlog import TlogWriter, read_tlog
 from tests.gcs.trace_frames import trace_frames
 
 

@@ -1,7 +1,7 @@
 """MAVLink frames of an in-process run, as the protocol puts them on the wire.
 
 A test source for the ground station's decoding, dashboard, recording and report, built
-from :func:`sim_bridge.inprocess.run_scenario` with pymavlink's own encoder (frames are
+from :func:`cagetrack.app.simulate.run_scenario` with pymavlink's own encoder (frames are
 packed and parsed back, so srcSystem and sequence numbers are real). The live-process
 tests use the real vehicle agent instead.
 """
@@ -13,8 +13,8 @@ from collections.abc import Iterator
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from cagetrack.app.simulate import Trace
 from cagetrack.modes import Mode
-from sim_bridge.inprocess import Trace
 
 
 def _packer(sysid: int, compid: int) -> tuple[mavlink.MAVLink, mavlink.MAVLink]:

@@ -7,7 +7,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from gcs.launch import free_port, start_system, transport_string
+from gcs.station.launch import free_port, start_system, transport_string
 
 
 def recv(m, types, timeout_s=5.0, cond=lambda msg: True):

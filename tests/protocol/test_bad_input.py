@@ -11,9 +11,9 @@ import pytest
 from pymavlink import mavutil
 
 from cagetrack import messages as mm
-from gcs.demo import read_trace
-from gcs.launch import start_system, transport_string
-from sim_bridge.inprocess import run_scenario
+from cagetrack.app.simulate import run_scenario
+from gcs.station.demo import read_trace
+from gcs.station.launch import start_system, transport_string
 from tests.protocol.conftest import recv as _recv
 
 

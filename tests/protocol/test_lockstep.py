@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcs.demo import handoff_from_events, read_trace
-from gcs.launch import start_system, transport_string
-from sim_bridge.inprocess import run_scenario
+from cagetrack.app.simulate import run_scenario
+from gcs.station.demo import handoff_from_events, read_trace
+from gcs.station.launch import start_system, transport_string
 
 
 @pytest.mark.timeout(240)

@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 
 from cagetrack import messages as mm
+from cagetrack.app.simulate import run_scenario
 from cagetrack.errors import CagetrackError, NonFiniteInputError
+from cagetrack.scenario import load_scenario
 from cagetrack.vehicle import load_coefficients
-from sim_bridge.inprocess import make_core, run_scenario
 from sim_bridge.plant import LinearPlant
-from sim_bridge.scenario import load_scenario
 from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import SensorSample
+from vehicle_agent.step import core_for as make_core
 
 
 def _wire(msgs):

@@ -9,8 +9,8 @@ import pytest
 from pymavlink import mavutil
 
 from cagetrack.modes import Mode
-from gcs.demo import read_trace
-from gcs.launch import start_system, transport_string
+from gcs.station.demo import read_trace
+from gcs.station.launch import start_system, transport_string
 
 
 def _tlog(path):

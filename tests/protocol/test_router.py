@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gcs.demo import read_trace
-from gcs.launch import free_port, start_system
-from sim_bridge.inprocess import run_scenario
+from cagetrack.app.simulate import run_scenario
+from gcs.station.demo import read_trace
+from gcs.station.launch import free_port, start_system
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -22,7 +22,7 @@ def test_sea_trial_lockstep_through_a_zenoh_router(tmp_path, systems):
     """With `cagetrack router` in the middle and all three as clients the trace still matches."""
     port = free_port()
     config = ROOT / "docs" / "zenoh-router.json5"
-    router = subprocess.Popen([sys.executable, "-m", "gcs.cli", "router", "--config", str(config),
+    router = subprocess.Popen([sys.executable, "-m", "cagetrack.app", "router", "--config", str(config),
                                "--listen", f"tcp/127.0.0.1:{port}"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:

@@ -8,9 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from gcs.demo import read_trace
-from gcs.launch import start_system, transport_string
-from sim_bridge.scenario import find_scenario
+from cagetrack.scenario import find_scenario
+from gcs.station.demo import read_trace
+from gcs.station.launch import start_system, transport_string
 
 
 @pytest.mark.timeout(150)

@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cagetrack.vehicle import full_model, load_coefficients
-from sim_bridge.envelope import (
+from cagetrack.app.envelope import (
     PRODUCT_PARAMS,
     THESIS_PARAMS,
     authority_bound_m,
@@ -14,6 +13,7 @@ from sim_bridge.envelope import (
     square_wave_bound_m,
     tracks,
 )
+from cagetrack.vehicle import full_model, load_coefficients
 
 
 def test_bound_is_the_planes_limit_times_the_eq51_frequency_response():

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cagetrack.app.simulate import run_scenario
 from cagetrack.errors import CagetrackError, OutOfRangeError
+from cagetrack.scenario import load_scenario
 from cagetrack.vehicle import load_coefficients
-from sim_bridge.inprocess import run_scenario
 from sim_bridge.plant import LinearPlant
-from sim_bridge.scenario import load_scenario
 from sim_bridge.sensors import APPENDIX_A_NOISE
 
 

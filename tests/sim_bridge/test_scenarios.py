@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from cagetrack.app.simulate import TRACE_COLUMNS, run_scenario
 from cagetrack.errors import CagetrackError
-from sim_bridge.inprocess import TRACE_COLUMNS, run_scenario
-from sim_bridge.scenario import list_scenarios, load_scenario
+from cagetrack.scenario import list_scenarios, load_scenario
 
 DT = 0.125
 

@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 
+from cagetrack.app.simulate import run_scenario
+from cagetrack.scenario import load_scenario
 from cagetrack.vehicle import design_model, load_coefficients
-from sim_bridge.inprocess import run_scenario
-from sim_bridge.scenario import load_scenario
 from vehicle_agent.controllers.error_space import ErrorSpaceController, design_error_space
 
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from sim_bridge.inprocess import run_scenario
-from sim_bridge.scenario import load_scenario, with_params
+from cagetrack.app.simulate import run_scenario
+from cagetrack.scenario import load_scenario, with_params
 
 
 def _handoff_jump_rad(trace) -> float:

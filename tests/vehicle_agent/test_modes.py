@@ -7,11 +7,11 @@ import math
 import pytest
 
 from cagetrack.errors import CagetrackError, ModeChangeRefused, NonFiniteInputError, OutOfRangeError
+from cagetrack.mission import MissionItem
 from cagetrack.modes import Mode
 from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import SensorSample
 from vehicle_agent.core import VehicleCore
-from vehicle_agent.mission import MissionItem
 from vehicle_agent.params import THESIS_OVERRIDES, default_params
 
 

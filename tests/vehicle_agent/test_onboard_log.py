@@ -52,7 +52,7 @@ def test_agent_with_an_existing_log_path_exits_2_before_flying(tmp_path: Path) -
     """`cagetrack agent --log EXISTING` exits 2 with the reason, and the old log is untouched."""
     path = tmp_path / "vehicle.csv"
     path.write_text("an earlier flight\n")
-    done = subprocess.run([sys.executable, "-m", "gcs.cli", "agent", "--log", str(path),
+    done = subprocess.run([sys.executable, "-m", "cagetrack.app", "agent", "--log", str(path),
                            "--startup-timeout", "5"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2, done.stderr
     assert "exists already" in done.stderr

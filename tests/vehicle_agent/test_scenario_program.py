@@ -10,13 +10,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cagetrack.app.simulate import run_scenario
 from cagetrack.errors import OutOfRangeError
 from cagetrack.modes import Mode
-from sim_bridge.inprocess import make_core, run_scenario
-from sim_bridge.scenario import Scenario, load_scenario
+from cagetrack.scenario import Scenario, load_scenario
 from vehicle_agent.context import SensorSample
 from vehicle_agent.core import VehicleCore
 from vehicle_agent.scenario_program import ScenarioProgram
+from vehicle_agent.step import core_for as make_core
 
 
 def test_test_signal_is_a_held_plus_minus_level_added_to_the_command_and_clipped() -> None:
@@ -81,7 +82,7 @@ def test_scheduled_depth_beyond_the_vehicles_limits_is_refused_before_the_run(tm
     path = _deep_schedule(tmp_path)
     with pytest.raises(OutOfRangeError, match=r"depth_schedule at 10 s: 150 m outside the depth limits"):
         run_scenario(path)
-    done = subprocess.run([sys.executable, "-m", "gcs.cli", "agent", "--scenario", str(path), "--link",
+    done = subprocess.run([sys.executable, "-m", "cagetrack.app", "agent", "--scenario", str(path), "--link",
                            "udp:127.0.0.1:1"], capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
     assert "150 m outside the depth limits" in done.stderr

@@ -6,9 +6,9 @@ seconds, then cage tracking. The hand-off is reported as an event at the moment 
 
 from __future__ import annotations
 
+from cagetrack.mission import MissionItem, thesis_mission
 from cagetrack.modes import Mode
 from vehicle_agent.context import StepOutput, VehicleContext
-from vehicle_agent.mission import MissionItem, thesis_mission
 from vehicle_agent.modes.base import VehicleMode
 from vehicle_agent.modes.cage_tracking import cage_tracking_step, start_tracking
 from vehicle_agent.modes.depth_hold import depth_hold_step

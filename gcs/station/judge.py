@@ -11,8 +11,8 @@ mission, not with the code that judges it::
     settle_max_s = 100.0              # |e| < 1 cm for good from this mission time on
     saturated_share_max = 0.2         # share of steps with the planes saturated
 
-``cagetrack mission-check`` flies the mission in process (``sim_bridge.inprocess``);
-``cagetrack gcs fly`` (:mod:`gcs.mission_fly`) is the ground station flying it with the
+``cagetrack mission-check`` flies the mission in process (``cagetrack.app.simulate``);
+``cagetrack gcs fly`` (:mod:`gcs.station.fly`) is the ground station flying it with the
 three processes and judging its own recording with the same :func:`judge`.
 """
 
@@ -123,11 +123,11 @@ def _write_rrd(trace: Any, path: Path) -> None:
 
 
 def write_results(trace: Any, verdicts: list[Criterion], out_dir: Path, rrd: bool = True,
-                  flown_by: str = "in-process simulation (sim_bridge.inprocess)",
+                  flown_by: str = "in-process simulation (cagetrack.app.simulate)",
                   extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Write ``metrics.json``, ``trace.csv``, ``report.md`` (and ``mission.rrd``) to ``out_dir``.
 
-    ``trace`` is a :class:`sim_bridge.inprocess.Trace` or a :class:`gcs.mission_fly.TlogTrace`
+    ``trace`` is a :class:`cagetrack.app.simulate.Trace` or a :class:`gcs.station.fly.TlogTrace`
     (what the ground station recorded); ``extra`` adds keys to ``metrics.json``.
     Returns the JSON document written to ``metrics.json``.
     """

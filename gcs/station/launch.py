@@ -1,7 +1,7 @@
 """Start the three processes (sim bridge, vehicle agent, ground station) on loopback.
 
 Used by ``cagetrack demo``, the protocol tests and the link benchmark: each process is a
-real ``python -m gcs.cli ...`` child talking over real sockets. :meth:`System.close`
+real ``python -m cagetrack.app ...`` child talking over real sockets. :meth:`System.close`
 always ends every child (SIGINT, then SIGKILL after a grace period).
 """
 
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cagetrack.errors import CagetrackError
-from gcs.tlog import numbered
+from gcs.recordings.tlog import numbered
 
 
 def free_port(span: int = 1) -> int:
@@ -85,7 +85,7 @@ def _wait_listening(transport: str, gcs: subprocess.Popen, timeout_s: float = 30
 
 
 def _cmd(*args: str) -> list[str]:
-    return [sys.executable, "-m", "gcs.cli", *args]
+    return [sys.executable, "-m", "cagetrack.app", *args]
 
 
 @dataclass

@@ -20,17 +20,17 @@ matplotlib.use("Agg")  # files only, no display
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from cagetrack.metrics import TrackingMetrics  # noqa: E402
-from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD  # noqa: E402
-from sim_bridge.envelope import (  # noqa: E402
+from cagetrack.app.envelope import (  # noqa: E402
     PRODUCT_PARAMS,
     THESIS_PARAMS,
     EnvelopePoint,
     envelope,
     square_wave_bound_m,
 )
-from sim_bridge.inprocess import Trace, run_scenario  # noqa: E402
-from sim_bridge.scenario import Scenario, list_scenarios, load_scenario, with_params  # noqa: E402
+from cagetrack.app.simulate import Trace, run_scenario  # noqa: E402
+from cagetrack.metrics import TrackingMetrics  # noqa: E402
+from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD  # noqa: E402
+from cagetrack.scenario import Scenario, list_scenarios, load_scenario, with_params  # noqa: E402
 
 REPORT_NAME = "thesis-reproduction.md"
 ENVELOPE_PERIODS_S = (12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 60.0)
@@ -213,7 +213,7 @@ def plot_envelope(env: EnvelopeCurves, path: Path) -> None:
     """Amplitude against period: bound, 4/pi limit, simulated curves, the fig14/fig15 points."""
     T = np.array(env.periods_s)
     fine = np.linspace(T[0], T[-1], 200)
-    from sim_bridge.envelope import authority_bound_m
+    from cagetrack.app.envelope import authority_bound_m
 
     fig, ax = plt.subplots(figsize=(8.0, 5.0))
     ax.plot(fine, [authority_bound_m(x) for x in fine], "k-", lw=1.8, label="bound 0.4 |G(j 2 pi/T)|")
@@ -404,7 +404,7 @@ def build_report(out_dir: Path, with_envelope: bool = True,
                "and RMS < 1 cm. *RMS < 1 cm*: saturation allowed; planes banging between the limits have a "
                "fundamental of up to 4/pi x 0.4 rad and the plant filters the harmonics, so this can "
                "exceed the linear bound (never the dotted 4/pi curve, up to the 1 cm allowance). "
-               "Code: `sim_bridge/envelope.py`.",
+               "Code: `cagetrack/app/envelope.py`.",
                "",
                *_envelope_table(env),
                "",

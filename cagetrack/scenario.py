@@ -41,9 +41,9 @@ from typing import Any
 
 import numpy as np
 
+from cagetrack.cage import CageMotion
 from cagetrack.errors import CagetrackError, OutOfRangeError, require_finite
 from cagetrack.modes import Mode
-from sim_bridge.cage import CageMotion
 
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
 MODES = {"mission": Mode.MISSION, "cage_tracking": Mode.CAGE_TRACKING, "depth_hold": Mode.DEPTH_HOLD}
@@ -80,6 +80,16 @@ class Scenario:
     def steps(self) -> int:
         """Number of control steps (rows of the trace)."""
         return int(round(self.duration_s / self.dt_s))
+
+    @property
+    def planes_limit_rad(self) -> float:
+        """The planes limit the vehicle flies: its PLANES_LIM_RAD (the scenario's or the
+        default), never beyond the design vehicle's own limit."""
+        from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD
+        from cagetrack.vehicle import load_coefficients
+
+        return min(float(self.params.get("PLANES_LIM_RAD", PLANES_LIMIT_DEFAULT_RAD)),
+                   load_coefficients(self.design).planes_limit_rad)
 
     def scheduled_depth_m(self, t_s: float) -> float | None:
         """The depth-hold target the schedule sets at ``t_s`` (None without a schedule)."""

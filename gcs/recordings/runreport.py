@@ -1,7 +1,7 @@
 """Run reports: a recorded mission (``.tlog`` or ``.rrd``) as Markdown with PNG plots and metrics.
 
 ``cagetrack gcs report RUN.tlog`` reads every frame back (pymavlink), decodes it as the
-ground station did live (:class:`gcs.telemetry.Fleet`), and writes per vehicle: depth
+ground station did live (:class:`gcs.dashboard.telemetry.Fleet`), and writes per vehicle: depth
 against the cage (and the tracked target), tracking error, planes with their limits and
 pitch as a PNG, and the metrics table: handoff time, time to |e| < 1 cm after the
 handoff, RMS and peak error after the handoff and over the last 40 s, saturation share,
@@ -28,7 +28,7 @@ import numpy as np  # noqa: E402
 from cagetrack.errors import CagetrackError  # noqa: E402
 from cagetrack.metrics import TextEvent, TrackingMetrics, handoff_time_s, tracking_metrics  # noqa: E402
 from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD  # noqa: E402
-from gcs.telemetry import Fleet, Reading  # noqa: E402
+from gcs.dashboard.telemetry import Fleet, Reading  # noqa: E402
 
 _PNG_META = {"Software": None}  # no matplotlib version in the PNG: regenerated files are identical
 
@@ -124,7 +124,7 @@ def _finish(runs: dict[int, VehicleRun], raw: dict[int, dict[str, list]]) -> dic
 
 def load_tlog(path: Path) -> dict[int, VehicleRun]:
     """Per-vehicle series of a ``.tlog`` (cage-sensor frames go to the vehicle when there is one)."""
-    from gcs.tlog import read_tlog
+    from gcs.recordings.tlog import read_tlog
 
     frames = list(read_tlog(Path(path)))
     vehicles = sorted({m.get_srcSystem() for _t, m in frames
@@ -153,7 +153,7 @@ def load_rrd(path: Path) -> dict[int, VehicleRun]:
     """Per-vehicle series of a dashboard ``.rrd`` (read with rerun's RrdReader)."""
     from rerun.chunk import RrdReader
 
-    from gcs.dashboard import CHANNEL_PATHS, VEHICLE_TIMELINE
+    from gcs.dashboard.rerun_dashboard import CHANNEL_PATHS, VEHICLE_TIMELINE
 
     path = Path(path)
     if not path.is_file():

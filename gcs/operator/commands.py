@@ -22,15 +22,12 @@ from pathlib import Path
 from typing import Any
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from cagetrack.errors import CagetrackError
-from gcs.commands import fail, gcs_app  # noqa: E402  (one `cagetrack gcs` app: the node's `run` and these)
+from gcs.console import console, err_console, fail
 
-# Tables stay readable when the output is a pipe or a log (no terminal: 80 columns otherwise).
-console = Console(width=None if sys.stdout.isatty() else 160)
-err_console = Console(stderr=True, soft_wrap=True)  # messages on one line each, greppable
+operator_app = typer.Typer()
 
 DEFAULT_LISTEN = "udpin:127.0.0.1:14550"  # or zenoh:tcp/127.0.0.1:7447 (?listen=0 beside a running gcs)
 VIEW_HELP = "record: .rrd only; serve: gRPC + web viewer on 127.0.0.1 (browser); spawn: native viewer"
@@ -69,8 +66,8 @@ def status_table(fleet, now: float | None = None) -> Table:
 
 def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port: int, web_port: int,
             duration_s: float, show_status: bool) -> None:
-    from gcs.fleet_link import open_fleet_link
-    from gcs.recorder import Recorder
+    from gcs.operator.fleet_link import open_fleet_link
+    from gcs.recordings.recorder import Recorder
 
     _check_loopback_udp(listen)
     try:
@@ -117,7 +114,7 @@ def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port
     console.print(f"recorded {tlog.records} frames to {tlog.path}")
 
 
-@gcs_app.command()
+@operator_app.command()
 def record(
     listen: str = typer.Option(DEFAULT_LISTEN, "--listen", help="where vehicles send telemetry (udpin:HOST:PORT)"),
     out_dir: Path = typer.Option(Path("runs"), "--out-dir", help="where the .tlog and .rrd go"),
@@ -132,7 +129,7 @@ def record(
     _record(listen, out_dir, prefix, view, grpc_port, web_port, duration_s, status)
 
 
-@gcs_app.command()
+@operator_app.command()
 def dashboard(
     listen: str = typer.Option(DEFAULT_LISTEN, "--listen", help="where vehicles send telemetry (udpin:HOST:PORT)"),
     out_dir: Path = typer.Option(Path("runs"), "--out-dir", help="where the .tlog and .rrd go"),
@@ -145,7 +142,7 @@ def dashboard(
     _record(listen, out_dir, "gcs", view, grpc_port, web_port, duration_s, False)
 
 
-@gcs_app.command()
+@operator_app.command()
 def replay(
     tlog: Path = typer.Argument(..., help="a .tlog written by the ground station"),
     out: Path | None = typer.Option(None, "--out", help="the .rrd to write (default: beside the log, -replay.rrd)"),
@@ -155,9 +152,9 @@ def replay(
     hold_s: float = typer.Option(0.0, "--hold", help="keep serving this many seconds after the replay"),
 ) -> None:
     """Replay a recorded .tlog into a dashboard recording (and a viewer)."""
-    from gcs.dashboard import Dashboard
-    from gcs.telemetry import Fleet
-    from gcs.tlog import read_tlog
+    from gcs.dashboard.rerun_dashboard import Dashboard
+    from gcs.dashboard.telemetry import Fleet
+    from gcs.recordings.tlog import read_tlog
 
     out = out or tlog.with_name(tlog.stem + "-replay.rrd")
     try:
@@ -181,13 +178,13 @@ def replay(
     console.print(f"replayed {len(frames)} frames of {len(fleet.vehicles)} vehicle(s) into {out}")
 
 
-@gcs_app.command()
+@operator_app.command()
 def report(
     recording: Path = typer.Argument(..., help="a .tlog or .rrd recorded by the ground station"),
     out_dir: Path | None = typer.Option(None, "--out-dir", help="where the Markdown and PNGs go (default: beside it)"),
 ) -> None:
     """Write a Markdown report (PNG plots, metrics table) of a recorded mission."""
-    from gcs.runreport import load_run, metrics_rows, write_report
+    from gcs.recordings.runreport import load_run, metrics_rows, write_report
 
     try:
         runs = load_run(recording)
@@ -225,7 +222,7 @@ class _Session:
         self.link = None
 
     def __enter__(self):
-        from gcs.fleet_link import open_fleet_link
+        from gcs.operator.fleet_link import open_fleet_link
 
         try:
             self.link = open_fleet_link(self.listen)
@@ -258,7 +255,7 @@ def _progress(label: str):
     return prog, update
 
 
-@gcs_app.command()
+@operator_app.command()
 def status(
     listen: str = typer.Option(DEFAULT_LISTEN, "--listen", help="where vehicles send telemetry (udpin:HOST:PORT)"),
     seconds: float = typer.Option(3.0, "--seconds", help="how long to listen before printing"),
@@ -266,8 +263,8 @@ def status(
     watch: bool = typer.Option(False, "--watch", help="keep printing every --seconds until Ctrl-C"),
 ) -> None:
     """Live status of each vehicle heard: mode, depth, cage, error, planes, link health."""
-    from gcs.fleet_link import open_fleet_link
-    from gcs.telemetry import Fleet
+    from gcs.dashboard.telemetry import Fleet
+    from gcs.operator.fleet_link import open_fleet_link
 
     try:
         link = open_fleet_link(listen)
@@ -296,7 +293,7 @@ def status(
              "check the vehicle's system id (--vehicle)")
 
 
-@gcs_app.command()
+@operator_app.command()
 def mode(
     name: str = typer.Argument(..., help="depth_hold, mission, cage_tracking, surface, manual (ArduSub names too)"),
     vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
@@ -305,7 +302,7 @@ def mode(
 ) -> None:
     """Change a vehicle's mode (acknowledged, or refused with the vehicle's reason)."""
     from cagetrack.modes import Mode
-    from gcs.vehicle_ops import set_mode
+    from gcs.operator.vehicle_ops import set_mode
 
     try:
         Mode.parse(name)
@@ -318,8 +315,8 @@ def mode(
 
 params_app = typer.Typer(help="Vehicle parameters: list, get, set, save to / load from a file.", no_args_is_help=True)
 missions_app = typer.Typer(help="Missions: upload, download, start, clear.", no_args_is_help=True)
-gcs_app.add_typer(params_app, name="params")
-gcs_app.add_typer(missions_app, name="missions")
+operator_app.add_typer(params_app, name="params")
+operator_app.add_typer(missions_app, name="missions")
 
 
 @params_app.command("list")
@@ -327,7 +324,7 @@ def params_list(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
                 listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
                 wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
     """List every parameter of a vehicle."""
-    from gcs.vehicle_ops import param_list
+    from gcs.operator.vehicle_ops import param_list
 
     with _Session(listen, vehicle, wait_s) as link:
         prog, update = _progress("reading parameters")
@@ -347,7 +344,7 @@ def params_get(name: str = typer.Argument(..., help="parameter name, e.g. PLANES
                listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
                wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
     """Read one parameter."""
-    from gcs.vehicle_ops import param_get
+    from gcs.operator.vehicle_ops import param_get
 
     with _Session(listen, vehicle, wait_s) as link:
         value = param_get(link, vehicle, name)
@@ -360,7 +357,7 @@ def params_set(name: str = typer.Argument(...), value: float = typer.Argument(..
                listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
                wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
     """Set one parameter (refused values are reported with the vehicle's reason; the old value stays)."""
-    from gcs.vehicle_ops import param_set
+    from gcs.operator.vehicle_ops import param_set
 
     with _Session(listen, vehicle, wait_s) as link:
         got = param_set(link, vehicle, name, value)
@@ -373,7 +370,7 @@ def params_save(path: Path = typer.Argument(..., help="file to write (NAME VALUE
                 listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
                 wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
     """Save every parameter of a vehicle to a file."""
-    from gcs.vehicle_ops import param_list, save_params
+    from gcs.operator.vehicle_ops import param_list, save_params
 
     with _Session(listen, vehicle, wait_s) as link:
         prog, update = _progress("reading parameters")
@@ -392,7 +389,7 @@ def params_load(path: Path = typer.Argument(..., help="file written by `params s
                 listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
                 wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
     """Set every parameter in a file; stops at the first refusal and says which."""
-    from gcs.vehicle_ops import load_params, param_set
+    from gcs.operator.vehicle_ops import load_params, param_set
 
     try:
         values = load_params(path)
@@ -414,7 +411,7 @@ def missions_upload(path: Path = typer.Argument(..., help="QGC WPL 110 mission f
                     listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
                     wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
     """Upload a mission to a vehicle (MAVLink mission protocol with retries)."""
-    from gcs.vehicle_ops import load_mission, mission_upload
+    from gcs.operator.vehicle_ops import load_mission, mission_upload
 
     try:
         items = load_mission(path)
@@ -434,7 +431,7 @@ def missions_download(path: Path = typer.Argument(..., help="file to write (QGC 
                       listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
                       wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
     """Download a vehicle's mission to a file."""
-    from gcs.vehicle_ops import mission_download, save_mission
+    from gcs.operator.vehicle_ops import mission_download, save_mission
 
     with _Session(listen, vehicle, wait_s) as link:
         prog, update = _progress("downloading mission")
@@ -452,7 +449,7 @@ def missions_start(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP
                    listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
                    wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
     """Start the uploaded mission (mode MISSION / ArduSub AUTO)."""
-    from gcs.vehicle_ops import set_mode
+    from gcs.operator.vehicle_ops import set_mode
 
     with _Session(listen, vehicle, wait_s) as link:
         set_mode(link, vehicle, "mission")
@@ -464,7 +461,7 @@ def missions_clear(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP
                    listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
                    wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
     """Clear a vehicle's uploaded mission."""
-    from gcs.vehicle_ops import mission_clear
+    from gcs.operator.vehicle_ops import mission_clear
 
     with _Session(listen, vehicle, wait_s) as link:
         mission_clear(link, vehicle)
@@ -486,7 +483,7 @@ def parse_source(source: str) -> tuple[str, tuple[float, ...]]:
     return kind, nums
 
 
-@gcs_app.command()
+@operator_app.command()
 def setpoint(
     source: str = typer.Argument(..., help="relay | fixed:DEPTH_M | sine:MEAN_M,AMPLITUDE_M,PERIOD_S"),
     vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
@@ -501,8 +498,8 @@ def setpoint(
     """Feed a vehicle cage-depth setpoints: relayed from the cage sensor, a fixed depth or a sinusoid."""
     from cagetrack import messages as mm
     from cagetrack.modes import Mode
-    from gcs.fleet_link import open_fleet_link
-    from gcs.vehicle_ops import set_mode
+    from gcs.operator.fleet_link import open_fleet_link
+    from gcs.operator.vehicle_ops import set_mode
 
     try:
         kind, nums = parse_source(source)

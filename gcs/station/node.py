@@ -31,9 +31,9 @@ from typing import Any, TextIO
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
 from cagetrack.link import Inbox, Link
+from cagetrack.mission import MissionItem
 from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
-from vehicle_agent.mission import MissionItem
 
 mav = mm.mavlink
 log = logging.getLogger("gcs")
@@ -79,7 +79,7 @@ class GcsNode:
                  peer_timeout_s: float = 10.0, commands: bool = False, recorder: Any = None) -> None:
         self.links = links
         self.inbox = inbox
-        self.recorder = recorder  # gcs.recorder.Recorder: fleet state and dashboard (frames in and out)
+        self.recorder = recorder  # gcs.recordings.recorder.Recorder: fleet state and dashboard (frames in and out)
         if recorder is not None:
             for lk in links.values():
                 lk.on_send = recorder.frame
@@ -287,14 +287,14 @@ def serve(transport: str, sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, st
           grpc_port: int = 9876, web_port: int = 9090) -> int:
     """Open the links and run the ground station; the ``cagetrack gcs run`` command.
 
-    ``tlog``: every frame in and out (:class:`gcs.tlog.TlogWriter`: flushed every 0.5 s; an
+    ``tlog``: every frame in and out (:class:`gcs.recordings.tlog.TlogWriter`: flushed every 0.5 s; an
     existing file is never overwritten, a restart writes ``<stem>-N.tlog``). ``dashboard``
     (record | serve | spawn): the Rerun dashboard, recorded to ``rrd`` (default: beside the
     ``.tlog``).
     """
     from cagetrack.link import open_links
-    from gcs.recorder import Recorder
-    from gcs.tlog import TlogWriter, new_tlog_path, numbered
+    from gcs.recordings.recorder import Recorder
+    from gcs.recordings.tlog import TlogWriter, new_tlog_path, numbered
 
     stop = StopFlag()
     stop.install()

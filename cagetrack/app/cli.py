@@ -1,4 +1,8 @@
-"""The ``cagetrack`` command line."""
+"""The ``cagetrack`` command line: the one composition root.
+
+It wires the apps (``vehicle_agent``, ``sim_bridge``, ``gcs``), which never import each other,
+and imports each lazily inside its command, so a sub-command loads only what it runs.
+"""
 
 from __future__ import annotations
 
@@ -6,28 +10,15 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from cagetrack.errors import CagetrackError
-from gcs.commands import fail
+from gcs.commands import gcs_app
+from gcs.console import console, err_console, fail, metrics_table
 
 app = typer.Typer(help="cagetrack: bring an AUV home into a heaving recovery cage.",
                   no_args_is_help=True, add_completion=False)
-console = Console()
-err_console = Console(stderr=True)
-
-
-
-
-def metrics_table(title: str, rows: list[tuple[str, str]]) -> Table:
-    """A two-column rich table of metric rows."""
-    table = Table(title=title)
-    table.add_column("metric")
-    table.add_column("value", justify="right")
-    for label, value in rows:
-        table.add_row(label, value)
-    return table
+app.add_typer(gcs_app, name="gcs")
 
 
 @app.command()
@@ -36,7 +27,7 @@ def sim(
     out: Path | None = typer.Option(None, "--out", help="write the time series to this CSV file"),
 ) -> None:
     """Run a scenario in process and print its tracking metrics."""
-    from sim_bridge.inprocess import run_scenario
+    from cagetrack.app.simulate import run_scenario
 
     try:
         trace = run_scenario(scenario)
@@ -138,12 +129,6 @@ def router_cmd(
         fail(str(exc))
 
 
-import gcs.operator  # noqa: E402, F401, I001  (adds the operator commands to gcs_app)
-from gcs.commands import gcs_app  # noqa: E402  (the sub-app needs the helpers above)
-
-app.add_typer(gcs_app, name="gcs")
-
-
 @app.command()
 def demo(
     transport: str = typer.Option("zenoh", "--transport", help="zenoh (peer on loopback) or udp"),
@@ -152,7 +137,7 @@ def demo(
     scenario: str = typer.Option("sea-trial", "--scenario", help="scenario to fly"),
 ) -> None:
     """The main job: the three processes on loopback fly the sea-trial mission over MAVLink."""
-    from gcs.demo import run_demo
+    from gcs.station.demo import run_demo
 
     try:
         result = run_demo(transport, realtime, runs, scenario)
@@ -173,9 +158,9 @@ def mission_check(
     rrd: bool = typer.Option(True, "--rrd/--no-rrd", help="also write a Rerun recording"),
 ) -> None:
     """Fly a scenario (in process) and judge it by its [expect] criteria: exit 1 if it fails."""
-    from gcs.mission_check import judge, parse_expect, write_results
-    from sim_bridge.inprocess import run_scenario
-    from sim_bridge.scenario import load_scenario
+    from cagetrack.app.simulate import run_scenario
+    from cagetrack.scenario import load_scenario
+    from gcs.station.judge import judge, parse_expect, write_results
 
     try:
         sc = load_scenario(scenario)
@@ -185,7 +170,7 @@ def mission_check(
         verdicts = judge(trace.metrics(), sc.expect, source)
         doc = write_results(trace, verdicts, out, rrd=rrd)
     except CagetrackError as exc:
-        fail(str(exc), "criteria go in the scenario's [expect] table; see gcs/mission_check.py")
+        fail(str(exc), "criteria go in the scenario's [expect] table; see gcs/station/judge.py")
         return
     console.print(metrics_table(f"{sc.name}: {sc.title}", trace.metrics().rows()))
     for v in verdicts:
@@ -271,7 +256,7 @@ def ident(
             return
         console.print(f"identified coefficients written to {out}")
     if plot is not None:
-        from gcs.ident_plot import plot_identification
+        from gcs.recordings.ident_plot import plot_identification
 
         try:
             plot_identification(result, plot)
@@ -284,7 +269,7 @@ def ident(
 @app.command()
 def scenarios() -> None:
     """List the bundled scenarios."""
-    from sim_bridge.scenario import list_scenarios, load_scenario
+    from cagetrack.scenario import list_scenarios, load_scenario
 
     table = Table(title="bundled scenarios")
     table.add_column("name")
@@ -304,7 +289,7 @@ def report(
                                        help="compute the tracking envelope (about a minute)"),
 ) -> None:
     """Run every bundled scenario and write the thesis-reproduction report with its plots."""
-    from gcs.report import build_report
+    from cagetrack.app.report import build_report
 
     try:
         path = build_report(out_dir, with_envelope=with_envelope,

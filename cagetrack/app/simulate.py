@@ -14,15 +14,13 @@ from pathlib import Path
 import numpy as np
 
 from cagetrack.metrics import TrackingMetrics, handoff_time_s, tracking_metrics
+from cagetrack.scenario import Scenario, load_scenario
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.plant import LinearPlant
-from sim_bridge.scenario import Scenario, load_scenario
 from sim_bridge.sensors import SensorModel
 from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import Event, SensorSample
-from vehicle_agent.core import VehicleCore
-from vehicle_agent.params import default_params
-from vehicle_agent.scenario_program import ScenarioProgram
+from vehicle_agent.step import StepRunner
 
 TRACE_COLUMNS = ("t_s", "depth_m", "command_m", "cage_m", "planes_rad", "mode", "error_m",
                  "pitch_rad", "pitch_rate_rad_s", "heave_m_s", "depth_rate_m_s", "saturated",
@@ -84,18 +82,12 @@ class Trace:
                 ])
 
 
-def make_core(scenario: Scenario) -> VehicleCore:
-    """The vehicle core configured as the scenario asks."""
-    return VehicleCore(load_coefficients(scenario.design), default_params(**scenario.params))
-
-
 def run_scenario(scenario: Scenario | str | Path) -> Trace:
     """Run a scenario in process and return its trace."""
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     plant = LinearPlant(load_coefficients(sc.truth), sc.dt_s, sc.initial_depth_m, sc.planes_lag_tau)
     sensors = SensorModel(sc.noise, sc.seed)
-    core = make_core(sc)
-    program = ScenarioProgram(sc, core)
+    vehicle = StepRunner.for_scenario(sc, start_reason=f"scenario {sc.name} start")
     n = sc.steps
     cols = {c: np.zeros(n) for c in TRACE_COLUMNS if c not in ("mode", "saturated")}
     saturated = np.zeros(n, dtype=bool)
@@ -105,16 +97,13 @@ def run_scenario(scenario: Scenario | str | Path) -> Trace:
         t = k * sc.dt_s
         r = sensors.read(plant)
         cage_m = sc.cage.depth_m(t)
-        core.push_setpoint(CageSetpoint(cage_m, sc.cage.rate_m_s(t), t))
-        core.sense(SensorSample(t, r.depth_m, r.pitch_rad, r.pitch_rate_rad_s, r.depth_rate_m_s))
-        program.before_control(core, t, cage_m, starting=k == 0)
-        if k == 0:
-            core.set_mode(sc.mode, f"scenario {sc.name} start")
-        res = core.control()
+        stepped = vehicle.step(SensorSample(t, r.depth_m, r.pitch_rad, r.pitch_rate_rad_s, r.depth_rate_m_s),
+                               CageSetpoint(cage_m, sc.cage.rate_m_s(t), t))
+        res = stepped.result
         events.extend(res.events)
         out = res.output
         # the test signal is the vehicle's: added to its command, clipped to its planes limit
-        planes = program.planes_rad(t, res.planes_rad, res.mode)
+        planes = stepped.planes_rad
         cols["t_s"][k] = t
         cols["depth_m"][k] = plant.depth_m
         cols["command_m"][k] = out.command_m if out.command_m is not None else np.nan

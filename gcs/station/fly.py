@@ -1,9 +1,9 @@
 """The ground station flying a mission and judging it from what it recorded.
 
 ``cagetrack gcs fly SCENARIO --link ... --out DIR`` runs the ground station (the same
-:class:`gcs.node.GcsNode` as ``cagetrack gcs run``: cage relay, heartbeats, recording)
+:class:`gcs.station.node.GcsNode` as ``cagetrack gcs run``: cage relay, heartbeats, recording)
 until the vehicle's telemetry reaches the scenario's last step, then judges the mission by
-the scenario's ``[expect]`` criteria (:func:`gcs.mission_check.judge`) on the ground
+the scenario's ``[expect]`` criteria (:func:`gcs.station.judge.judge`) on the ground
 station's *own recording*: every ``flight-NN.tlog`` in ``DIR``. It is the mission runner of
 the containerized missions (``docker/compose.yaml``).
 
@@ -37,9 +37,7 @@ from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
 from cagetrack.metrics import TextEvent, TrackingMetrics, handoff_time_s, tracking_metrics
 from cagetrack.node import StopFlag
-from cagetrack.vehicle import load_coefficients
-from sim_bridge.scenario import Scenario, load_scenario
-from vehicle_agent.params import default_params
+from cagetrack.scenario import Scenario, load_scenario
 
 log = logging.getLogger("gcs")
 
@@ -177,8 +175,7 @@ def read_recordings(files: list[Path], scenario: Scenario, vehicle: int = mm.VEH
     d = np.array([depth[t][0] for t in steps])
     c = np.array([cage[t] for t in steps])
     p = np.array([planes[t] for t in steps])
-    limit = min(default_params(**scenario.params)["PLANES_LIM_RAD"],
-                load_coefficients(scenario.design).planes_limit_rad)
+    limit = scenario.planes_limit_rad
     events.sort(key=lambda e: e.t_s)
     return TlogTrace(scenario, list(files), t_s, d, c, d - c, p,
                      np.abs(p) >= limit - 1e-6,  # float32 on the wire
@@ -195,8 +192,8 @@ def fly(transport: str, scenario: Scenario, out_dir: Path, sysid: int = mm.VEHIC
     signal), and the recording this run wrote.
     """
     from cagetrack.link import Inbox, open_links
-    from gcs.node import GcsNode
-    from gcs.tlog import TlogWriter
+    from gcs.recordings.tlog import TlogWriter
+    from gcs.station.node import GcsNode
 
     out_dir.mkdir(parents=True, exist_ok=True)
     n = next_recording(out_dir)
@@ -266,7 +263,7 @@ def fly(transport: str, scenario: Scenario, out_dir: Path, sysid: int = mm.VEHIC
 def fly_and_judge(transport: str, scenario_name: str, out_dir: Path, rrd: bool = True,
                   **kw: Any) -> tuple[int, dict[str, Any] | None]:
     """``cagetrack gcs fly``: fly, then judge every recording in ``out_dir``; (exit code, metrics doc)."""
-    from gcs.mission_check import judge, parse_expect, write_results
+    from gcs.station.judge import judge, parse_expect, write_results
 
     sc = load_scenario(scenario_name)
     source = str(sc.path or sc.name)
@@ -328,7 +325,7 @@ def check_restart(out_dir: Path, scenario_name: str, trace_csv: Path | None = No
             failures.append(f"recordings overlap or their gap is short: one ends at {end:.3f} s, "
                             f"the next starts at {start:.3f} s (want a gap >= {min_gap_s:g} s)")
     if trace_csv is not None:
-        from gcs.demo import read_trace
+        from gcs.station.demo import read_trace
 
         if not trace_csv.exists():
             return failures + [f"no sim bridge trace at {trace_csv}"]

@@ -44,9 +44,9 @@ import rerun.blueprint as rrb
 
 from cagetrack.errors import CagetrackError
 from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD
-from gcs.telemetry import Reading
+from gcs.dashboard.telemetry import Reading
 
-log = logging.getLogger("gcs.dashboard")
+log = logging.getLogger("gcs.dashboard.rerun_dashboard")
 VIEWS = ("record", "serve", "spawn")
 APP_ID = "cagetrack"
 VEHICLE_TIMELINE = "vehicle_time"
@@ -200,7 +200,7 @@ class Dashboard:
         self.rec.send_blueprint(blueprint(self.sysids))
 
     def log(self, readings: Iterable[Reading], t_wall: float | None = None) -> None:
-        """Log readings (from :meth:`gcs.telemetry.Fleet.feed`)."""
+        """Log readings (from :meth:`gcs.dashboard.telemetry.Fleet.feed`)."""
         t_wall = time.time() if t_wall is None else t_wall
         for r in readings:
             if r.sysid not in self.sysids:

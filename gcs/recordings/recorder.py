@@ -2,7 +2,7 @@
 
 The recorder is transport-agnostic: the ground station hands it every frame it receives
 or sends (the parsed pymavlink message; its raw bytes are the frame), and the recorder
-writes the frame to the ``.tlog``, decodes it (:class:`gcs.telemetry.Fleet`) and logs the
+writes the frame to the ``.tlog``, decodes it (:class:`gcs.dashboard.telemetry.Fleet`) and logs the
 readings to the dashboard. Both files share a stem (``<prefix>-YYYYmmdd-HHMMSS[-N]``), so a
 restarted ground station starts a new pair and never overwrites the old one.
 """
@@ -13,9 +13,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from gcs.dashboard import Dashboard
-from gcs.telemetry import Fleet
-from gcs.tlog import TlogWriter, new_tlog_path
+from gcs.dashboard.rerun_dashboard import Dashboard
+from gcs.dashboard.telemetry import Fleet
+from gcs.recordings.tlog import TlogWriter, new_tlog_path
 
 
 class Recorder:
@@ -28,7 +28,7 @@ class Recorder:
     prefix : str
         File-name prefix.
     view : {"record", "serve", "spawn"} or None
-        Dashboard view (see :mod:`gcs.dashboard`); None: no dashboard, only the ``.tlog``.
+        Dashboard view (see :mod:`gcs.dashboard.rerun_dashboard`); None: no dashboard, only the ``.tlog``.
     log_frames : bool
         Write frames to the ``.tlog`` here; False when the links write it themselves
         (``cagetrack.link.Link.tlog = recorder.tlog``).

@@ -10,10 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from cagetrack.metrics import TextEvent, handoff_time_s, tracking_metrics
-from cagetrack.vehicle import load_coefficients
-from gcs.launch import free_port_at, start_system, transport_string
-from sim_bridge.scenario import load_scenario
-from vehicle_agent.params import default_params
+from cagetrack.scenario import load_scenario
+from gcs.station.launch import free_port_at, start_system, transport_string
 
 
 @dataclass
@@ -70,8 +68,7 @@ def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path
     if not system.trace_path.exists():
         return DemoResult(f"{sc.name}: no trace", [], notes, 1)
     tr = read_trace(system.trace_path)
-    params = default_params(**sc.params)
-    limit = min(params["PLANES_LIM_RAD"], load_coefficients(sc.design).planes_limit_rad)
+    limit = sc.planes_limit_rad
     saturated = np.abs(tr["planes_rad"]) >= limit - 1e-9
     handoff = handoff_from_events(system.events())
     m = tracking_metrics(tr["t_s"], tr["error_m"], saturated, handoff)

@@ -1,4 +1,4 @@
-"""Operator operations on one vehicle over a :class:`gcs.fleet_link.FleetLink` (standard MAVLink protocols).
+"""Operator operations on one vehicle over a :class:`gcs.operator.fleet_link.FleetLink` (standard MAVLink protocols).
 
 Each function does one job and raises CagetrackError with what went wrong and what to do:
 mode change (COMMAND_LONG DO_SET_MODE -> COMMAND_ACK, the STATUSTEXT reason when denied),
@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
 from cagetrack.modes import Mode
-from gcs.fleet_link import FleetLink
+from gcs.operator.fleet_link import FleetLink
 
 COMPID = mm.VEHICLE_COMPID
 TIMEOUT_S = 1.5

@@ -32,13 +32,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cagetrack.app.simulate import Trace, run_scenario
+from cagetrack.cage import CageMotion
 from cagetrack.errors import OutOfRangeError, require_finite
 from cagetrack.metrics import SETTLE_BAND_M
 from cagetrack.modes import Mode
+from cagetrack.scenario import Scenario
 from cagetrack.vehicle import full_model, load_coefficients, planes_to_depth_gain
-from sim_bridge.cage import CageMotion
-from sim_bridge.inprocess import Trace, run_scenario
-from sim_bridge.scenario import Scenario
 
 #: The thesis's settings (both options off), for the "thesis" curve.
 THESIS_PARAMS: dict[str, float] = {"ES_ANTIWINDUP": 0, "ES_BUMPLESS": 0}

@@ -1,0 +1,5 @@
+"""``python -m cagetrack.app``: the ``cagetrack`` command."""
+
+from cagetrack.app.cli import main
+
+main()

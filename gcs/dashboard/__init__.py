@@ -1,0 +1,1 @@
+"""The Rerun dashboard and the decoded telemetry it draws."""

@@ -1,0 +1,1 @@
+"""The operator client: `cagetrack gcs ...` commands and the MAVLink protocols they speak to vehicles."""

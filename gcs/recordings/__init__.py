@@ -1,0 +1,1 @@
+"""Recordings (.tlog) and the reports made from them."""
