@@ -3,6 +3,7 @@
 # first use or when pyproject.toml changes, then runs what you ask.
 #   ./run.sh demo [args]   the main job: the sea-trial mission, printed as a results table
 #   ./run.sh test [args]   the test suite (pytest); fails if no test ran
+#   ./run.sh lint          static checks: ruff, the import-layer contracts (lint-imports), mypy
 #   ./run.sh <cmd> [args]  any `cagetrack` sub-command, e.g. ./run.sh sim fig10
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -31,6 +32,11 @@ case "$cmd" in
       exit 1
     fi
     exit "$rc"
+    ;;
+  lint)
+    "$venv/bin/ruff" check .
+    "$venv/bin/lint-imports"
+    "$venv/bin/mypy"
     ;;
   *)
     exec "$venv/bin/cagetrack" "$cmd" "$@"
