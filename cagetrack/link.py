@@ -40,8 +40,10 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+from pymavlink.dialects.v20 import common as mavlink
+
 from cagetrack.errors import CagetrackError
-from cagetrack.messages import is_bad, mavlink, new_mav
+from cagetrack.messages import is_bad, new_mav
 
 log = logging.getLogger("cagetrack.link")
 

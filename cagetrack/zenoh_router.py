@@ -124,7 +124,7 @@ def ask_echo(connect: Sequence[str], message: str, timeout_s: float = 30.0,
             for reply in session.get(key, payload=message, timeout=2.0):
                 if reply.ok is None:
                     continue
-                answer = json.loads(reply.ok.payload.to_string())
+                answer: dict[str, str] = json.loads(reply.ok.payload.to_string())
                 routers = session.info.routers_zid()
                 peers = session.info.peers_zid()
                 if not routers or peers:
