@@ -28,17 +28,12 @@ import numpy as np
 
 from cagetrack.errors import CagetrackError
 from cagetrack.metrics import TrackingMetrics
+from cagetrack.scenario import EXPECT_CRITERIA
 
-# criterion key -> (metric attribute, kind, unit); kind "max": value <= limit;
-# "window": lo <= value <= hi.
-CRITERIA: dict[str, tuple[str, str, str]] = {
-    "handoff_s": ("handoff_s", "window", "s"),
-    "settle_after_handoff_max_s": ("settle_after_handoff_s", "max", "s"),
-    "settle_max_s": ("settle_s", "max", "s"),
-    "rms_last40_max_m": ("rms_last40_m", "max", "m"),
-    "peak_last40_max_m": ("peak_last40_m", "max", "m"),
-    "saturated_share_max": ("saturated_share", "max", ""),
-}
+# criterion key -> (metric attribute, kind, unit, description); kind "max": value <= limit;
+# "window": lo <= value <= hi. The one list, in the shared layer: the scenario loader refuses
+# any other [expect] key when it reads the file.
+CRITERIA = EXPECT_CRITERIA
 
 
 @dataclass(frozen=True)
@@ -96,7 +91,7 @@ def judge(metrics: TrackingMetrics, expect: dict[str, Any], source: str = "scena
     """Every criterion of ``expect`` judged on ``metrics``; a metric that never happened fails."""
     verdicts = []
     for key, limit in parse_expect(expect, source).items():
-        attr, kind, _ = CRITERIA[key]
+        attr = CRITERIA[key].metric
         measured = getattr(metrics, attr)
         if measured is None:
             passed = False
