@@ -7,6 +7,7 @@ Names are at most 16 characters so they fit MAVLink's PARAM_* ``param_id``.
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from collections.abc import Iterable, Iterator, Mapping
@@ -93,7 +94,9 @@ class ParamStore(Mapping[str, float]):
         try:
             return self.specs[name]
         except KeyError:
-            raise CagetrackError(f"unknown parameter {name!r}") from None
+            close = difflib.get_close_matches(name, self.specs, n=1)
+            hint = f"; did you mean {close[0]}?" if close else ""
+            raise CagetrackError(f"unknown parameter {name!r}{hint} (known: {', '.join(self.specs)})") from None
 
     def set(self, name: str, value: float) -> float:
         """Validate and store; on refusal the old value stays."""

@@ -48,6 +48,7 @@ import difflib
 import json
 import math
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -140,7 +141,7 @@ class Key:
     def allowed_text(self) -> str:
         """The allowed values as the docs show them, e.g. ``(0, 1]``, ``>= 0``, ``= 0.125``."""
         if self.choices:
-            return " \\| ".join(f'"{c}"' for c in self.choices)
+            return " | ".join(f'"{c}"' for c in self.choices)
         if self.only is not None:
             return f"= {self.only:g}"
         lo, hi = self.minimum, self.maximum
@@ -403,8 +404,8 @@ def _check_value(name: str, key: Key, value: Any) -> Any:
         if not isinstance(value, str):
             raise CagetrackError(f"{name} = {_toml(value)} must be a string (in quotes), not {_what(value)}")
         if key.choices and value not in key.choices:
-            close = difflib.get_close_matches(value, key.choices, n=1)
-            hint = f"; did you mean {_toml(close[0])}?" if close else ""
+            close = _nearest(value, key.choices)
+            hint = f"; did you mean {_toml(close)}?" if close else ""
             raise CagetrackError(f"{name} = {_toml(value)} is not one of {', '.join(key.choices)}{hint}")
         return value
     if key.kind == "schedule":
@@ -419,17 +420,27 @@ def _check_value(name: str, key: Key, value: Any) -> Any:
     return value
 
 
+def _nearest(word: str, candidates: Iterable[str]) -> str | None:
+    """The valid name ``word`` most likely meant: one it is the start of (``pitch_rate`` for
+    ``pitch_rate_rad_s``, a unit left off), else difflib's closest, else None."""
+    candidates = list(candidates)
+    starts = [c for c in candidates if c.startswith(word)]
+    if len(starts) == 1:
+        return starts[0]
+    close = difflib.get_close_matches(word, candidates, n=1)
+    return close[0] if close else None
+
+
 def _unknown_key(table_name: str, key: str) -> str:
     """An unknown key's message: the nearest key of its table, else where the key (or one like it) belongs."""
     table = SCHEMA[table_name]
     msg = f"unknown key {table_name}.{key}"
-    if close := difflib.get_close_matches(key, table.keys, n=1):
-        msg += f"; did you mean {table_name}.{close[0]}?"
+    if close := _nearest(key, table.keys):
+        msg += f"; did you mean {table_name}.{close}?"
     else:
-        elsewhere = [f"{t}.{k}" for t, other in SCHEMA.items() if t != table_name for k in other.keys]
-        if close := difflib.get_close_matches(key, [n.split(".")[1] for n in elsewhere], n=1):
-            home = next(n for n in elsewhere if n.split(".")[1] == close[0])
-            msg += f"; did you mean {home} (in [{home.split('.')[0]}])?"
+        elsewhere = {k: t for t, other in reversed(SCHEMA.items()) if t != table_name for k in other.keys}
+        if close := _nearest(key, elsewhere):
+            msg += f"; did you mean {elsewhere[close]}.{close} (in [{elsewhere[close]}])?"
     return msg + f" (keys of [{table_name}]: {', '.join(table.keys)})"
 
 
@@ -450,8 +461,8 @@ def _validate(doc: dict[str, Any]) -> tuple[dict[str, dict[str, Any]], list[Cage
             if not isinstance(content, dict):
                 problems.append(CagetrackError(_outside_tables(table_name, content)))
                 continue
-            close = difflib.get_close_matches(table_name, SCHEMA, n=1)
-            hint = f"; did you mean [{close[0]}]?" if close else ""
+            close = _nearest(table_name, SCHEMA)
+            hint = f"; did you mean [{close}]?" if close else ""
             problems.append(CagetrackError(f"unknown table [{table_name}]{hint} (tables: {', '.join(SCHEMA)})"))
             continue
         if not isinstance(content, dict):
