@@ -1,6 +1,6 @@
 """How well the identification does with Appendix A sensor noise, by run length.
 
-Flies the bundled excitation run (``scenarios/ident-excitation.toml``) for each length and
+Flies the bundled excitation run (``ident-excitation``, ``cagetrack/data/scenarios/``) for each length and
 seed, identifies Zw, Zq, Mw, Mq from the sensor columns and prints each estimate's error
 against the ARIES truth, the reported one-sigma standard error, and the z-score
 (error / sigma). Also the literal thesis regression (eq 46/49) on the same data.

@@ -36,6 +36,7 @@ from __future__ import annotations
 import dataclasses
 import tomllib
 from dataclasses import dataclass, field
+from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +46,9 @@ from cagetrack.cage import CageMotion
 from cagetrack.errors import CagetrackError, OutOfRangeError, require_finite
 from cagetrack.modes import Mode
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+# Package data, so a non-editable install finds them too. A Path (not only a Traversable):
+# a scenario's relative coefficient references resolve beside its file; wheels install unzipped.
+SCENARIO_DIR = Path(str(files("cagetrack") / "data" / "scenarios"))
 MODES = {"mission": Mode.MISSION, "cage_tracking": Mode.CAGE_TRACKING, "depth_hold": Mode.DEPTH_HOLD}
 
 

@@ -31,10 +31,14 @@ COPY cagetrack ./cagetrack
 COPY vehicle_agent ./vehicle_agent
 COPY sim_bridge ./sim_bridge
 COPY gcs ./gcs
-COPY scenarios ./scenarios
-# Editable, so the bundled scenarios/ beside the packages are found where the code looks.
-RUN pip install -q --no-deps -e . \
+# A regular (non-editable) install: the bundled scenarios and missions are package data
+# (cagetrack/data/), so /src is not needed at run time. --no-deps: the layer above installed
+# exactly the pinned dependencies. The smoke test runs outside /src, so it uses the install.
+RUN pip install -q --no-deps . \
+ && cd / && rm -rf /src \
  && cagetrack --help >/dev/null \
+ && cagetrack scenarios >/dev/null \
+ && cagetrack gcs mission sea-trial >/dev/null \
  && mkdir -p /results && chmod 1777 /results
 
 WORKDIR /results

@@ -406,15 +406,17 @@ def params_load(path: Path = typer.Argument(..., help="file written by `params s
 
 
 @missions_app.command("upload")
-def missions_upload(path: Path = typer.Argument(..., help="QGC WPL 110 mission file (MAVProxy wp save format)"),
+def missions_upload(path: Path = typer.Argument(..., help="QGC WPL 110 mission file (MAVProxy wp save format) "
+                                                  "or a bundled mission's name (sea-trial)"),
                     vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
                     listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
                     wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
     """Upload a mission to a vehicle (MAVLink mission protocol with retries)."""
+    from cagetrack.mission import find_mission
     from gcs.operator.vehicle_ops import load_mission, mission_upload
 
     try:
-        items = load_mission(path)
+        items = load_mission(find_mission(path))
     except CagetrackError as exc:
         fail(str(exc))
         return

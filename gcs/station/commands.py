@@ -48,12 +48,13 @@ def run(
 
 
 @station_app.command("mission")
-def mission(path: Path = typer.Argument(..., help="QGC WPL 110 mission file")) -> None:
+def mission(path: Path = typer.Argument(..., help="QGC WPL 110 mission file or a bundled mission's name")) -> None:
     """Check a mission file and print its items."""
+    from cagetrack.mission import find_mission
     from gcs.station.node import load_mission_file
 
     try:
-        items = load_mission_file(path)
+        items = load_mission_file(find_mission(path))
     except CagetrackError as exc:
         fail(str(exc))
         return

@@ -31,7 +31,7 @@ from typing import Any, TextIO
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
 from cagetrack.link import Inbox, Link
-from cagetrack.mission import MissionItem
+from cagetrack.mission import MissionItem, find_mission
 from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
 
@@ -200,7 +200,7 @@ class GcsNode:
             ground.send(mav.MAVLink_param_set_message(self.vehicle, mm.VEHICLE_COMPID, args[0].encode(),
                                                       float(args[1]), mav.MAV_PARAM_TYPE_REAL32))
         elif op == "upload" and len(args) == 1:
-            self.start_upload(load_mission_file(args[0]))
+            self.start_upload(load_mission_file(find_mission(args[0])))
         else:
             raise CagetrackError(f"unknown command {line!r}: mode NAME | set-mode NAME | param-list | "
                                  "param-get NAME | param-set NAME VALUE | upload FILE | quit")

@@ -66,6 +66,6 @@ def test_identified_design_beats_the_unidentified_one(identified, tmp_path: Path
     """On the changed vehicle the identified design leaves a 10x smaller residual than ARIES's design."""
     truth, design, _ = identified
     tuned = run_scenario(_sea_trial(tmp_path, truth, design)).metrics()
-    aries_file = SCENARIO_DIR.parent / "cagetrack" / "data" / "aries.toml"
+    aries_file = SCENARIO_DIR.parent / "aries.toml"
     untuned = run_scenario(_sea_trial(tmp_path, truth, aries_file)).metrics()
     assert tuned.rms_last40_m < 0.1 * untuned.rms_last40_m

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from cagetrack.scenario import SCENARIO_DIR
 from cagetrack.vehicle import load_coefficients
 
 ARIES = load_coefficients("aries")
@@ -43,7 +44,7 @@ def test_identified_file_drives_a_simulation(excitation_csv: Path, tmp_path: Pat
     out = tmp_path / "id.toml"
     assert _cli("ident", str(excitation_csv), "--window", "10:", "--out", str(out)).returncode == 0
     sc = tmp_path / "fig10-identified.toml"
-    text = (Path(__file__).resolve().parents[2] / "scenarios" / "fig10.toml").read_text()
+    text = (SCENARIO_DIR / "fig10.toml").read_text()
     sc.write_text(text.replace("[vehicle]\n", f'[vehicle]\ndesign = "{out}"\n', 1))
     done = _cli("sim", str(sc))
     assert done.returncode == 0, done.stderr

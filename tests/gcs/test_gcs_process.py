@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from cagetrack.mission import MISSION_DIR
 from gcs.station.launch import start_system, transport_string
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -24,7 +25,7 @@ def test_operator_commands_upload_and_params(kind, tmp_path, systems):
     system = start_system(transport_string(kind), tmp_path, "sea-trial", realtime=True)
     systems.append(system)
     assert system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 20.0)
-    system.send(f"upload {ROOT / 'missions' / 'sea-trial.waypoints'}")
+    system.send(f"upload {MISSION_DIR / 'sea-trial.waypoints'}")
     up = system.wait_event(lambda e: e["event"] == "mission_upload", 10.0)
     assert up is not None and up["result"] == "accepted" and up["items"] == 3
     system.send("param-set PLANES_LIM_RAD 5")

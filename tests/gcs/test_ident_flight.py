@@ -1,7 +1,7 @@
 """Identification from the ground station's own .tlog of the excitation run flown by three processes.
 
 The three real processes (sim bridge, vehicle agent, gcs) fly shortened copies of
-``scenarios/ident-excitation.toml`` in lockstep over loopback UDP; `cagetrack ident` then
+``cagetrack/data/scenarios/ident-excitation.toml`` in lockstep over loopback UDP; `cagetrack ident` then
 reads the gcs's ``flight.tlog``. The in-process ``run_scenario`` of the same scenario
 (same seed, so the same sensor noise) is the reference.
 

@@ -9,6 +9,7 @@ from collections import Counter
 import pytest
 
 from cagetrack.app.simulate import run_scenario
+from cagetrack.mission import MISSION_DIR
 from gcs.recordings.runreport import load_run
 from gcs.recordings.tlog import read_tlog
 from gcs.station.demo import read_trace
@@ -78,7 +79,7 @@ def test_tlog_holds_every_ground_message_of_the_protocol(tmp_path, systems):
     while not any(e["event"] == "mode" for e in system.events()) and time.monotonic() < deadline:
         time.sleep(0.2)
     for line in ("param-list", "param-get HANDOFF_S", "param-set SP_STALE_S 1.5",
-                 f"upload {REPO / 'missions' / 'sea-trial.waypoints'}"):
+                 f"upload {MISSION_DIR / 'sea-trial.waypoints'}"):
         system.send(line)
         time.sleep(1.0)
     system.send("mode depth_hold")

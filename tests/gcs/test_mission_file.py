@@ -12,11 +12,12 @@ import pytest
 from pymavlink import mavutil
 
 from cagetrack.errors import CagetrackError
+from cagetrack.mission import MISSION_DIR
 from gcs.station.launch import free_port
 from gcs.station.node import load_mission_file
 
 ROOT = Path(__file__).resolve().parents[2]
-MISSION = ROOT / "missions" / "sea-trial.waypoints"
+MISSION = MISSION_DIR / "sea-trial.waypoints"
 
 
 def test_example_mission_is_the_sea_trial():
@@ -24,6 +25,14 @@ def test_example_mission_is_the_sea_trial():
     items = load_mission_file(MISSION)
     assert [(i.kind, i.duration_s, i.depth_m) for i in items] == [
         ("hold_depth", 40.0, 3.0), ("track_cage", 110.0, 0.0), ("surface", math.inf, 0.0)]
+
+
+def test_cli_checks_a_bundled_mission_by_name(tmp_path):
+    """`cagetrack gcs mission sea-trial`, run outside the repo, prints the bundled mission's three items."""
+    res = subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", "mission", "sea-trial"],
+                         capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "0: hold_depth duration 40 s depth 3 m" in res.stdout and "2: surface" in res.stdout
 
 
 @pytest.mark.parametrize("text, why", [

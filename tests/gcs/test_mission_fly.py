@@ -14,7 +14,7 @@ import pytest
 from pymavlink import mavutil
 
 from cagetrack.app.simulate import run_scenario
-from cagetrack.scenario import load_scenario
+from cagetrack.scenario import SCENARIO_DIR, load_scenario
 from gcs.station.fly import check_restart, next_recording, read_recordings, recordings
 from gcs.station.launch import start_system, transport_string
 
@@ -102,7 +102,7 @@ def test_must_fail_mission_exits_1(tmp_path, systems):
 def test_scenario_without_criteria_refused_before_flying(tmp_path):
     """A scenario with no [expect] table is bad input (exit 2) and nothing is recorded."""
     sc = tmp_path / "no-expect.toml"
-    sc.write_text((REPO / "scenarios" / "sea-trial.toml").read_text().split("[expect]")[0])
+    sc.write_text((SCENARIO_DIR / "sea-trial.toml").read_text().split("[expect]")[0])
     r = subprocess.run([*CLI, "gcs", "fly", str(sc), "--out", str(tmp_path / "m"), "--link",
                         transport_string("udp")], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2

@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import pytest
 from pymavlink import mavutil, mavwp
 
+from cagetrack.mission import MISSION_DIR
 from tests.protocol.conftest import recv as _recv
 from vehicle_agent.params import SPECS
 
-MISSION = Path(__file__).resolve().parents[2] / "missions" / "sea-trial.waypoints"
+MISSION = MISSION_DIR / "sea-trial.waypoints"
 
 
 @pytest.fixture
