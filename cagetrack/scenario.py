@@ -50,6 +50,7 @@ import math
 import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from importlib.resources import files
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -60,7 +61,9 @@ from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeErro
 from cagetrack.modes import Mode
 from cagetrack.params import MAX_NAME_LEN
 
-SCENARIO_DIR = Path(__file__).resolve().parent.parent / "scenarios"
+# Package data, so a non-editable install finds them too. A Path (not only a Traversable):
+# a scenario's relative coefficient references resolve beside its file; wheels install unzipped.
+SCENARIO_DIR = Path(str(files("cagetrack") / "data" / "scenarios"))
 MODES = {"mission": Mode.MISSION, "cage_tracking": Mode.CAGE_TRACKING, "depth_hold": Mode.DEPTH_HOLD}
 
 
