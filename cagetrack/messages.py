@@ -345,6 +345,117 @@ def statustext_msgs(text: str, severity: str = "info", msg_id: int = 0) -> list[
     return [mavlink.MAVLink_statustext_message(sev, c, msg_id or 1, i) for i, c in enumerate(chunks)]
 
 
+#: STATUSTEXT.text is char[50]: a chunk this long (without a NUL) has more to follow.
+STATUSTEXT_CHUNK_BYTES = 50
+#: Put where chunks of a text were lost (as MAVProxy marks them).
+LOST_CHUNK_MARK = " ... "
+
+
+@dataclass(frozen=True)
+class StatusText:
+    """One text a sender said, joined from its STATUSTEXT chunks.
+
+    Attributes
+    ----------
+    sysid, compid : int
+        The sender.
+    severity : int
+        MAV_SEVERITY of its first chunk.
+    text : str
+        The text (UTF-8), with :data:`LOST_CHUNK_MARK` where chunks were lost.
+    complete : bool
+        False when chunks were lost (a gap, a missing first or last chunk).
+    """
+
+    sysid: int
+    compid: int
+    severity: int
+    text: str
+    complete: bool = True
+
+
+@dataclass
+class _PendingText:
+    msg_id: int
+    severity: int
+    next_seq: int
+    parts: list[bytes]
+    complete: bool
+
+
+def _chunk_bytes(msg: mavlink.MAVLink_message) -> tuple[bytes, bool]:
+    """(text bytes, is the last chunk) of a STATUSTEXT.
+
+    pymavlink keeps the raw field (``_text_raw``; ``text`` is decoded as ASCII), so UTF-8
+    split across chunks joins back; a raw field is NUL-padded to 50 bytes once decoded
+    from the wire, and a NUL means this is the last chunk.
+    """
+    raw = getattr(msg, "_text_raw", None)
+    if not isinstance(raw, bytes | bytearray):
+        raw = str(msg.text).encode("utf-8", "replace")
+    raw = bytes(raw)
+    data = raw.split(b"\x00", 1)[0]
+    return data, b"\x00" in raw or len(raw) < STATUSTEXT_CHUNK_BYTES
+
+
+class StatusTextAssembler:
+    """MAVLink 2 STATUSTEXT chunks (``id``, ``chunk_seq``) joined back into texts, per sender.
+
+    The receiving side of :func:`statustext_msgs`. Rules, per sender (sysid, compid), which
+    sends the chunks of one text back to back (as :func:`statustext_msgs` and ArduPilot do):
+
+    - ``id`` 0: a text of one frame, complete as it is;
+    - ``id`` > 0: chunks ``chunk_seq`` 0, 1, ... of one text; it is complete at a chunk
+      shorter than 50 bytes or holding a NUL;
+    - a lost chunk (``chunk_seq`` jumps ahead, or the text starts after chunk 0) is marked
+      with :data:`LOST_CHUNK_MARK` and assembly goes on, so the rest of a reason is still read;
+    - a frame that does not continue the text in progress (another ``id``, ``id`` 0, or
+      ``chunk_seq`` 0 again): that text lost its last chunk and is flushed as it is
+      (``complete`` False, mark at the end), before the new frame is read;
+    - a repeated chunk (same ``id``, ``chunk_seq`` already seen) is ignored.
+
+    Nothing is ever dropped silently: :meth:`flush` hands out what is still in progress
+    (the end of a recording, an operator command that stops listening).
+    """
+
+    def __init__(self) -> None:
+        self._pending: dict[tuple[int, int], _PendingText] = {}
+
+    def add(self, msg: mavlink.MAVLink_message) -> list[StatusText]:
+        """Feed a STATUSTEXT; the texts it completes (none, one, or a flushed one and one)."""
+        sender = (int(msg.get_srcSystem()), int(msg.get_srcComponent()))
+        data, last = _chunk_bytes(msg)
+        msg_id, seq, severity = int(getattr(msg, "id", 0)), int(getattr(msg, "chunk_seq", 0)), int(msg.severity)
+        out: list[StatusText] = []
+        p = self._pending.get(sender)
+        if p is not None and p.msg_id == msg_id and 0 < seq < p.next_seq:
+            return out  # a repeat of a chunk already in
+        if p is not None and (p.msg_id != msg_id or seq == 0):
+            out.append(self._finish(sender, lost_end=True))
+            p = None
+        if msg_id == 0:
+            return [*out, StatusText(*sender, severity, data.decode("utf-8", "replace"))]
+        if p is None:
+            p = self._pending[sender] = _PendingText(msg_id, severity, 0, [], True)
+        if seq > p.next_seq:  # chunks lost before this one
+            p.parts.append((LOST_CHUNK_MARK if p.parts else LOST_CHUNK_MARK.lstrip()).encode())
+            p.complete = False
+        p.parts.append(data)
+        p.next_seq = seq + 1
+        if last:
+            out.append(self._finish(sender, lost_end=False))
+        return out
+
+    def flush(self) -> list[StatusText]:
+        """Every text still in progress, as far as it got (``complete`` False)."""
+        return [self._finish(s, lost_end=True) for s in list(self._pending)]
+
+    def _finish(self, sender: tuple[int, int], lost_end: bool) -> StatusText:
+        p = self._pending.pop(sender)
+        text = b"".join(p.parts).decode("utf-8", "replace") + (LOST_CHUNK_MARK.rstrip() if lost_end else "")
+        return StatusText(*sender, p.severity, text, p.complete and not lost_end)
+
+
 def is_bad(msg: mavlink.MAVLink_message) -> bool:
     """A frame that did not decode: bad CRC, truncated, garbage, or an id not in ``common``.
 

@@ -17,7 +17,8 @@ SET_POSITION_TARGET_LOCAL_NED (sent by us)  ``setpoint_m`` (the relayed cage dep
 POSITION_TARGET_LOCAL_NED    ``target_m`` (what the vehicle tracks, predicted through gaps)
 NAMED_VALUE_FLOAT            ``planes_rad`` (PLANES), ``error_m`` (ERR_M), ``command_m``
                              (CMD_M), controller internals (UCOMP, UFB, XCOM1, XCOM2, SIGMA)
-STATUSTEXT                   ``event`` (text, with its severity)
+STATUSTEXT                   ``event`` (text, with its severity; MAVLink 2 chunks joined by
+                             :class:`cagetrack.messages.StatusTextAssembler`)
 TIMESYNC (reply)             ``latency_ms`` (half the round trip)
 PARAM_VALUE                  ``planes_limit_rad`` (PLANES_LIM_RAD); every value kept in
                              :attr:`VehicleState.params`
@@ -36,6 +37,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+from cagetrack.messages import StatusTextAssembler
 from cagetrack.modes import Mode
 
 #: System id of the ship's cage sensor (protocol: ``cagetrack.messages.CAGE_SYSID``).
@@ -131,7 +133,7 @@ class VehicleState:
     cage_frames: SeqCounter = field(default_factory=SeqCounter)
     latency_ms: float = math.nan
     params: dict[str, float] = field(default_factory=dict)
-    chunks: dict[int, list[str]] = field(default_factory=dict)
+    texts: StatusTextAssembler = field(default_factory=StatusTextAssembler)
     arrivals: deque = field(default_factory=lambda: deque(maxlen=400))
 
     @property
@@ -245,15 +247,9 @@ class Fleet:
             if ch is not None:
                 out.append(Reading(sysid, t, ch, float(msg.value)))
         elif mtype == "STATUSTEXT":
-            text = _text(msg.text)
-            if getattr(msg, "id", 0):  # MAVLink 2 chunked text: one event when the last chunk is in
-                parts = v.chunks.setdefault(int(msg.id), [])
-                parts.append(text)
-                if len(text) == 50 and len(parts) < 8:
-                    return self._set(v, out)
-                text = "".join(v.chunks.pop(int(msg.id)))
-            v.last_event = text
-            out.append(Reading(sysid, t, "event", text, SEVERITY_NAMES.get(int(msg.severity), "INFO")))
+            for st in v.texts.add(msg):  # a chunked text: one event when its last chunk is in
+                v.last_event = st.text
+                out.append(Reading(sysid, t, "event", st.text, SEVERITY_NAMES.get(st.severity, "INFO")))
         elif mtype == "PARAM_VALUE":
             name = _text(msg.param_id)
             v.params[name] = float(msg.param_value)

@@ -136,7 +136,7 @@ def read_recordings(files: list[Path], scenario: Scenario, vehicle: int = mm.VEH
             raise CagetrackError(f"cannot read {path}: {exc}") from exc
         t_ms = None
         hb = n = 0
-        chunks: dict[int, list[str]] = {}
+        texts = mm.StatusTextAssembler()
         try:
             while (msg := conn.recv_match()) is not None:
                 kind = msg.get_type()
@@ -157,15 +157,10 @@ def read_recordings(files: list[Path], scenario: Scenario, vehicle: int = mm.VEH
                 elif kind == "NAMED_VALUE_FLOAT" and mm.text_of(msg) == "PLANES":
                     planes[int(msg.time_boot_ms)] = float(msg.value)
                 elif kind == "STATUSTEXT" and t_ms is not None:
-                    text = mm.text_of(msg)
-                    if msg.id:
-                        chunks.setdefault(msg.id, []).append(text)
-                        if len(text) == 50:
-                            continue
-                        text = "".join(chunks.pop(msg.id))
-                    ev_kind = TextEvent(t_ms / 1e3, text).kind
-                    if not any(e.text == text and abs(e.t_s - t_ms / 1e3) < 1e-9 for e in events):
-                        events.append(Ev(t_ms / 1e3, ev_kind, text))
+                    for text in (st.text for st in texts.add(msg)):
+                        ev_kind = TextEvent(t_ms / 1e3, text).kind
+                        if not any(e.text == text and abs(e.t_s - t_ms / 1e3) < 1e-9 for e in events):
+                            events.append(Ev(t_ms / 1e3, ev_kind, text))
         finally:
             conn.close()
         heartbeats.append(hb)
