@@ -18,8 +18,10 @@ import math
 import signal
 import sys
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import typer
 from rich.table import Table
@@ -214,45 +216,45 @@ VEHICLE_HELP = "the vehicle's MAVLink system id"
 WAIT_HELP = "how long to wait for the vehicle's heartbeat (s)"
 
 
-class _Session:
-    """An operator command's link: bound, the vehicle heard, closed on exit; errors -> exit 2."""
+class VehicleSession(NamedTuple):
+    """What an operator command on a live vehicle works with."""
 
-    def __init__(self, listen: str, sysid: int | None, wait_s: float) -> None:
-        self.listen, self.sysid, self.wait_s = listen, sysid, wait_s
-        self.link = None
+    link: Any  # gcs.operator.fleet_link.FleetLink, the vehicle heard on it
+    progress: Callable[[int, int], None]  # (done, total): the progress bar, if the session has one
 
-    def __enter__(self):
-        from gcs.operator.fleet_link import open_fleet_link
 
+@contextmanager
+def vehicle_session(listen: str, vehicle: int, wait_s: float, what: str | None = None) -> Iterator[VehicleSession]:
+    """An operator command's session with one vehicle: the one way every live-vehicle command runs.
+
+    Binds ``listen``, waits ``wait_s`` for ``vehicle``'s heartbeat, shows a progress bar
+    labelled ``what`` (none if None) while the body runs, closes the link at the end; a
+    CagetrackError (binding, no heartbeat, the vehicle's refusal) exits through :func:`fail`.
+    """
+    from gcs.operator.fleet_link import open_fleet_link
+
+    try:
+        link = open_fleet_link(listen)
+    except CagetrackError as exc:
+        fail(str(exc), "stop the program bound to that port (another ground station?) or use --listen")
+    try:
         try:
-            self.link = open_fleet_link(self.listen)
+            link.wait_heartbeat(vehicle, wait_s)
         except CagetrackError as exc:
-            fail(str(exc), "stop the program bound to that port (another ground station?) or use --listen")
-        try:
-            self.link.wait_heartbeat(self.sysid, self.wait_s)
-        except CagetrackError as exc:
-            self.link.close()
             fail(str(exc), "is the vehicle running and sending to this address? check --vehicle and --listen "
                  "(`cagetrack gcs status` lists the vehicles heard)")
-        return self.link
+        if what is None:
+            yield VehicleSession(link, lambda _done, _total: None)
+            return
+        from rich.progress import Progress
 
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if self.link is not None:
-            self.link.close()
-        if isinstance(exc, CagetrackError):
-            fail(str(exc))
-
-
-def _progress(label: str):
-    from rich.progress import Progress
-
-    prog = Progress(console=err_console, transient=True)
-    task = prog.add_task(label, total=None)
-
-    def update(done: int, total: int) -> None:
-        prog.update(task, completed=done, total=total)
-
-    return prog, update
+        with Progress(console=err_console, transient=True) as prog:  # stopped before an error is printed
+            task = prog.add_task(what, total=None)
+            yield VehicleSession(link, lambda done, total: prog.update(task, completed=done, total=total))
+    except CagetrackError as exc:
+        fail(str(exc))
+    finally:
+        link.close()
 
 
 @operator_app.command()
@@ -308,7 +310,7 @@ def mode(
         Mode.parse(name)
     except CagetrackError as exc:
         fail(str(exc))
-    with _Session(listen, vehicle, wait_s) as link:
+    with vehicle_session(listen, vehicle, wait_s) as (link, _):
         label = set_mode(link, vehicle, name)
     console.print(f"vehicle {vehicle}: mode {label} (accepted)")
 
@@ -326,10 +328,8 @@ def params_list(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
     """List every parameter of a vehicle."""
     from gcs.operator.vehicle_ops import param_list
 
-    with _Session(listen, vehicle, wait_s) as link:
-        prog, update = _progress("reading parameters")
-        with prog:
-            values = param_list(link, vehicle, update)
+    with vehicle_session(listen, vehicle, wait_s, "reading parameters") as (link, progress):
+        values = param_list(link, vehicle, progress)
     table = Table(title=f"vehicle {vehicle}: {len(values)} parameters")
     table.add_column("name")
     table.add_column("value", justify="right")
@@ -346,7 +346,7 @@ def params_get(name: str = typer.Argument(..., help="parameter name, e.g. PLANES
     """Read one parameter."""
     from gcs.operator.vehicle_ops import param_get
 
-    with _Session(listen, vehicle, wait_s) as link:
+    with vehicle_session(listen, vehicle, wait_s) as (link, _):
         value = param_get(link, vehicle, name)
     console.print(f"{name} = {value:.6g}")
 
@@ -359,7 +359,7 @@ def params_set(name: str = typer.Argument(...), value: float = typer.Argument(..
     """Set one parameter (refused values are reported with the vehicle's reason; the old value stays)."""
     from gcs.operator.vehicle_ops import param_set
 
-    with _Session(listen, vehicle, wait_s) as link:
+    with vehicle_session(listen, vehicle, wait_s) as (link, _):
         got = param_set(link, vehicle, name, value)
     console.print(f"{name} = {got:.6g} (set)")
 
@@ -372,10 +372,8 @@ def params_save(path: Path = typer.Argument(..., help="file to write (NAME VALUE
     """Save every parameter of a vehicle to a file."""
     from gcs.operator.vehicle_ops import param_list, save_params
 
-    with _Session(listen, vehicle, wait_s) as link:
-        prog, update = _progress("reading parameters")
-        with prog:
-            values = param_list(link, vehicle, update)
+    with vehicle_session(listen, vehicle, wait_s, "reading parameters") as (link, progress):
+        values = param_list(link, vehicle, progress)
     try:
         save_params(values, path)
     except OSError as exc:
@@ -396,12 +394,10 @@ def params_load(path: Path = typer.Argument(..., help="file written by `params s
     except CagetrackError as exc:
         fail(str(exc), "write one with: cagetrack gcs params save FILE")
         return
-    with _Session(listen, vehicle, wait_s) as link:
-        prog, update = _progress("setting parameters")
-        with prog:
-            for i, (k, v) in enumerate(values.items(), start=1):
-                param_set(link, vehicle, k, v)
-                update(i, len(values))
+    with vehicle_session(listen, vehicle, wait_s, "setting parameters") as (link, progress):
+        for i, (k, v) in enumerate(values.items(), start=1):
+            param_set(link, vehicle, k, v)
+            progress(i, len(values))
     console.print(f"{len(values)} parameters loaded from {path}")
 
 
@@ -411,17 +407,16 @@ def missions_upload(path: Path = typer.Argument(..., help="QGC WPL 110 mission f
                     listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
                     wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
     """Upload a mission to a vehicle (MAVLink mission protocol with retries)."""
-    from gcs.operator.vehicle_ops import load_mission, mission_upload
+    from cagetrack.mission import read_wpl
+    from gcs.operator.vehicle_ops import mission_upload
 
     try:
-        items = load_mission(path)
+        items = read_wpl(path)
     except CagetrackError as exc:
-        fail(str(exc))
+        fail(str(exc), "write one with: cagetrack gcs missions download FILE (or MAVProxy's wp save)")
         return
-    with _Session(listen, vehicle, wait_s) as link:
-        prog, update = _progress("uploading mission")
-        with prog:
-            mission_upload(link, vehicle, items, update)
+    with vehicle_session(listen, vehicle, wait_s, "uploading mission") as (link, progress):
+        mission_upload(link, vehicle, items, progress)
     console.print(f"mission of {len(items)} items uploaded to vehicle {vehicle}")
 
 
@@ -431,14 +426,13 @@ def missions_download(path: Path = typer.Argument(..., help="file to write (QGC 
                       listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
                       wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
     """Download a vehicle's mission to a file."""
-    from gcs.operator.vehicle_ops import mission_download, save_mission
+    from cagetrack.mission import write_wpl
+    from gcs.operator.vehicle_ops import mission_download
 
-    with _Session(listen, vehicle, wait_s) as link:
-        prog, update = _progress("downloading mission")
-        with prog:
-            items = mission_download(link, vehicle, update)
+    with vehicle_session(listen, vehicle, wait_s, "downloading mission") as (link, progress):
+        items = mission_download(link, vehicle, progress)
     try:
-        save_mission(items, path)
+        write_wpl(items, path)
     except OSError as exc:
         fail(f"cannot write {path}: {exc}", "check the directory exists and is writable")
     console.print(f"mission of {len(items)} items saved to {path}")
@@ -451,7 +445,7 @@ def missions_start(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP
     """Start the uploaded mission (mode MISSION / ArduSub AUTO)."""
     from gcs.operator.vehicle_ops import set_mode
 
-    with _Session(listen, vehicle, wait_s) as link:
+    with vehicle_session(listen, vehicle, wait_s) as (link, _):
         set_mode(link, vehicle, "mission")
     console.print(f"vehicle {vehicle}: mission started")
 
@@ -463,7 +457,7 @@ def missions_clear(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP
     """Clear a vehicle's uploaded mission."""
     from gcs.operator.vehicle_ops import mission_clear
 
-    with _Session(listen, vehicle, wait_s) as link:
+    with vehicle_session(listen, vehicle, wait_s) as (link, _):
         mission_clear(link, vehicle)
     console.print(f"vehicle {vehicle}: mission cleared")
 
@@ -500,6 +494,7 @@ def setpoint(
     from cagetrack.modes import Mode
     from gcs.operator.fleet_link import open_fleet_link
     from gcs.operator.vehicle_ops import set_mode
+    from gcs.station.relay import CageRelay
 
     try:
         kind, nums = parse_source(source)
@@ -510,7 +505,10 @@ def setpoint(
         return
     cage_link: Any = None
     sent = 0
-    with _Session(listen, vehicle, wait_s) as link:
+    with vehicle_session(listen, vehicle, wait_s) as (link, _):
+        # as the ground station node relays: a non-finite reading is refused, with a message
+        relay = CageRelay(vehicle, lambda msg: link.send(msg, vehicle),
+                          lambda why: err_console.print(why, markup=False))
         if kind == "relay":
             try:
                 cage_link = open_fleet_link(cage)
@@ -526,14 +524,8 @@ def setpoint(
                     veh_t, veh_wall = m.time_boot_ms / 1e3, time.monotonic()
                 if cage_link is not None:  # relay
                     c = cage_link.recv(0.01)
-                    if c is not None and c.get_type() == "LOCAL_POSITION_NED" and c.get_srcSystem() == mm.CAGE_SYSID:
-                        try:  # as the ground station node relays: a non-finite reading is not passed on
-                            sp = mm.decode_setpoint(c)
-                        except CagetrackError as exc:
-                            err_console.print(f"cage sensor reading refused: {exc}")
-                        else:
-                            link.send(mm.setpoint_msg(vehicle, sp.depth_m, sp.rate_m_s, sp.stamp_s), vehicle)
-                            sent += 1
+                    if c is not None and relay.feed(c):
+                        sent += 1
                 elif time.monotonic() >= next_send:
                     next_send += 1.0 / rate_hz
                     t = veh_t + (time.monotonic() - veh_wall)  # the vehicle's clock, now

@@ -5,7 +5,10 @@ mode change (COMMAND_LONG DO_SET_MODE -> COMMAND_ACK, the STATUSTEXT reason when
 parameters (PARAM_REQUEST_LIST / PARAM_REQUEST_READ / PARAM_SET -> PARAM_VALUE), missions
 (MISSION_COUNT / MISSION_REQUEST_INT / MISSION_ITEM_INT / MISSION_ACK both ways, with
 timeouts and retries; MISSION_CLEAR_ALL), and cage setpoints (SET_POSITION_TARGET_LOCAL_NED).
-Mission files are QGC WPL 110 (MAVProxy ``wp save``), read and written by pymavlink's mavwp.
+Missions are :class:`cagetrack.mission.MissionItem` s; their files are QGC WPL 110 (MAVProxy
+``wp save``), read and written by pymavlink's mavwp (:func:`cagetrack.mission.read_wpl`,
+:func:`cagetrack.mission.write_wpl`). The vehicle's reasons (STATUSTEXT, chunked or not) are
+joined by :class:`cagetrack.messages.StatusTextAssembler`.
 """
 
 from __future__ import annotations
@@ -20,8 +23,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
+from cagetrack.mission import MissionItem, item_from_msg
 from cagetrack.modes import Mode
 from gcs.operator.fleet_link import FleetLink
+from gcs.operator.mission_client import MissionUpload, mission_result_name
 
 COMPID = mm.VEHICLE_COMPID
 TIMEOUT_S = 1.5
@@ -34,24 +39,37 @@ def _text(v: Any) -> str:
     return str(v).rstrip("\x00")
 
 
-def _add_text(texts: list[str], m: Any) -> None:
-    """Append a STATUSTEXT's text; MAVLink 2 chunks (same ``id``, chunk_seq > 0) continue the previous text."""
-    if getattr(m, "id", 0) and getattr(m, "chunk_seq", 0) > 0 and texts:
-        texts[-1] += _text(m.text)
-    else:
-        texts.append(_text(m.text))
+class _Reasons:
+    """The texts a vehicle said (STATUSTEXT) during one operation: why it refused."""
+
+    def __init__(self) -> None:
+        self._asm = mm.StatusTextAssembler()
+        self._texts: list[str] = []
+
+    def add(self, m: Any) -> None:
+        """Feed a frame (anything but a STATUSTEXT is ignored)."""
+        if m.get_type() == "STATUSTEXT":
+            self._texts += [t.text for t in self._asm.add(m)]
+
+    def __bool__(self) -> bool:
+        return bool(self._texts)
+
+    def joined(self) -> str:
+        """Every text so far, ``; ``-separated (one still in chunks: as far as it came)."""
+        self._texts += [t.text for t in self._asm.flush()]
+        return "; ".join(self._texts)
 
 
 def _wait(link: FleetLink, sysid: int, pred: Callable[[Any], bool], timeout_s: float,
-          texts: list[str] | None = None) -> Any | None:
+          texts: _Reasons | None = None) -> Any | None:
     """The first frame from ``sysid`` satisfying ``pred`` within ``timeout_s`` (STATUSTEXTs collected)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         m = link.recv(deadline - time.monotonic())
         if m is None or m.get_srcSystem() != sysid:
             continue
-        if texts is not None and m.get_type() == "STATUSTEXT":
-            _add_text(texts, m)
+        if texts is not None:
+            texts.add(m)
         if pred(m):
             return m
     return None
@@ -60,7 +78,7 @@ def _wait(link: FleetLink, sysid: int, pred: Callable[[Any], bool], timeout_s: f
 def set_mode(link: FleetLink, sysid: int, mode: str) -> str:
     """Change the vehicle's mode; returns the new mode's label. Denied: CagetrackError with the vehicle's reason."""
     target = Mode.parse(mode)
-    texts: list[str] = []
+    texts = _Reasons()
     for _attempt in range(RETRIES):
         link.send(mavlink.MAVLink_command_long_message(sysid, COMPID, mavlink.MAV_CMD_DO_SET_MODE, 0,
                                                       mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(target),
@@ -72,7 +90,7 @@ def set_mode(link: FleetLink, sysid: int, mode: str) -> str:
         if ack.result == mavlink.MAV_RESULT_ACCEPTED:
             return target.label
         _wait(link, sysid, lambda m: m.get_type() == "STATUSTEXT", 0.3, texts)  # the reason may follow the ACK
-        reason = "; ".join(texts) or f"result {ack.result}"
+        reason = texts.joined() or f"result {ack.result}"
         raise CagetrackError(f"vehicle {sysid} refused mode {target.label}: {reason}")
     raise CagetrackError(f"vehicle {sysid} did not acknowledge the mode change after {RETRIES} tries")
 
@@ -110,7 +128,7 @@ def param_list(link: FleetLink, sysid: int, progress: Callable[[int, int], None]
 
 def param_get(link: FleetLink, sysid: int, name: str) -> float:
     """One parameter's value (CagetrackError naming the parameter if the vehicle has none such)."""
-    texts: list[str] = []
+    texts = _Reasons()
     for _attempt in range(RETRIES):
         link.send(mavlink.MAVLink_param_request_read_message(sysid, COMPID, name.encode(), -1), sysid)
         m = _wait(link, sysid, lambda m: m.get_type() == "PARAM_VALUE" and _text(m.param_id) == name, TIMEOUT_S,
@@ -119,7 +137,7 @@ def param_get(link: FleetLink, sysid: int, name: str) -> float:
             return float(m.param_value)
         if texts:
             break
-    reason = "; ".join(texts) or "no answer"
+    reason = texts.joined() or "no answer"
     raise CagetrackError(f"vehicle {sysid} has no parameter {name!r} ({reason}); list them with: cagetrack gcs "
                          "params list")
 
@@ -128,7 +146,7 @@ def param_set(link: FleetLink, sysid: int, name: str, value: float) -> float:
     """Set a parameter; returns the value the vehicle reports. Refused: CagetrackError with its reason."""
     if not math.isfinite(value):
         raise CagetrackError(f"{name} = {value} is not a finite number")
-    texts: list[str] = []
+    texts = _Reasons()
     for _attempt in range(RETRIES):
         link.send(mavlink.MAVLink_param_set_message(sysid, COMPID, name.encode(), float(value),
                                                     mavlink.MAV_PARAM_TYPE_REAL32), sysid)
@@ -143,8 +161,8 @@ def param_set(link: FleetLink, sysid: int, name: str, value: float) -> float:
             return got
         _wait(link, sysid, lambda m: m.get_type() == "STATUSTEXT", 0.3, texts)
         raise CagetrackError(f"vehicle {sysid} refused {name} = {value:g} and kept {got:g}: "
-                             f"{'; '.join(texts) or 'no reason given'}")
-    raise CagetrackError(f"vehicle {sysid} did not answer PARAM_SET {name} ({'; '.join(texts) or 'no answer'}); "
+                             f"{texts.joined() or 'no reason given'}")
+    raise CagetrackError(f"vehicle {sysid} did not answer PARAM_SET {name} ({texts.joined() or 'no answer'}); "
                          "check the name with: cagetrack gcs params list")
 
 
@@ -173,77 +191,42 @@ def load_params(path: Path) -> dict[str, float]:
     return out
 
 
-def load_mission(path: Path) -> list[Any]:
-    """Mission items (MISSION_ITEM_INT, target unset) from a QGC WPL 110 file, read by pymavlink's mavwp."""
-    from pymavlink import mavutil, mavwp
-
-    p = Path(path)
-    if not p.is_file():
-        raise CagetrackError(f"mission file not found: {p}; write one with: cagetrack gcs missions download FILE")
-    mavutil.set_dialect("common")
-    loader = mavwp.MAVWPLoader()
-    try:
-        loader.load(str(p))
-    except Exception as exc:
-        raise CagetrackError(f"{p}: not a QGC WPL 110 mission file ({exc})") from None
-    items = []
-    for i in range(loader.count()):
-        w = loader.wp(i)
-        items.append(mavlink.MAVLink_mission_item_int_message(
-            0, 0, i, w.frame, w.command, w.current, w.autocontinue, w.param1, w.param2, w.param3, w.param4,
-            int(w.x), int(w.y), w.z, mavlink.MAV_MISSION_TYPE_MISSION))
-    if not items:
-        raise CagetrackError(f"{p}: the mission has no items")
-    return items
-
-
-def save_mission(items: list[Any], path: Path) -> None:
-    """Write mission items as QGC WPL 110 with pymavlink's mavwp."""
-    from pymavlink import mavutil, mavwp
-
-    mavutil.set_dialect("common")
-    loader = mavwp.MAVWPLoader()
-    for it in items:
-        loader.add(it)
-    loader.save(str(path))
-
-
-def mission_upload(link: FleetLink, sysid: int, items: list[Any],
+def mission_upload(link: FleetLink, sysid: int, items: list[MissionItem],
                    progress: Callable[[int, int], None] | None = None) -> None:
-    """Upload a mission (we send; the vehicle requests each item); CagetrackError on refusal or timeout."""
-    n = len(items)
-    last = mavlink.MAVLink_mission_count_message(sysid, COMPID, n, mavlink.MAV_MISSION_TYPE_MISSION)
-    link.send(last, sysid)
-    retries = 0
-    texts: list[str] = []
-    while True:
-        m = _wait(link, sysid, lambda m: m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"),
-                  TIMEOUT_S, texts)
-        if m is None:
-            if retries >= RETRIES:
-                raise CagetrackError(f"mission upload to vehicle {sysid} timed out after {RETRIES} retries")
-            retries += 1
-            link.send(last, sysid)
-            continue
-        retries = 0
-        if m.get_type() == "MISSION_ACK":
-            if m.type == mavlink.MAV_MISSION_ACCEPTED:
-                return
-            name = mavlink.enums["MAV_MISSION_RESULT"][m.type].name if m.type in mavlink.enums["MAV_MISSION_RESULT"] \
-                else str(m.type)
-            raise CagetrackError(f"vehicle {sysid} refused the mission: {name}; {'; '.join(texts)}".rstrip("; "))
-        if 0 <= m.seq < n:
-            it = items[m.seq]
-            last = mavlink.MAVLink_mission_item_int_message(
-                sysid, COMPID, m.seq, it.frame, it.command, it.current, it.autocontinue, it.param1, it.param2,
-                it.param3, it.param4, it.x, it.y, it.z, mavlink.MAV_MISSION_TYPE_MISSION)
-            link.send(last, sysid)
-            if progress:
-                progress(m.seq + 1, n)
+    """Upload a mission (we send; the vehicle requests each item); CagetrackError on refusal or timeout.
+
+    A blocking loop around :class:`gcs.operator.mission_client.MissionUpload`: frames from
+    the link go in, what it answers goes out, its time-outs are polled at its deadline.
+    """
+    up = MissionUpload(sysid, items, COMPID, TIMEOUT_S, RETRIES)
+    link.send(up.start(time.monotonic()), sysid)
+    texts = _Reasons()
+    while not up.finished:
+        m = link.recv(max(0.0, up.deadline_s() - time.monotonic()))
+        now = time.monotonic()
+        out = None
+        if m is not None and m.get_srcSystem() == sysid:
+            texts.add(m)
+            out = up.feed(m, now)
+            if out is not None and progress:
+                progress(up.items_sent, len(up.items))
+        if out is None:  # polled on every frame: telemetry keeps coming while the vehicle says nothing
+            out = up.poll(now)
+        if out is not None:
+            link.send(out, sysid)
+    if up.timed_out:
+        raise CagetrackError(f"mission upload to vehicle {sysid} timed out after {RETRIES} retries")
+    if not up.accepted:
+        raise CagetrackError(f"vehicle {sysid} refused the mission: {mission_result_name(up.result)}; "
+                             f"{texts.joined()}".rstrip("; "))
 
 
-def mission_download(link: FleetLink, sysid: int, progress: Callable[[int, int], None] | None = None) -> list[Any]:
-    """Download the vehicle's mission (we request each item), acknowledging at the end."""
+def mission_download(link: FleetLink, sysid: int,
+                     progress: Callable[[int, int], None] | None = None) -> list[MissionItem]:
+    """Download the vehicle's mission (we request each item), acknowledging at the end.
+
+    CagetrackError if an item is not one a :class:`cagetrack.mission.MissionItem` can be.
+    """
     req = mavlink.MAVLink_mission_request_list_message(sysid, COMPID, mavlink.MAV_MISSION_TYPE_MISSION)
     count_msg = None
     for _attempt in range(RETRIES):
@@ -275,7 +258,10 @@ def mission_download(link: FleetLink, sysid: int, progress: Callable[[int, int],
             progress(len(items), n)
     link.send(mavlink.MAVLink_mission_ack_message(sysid, COMPID, mavlink.MAV_MISSION_ACCEPTED,
                                                   mavlink.MAV_MISSION_TYPE_MISSION), sysid)
-    return items
+    try:
+        return [item_from_msg(m) for m in items]
+    except CagetrackError as exc:
+        raise CagetrackError(f"vehicle {sysid} holds a mission item this ground station cannot read: {exc}") from None
 
 
 def mission_clear(link: FleetLink, sysid: int) -> None:

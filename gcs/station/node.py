@@ -1,17 +1,21 @@
 """The ground station process: relays the cage depth, commands the vehicle, records.
 
-- Cage relay: LOCAL_POSITION_NED from the cage system (the ship's cage sensor) becomes
-  SET_POSITION_TARGET_LOCAL_NED to the vehicle, z and vz as measured and stamped with the
-  time of the measurement (so the vehicle can tell a late setpoint from a fresh one).
+- Cage relay (:class:`gcs.station.relay.CageRelay`): LOCAL_POSITION_NED from the cage system
+  (the ship's cage sensor) becomes SET_POSITION_TARGET_LOCAL_NED to the vehicle, z and vz as
+  measured and stamped with the time of the measurement (so the vehicle can tell a late
+  setpoint from a fresh one).
 - Recording: every frame in and out in a ``.tlog`` (8-byte big-endian microseconds, then
   the raw frame: what mavlogdump reads), and the vehicle's events (STATUSTEXT, acks, mode
   changes, mission/param results) as JSON lines on stdout and in an events file, each
-  stamped with the vehicle time of the latest telemetry (``t_s``).
+  stamped with the vehicle time of the latest telemetry (``t_s``). Chunked STATUSTEXTs are
+  joined by :class:`cagetrack.messages.StatusTextAssembler` (``"complete": false`` marks a
+  text that lost chunks).
 - Commands: lines on stdin (``mode NAME``, ``param-list``, ``param-get NAME``,
   ``param-set NAME VALUE``, ``upload FILE``, ``quit``), answered as JSON lines.
-- Mission upload (we are the sender): MISSION_COUNT, then each MISSION_ITEM_INT the vehicle
-  requests, until MISSION_ACK; no request within ``MISSION_TIMEOUT_S`` resends the last
-  frame, up to ``MISSION_RETRIES`` times.
+- Mission upload (we are the sender, :class:`gcs.operator.mission_client.MissionUpload`):
+  MISSION_COUNT, then each MISSION_ITEM_INT the vehicle requests, until MISSION_ACK; no
+  request within ``MISSION_TIMEOUT_S`` resends the last frame, up to ``MISSION_RETRIES`` times.
+  Mission files are QGC WPL 110 (:func:`cagetrack.mission.read_wpl`, pymavlink's mavwp).
 
 Dead peer: the ground station exits on its own when the vehicle's heartbeat has been
 missing for ``peer_timeout_s`` after it was first heard (exit code 3).
@@ -32,47 +36,21 @@ from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
 from cagetrack.link import Inbox, Link
 from cagetrack.mission import MissionItem
+from cagetrack.mission import read_wpl as load_mission_file  # the station's name for it (gcs mission)
 from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
+from gcs.operator import mission_client
+from gcs.station.relay import CageRelay
 
 mav = mm.mavlink
 log = logging.getLogger("gcs")
 
 
-def load_mission_file(path: str | Path) -> list[MissionItem]:
-    """Read a QGC WPL 110 mission file (MAVProxy's ``wp save`` format) into mission items.
-
-    Columns: seq current frame command p1 p2 p3 p4 x y z autocontinue; the commands and
-    params mean what :data:`cagetrack.messages.MISSION_CMDS` says.
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise CagetrackError(f"mission file not found: {p}")
-    lines = [ln for ln in p.read_text().splitlines() if ln.strip() and not ln.startswith("#")]
-    if not lines or not lines[0].startswith("QGC WPL 110"):
-        raise CagetrackError(f"{p}: not a QGC WPL 110 mission file (first line must be 'QGC WPL 110')")
-    items = []
-    for n, ln in enumerate(lines[1:], start=2):
-        f = ln.split()
-        if len(f) != 12:
-            raise CagetrackError(f"{p}:{n}: expected 12 columns, got {len(f)}")
-        try:
-            msg = mav.MAVLink_mission_item_int_message(1, 1, int(f[0]), int(f[2]), int(f[3]), int(f[1]),
-                                                       int(f[11]), float(f[4]), float(f[5]), float(f[6]),
-                                                       float(f[7]), int(float(f[8])), int(float(f[9])),
-                                                       float(f[10]))
-            kind, dur, depth = mm.mission_item_fields(msg)
-            items.append(MissionItem(kind, dur, depth))
-        except (ValueError, CagetrackError) as exc:
-            raise CagetrackError(f"{p}:{n}: {exc}") from None
-    return items
-
-
 class GcsNode:
     """The ground station's loop (see the module docstring)."""
 
-    MISSION_TIMEOUT_S = 1.5
-    MISSION_RETRIES = 5
+    MISSION_TIMEOUT_S = mission_client.TIMEOUT_S
+    MISSION_RETRIES = mission_client.RETRIES
 
     def __init__(self, links: dict[str, Link], inbox: Inbox, vehicle_sysid: int = mm.VEHICLE_SYSID,
                  out: TextIO | None = sys.stdout, events_path: Path | None = None,
@@ -90,14 +68,19 @@ class GcsNode:
         self.t_s = 0.0  # vehicle time of the latest telemetry
         self.mode: Mode | int | None = None
         self.last_vehicle_wall: float | None = None
-        self.relayed = 0
+        self.relay = CageRelay(vehicle_sysid, self.links["ground"].send, lambda why: log.warning("%s", why))
         self.telemetry_frames = 0
-        self._chunks: dict[int, list[str]] = {}
+        self._texts = mm.StatusTextAssembler()
         self._heartbeat = Every(1.0)
-        self.upload: dict[str, Any] | None = None
+        self.upload: mission_client.MissionUpload | None = None
         self.cmdq: queue.Queue[str] = queue.Queue()
         if commands:
             threading.Thread(target=self._stdin_reader, daemon=True).start()
+
+    @property
+    def relayed(self) -> int:
+        """Cage readings relayed to the vehicle so far."""
+        return self.relay.relayed
 
     # --- output ---------------------------------------------------------------------------
 
@@ -134,6 +117,8 @@ class GcsNode:
             end = time.monotonic() + 0.2
             while time.monotonic() < end and (r := self.inbox.get(0.02)) is not None:
                 self.handle(r.link, r.msg)
+            for st in self._texts.flush():  # a text whose last chunk never came is still reported
+                self._statustext(st)
             log.info("stopping (%s): %d setpoints relayed", stop.reason, self.relayed)
             return 0
         finally:
@@ -161,15 +146,14 @@ class GcsNode:
             except (CagetrackError, ValueError) as exc:
                 self.emit("command_error", command=line, error=str(exc))
         up = self.upload
-        if up is not None and time.monotonic() - up["last"] > self.MISSION_TIMEOUT_S:
-            if up["retries"] >= self.MISSION_RETRIES:
-                self.emit("mission_upload", result="timeout", items=len(up["items"]))
+        if up is not None:
+            again = up.poll(time.monotonic())
+            if again is not None:
+                self.links["ground"].send(again)
+                log.info("mission upload: no answer, resending (%d)", up.retries_used)
+            elif up.finished:
+                self.emit("mission_upload", result="timeout", items=len(up.items))
                 self.upload = None
-            else:
-                up["retries"] += 1
-                up["last"] = time.monotonic()
-                self.links["ground"].send(up["last_msg"])
-                log.info("mission upload: no answer, resending (%d)", up["retries"])
 
     def command(self, line: str) -> None:
         """One operator command (see the module docstring)."""
@@ -206,11 +190,14 @@ class GcsNode:
                                  "param-get NAME | param-set NAME VALUE | upload FILE | quit")
 
     def start_upload(self, items: list[MissionItem]) -> None:
-        """Begin a mission upload."""
-        msg = mav.MAVLink_mission_count_message(self.vehicle, mm.VEHICLE_COMPID, len(items),
-                                                mav.MAV_MISSION_TYPE_MISSION)
-        self.upload = {"items": items, "last": time.monotonic(), "retries": 0, "last_msg": msg}
-        self.links["ground"].send(msg)
+        """Begin a mission upload (one at a time: a new one replaces an upload in progress)."""
+        self.upload = mission_client.MissionUpload(self.vehicle, items, mm.VEHICLE_COMPID, self.MISSION_TIMEOUT_S,
+                                                   self.MISSION_RETRIES)
+        self.links["ground"].send(self.upload.start(time.monotonic()))
+
+    def _statustext(self, st: mm.StatusText) -> None:
+        extra = {} if st.complete else {"complete": False}
+        self.emit("statustext", severity=st.severity, text=st.text, **extra)
 
     def handle(self, link: str, msg: Any) -> None:
         """Dispatch one frame."""
@@ -223,14 +210,7 @@ class GcsNode:
             return
         src = msg.get_srcSystem()
         if link == "cage":
-            if kind == "LOCAL_POSITION_NED" and src == mm.CAGE_SYSID:
-                try:
-                    sp = mm.decode_setpoint(msg)
-                except CagetrackError as exc:
-                    log.warning("cage sensor reading refused: %s", exc)
-                    return
-                self.links["ground"].send(mm.setpoint_msg(self.vehicle, sp.depth_m, sp.rate_m_s, sp.stamp_s))
-                self.relayed += 1
+            self.relay.feed(msg)
             return
         if src != self.vehicle:
             return
@@ -250,33 +230,23 @@ class GcsNode:
             self.t_s = msg.time_boot_ms / 1e3
             self.telemetry_frames += 1
         elif kind == "STATUSTEXT":
-            text = mm.text_of(msg)
-            if msg.id:
-                parts = self._chunks.setdefault(msg.id, [])
-                parts.append(text)
-                if len(text) == 50:  # more chunks follow
-                    return
-                text = "".join(self._chunks.pop(msg.id))
-            self.emit("statustext", severity=int(msg.severity), text=text)
+            for st in self._texts.add(msg):
+                self._statustext(st)
         elif kind == "COMMAND_ACK":
             self.emit("ack", command=int(msg.command), result=int(msg.result),
                       accepted=msg.result == mav.MAV_RESULT_ACCEPTED)
         elif kind == "PARAM_VALUE":
             self.emit("param", name=mm.param_id(msg), value=float(msg.param_value),
                       index=int(msg.param_index), count=int(msg.param_count))
-        elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and self.upload is not None:
-            items = self.upload["items"]
-            if 0 <= msg.seq < len(items):
-                it = items[msg.seq]
-                m = mm.mission_item_msg(self.vehicle, mm.VEHICLE_COMPID, msg.seq, it.kind, it.duration_s,
-                                        it.depth_m)
-                self.upload.update(last=time.monotonic(), retries=0, last_msg=m)
-                self.links["ground"].send(m)
-        elif kind == "MISSION_ACK" and self.upload is not None:
-            ok = msg.type == mav.MAV_MISSION_ACCEPTED
-            self.emit("mission_upload", result="accepted" if ok else f"refused ({msg.type})",
-                      items=len(self.upload["items"]))
-            self.upload = None
+        elif kind in (*mission_client.REQUESTS, "MISSION_ACK") and self.upload is not None:
+            up = self.upload
+            answer = up.feed(msg, time.monotonic())
+            if answer is not None:
+                self.links["ground"].send(answer)
+            if up.finished:
+                self.emit("mission_upload", result="accepted" if up.accepted else f"refused ({up.result})",
+                          items=len(up.items))
+                self.upload = None
         elif kind == "MISSION_CURRENT":
             self.emit("mission_current", seq=int(msg.seq))
 

@@ -1,0 +1,131 @@
+"""The one mission upload client (a state machine fed frames and a clock), the WPL mapping and the cage relay."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from cagetrack import messages as mm
+from cagetrack.errors import CagetrackError
+from cagetrack.mission import MissionItem, item_from_msg, read_wpl, thesis_mission, write_wpl
+from gcs.operator.mission_client import MissionUpload, mission_result_name
+from gcs.station.relay import CageRelay
+
+mav = mm.mavlink
+MISSION = [*thesis_mission(3.0, 40.0), MissionItem("surface", 5.0)]
+
+
+def _from_vehicle(msg, sysid=1):
+    """``msg`` as the ground station receives it from vehicle ``sysid``."""
+    tx, rx = mm.new_mav(sysid, mm.VEHICLE_COMPID), mm.new_mav(255, 190)
+    (m,) = rx.parse_buffer(msg.pack(tx))
+    return m
+
+
+def _request(seq, sysid=1):
+    return _from_vehicle(mav.MAVLink_mission_request_int_message(255, 190, seq, mav.MAV_MISSION_TYPE_MISSION), sysid)
+
+
+def _ack(result, sysid=1):
+    return _from_vehicle(mav.MAVLink_mission_ack_message(255, 190, result, mav.MAV_MISSION_TYPE_MISSION), sysid)
+
+
+def test_upload_answers_each_request_and_ends_on_ack():
+    """MISSION_COUNT first, the item asked for in answer to each request, done and accepted on MISSION_ACK."""
+    up = MissionUpload(1, MISSION)
+    count = up.start(0.0)
+    assert count.get_type() == "MISSION_COUNT" and count.count == 3 and count.target_system == 1
+    for seq in range(3):
+        item = up.feed(_request(seq), 0.1 * seq)
+        assert item.get_type() == "MISSION_ITEM_INT" and item.seq == seq and item.target_system == 1
+        assert item_from_msg(item) == MISSION[seq]
+        assert up.items_sent == seq + 1 and not up.finished
+    assert up.feed(_ack(mav.MAV_MISSION_ACCEPTED), 0.5) is None
+    assert up.finished and up.accepted and not up.timed_out
+
+
+def test_upload_answers_the_deprecated_mission_request_with_an_int_item():
+    """A vehicle asking with MISSION_REQUEST (float) still gets MISSION_ITEM_INT."""
+    up = MissionUpload(1, MISSION)
+    up.start(0.0)
+    req = _from_vehicle(mav.MAVLink_mission_request_message(255, 190, 1, mav.MAV_MISSION_TYPE_MISSION))
+    assert up.feed(req, 0.1).get_type() == "MISSION_ITEM_INT"
+
+
+def test_upload_ignores_other_frames_vehicles_and_bad_requests():
+    """Telemetry, another vehicle's requests, a request past the end and a fence transfer get no answer."""
+    up = MissionUpload(1, MISSION)
+    up.start(0.0)
+    assert up.feed(_from_vehicle(mm.heartbeat_vehicle(mm.Mode.MISSION)), 0.1) is None
+    assert up.feed(_request(0, sysid=2), 0.1) is None
+    assert up.feed(_request(3), 0.1) is None
+    fence = _from_vehicle(mav.MAVLink_mission_request_int_message(255, 190, 0, mav.MAV_MISSION_TYPE_FENCE))
+    assert up.feed(fence, 0.1) is None
+    assert up.feed(_ack(mav.MAV_MISSION_ACCEPTED, sysid=2), 0.1) is None and not up.finished
+
+
+def test_upload_resends_the_last_frame_then_times_out():
+    """Unanswered, the last frame is resent every timeout_s, `retries` times; an answer resets the count."""
+    up = MissionUpload(1, MISSION, timeout_s=1.5, retries=2)
+    count = up.start(0.0)
+    assert up.poll(1.4) is None
+    assert up.poll(1.5) is count and up.retries_used == 1
+    assert up.deadline_s() == pytest.approx(3.0)
+    item0 = up.feed(_request(0), 2.0)
+    assert up.retries_used == 0
+    assert up.poll(3.4) is None and up.poll(3.5) is item0 and up.poll(5.0) is item0 and up.retries_used == 2
+    assert up.poll(6.4) is None and not up.finished  # not yet due
+    assert up.poll(6.5) is None and up.finished and up.timed_out and not up.accepted
+    assert up.feed(_request(1), 6.5) is None  # over: nothing more is sent
+
+
+def test_upload_refused_says_why():
+    """A MISSION_ACK other than accepted ends the upload with the vehicle's result, named."""
+    up = MissionUpload(1, MISSION)
+    up.start(0.0)
+    up.feed(_ack(mav.MAV_MISSION_UNSUPPORTED), 0.2)
+    assert up.finished and not up.accepted and up.result == mav.MAV_MISSION_UNSUPPORTED
+    assert mission_result_name(up.result) == "MAV_MISSION_UNSUPPORTED" and mission_result_name(250) == "250"
+
+
+def test_wpl_round_trip_through_mavwp(tmp_path):
+    """Mission items written as QGC WPL 110 read back equal, the until-told-otherwise duration included."""
+    items = [MissionItem("hold_depth", 40.0, 3.0), MissionItem("track_cage", 110.0), MissionItem("surface")]
+    path = tmp_path / "m.waypoints"
+    write_wpl(items, path)
+    assert path.read_text().splitlines()[0] == "QGC WPL 110"
+    assert read_wpl(path) == items
+    assert read_wpl(path)[2].duration_s == math.inf
+
+
+def test_wpl_refuses_an_empty_mission_and_bad_numbers(tmp_path):
+    """A file with no items, or a value that is not a number, is refused with the file named."""
+    p = tmp_path / "m.waypoints"
+    p.write_text("QGC WPL 110\n")
+    with pytest.raises(CagetrackError, match="no items"):
+        read_wpl(p)
+    p.write_text("QGC WPL 110\n0 1 1 19 forty 0 0 0 0 0 3 1\n")
+    with pytest.raises(CagetrackError, match="not a number"):
+        read_wpl(p)
+
+
+def test_cage_relay_passes_finite_readings_and_refuses_the_rest():
+    """A cage reading becomes the vehicle's setpoint; a NaN one is refused with a reason; other frames ignored."""
+    sent, why = [], []
+    relay = CageRelay(2, sent.append, why.append)
+    cage_tx, rx = mm.new_mav(mm.CAGE_SYSID, mm.CAGE_COMPID), mm.new_mav(255, 190)
+
+    def cage(depth_m):
+        (m,) = rx.parse_buffer(mm.mavlink.MAVLink_local_position_ned_message(
+            1250, 0.0, 0.0, depth_m, 0.0, 0.0, 0.1).pack(cage_tx))
+        return m
+
+    assert relay.feed(cage(3.25))
+    assert not relay.feed(cage(math.nan))
+    assert not relay.feed(_from_vehicle(mm.heartbeat_vehicle(mm.Mode.MISSION)))
+    assert relay.relayed == 1 and relay.refused == 1
+    (sp,) = sent
+    assert sp.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and sp.target_system == 2
+    assert mm.decode_setpoint(sp) == mm.Setpoint(3.25, pytest.approx(0.1), 1.25)
+    assert len(why) == 1 and why[0].startswith("cage sensor reading refused: ")
