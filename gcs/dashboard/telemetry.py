@@ -37,13 +37,13 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-from cagetrack.messages import StatusTextAssembler
+from cagetrack import messages as mm
 from cagetrack.modes import Mode
 
-#: System id of the ship's cage sensor (protocol: ``cagetrack.messages.CAGE_SYSID``).
-CAGE_SYSID = 100
+#: System id of the ship's cage sensor.
+CAGE_SYSID = mm.CAGE_SYSID
 #: System id of the ground station itself.
-GCS_SYSID = 255
+GCS_SYSID = mm.GCS_SYSID
 #: NAMED_VALUE_FLOAT name -> reading channel.
 NAMED_CHANNELS = {
     "PLANES": "planes_rad",
@@ -88,12 +88,6 @@ class Reading:
     level: str = "INFO"
 
 
-def _text(v: Any) -> str:
-    if isinstance(v, bytes | bytearray):
-        v = bytes(v).decode("utf-8", "replace")
-    return str(v).rstrip("\x00")
-
-
 @dataclass
 class SeqCounter:
     """Packet loss of one MAVLink source from the frame sequence numbers (as mavutil counts)."""
@@ -133,7 +127,7 @@ class VehicleState:
     cage_frames: SeqCounter = field(default_factory=SeqCounter)
     latency_ms: float = math.nan
     params: dict[str, float] = field(default_factory=dict)
-    texts: StatusTextAssembler = field(default_factory=StatusTextAssembler)
+    texts: mm.StatusTextAssembler = field(default_factory=mm.StatusTextAssembler)
     arrivals: deque = field(default_factory=lambda: deque(maxlen=400))
 
     @property
@@ -243,7 +237,7 @@ class Fleet:
         elif mtype == "POSITION_TARGET_LOCAL_NED":
             out.append(Reading(sysid, t, "target_m", float(msg.z)))
         elif mtype == "NAMED_VALUE_FLOAT":
-            ch = NAMED_CHANNELS.get(_text(msg.name))
+            ch = NAMED_CHANNELS.get(mm.text_of(msg))
             if ch is not None:
                 out.append(Reading(sysid, t, ch, float(msg.value)))
         elif mtype == "STATUSTEXT":
@@ -251,7 +245,7 @@ class Fleet:
                 v.last_event = st.text
                 out.append(Reading(sysid, t, "event", st.text, SEVERITY_NAMES.get(st.severity, "INFO")))
         elif mtype == "PARAM_VALUE":
-            name = _text(msg.param_id)
+            name = mm.param_id(msg)
             v.params[name] = float(msg.param_value)
             if name == "PLANES_LIM_RAD":
                 out.append(Reading(sysid, t, "planes_limit_rad", float(msg.param_value)))

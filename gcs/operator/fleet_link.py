@@ -18,9 +18,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from cagetrack.errors import CagetrackError
-
-GCS_SYSID = 255
-GCS_COMPID = mavlink.MAV_COMP_ID_MISSIONPLANNER
+from cagetrack.messages import GCS_COMPID, GCS_SYSID
 
 
 def parse_udpin(conn: str) -> tuple[str, int]:

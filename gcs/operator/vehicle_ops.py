@@ -33,12 +33,6 @@ TIMEOUT_S = 1.5
 RETRIES = 5
 
 
-def _text(v: Any) -> str:
-    if isinstance(v, bytes | bytearray):
-        v = bytes(v).decode("utf-8", "replace")
-    return str(v).rstrip("\x00")
-
-
 class _Reasons:
     """The texts a vehicle said (STATUSTEXT) during one operation: why it refused."""
 
@@ -105,7 +99,7 @@ def param_list(link: FleetLink, sysid: int, progress: Callable[[int, int], None]
         m = _wait(link, sysid, lambda m: m.get_type() == "PARAM_VALUE", TIMEOUT_S)
         if m is not None:
             count = int(m.param_count)
-            got[int(m.param_index)] = (_text(m.param_id), float(m.param_value))
+            got[int(m.param_index)] = (mm.param_id(m), float(m.param_value))
             if progress:
                 progress(len(got), count)
             if len(got) >= count:
@@ -131,7 +125,7 @@ def param_get(link: FleetLink, sysid: int, name: str) -> float:
     texts = _Reasons()
     for _attempt in range(RETRIES):
         link.send(mavlink.MAVLink_param_request_read_message(sysid, COMPID, name.encode(), -1), sysid)
-        m = _wait(link, sysid, lambda m: m.get_type() == "PARAM_VALUE" and _text(m.param_id) == name, TIMEOUT_S,
+        m = _wait(link, sysid, lambda m: m.get_type() == "PARAM_VALUE" and mm.param_id(m) == name, TIMEOUT_S,
                   texts)
         if m is not None:
             return float(m.param_value)
@@ -150,7 +144,7 @@ def param_set(link: FleetLink, sysid: int, name: str, value: float) -> float:
     for _attempt in range(RETRIES):
         link.send(mavlink.MAVLink_param_set_message(sysid, COMPID, name.encode(), float(value),
                                                     mavlink.MAV_PARAM_TYPE_REAL32), sysid)
-        m = _wait(link, sysid, lambda m: m.get_type() == "PARAM_VALUE" and _text(m.param_id) == name, TIMEOUT_S,
+        m = _wait(link, sysid, lambda m: m.get_type() == "PARAM_VALUE" and mm.param_id(m) == name, TIMEOUT_S,
                   texts)
         if m is None:
             if texts:

@@ -68,7 +68,8 @@ class GcsNode:
         self.t_s = 0.0  # vehicle time of the latest telemetry
         self.mode: Mode | int | None = None
         self.last_vehicle_wall: float | None = None
-        self.relay = CageRelay(vehicle_sysid, self.links["ground"].send, lambda why: log.warning("%s", why))
+        self.relay = CageRelay(vehicle_sysid, lambda m: self.links["ground"].send(m),
+                               lambda why: log.warning("%s", why))
         self.telemetry_frames = 0
         self._texts = mm.StatusTextAssembler()
         self._heartbeat = Every(1.0)

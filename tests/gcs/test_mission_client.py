@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import time
+from collections import deque
 
 import pytest
 
@@ -129,3 +131,68 @@ def test_cage_relay_passes_finite_readings_and_refuses_the_rest():
     assert sp.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and sp.target_system == 2
     assert mm.decode_setpoint(sp) == mm.Setpoint(3.25, pytest.approx(0.1), 1.25)
     assert len(why) == 1 and why[0].startswith("cage sensor reading refused: ")
+
+
+class _ScriptedVehicle:
+    """A FleetLink stand-in for vehicle_ops: the vehicle's side of an upload, telemetry flowing between answers."""
+
+    def __init__(self, n_items: int, ignore_counts: int = 0, answer: bool = True, reason: str = "") -> None:
+        self.n, self.ignore, self.answer, self.reason = n_items, ignore_counts, answer, reason
+        self.sent: list = []
+        self.queue: deque = deque()
+
+    def send(self, msg, sysid):
+        self.sent.append(msg)
+        kind = msg.get_type()
+        if not self.answer or (kind == "MISSION_COUNT" and self.ignore > 0):
+            self.ignore -= kind == "MISSION_COUNT"
+            return
+        nxt = 0 if kind == "MISSION_COUNT" else msg.seq + 1
+        if nxt < self.n:
+            self.queue.append(_request(nxt))
+            return
+        if self.reason:
+            self.queue.extend(_from_vehicle(m) for m in mm.statustext_msgs(self.reason, "warning", 3))
+        self.queue.append(_ack(mav.MAV_MISSION_INVALID_SEQUENCE if self.reason else mav.MAV_MISSION_ACCEPTED))
+
+    def recv(self, timeout_s):
+        if self.queue:
+            return self.queue.popleft()
+        time.sleep(min(timeout_s, 0.005))
+        return _from_vehicle(mm.heartbeat_vehicle(mm.Mode.MISSION))  # telemetry never stops
+
+
+@pytest.fixture()
+def fast(monkeypatch):
+    """vehicle_ops with a 50 ms mission time-out."""
+    from gcs.operator import vehicle_ops
+
+    monkeypatch.setattr(vehicle_ops, "TIMEOUT_S", 0.05)
+    return vehicle_ops
+
+
+def test_blocking_upload_resends_through_telemetry_and_completes(fast):
+    """vehicle_ops.mission_upload resends an unanswered MISSION_COUNT although telemetry keeps arriving, then ends."""
+    link = _ScriptedVehicle(3, ignore_counts=2)
+    done = []
+    fast.mission_upload(link, 1, MISSION, lambda i, n: done.append((i, n)))
+    kinds = [m.get_type() for m in link.sent]
+    assert kinds == ["MISSION_COUNT"] * 3 + ["MISSION_ITEM_INT"] * 3
+    assert done == [(1, 3), (2, 3), (3, 3)]
+
+
+def test_blocking_upload_times_out_and_says_so(fast):
+    """A vehicle that never answers: MISSION_COUNT sent 1 + RETRIES times, then the time-out error."""
+    link = _ScriptedVehicle(3, answer=False)
+    with pytest.raises(CagetrackError, match=f"timed out after {fast.RETRIES} retries"):
+        fast.mission_upload(link, 1, MISSION)
+    assert [m.get_type() for m in link.sent] == ["MISSION_COUNT"] * (1 + fast.RETRIES)
+
+
+def test_blocking_upload_refusal_carries_the_whole_chunked_reason(fast):
+    """A refusal names the MAV_MISSION_RESULT and the vehicle's reason, joined from its STATUSTEXT chunks."""
+    reason = "mission item 2 refused: surface after track_cage needs a duration, the mission would never end"
+    link = _ScriptedVehicle(3, reason=reason)
+    with pytest.raises(CagetrackError) as err:
+        fast.mission_upload(link, 1, MISSION)
+    assert "refused the mission: MAV_MISSION_INVALID_SEQUENCE" in str(err.value) and reason in str(err.value)
