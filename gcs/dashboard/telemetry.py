@@ -17,7 +17,8 @@ SET_POSITION_TARGET_LOCAL_NED (sent by us)  ``setpoint_m`` (the relayed cage dep
 POSITION_TARGET_LOCAL_NED    ``target_m`` (what the vehicle tracks, predicted through gaps)
 NAMED_VALUE_FLOAT            ``planes_rad`` (PLANES), ``error_m`` (ERR_M), ``command_m``
                              (CMD_M), controller internals (UCOMP, UFB, XCOM1, XCOM2, SIGMA)
-STATUSTEXT                   ``event`` (text, with its severity)
+STATUSTEXT                   ``event`` (text, with its severity; MAVLink 2 chunks joined by
+                             :class:`cagetrack.messages.StatusTextAssembler`)
 TIMESYNC (reply)             ``latency_ms`` (half the round trip)
 PARAM_VALUE                  ``planes_limit_rad`` (PLANES_LIM_RAD); every value kept in
                              :attr:`VehicleState.params`
@@ -36,12 +37,13 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+from cagetrack import messages as mm
 from cagetrack.modes import Mode
 
-#: System id of the ship's cage sensor (protocol: ``cagetrack.messages.CAGE_SYSID``).
-CAGE_SYSID = 100
+#: System id of the ship's cage sensor.
+CAGE_SYSID = mm.CAGE_SYSID
 #: System id of the ground station itself.
-GCS_SYSID = 255
+GCS_SYSID = mm.GCS_SYSID
 #: NAMED_VALUE_FLOAT name -> reading channel.
 NAMED_CHANNELS = {
     "PLANES": "planes_rad",
@@ -86,12 +88,6 @@ class Reading:
     level: str = "INFO"
 
 
-def _text(v: Any) -> str:
-    if isinstance(v, bytes | bytearray):
-        v = bytes(v).decode("utf-8", "replace")
-    return str(v).rstrip("\x00")
-
-
 @dataclass
 class SeqCounter:
     """Packet loss of one MAVLink source from the frame sequence numbers (as mavutil counts)."""
@@ -131,7 +127,7 @@ class VehicleState:
     cage_frames: SeqCounter = field(default_factory=SeqCounter)
     latency_ms: float = math.nan
     params: dict[str, float] = field(default_factory=dict)
-    chunks: dict[int, list[str]] = field(default_factory=dict)
+    texts: mm.StatusTextAssembler = field(default_factory=mm.StatusTextAssembler)
     arrivals: deque = field(default_factory=lambda: deque(maxlen=400))
 
     @property
@@ -241,21 +237,15 @@ class Fleet:
         elif mtype == "POSITION_TARGET_LOCAL_NED":
             out.append(Reading(sysid, t, "target_m", float(msg.z)))
         elif mtype == "NAMED_VALUE_FLOAT":
-            ch = NAMED_CHANNELS.get(_text(msg.name))
+            ch = NAMED_CHANNELS.get(mm.text_of(msg))
             if ch is not None:
                 out.append(Reading(sysid, t, ch, float(msg.value)))
         elif mtype == "STATUSTEXT":
-            text = _text(msg.text)
-            if getattr(msg, "id", 0):  # MAVLink 2 chunked text: one event when the last chunk is in
-                parts = v.chunks.setdefault(int(msg.id), [])
-                parts.append(text)
-                if len(text) == 50 and len(parts) < 8:
-                    return self._set(v, out)
-                text = "".join(v.chunks.pop(int(msg.id)))
-            v.last_event = text
-            out.append(Reading(sysid, t, "event", text, SEVERITY_NAMES.get(int(msg.severity), "INFO")))
+            for st in v.texts.add(msg):  # a chunked text: one event when its last chunk is in
+                v.last_event = st.text
+                out.append(Reading(sysid, t, "event", st.text, SEVERITY_NAMES.get(st.severity, "INFO")))
         elif mtype == "PARAM_VALUE":
-            name = _text(msg.param_id)
+            name = mm.param_id(msg)
             v.params[name] = float(msg.param_value)
             if name == "PLANES_LIM_RAD":
                 out.append(Reading(sysid, t, "planes_limit_rad", float(msg.param_value)))

@@ -50,11 +50,10 @@ def run(
 @station_app.command("mission")
 def mission(path: Path = typer.Argument(..., help="QGC WPL 110 mission file or a bundled mission's name")) -> None:
     """Check a mission file and print its items."""
-    from cagetrack.mission import find_mission
-    from gcs.station.node import load_mission_file
+    from cagetrack.mission import find_mission, read_wpl
 
     try:
-        items = load_mission_file(find_mission(path))
+        items = read_wpl(find_mission(path))
     except CagetrackError as exc:
         fail(str(exc))
         return

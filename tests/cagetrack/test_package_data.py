@@ -9,8 +9,8 @@ import pytest
 import cagetrack
 from cagetrack.errors import CagetrackError
 from cagetrack.mission import MISSION_DIR, find_mission
+from cagetrack.mission import read_wpl as load_mission_file
 from cagetrack.scenario import SCENARIO_DIR, find_scenario, list_scenarios, load_scenario
-from gcs.station.node import load_mission_file
 
 PACKAGE = Path(cagetrack.__file__).resolve().parent
 

@@ -13,8 +13,8 @@ from pymavlink import mavutil
 
 from cagetrack.errors import CagetrackError
 from cagetrack.mission import MISSION_DIR
+from cagetrack.mission import read_wpl as load_mission_file
 from gcs.station.launch import free_port
-from gcs.station.node import load_mission_file
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = MISSION_DIR / "sea-trial.waypoints"
