@@ -51,9 +51,9 @@ def test_omega_and_error_space_matrices(tracking, thesis):
 
 
 def test_tracking_poles_and_gains(tracking, thesis):
-    """The tracking pole set is the printed one and K equals the printed gains."""
+    """The tracking pole set is the printed one (real poles) and K equals the printed gains."""
     ref = thesis["expected"]["error_space"]
-    np.testing.assert_allclose(np.sort(tracking.poles.real), np.sort(ref["poles"]), atol=PRINTED)
+    np.testing.assert_allclose(np.sort_complex(tracking.poles), np.sort(ref["poles"]), atol=PRINTED)
     np.testing.assert_allclose(tracking.K, ref["k"], atol=PRINTED)
 
 
@@ -65,7 +65,11 @@ def test_closed_loop_eigenvalues_are_the_requested_poles(tracking, damped):
 
 
 def test_discrete_compensator_matches_appendix_e(tracking, thesis):
-    """Ecd and Fcd at dt = 0.125 s equal the Appendix E C-code coefficients."""
+    """Ecd and Fcd at dt = 0.125 s equal the Appendix E C-code coefficients to the printed 4 decimals.
+
+    This cannot tell ZOH from Tustin (a Tustin Ecd[0, 1] = 0.124952 is 4.8e-5 from the printed
+    0.1250, inside 5e-5): test_runtime_compensator_is_the_zoh_of_the_internal_model does.
+    """
     ref = thesis["expected"]["error_space"]
     np.testing.assert_allclose(tracking.Ecd, ref["Ecd"], atol=PRINTED)
     np.testing.assert_allclose(tracking.Fcd, ref["Fcd"], atol=PRINTED)
@@ -170,3 +174,93 @@ def test_planes_saturate_at_limit(tracking):
     out = ErrorSpaceController(tracking).update(0.0, 0.0, 10.0, 3.0)
     assert abs(out.planes_rad) == pytest.approx(0.4)
     assert out.saturated
+
+
+def _runtime(d):
+    """The controller's runtime law for design ``d`` and the sampled-loop helpers (imported here, not at the
+    top, so the module's import block stays as it is for the concurrent module moves)."""
+    from tests.vehicle_agent.controllers import sampled_loop
+
+    return sampled_loop.probe_runtime_law(ErrorSpaceController(d)), sampled_loop
+
+
+def _full_plant():
+    from cagetrack.vehicle import full_model
+
+    return full_model(load_coefficients("aries"))
+
+
+def _internal_model(period_s: float) -> np.ndarray:
+    """The continuous cage model Ar = [[0, 1], [-w^2, 0]] of eq 50 (w = 2 pi / T), shape (2, 2)."""
+    w = 2.0 * math.pi / period_s
+    return np.array([[0.0, 1.0], [-(w**2), 0.0]])
+
+
+@pytest.mark.parametrize("which", ["tracking", "damped"])
+def test_runtime_compensator_is_the_zoh_of_the_internal_model(which, request):
+    """The compensator the controller runs is the ZOH of the internal model to 1e-12: Ecd = expm(Ar dt),
+    Fcd = int_0^dt expm(Ar s) ds Fc with Fc = (-K2, -K1) (Appendix D: ``[Ecd,Fcd]=c2d(Ec,Fc,dt)``).
+
+    Tustin would give an Ecd 1.6e-5 away (Ecd[0, 1] 0.124952 against 0.124968; the others 1.6e-6
+    and 2e-7) and an Fcd 6e-7 away: both round to the Appendix E numbers, so only this check
+    (and the frequency check below) can tell the two apart.
+    """
+    import scipy.linalg
+
+    d = request.getfixturevalue(which)
+    dt = d.dt_s
+    law, _ = _runtime(d)
+    Ar = _internal_model(20.0)
+    np.testing.assert_allclose(law.Ecd, scipy.linalg.expm(Ar * dt), rtol=0, atol=1e-12)
+    aug = np.zeros((3, 3))
+    aug[:2, :2] = Ar * dt
+    aug[:2, 2] = np.array([-d.K[1], -d.K[0]]) * dt
+    np.testing.assert_allclose(law.Fcd, scipy.linalg.expm(aug)[:2, 2], rtol=0, atol=1e-12)
+    # the internal model's poles are exactly exp(+-j w dt): Tustin warps them by 1.6e-6 rad
+    eig = np.linalg.eigvals(law.Ecd)
+    np.testing.assert_allclose(np.sort(np.angle(eig)), [-d.omega_rad_s * dt, d.omega_rad_s * dt], rtol=0,
+                               atol=1e-12)
+    np.testing.assert_allclose(np.abs(eig), 1.0, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("which", ["tracking", "damped"])
+def test_sampled_closed_loop_is_stable(which, request):
+    """Plant ZOH at 0.125 s + the runtime compensator + state feedback: every eigenvalue inside the unit
+    circle, on the eq 51 full plant the simulator flies and on the eq 53 design model.
+
+    Spectral radii: tracking 0.9737 (full) / 0.9747 (design), damped 0.9901 / 0.9839. Sampling moves the
+    tracking set's clustered poles (-0.44 ... -0.495, 0.011 apart) far: the sampled design-model loop's
+    slowest mode decays at 0.205 rad/s, not 0.44; a five-fold near-repeated root is that sensitive.
+    """
+    d = request.getfixturevalue(which)
+    law, sl = _runtime(d)
+    for plant in (_full_plant(), design_model(load_coefficients("aries"))):
+        A, _, _ = sl.sampled_closed_loop(law, plant, d.dt_s)
+        radius = np.max(np.abs(np.linalg.eigvals(A)))
+        assert radius < 1.0 - 1e-3, (which, plant.states, radius)
+
+
+def test_damped_set_is_the_slower_sampled_loop(tracking, damped):
+    """The damped set's slowest sampled mode (full plant) decays slower than the tracking set's: the
+    physics behind "a longer time to reach zero error tracking" (V.A, Figure 13): 0.9901 against 0.9737."""
+    radius = {}
+    for name, d in (("tracking", tracking), ("damped", damped)):
+        law, sl = _runtime(d)
+        A, _, _ = sl.sampled_closed_loop(law, _full_plant(), d.dt_s)
+        radius[name] = np.max(np.abs(np.linalg.eigvals(A)))
+    assert radius["damped"] > radius["tracking"] + 0.01
+
+
+@pytest.mark.parametrize("which", ["tracking", "damped"])
+def test_sampled_loop_has_zero_error_at_the_cage_frequency(which, request):
+    """The sampled loop's e/r at z = exp(j w dt) is below 1e-9 on the full plant (exactly zero but for
+    rounding: 3e-16 to 2e-14), and not zero elsewhere.
+
+    A Tustin compensator would put its poles at w' = w (1 - 1.3e-4) and leave |e/r| = 2.9e-4 (tracking)
+    and 7.3e-4 (damped) at the cage frequency: 0.15 mm and 0.37 mm of steady error on the 0.5 m cage.
+    """
+    d = request.getfixturevalue(which)
+    law, sl = _runtime(d)
+    loop = sl.sampled_closed_loop(law, _full_plant(), d.dt_s)
+    assert abs(sl.error_gain(loop, d.omega_rad_s, d.dt_s)) < 1e-9
+    assert abs(sl.error_gain(loop, 2.0 * d.omega_rad_s, d.dt_s)) > 1e-3
