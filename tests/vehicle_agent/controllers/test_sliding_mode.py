@@ -57,8 +57,23 @@ def test_linearised_loop_on_eq51_is_stable(which, thesis):
     assert np.all(eig.real < 0), eig
 
 
+def test_code_gain_decays_twice_as_fast_as_eq19():
+    """The slowest pair of the linearised eq 51 loop is -0.125 +- 0.145j with 1.2801 and -0.060 +- 0.112j
+    with eq 19's 0.4994 (the module docstring's reason for flying 1.2801): twice the decay rate."""
+    slowest = {}
+    for gain in (1.2801, 0.4994):
+        eig = np.linalg.eigvals(_closed_loop_matrix(gain))
+        slowest[gain] = eig[np.argmax(eig.real)]
+    assert slowest[1.2801].real == pytest.approx(-0.125, abs=5e-4)
+    assert abs(slowest[1.2801].imag) == pytest.approx(0.145, abs=5e-4)
+    assert slowest[0.4994].real == pytest.approx(-0.060, abs=5e-4)
+    assert abs(slowest[0.4994].imag) == pytest.approx(0.112, abs=5e-4)
+    assert slowest[1.2801].real < 2.0 * slowest[0.4994].real
+
+
 def test_chosen_gain_regulates_eq51_plant_to_3m():
-    """From rest at the surface, the 1.2801 regulator brings the eq 51 plant to 3 m and holds it."""
+    """From rest at the surface, the 1.2801 regulator brings the eq 51 plant to 3 m and holds it to 1 cm over
+    the last 20 s, overshooting by less than 0.3 m (it overshoots 0.20 m, 6.7 %; eq 19's 0.4994: 0.55 m)."""
     plant = LinearPlant(load_coefficients("aries"), 0.125, 0.0)
     ctl = SlidingModeController()
     depths = []
@@ -73,12 +88,21 @@ def test_chosen_gain_regulates_eq51_plant_to_3m():
 
 
 def test_ten_metre_step_like_figure_2():
-    """A 10 m depth change is reached without overshoot beyond 5 %."""
+    """A 10 m depth change (Figure 2) overshoots by less than 6 % and is held to 1 mm at 80 s.
+
+    The thesis prints no number for Figure 2, only that the response "is excellent" (II.C). Measured on
+    the eq 51 plant: 0.587 m (5.9 %) at 26 s, within 5 % of the target from 30 s, 0.6 mm off at 80 s;
+    eq 19's 0.4994 would overshoot 1.79 m (18 %).
+    """
     plant = LinearPlant(load_coefficients("aries"), 0.125, 0.0)
     ctl = SlidingModeController()
+    depths = []
     for _ in range(int(80 / 0.125)):
         plant.step(ctl.update(plant.x[1], plant.x[2], plant.depth_m, 10.0).planes_rad)
-    assert plant.depth_m == pytest.approx(10.0, abs=0.05)
+        depths.append(plant.depth_m)
+    overshoot_m = max(depths) - 10.0
+    assert 0.0 < overshoot_m < 0.06 * 10.0
+    assert plant.depth_m == pytest.approx(10.0, abs=1e-3)
 
 
 def test_surface_reproduced_from_appendix_a_model():
@@ -95,7 +119,9 @@ def test_surface_reproduced_from_appendix_a_model():
     np.testing.assert_allclose(s, [-0.7693, -0.6385, 0.0221], atol=5e-5)
     eig = np.linalg.eigvals(A - B @ k.reshape(1, -1))
     np.testing.assert_allclose(np.sort(eig.real), [-0.42, -0.41, 0.0], atol=1e-6)
-    assert ct.ctrb(A, B).shape == (3, 3)
+    # the design needs (A, B) controllable: full rank, and with margin (the smallest singular value)
+    assert np.linalg.matrix_rank(ct.ctrb(A, B)) == 3
+    assert np.linalg.svd(ct.ctrb(A, B), compute_uv=False).min() > 1e-3 * np.linalg.norm(ct.ctrb(A, B))
 
 
 def test_non_finite_input_refused():
