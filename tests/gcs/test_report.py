@@ -46,13 +46,43 @@ def test_regenerating_the_report_changes_no_byte(tmp_path):
 
 
 def test_takeover_measures_follow_the_trace():
-    """The early handoff's cold-compensator jump is the planes step at 15 s and at most the largest
-    step around it; a run that tracks from 2.5 m never goes 1 cm below the cage's deepest point."""
-    tr = run_scenario(with_params(load_scenario("options-early-handoff"), ES_BUMPLESS=0))
+    """The early handoff's cold-compensator jump is the planes step at 15 s and over six times every other
+    step of the report's -1 s..+2 s window (0.304 rad against 0.046), bumpless makes it no larger than
+    them; the window's maximum is what max_planes_step_rad reports; a run that tracks from 2.5 m never goes
+    1 cm below the cage's deepest point."""
+    import numpy as np
+
+    sc = load_scenario("options-early-handoff")
     k = 120  # 15 s at 8 Hz
-    assert handoff_jump_rad(tr) == pytest.approx(abs(tr.planes_rad[k] - tr.planes_rad[k - 1]))
-    assert handoff_jump_rad(tr) <= max_planes_step_rad(tr)
+    for bumpless in (0, 1):
+        tr = run_scenario(with_params(sc, ES_BUMPLESS=bumpless))
+        assert tr.handoff_s == k * tr.scenario.dt_s
+        steps = np.abs(np.diff(np.concatenate([[0.0], tr.planes_rad])))  # steps[i] = |planes[i] - planes[i-1]|
+        window = steps[k - 8:k + 17]  # steps from 1 s before to 2 s after the takeover
+        others = np.delete(window, 8)  # the takeover step itself left out: the comparison must not contain it
+        assert handoff_jump_rad(tr) == pytest.approx(steps[k], abs=1e-15)
+        assert max_planes_step_rad(tr) == pytest.approx(window.max(), abs=1e-15)
+        if bumpless:
+            assert handoff_jump_rad(tr) <= others.max()
+        else:
+            assert handoff_jump_rad(tr) > 6.0 * others.max()
     assert overshoot_m(run_scenario("fig10")) < 0.01
+
+
+def test_max_planes_step_window_is_one_second_before_to_two_after_the_takeover():
+    """A planes spike at the window's edges (the steps at 14 s and 17 s) counts, one step outside does not."""
+    import dataclasses
+
+    tr = run_scenario(with_params(load_scenario("options-early-handoff"), ES_BUMPLESS=1))
+    k = 120
+    base = max_planes_step_rad(tr)
+    assert base < 0.01  # bumpless: the window's steps are all small
+    for i, inside in ((k - 8, True), (k + 16, True), (k - 9, False), (k + 17, False)):
+        planes = tr.planes_rad.copy()
+        planes[i:] += 0.2  # step i grows by 0.2 rad, every other step stays as it was
+        got = max_planes_step_rad(dataclasses.replace(tr, planes_rad=planes))
+        spike = abs(tr.planes_rad[i] - tr.planes_rad[i - 1] + 0.2)
+        assert got == pytest.approx(spike if inside else base, abs=1e-12), i
 
 
 def test_cli_report_into_an_unwritable_place_fails_clearly(tmp_path):
