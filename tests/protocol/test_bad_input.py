@@ -72,7 +72,7 @@ def test_wrong_target_system_is_refused(vehicle):
 @pytest.mark.parametrize("depth_m, reason", [(math.nan, "not finite"), (-1.0, "outside the depth limits"),
                                              (25.0, "outside the depth limits")])
 def test_bad_setpoints_are_refused(vehicle, depth_m, reason):
-    """NaN, above-surface and below-DEPTH_MAX_M setpoints are refused; good ones still work."""
+    """NaN, above-surface and below-DEPTH_MAX_M setpoints are refused; a good one sent after is taken."""
     m, system = vehicle
     m.mav.send(mm.setpoint_msg(1, depth_m, 0.0, 1000.0))
     st = _texts(m, "refused SET_POSITION_TARGET_LOCAL_NED")
@@ -84,6 +84,19 @@ def test_bad_setpoints_are_refused(vehicle, depth_m, reason):
     assert reason in full
     assert reason in system.log_path("agent").read_text()
     _alive_and_flying(m, system)
+    # a good setpoint after the bad one is taken: cage tracking, refused without any setpoint (see
+    # test_mode_whose_precondition_fails_is_denied_with_the_reason), is now accepted and the vehicle
+    # reports the good depth as its target
+    good_m = 3.7
+    now = _recv(m, "ATTITUDE", 3)
+    m.mav.send(mm.setpoint_msg(1, good_m, 0.0, now.time_boot_ms / 1e3))
+    m.set_mode("GUIDED")
+    ack = _recv(m, "COMMAND_ACK", 5, lambda a: a.command == mm.mavlink.MAV_CMD_DO_SET_MODE)
+    assert ack is not None and ack.result == mm.mavlink.MAV_RESULT_ACCEPTED
+    hb = _recv(m, "HEARTBEAT", 3, lambda h: h.get_srcSystem() == 1 and mavutil.mode_string_v10(h) == "GUIDED")
+    assert hb is not None
+    target = _recv(m, "POSITION_TARGET_LOCAL_NED", 3)
+    assert target is not None and target.z == pytest.approx(good_m, abs=1e-6)
 
 
 @pytest.mark.timeout(120)
