@@ -85,11 +85,15 @@ def test_open_loop_physics(aries):
 
 
 def test_planes_to_depth_gain_decreases_with_frequency(aries):
-    """|G(j w)| of planes to depth falls as the cage period shortens (integrator plant)."""
+    """|G(j w)| of planes to depth falls as the cage period shortens, as 1/w^2 over 30-60 s: depth integrates
+    pitch, and pitch integrates the planes' moment above the Mtheta/Mq corner (0.02 rad/s)."""
     model = full_model(aries)
-    gains = [planes_to_depth_gain(model, T) for T in (12.0, 20.0, 30.0, 60.0)]
-    assert gains == sorted(gains)
+    periods = (12.0, 20.0, 30.0, 60.0)
+    gains = [planes_to_depth_gain(model, T) for T in periods]
+    assert all(g2 > g1 for g1, g2 in zip(gains, gains[1:], strict=False))
     assert all(math.isfinite(g) and g > 0 for g in gains)
+    # two integrations: doubling the period from 30 s to 60 s multiplies |G| by about 4 (measured 3.99)
+    assert gains[3] / gains[2] == pytest.approx((60.0 / 30.0) ** 2, rel=0.05)
 
 
 def test_missing_file_is_a_clear_error(tmp_path):

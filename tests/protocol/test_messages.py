@@ -84,6 +84,8 @@ def test_mission_item_mapping_round_trip():
         (m,) = _wire([mm.mission_item_msg(1, 1, 0, kind, dur, depth)])
         assert m.command == mm.MISSION_CMDS[kind]
         assert mm.mission_item_fields(m) == (kind, dur, depth)
+        wire_duration = m.param2 if kind == "track_cage" else m.param1
+        assert wire_duration == (0.0 if math.isinf(dur) else dur)
 
 
 def test_long_statustext_is_chunked():

@@ -34,7 +34,8 @@ def test_bound_grows_with_period():
 def test_twenty_second_design_tracks_half_a_metre_but_not_one_metre():
     """Physics sanity: 0.5 m at 20 s is inside the 0.94 m bound and tracked with zero error;
     1 m is beyond it, so no zero-error tracking (the planes must saturate)."""
-    assert authority_bound_m(20.0) < 1.0
+    assert 0.5 < authority_bound_m(20.0) < 1.0
+    assert authority_bound_m(20.0) == pytest.approx(0.94, abs=0.005)
     assert tracks(0.5, 20.0, THESIS_PARAMS, "zero")
     assert not tracks(1.0, 20.0, THESIS_PARAMS, "zero")
     assert not tracks(1.0, 20.0, PRODUCT_PARAMS, "zero")

@@ -45,11 +45,13 @@ def test_unsaturated_steps_are_unchanged_by_anti_windup():
     np.testing.assert_array_equal(on.xcom, off.xcom)
 
 
-def test_anti_windup_halves_the_time_to_zero_error_from_the_surface():
-    """Figure 12 (start at 0 m, saturating): |e| < 1 cm at least 30 s sooner with anti-windup."""
+def test_anti_windup_nearly_halves_the_time_to_zero_error_from_the_surface():
+    """Figure 12 (start at 0 m, saturating): |e| < 1 cm at least 30 s sooner with anti-windup, in 55 % of
+    the time or less (measured 87.9 s -> 44.6 s: 51 %, nearly half)."""
     off, on = _run("fig12", 0).metrics(), _run("fig12", 1).metrics()
     assert off.settle_s is not None and on.settle_s is not None
     assert on.settle_s < off.settle_s - 30.0
+    assert on.settle_s < 0.55 * off.settle_s
 
 
 def test_anti_windup_turns_windup_overshoot_into_tracking_at_one_metre_thirty_seconds():
@@ -65,6 +67,9 @@ def test_anti_windup_turns_windup_overshoot_into_tracking_at_one_metre_thirty_se
 def test_anti_windup_cuts_the_error_when_the_amplitude_is_just_beyond_authority():
     """Figure 14 (1 m, 20 s, just above the 0.94 m bound): RMS error over the last 40 s at least
     five times smaller with anti-windup, yet not zero (the planes cannot deliver 1 m)."""
+    from cagetrack.app.envelope import authority_bound_m
+
+    assert 0.93 < authority_bound_m(20.0) < 0.95 < 1.0  # 1 m is just beyond the planes' authority
     off, on = _run("fig14", 0).metrics(), _run("fig14", 1).metrics()
     assert on.rms_last40_m < off.rms_last40_m / 5
     assert on.rms_last40_m > 0.005

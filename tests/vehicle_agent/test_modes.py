@@ -94,8 +94,9 @@ def test_mission_with_depth_out_of_limits_refused():
     core = VehicleCore()
     core.sense(sample(0.0))
     core.modes.mission.plan = (MissionItem("hold_depth", 40.0, 500.0), MissionItem("track_cage"))
-    with pytest.raises(ModeChangeRefused, match="depth limits"):
+    with pytest.raises(ModeChangeRefused, match=r"500 m outside the depth limits \[0, 20\] m"):
         core.set_mode(Mode.MISSION, "test")
+    assert core.mode is Mode.SURFACE
 
 
 def test_setpoint_out_of_limits_or_nan_refused():
@@ -133,6 +134,7 @@ def test_param_refusal_keeps_old_value():
     with pytest.raises(CagetrackError, match="unknown parameter"):
         core.set_param("NOPE", 1.0)
     assert core.ctx.params["CAGE_PERIOD_S"] == 20.0
+    assert core.ctx.params["PLANES_LIM_RAD"] == 0.4
     # custom poles with an unpaired complex pole: the store accepts the number, the design refuses
     core.set_param("ES_P2_IM", 0.2)
     gains_before = core.ctx.es.design.K.copy()
@@ -150,10 +152,22 @@ def test_param_change_redesigns():
 
 
 def test_surface_mode_announces_surfacing():
-    """Surface drives the vehicle up and reports when it is at the top."""
+    """Surface drives the vehicle up from 5 m on the eq 51 plant and reports once when it is at the top."""
+    from cagetrack.vehicle import load_coefficients
+    from sim_bridge.plant import LinearPlant
+
+    plant = LinearPlant(load_coefficients("aries"), 0.125, 5.0)
     core = VehicleCore()
-    events = []
-    core.sense(sample(0.0, 0.1))
+    core.sense(sample(0.0, plant.depth_m))
     core.set_mode(Mode.SURFACE, "operator")
-    events += core.control().events
-    assert any(e.kind == "surfaced" for e in events)
+    surfaced, depths = [], []
+    for k in range(int(120 / 0.125)):
+        t = (k + 1) * 0.125
+        core.sense(SensorSample(t, plant.depth_m, plant.x[2], plant.x[1], plant.depth_rate_m_s))
+        res = core.control()
+        assert res.output.command_m in (None, 0.0)  # the target is the surface
+        surfaced += [(t, plant.depth_m) for e in res.events if e.kind == "surfaced"]
+        depths.append(plant.depth_m)
+        plant.step(res.planes_rad)
+    assert len(surfaced) == 1 and surfaced[0][1] < 0.2
+    assert max(depths) <= 5.0 + 0.05 and depths[-1] < 0.2
