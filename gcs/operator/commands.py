@@ -152,20 +152,20 @@ def replay(
     hold_s: float = typer.Option(0.0, "--hold", help="keep serving this many seconds after the replay"),
 ) -> None:
     """Replay a recorded .tlog into a dashboard recording (and a viewer)."""
+    from cagetrack.recording import heartbeat_vehicles, read_frames
     from gcs.dashboard.rerun_dashboard import Dashboard
     from gcs.dashboard.telemetry import Fleet
-    from gcs.recordings.tlog import read_tlog
 
     out = out or tlog.with_name(tlog.stem + "-replay.rrd")
     try:
-        frames = list(read_tlog(tlog))
+        frames = list(read_frames(tlog))
         dash = Dashboard(out, view, grpc_port, web_port)
     except CagetrackError as exc:
         fail(str(exc))
         return
     fleet = Fleet()
-    vehicles = {m.get_srcSystem() for _t, m in frames if m.get_type() == "HEARTBEAT" and m.autopilot != 8}
-    owner = next(iter(vehicles)) if len(vehicles) == 1 else None
+    vehicles = heartbeat_vehicles(frames)
+    owner = vehicles[0] if len(vehicles) == 1 else None
     for t_wall, msg in frames:
         if msg.get_srcSystem() == 100 and owner is None:
             continue

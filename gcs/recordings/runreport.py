@@ -123,12 +123,16 @@ def _finish(runs: dict[int, VehicleRun], raw: dict[int, dict[str, list]]) -> dic
 
 
 def load_tlog(path: Path) -> dict[int, VehicleRun]:
-    """Per-vehicle series of a ``.tlog`` (cage-sensor frames go to the vehicle when there is one)."""
-    from gcs.recordings.tlog import read_tlog
+    """Per-vehicle series of a ``.tlog`` (cage-sensor frames go to the vehicle when there is one).
 
-    frames = list(read_tlog(Path(path)))
-    vehicles = sorted({m.get_srcSystem() for _t, m in frames
-                       if m.get_type() == "HEARTBEAT" and m.autopilot != 8 and m.get_srcSystem() not in (100, 255)})
+    The frames come from :func:`cagetrack.recording.read_frames`; they are decoded as the
+    ground station decoded them live (:class:`gcs.dashboard.telemetry.Fleet`), so the
+    report of a ``.tlog`` and of the dashboard's ``.rrd`` have the same channels.
+    """
+    from cagetrack.recording import heartbeat_vehicles, read_frames
+
+    frames = list(read_frames(Path(path)))
+    vehicles = heartbeat_vehicles(frames)
     # The cage sensor does not say whose cage it is; with one vehicle it is that vehicle's.
     # With several, the relayed setpoints (addressed to each vehicle) carry the cage depth.
     cage_owner = vehicles[0] if len(vehicles) == 1 else None

@@ -3,7 +3,8 @@
 Format (MAVProxy's, read by pymavlink's ``mavlogdump.py`` and MAVExplorer): each record is
 an 8-byte big-endian timestamp in microseconds since the Unix epoch followed by the raw
 MAVLink frame. Records are written whole under a lock, so frames from several link threads
-never interleave.
+never interleave. Reading a log back is :func:`cagetrack.recording.read_frames` (re-exported
+here as ``read_tlog``) and :func:`cagetrack.recording.read_tlogs`.
 
 Durability: a background thread flushes the file to the OS (and fsyncs it, outside the
 lock, so the link threads never wait for the disk) every ``flush_s / 2`` (0.25 s by
@@ -17,11 +18,10 @@ from __future__ import annotations
 import os
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 from cagetrack.errors import CagetrackError
+from cagetrack.recording import read_frames as read_tlog  # the one reader; re-exported
 
 FLUSH_S = 0.5
 
@@ -145,25 +145,4 @@ class TlogWriter:
         self.close()
 
 
-def read_tlog(path: Path) -> Iterator[tuple[float, Any]]:
-    """(timestamp s, message) of every frame of a ``.tlog``, read with pymavlink's mavutil.
-
-    Raises CagetrackError when the file is missing. A record cut short by a crash ends the
-    iteration (everything before it is returned).
-    """
-    from pymavlink import mavutil
-
-    path = Path(path)
-    if not path.is_file():
-        raise CagetrackError(f"no telemetry log at {path}: give the path of a .tlog written by the ground station")
-    conn = mavutil.mavlink_connection(str(path), dialect="common", robust_parsing=True)
-    try:
-        while True:
-            msg = conn.recv_msg()
-            if msg is None:
-                return
-            if msg.get_type() in ("BAD_DATA", "UNKNOWN"):
-                continue
-            yield float(getattr(msg, "_timestamp", 0.0)), msg
-    finally:
-        conn.close()
+__all__ = ["FLUSH_S", "TlogWriter", "new_tlog_path", "numbered", "read_tlog"]

@@ -37,6 +37,7 @@ from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
 from cagetrack.metrics import TextEvent, TrackingMetrics, handoff_time_s, tracking_metrics
 from cagetrack.node import StopFlag
+from cagetrack.recording import read_tlogs
 from cagetrack.scenario import Scenario, load_scenario
 
 log = logging.getLogger("gcs")
@@ -70,8 +71,9 @@ class Ev:
 class TlogTrace:
     """The mission as the ground station recorded it, one row per vehicle step it saw.
 
-    Arrays have shape (n,), sorted by vehicle time ``t_s``; ``source[k]`` is the index of
-    the recording (in :attr:`files`) the step came from.
+    The judge's view of the recorded vehicle (:class:`cagetrack.recording.VehicleSeries`,
+    built by :func:`read_recordings`). Arrays have shape (n,), sorted by vehicle time
+    ``t_s``; ``source[k]`` is the index of the recording (in :attr:`files`) the step came from.
     """
 
     scenario: Scenario
@@ -114,72 +116,24 @@ class TlogTrace:
 def read_recordings(files: list[Path], scenario: Scenario, vehicle: int = mm.VEHICLE_SYSID) -> TlogTrace:
     """Merge the ground station's ``.tlog`` files into one :class:`TlogTrace`.
 
+    Read by :func:`cagetrack.recording.read_tlogs` (a step recorded twice counts once); the
+    steps are the vehicle time stamps with the vehicle's depth, the cage sensor's depth and
+    the planes all recorded.
+
     Raises
     ------
     CagetrackError
         No file, or a file that pymavlink cannot read.
     """
-    from pymavlink import mavutil
-
     if not files:
         raise CagetrackError("no .tlog recording to judge the mission from")
-    depth: dict[int, tuple[float, int]] = {}
-    cage: dict[int, float] = {}
-    planes: dict[int, float] = {}
-    events: list[Ev] = []
-    heartbeats: list[int] = []
-    frames: list[int] = []
-    for i, path in enumerate(files):
-        try:
-            conn = mavutil.mavlink_connection(str(path), dialect="common", robust_parsing=True)
-        except Exception as exc:
-            raise CagetrackError(f"cannot read {path}: {exc}") from exc
-        t_ms = None
-        hb = n = 0
-        chunks: dict[int, list[str]] = {}
-        try:
-            while (msg := conn.recv_match()) is not None:
-                kind = msg.get_type()
-                if kind == "BAD_DATA":
-                    continue
-                n += 1
-                src = msg.get_srcSystem()
-                if kind == "LOCAL_POSITION_NED" and src == mm.CAGE_SYSID:
-                    cage[int(msg.time_boot_ms)] = float(msg.z)
-                elif src != vehicle:
-                    continue
-                elif kind == "HEARTBEAT":
-                    hb += 1
-                elif kind == "ATTITUDE":
-                    t_ms = int(msg.time_boot_ms)
-                elif kind == "LOCAL_POSITION_NED":
-                    depth.setdefault(int(msg.time_boot_ms), (float(msg.z), i))
-                elif kind == "NAMED_VALUE_FLOAT" and mm.text_of(msg) == "PLANES":
-                    planes[int(msg.time_boot_ms)] = float(msg.value)
-                elif kind == "STATUSTEXT" and t_ms is not None:
-                    text = mm.text_of(msg)
-                    if msg.id:
-                        chunks.setdefault(msg.id, []).append(text)
-                        if len(text) == 50:
-                            continue
-                        text = "".join(chunks.pop(msg.id))
-                    ev_kind = TextEvent(t_ms / 1e3, text).kind
-                    if not any(e.text == text and abs(e.t_s - t_ms / 1e3) < 1e-9 for e in events):
-                        events.append(Ev(t_ms / 1e3, ev_kind, text))
-        finally:
-            conn.close()
-        heartbeats.append(hb)
-        frames.append(n)
-    steps = sorted(t for t in depth if t in cage and t in planes)
-    t_s = np.array(steps, dtype=float) / 1e3
-    d = np.array([depth[t][0] for t in steps])
-    c = np.array([cage[t] for t in steps])
-    p = np.array([planes[t] for t in steps])
-    limit = scenario.planes_limit_rad
-    events.sort(key=lambda e: e.t_s)
-    return TlogTrace(scenario, list(files), t_s, d, c, d - c, p,
-                     np.abs(p) >= limit - 1e-6,  # float32 on the wire
-                     np.array([depth[t][1] for t in steps], dtype=int), events, heartbeats, frames)
+    series = read_tlogs(files).vehicle(vehicle)
+    steps = series.steps("depth_m", "cage_depth_m", "planes_rad")
+    d, c, p = series.depth_m[steps], series.cage_depth_m[steps], series.planes_rad[steps]
+    events = [Ev(e.t_s, TextEvent(e.t_s, e.text).kind, e.text) for e in series.events]
+    return TlogTrace(scenario, list(files), series.t_s[steps], d, c, d - c, p,
+                     np.abs(p) >= scenario.planes_limit_rad - 1e-6,  # float32 on the wire
+                     series.source[steps], events, list(series.heartbeats), list(series.frames))
 
 
 def fly(transport: str, scenario: Scenario, out_dir: Path, sysid: int = mm.VEHICLE_SYSID,
