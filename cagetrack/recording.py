@@ -185,6 +185,27 @@ def heartbeat_vehicles(frames: Iterable[tuple[float, Any]]) -> list[int]:
                    and m.get_srcSystem() not in (mm.CAGE_SYSID, mm.GCS_SYSID)})
 
 
+def samples_of(msg: Any) -> list[tuple[str, int, float]]:
+    """The stamped quantities of one vehicle message, as ``(quantity, stamp ms, value)``; [] for others.
+
+    The one mapping of messages to :data:`QUANTITIES` (``docs/protocol.md``): ATTITUDE
+    (``pitch_rad``, ``pitch_rate_rad_s``), LOCAL_POSITION_NED (``depth_m``, ``depth_rate_m_s``),
+    NAMED_VALUE_FLOAT ``PLANES`` (``planes_rad``), SERVO_OUTPUT_RAW (``servo_planes_rad``).
+    """
+    kind = msg.get_type()
+    if kind == "ATTITUDE":
+        t_ms = int(msg.time_boot_ms)
+        return [("pitch_rad", t_ms, float(msg.pitch)), ("pitch_rate_rad_s", t_ms, float(msg.pitchspeed))]
+    if kind == "LOCAL_POSITION_NED":
+        t_ms = int(msg.time_boot_ms)
+        return [("depth_m", t_ms, float(msg.z)), ("depth_rate_m_s", t_ms, float(msg.vz))]
+    if kind == "NAMED_VALUE_FLOAT" and mm.text_of(msg) == "PLANES":
+        return [("planes_rad", int(msg.time_boot_ms), float(msg.value))]
+    if kind == "SERVO_OUTPUT_RAW":
+        return [("servo_planes_rad", int(round(msg.time_usec / 1000.0)), mm.servo_us_to_planes(msg.servo1_raw))]
+    return []
+
+
 class _StatusText:
     """STATUSTEXT chunks (MAVLink 2 ``id``) joined into one text: the reader's one call site for it."""
 
@@ -293,22 +314,13 @@ def read_tlogs(paths: Iterable[str | Path]) -> Recording:
                 b = builders.get(src)
                 if b is None:
                     b = builders[src] = _Builder(src, len(files))
-                if kind == "ATTITUDE":
-                    t_ms = int(msg.time_boot_ms)
-                    attitude_ms[src] = t_ms
-                    b.put("pitch_rad", t_ms, float(msg.pitch), i)
-                    b.put("pitch_rate_rad_s", t_ms, float(msg.pitchspeed), i)
-                elif kind == "LOCAL_POSITION_NED":
-                    t_ms = int(msg.time_boot_ms)
-                    b.put("depth_m", t_ms, float(msg.z), i)
-                    b.put("depth_rate_m_s", t_ms, float(msg.vz), i)
-                elif kind == "NAMED_VALUE_FLOAT":
-                    if mm.text_of(msg) == "PLANES":
-                        b.put("planes_rad", int(msg.time_boot_ms), float(msg.value), i)
-                elif kind == "SERVO_OUTPUT_RAW":
-                    b.put("servo_planes_rad", int(round(msg.time_usec / 1000.0)),
-                          mm.servo_us_to_planes(msg.servo1_raw), i)
-                elif kind == "HEARTBEAT":
+                samples = samples_of(msg)
+                if samples:
+                    for name, t_ms, value in samples:
+                        b.put(name, t_ms, value, i)
+                    if kind == "ATTITUDE":
+                        attitude_ms[src] = samples[0][1]
+                if kind == "HEARTBEAT":
                     b.heartbeats[i] += 1
                     if msg.autopilot != 8 and src in attitude_ms:
                         try:
