@@ -1,8 +1,10 @@
-"""Shared fixtures: the thesis's printed numbers."""
+"""Shared fixtures: the thesis's printed numbers; waiting on observed events, not on the wall clock."""
 
 from __future__ import annotations
 
+import time
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -53,3 +55,81 @@ def systems():
     yield started
     for s in started:
         s.close(grace_s=3.0)
+
+
+def wait_until(predicate: Callable[[], Any], timeout_s: float, what: str, poll_s: float = 0.1) -> Any:
+    """Poll ``predicate`` until it returns something truthy, and return that.
+
+    ``timeout_s`` only guards against a hang (make it generous: the machine may be loaded); it
+    never decides a verdict, so running out raises an AssertionError naming ``what`` was awaited.
+    """
+    end = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() > end:
+            raise AssertionError(f"waited {timeout_s:.0f} s (a guard against a hang) for: {what}")
+        time.sleep(poll_s)
+
+
+class TlogTail:
+    """The whole records of a ``.tlog`` still being written, read as they reach the disk.
+
+    A ground station's background flush may end on a partial record; that one is read on a
+    later :meth:`poll`, once complete. Frames are decoded by pymavlink (``common``).
+    """
+
+    def __init__(self, path: Path) -> None:
+        from pymavlink.dialects.v20 import common
+
+        self.path = Path(path)
+        self.records: list[tuple[float, Any]] = []  # (stamp s on the writer's clock, message), in file order
+        self._mav = common.MAVLink(None)
+        self._buf = b""
+        self._offset = 0
+
+    def poll(self) -> list[tuple[float, Any]]:
+        """Read what reached the disk since the last call; all records so far."""
+        from pymavlink.dialects.v20 import common
+
+        if not self.path.exists():
+            return self.records
+        with open(self.path, "rb") as fh:
+            fh.seek(self._offset)
+            new = fh.read()
+        self._offset += len(new)
+        buf = self._buf + new
+        i = 0
+        while len(buf) - i >= 8 + 3:
+            magic, payload = buf[i + 8], buf[i + 9]
+            if magic == common.PROTOCOL_MARKER_V2:
+                signed = buf[i + 10] & common.MAVLINK_IFLAG_SIGNED
+                n = common.HEADER_LEN_V2 + payload + 2 + (common.MAVLINK_SIGNATURE_BLOCK_LEN if signed else 0)
+            elif magic == common.PROTOCOL_MARKER_V1:
+                n = common.HEADER_LEN_V1 + payload + 2
+            else:
+                raise AssertionError(f"{self.path}: not a .tlog record at byte {self._offset - len(buf) + i}")
+            if len(buf) - i < 8 + n:
+                break
+            stamp_s = int.from_bytes(buf[i:i + 8], "big") / 1e6
+            self.records.append((stamp_s, self._mav.decode(bytearray(buf[i + 8:i + 8 + n]))))
+            i += 8 + n
+        self._buf = buf[i:]
+        return self.records
+
+    def of(self, kind: str, sysid: int | None = None) -> list[Any]:
+        """Messages of type ``kind`` (from ``sysid``, if given) read so far, in file order."""
+        return [m for _t, m in self.records if m.get_type() == kind and (sysid is None or m.get_srcSystem() == sysid)]
+
+    def vehicle_time_s(self, sysid: int = 1) -> float:
+        """The vehicle's own time (its newest ATTITUDE's time_boot_ms) on disk so far; -1 before any."""
+        self.poll()
+        att = self.of("ATTITUDE", sysid)
+        return att[-1].time_boot_ms / 1e3 if att else -1.0
+
+    def wait_vehicle_time(self, t_s: float, timeout_s: float, sysid: int = 1) -> float:
+        """Wait (``timeout_s`` only guards a hang) until vehicle ``sysid``'s time in the log reaches ``t_s``."""
+        reached = wait_until(lambda: [t for t in (self.vehicle_time_s(sysid),) if t >= t_s], timeout_s,
+                             f"vehicle {sysid}'s time in {self.path.name} to reach {t_s:.3f} s")
+        return reached[0]

@@ -8,13 +8,15 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pymavlink import mavutil
 
 from cagetrack.errors import CagetrackError
 from cagetrack.mission import MISSION_DIR
+from gcs.recordings.tlog import read_tlog
 from gcs.station.launch import free_port
-from gcs.station.node import load_mission_file
+from gcs.station.node import GcsNode, load_mission_file
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = MISSION_DIR / "sea-trial.waypoints"
@@ -51,17 +53,18 @@ def test_bad_mission_files_are_refused(tmp_path, text, why):
         load_mission_file(tmp_path / "missing.waypoints")
 
 
-@pytest.mark.timeout(60)
+@pytest.mark.timeout(120)
 def test_gcs_upload_resends_until_the_vehicle_answers(tmp_path):
-    """The gcs resends MISSION_COUNT when unanswered, then completes the handshake."""
+    """The gcs resends MISSION_COUNT when unanswered, each after its time-out on its own clock, then completes."""
     port, cage = free_port(), free_port()
-    gcs = subprocess.Popen([sys.executable, "-m", "cagetrack.app", "gcs", "run",
+    tlog = tmp_path / "upload.tlog"  # the gcs's own record of what it sent, stamped with its clock
+    gcs = subprocess.Popen([sys.executable, "-m", "cagetrack.app", "gcs", "run", "--tlog", str(tlog),
                             "--ground", f"udpin:127.0.0.1:{port}", "--cage", f"udpin:127.0.0.1:{cage}"],
                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                            text=True, cwd=ROOT)
     vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     try:
-        def recv(kind, timeout_s=5.0):
+        def recv(kind, timeout_s=15.0):  # only a guard against a hang
             end = time.monotonic() + timeout_s
             while time.monotonic() < end:
                 vehicle.mav.heartbeat_send(12, 3, 1, 3, 4)  # a vehicle the gcs can answer
@@ -70,14 +73,13 @@ def test_gcs_upload_resends_until_the_vehicle_answers(tmp_path):
                     return m
             return None
 
-        assert recv("HEARTBEAT", 10) is not None
+        assert recv("HEARTBEAT", 30) is not None
         gcs.stdin.write(f"upload {MISSION}\n")
         gcs.stdin.flush()
         first = recv("MISSION_COUNT")
-        t_first = time.monotonic()
         assert first is not None and first.count == 3
         again = recv("MISSION_COUNT")  # not answered: resent after its timeout
-        assert again is not None and time.monotonic() - t_first > 1.0
+        assert again is not None and again.count == 3
         for seq in range(3):
             vehicle.mav.mission_request_int_send(255, 190, seq)
             # Under load a resend of an earlier item may still be in flight: the protocol
@@ -89,9 +91,13 @@ def test_gcs_upload_resends_until_the_vehicle_answers(tmp_path):
         vehicle.mav.mission_ack_send(255, 190, 0)
         gcs.stdin.write("quit\n")
         gcs.stdin.flush()
-        out, _ = gcs.communicate(timeout=10)
+        out, _ = gcs.communicate(timeout=60)
         assert '"event": "mission_upload", ' in out and '"result": "accepted"' in out
         assert gcs.returncode == 0
+        # resent, at most MISSION_RETRIES times, each no sooner than the time-out on the sender's clock
+        sent = [t for t, m in read_tlog(tlog) if m.get_type() == "MISSION_COUNT"]
+        assert 2 <= len(sent) <= 1 + GcsNode.MISSION_RETRIES
+        assert min(np.diff(sent)) >= GcsNode.MISSION_TIMEOUT_S - 1e-3, np.diff(sent)
     finally:
         vehicle.close()
         if gcs.poll() is None:
