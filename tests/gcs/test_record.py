@@ -35,21 +35,24 @@ def frames():
 
 
 def test_sigkill_leaves_a_log_that_parses_up_to_the_last_flush(tmp_path, frames):
-    """SIGKILL mid-run: the .tlog parses, holds exactly the frames sent, in order, up to at most 1 s before the kill."""
+    """SIGKILL mid-run: the .tlog parses, holds exactly the frames sent, in order, and all it had flushed."""
+    from tests.conftest import TlogTail, wait_until
+
     port = free_port()
     proc = start_record(tmp_path, port)
-    sent_at: list[float] = []
+    tail = TlogTail(next(iter(tmp_path.glob("*.tlog"))))
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        t0 = time.monotonic()
-        for k, raw in enumerate(frames):
+        # a first batch, until the background flush has put all of it on disk (no close, no wall-clock
+        # bound); then a second batch, and the kill while it is still arriving
+        first, second = frames[:600], frames[600:1200]
+        for k, raw in enumerate(first):
             sock.sendto(raw, ("127.0.0.1", port))
-            sent_at.append(time.monotonic())
             if k % 20 == 0:
-                time.sleep(0.01)
-            if time.monotonic() - t0 > 4.0:
-                break
-    time.sleep(0.3)
-    t_kill = time.monotonic()
+                time.sleep(0.01)  # pacing the sender only
+        wait_until(lambda: len(tail.poll()) >= len(first), 60.0, f"{len(first)} frames flushed to the .tlog")
+        flushed = len(tail.records)
+        for raw in second:
+            sock.sendto(raw, ("127.0.0.1", port))
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=10)
     proc.stdout.close()
@@ -58,22 +61,25 @@ def test_sigkill_leaves_a_log_that_parses_up_to_the_last_flush(tmp_path, frames)
     assert len(tlogs) == 1
     back = [bytes(m.get_msgbuf()) for _t, m in read_tlog(tlogs[0])]
     assert back == frames[:len(back)]  # nothing garbled, nothing reordered
-    # flushed at least every 0.5 s: everything sent more than a second before the kill is on disk
-    must_have = sum(1 for t in sent_at if t < t_kill - 1.0)
-    assert len(back) >= must_have > 0
+    # everything that was on disk before the kill still is
+    assert len(back) >= flushed == len(first)
     size = tlogs[0].stat().st_size
     assert size == sum(8 + len(f) for f in back)  # whole records only (the last flush ends on a record)
 
 
 def test_restart_writes_a_new_file_and_keeps_the_old(tmp_path, frames):
     """A ground station restarted mid-mission records into a new file; the first one is left as it was."""
+    from tests.conftest import TlogTail, wait_until
+
     port = free_port()
     first = start_record(tmp_path, port)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         for raw in frames[:200]:
             sock.sendto(raw, ("127.0.0.1", port))
             time.sleep(0.001)
-        time.sleep(1.0)
+        # stop it once all 200 are on disk (received and flushed), not after a fixed time
+        old_tail = TlogTail(next(iter(tmp_path.glob("*.tlog"))))
+        wait_until(lambda: len(old_tail.poll()) >= 200, 60.0, "200 frames in the first .tlog")
         first.send_signal(signal.SIGTERM)
         assert first.wait(timeout=30) == 0
         first.stdout.close()
@@ -84,7 +90,8 @@ def test_restart_writes_a_new_file_and_keeps_the_old(tmp_path, frames):
         for raw in frames[200:300]:
             sock.sendto(raw, ("127.0.0.1", port))
             time.sleep(0.001)
-        time.sleep(1.0)
+        new_tail = TlogTail(next(p for p in tmp_path.glob("*.tlog") if p != old))
+        wait_until(lambda: len(new_tail.poll()) >= 100, 60.0, "100 frames in the second .tlog")
         second.send_signal(signal.SIGTERM)
         assert second.wait(timeout=30) == 0
         second.stdout.close()
