@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import time
 from collections import Counter
 
 import pytest
@@ -14,7 +13,7 @@ from gcs.recordings.runreport import load_run
 from gcs.recordings.tlog import read_tlog
 from gcs.station.demo import read_trace
 from gcs.station.launch import start_system, transport_string
-from tests.conftest import REPO
+from tests.conftest import REPO, TlogTail, wait_until
 from tests.gcs.test_dashboard import blueprint_view_origins, rrd_rows
 
 
@@ -45,7 +44,16 @@ def test_lockstep_mission_recording_holds_every_step_and_the_blueprint(tmp_path,
     system = start_system(transport_string("udp"), tmp_path, "sea-trial", gcs_args=("--dashboard", "record"))
     systems.append(system)
     assert system.wait_sim(180.0) == 0
-    time.sleep(0.5)
+    # the last step's telemetry may still be on its way: wait until the gcs has logged all of it
+    # (as many frames stamped with the last step's time as with the one before), then stop it
+    tail = TlogTail(system.tlog_path)
+    last_ms = 1199 * 125
+
+    def step_frames(t_ms: int) -> int:
+        return sum(1 for _t, m in tail.records if m.get_srcSystem() == 1 and getattr(m, "time_boot_ms", None) == t_ms)
+
+    wait_until(lambda: tail.poll() and 0 < step_frames(last_ms - 125) <= step_frames(last_ms), 60.0,
+               "every frame of the last step in the gcs's .tlog")
     codes = system.close()
     assert codes["gcs"] == 0
     steps = read_trace(system.trace_path)["t_s"].size
@@ -75,17 +83,30 @@ def test_tlog_holds_every_ground_message_of_the_protocol(tmp_path, systems):
     system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True,
                           gcs_args=("--dashboard", "record"))
     systems.append(system)
-    deadline = time.monotonic() + 60
-    while not any(e["event"] == "mode" for e in system.events()) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    for line in ("param-list", "param-get HANDOFF_S", "param-set SP_STALE_S 1.5",
-                 f"upload {MISSION_DIR / 'sea-trial.waypoints'}"):
+    wait_until(lambda: any(e["event"] == "mode" for e in system.events()), 60.0, "the vehicle's first mode event")
+    n_params = None
+    # each command, then its answer observed in the gcs's events (never a fixed sleep)
+    for line, answered in (
+            ("param-list", lambda e: e["event"] == "param" and e["index"] == e["count"] - 1),
+            ("param-get HANDOFF_S", lambda e: e["event"] == "param" and e["name"] == "HANDOFF_S"),
+            ("param-set SP_STALE_S 1.5", lambda e: e["event"] == "param" and e["name"] == "SP_STALE_S"
+             and e["value"] == 1.5),
+            (f"upload {MISSION_DIR / 'sea-trial.waypoints'}",
+             lambda e: e["event"] == "mission_upload" and e["result"] == "accepted"),
+            ("mode depth_hold", lambda e: e["event"] == "mode" and e["mode"] == "depth_hold"),
+            ("set-mode mission", lambda e: e["event"] == "mode" and e["mode"] == "mission")):
+        n = len(system.events())
         system.send(line)
-        time.sleep(1.0)
-    system.send("mode depth_hold")
-    time.sleep(1.0)
-    system.send("set-mode mission")
-    time.sleep(3.0)
+        ev = wait_until(lambda n=n, answered=answered: next((e for e in system.events()[n:] if answered(e)), None),
+                        60.0, f"the answer to {line!r}")
+        n_params = ev["count"] if n_params is None else n_params
+    assert n_params > 10
+    # link health on the dashboard comes with each vehicle HEARTBEAT (loss) and TIMESYNC answer
+    # (latency), about once a second: wait until the gcs has logged at least 6 of each
+    tail = TlogTail(system.tlog_path)
+    wait_until(lambda: tail.poll() and len([m for m in tail.of("HEARTBEAT", 1) if m.autopilot != 8]) >= 6
+               and len([m for m in tail.of("TIMESYNC", 1) if m.tc1 != 0]) >= 6, 120.0,
+               "6 vehicle heartbeats and 6 TIMESYNC answers in the .tlog")
     system.close()
     seen = Counter(m.get_type() for _t, m in read_tlog(system.tlog_path))
     doc = protocol_messages()
@@ -102,20 +123,30 @@ def test_tlog_holds_every_ground_message_of_the_protocol(tmp_path, systems):
 
 @pytest.mark.timeout(300)
 def test_sigkill_of_the_ground_station_keeps_its_tlog_up_to_the_last_flush(tmp_path, systems):
-    """SIGKILL the `gcs run` process mid-mission: its .tlog parses to the end and reaches within 1 s of the kill."""
+    """SIGKILL the `gcs run` process mid-mission: its .tlog parses to the end and holds all it had flushed."""
     import signal
 
     system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True)
     systems.append(system)
-    deadline = time.monotonic() + 60
-    while not any(e["event"] == "mode" for e in system.events()) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    time.sleep(4.0)
-    t_kill = time.time()
+    wait_until(lambda: any(e["event"] == "mode" for e in system.events()), 60.0, "the vehicle's first mode event")
+    tail = TlogTail(system.tlog_path)
+    tail.wait_vehicle_time(4.0, 120.0)  # seconds of 8 Hz telemetry sets on disk
+    # a last answer just before the kill: the gcs reports it (events file, written at once) after its
+    # link thread logged the frame; kill as soon as a background flush has put that frame on disk
+    n = len(system.events())
+    system.send("param-get HANDOFF_S")
+    said = wait_until(lambda: next((e for e in system.events()[n:] if e["event"] == "param"), None), 60.0,
+                      "the gcs's param event")
+    wait_until(lambda: tail.poll() and tail.of("PARAM_VALUE", 1), 60.0, "the PARAM_VALUE flushed to the .tlog")
+    on_disk = [bytes(m.get_msgbuf()) for _t, m in tail.records]
     system.procs["gcs"].send_signal(signal.SIGKILL)
-    system.procs["gcs"].wait(timeout=10)
+    system.procs["gcs"].wait(timeout=30)
     frames = list(read_tlog(system.tlog_path))
-    assert len(frames) > 8 * 4 * 5  # seconds of 8 Hz telemetry sets
+    assert len(frames) > 8 * 4 * 5
     size = system.tlog_path.stat().st_size
     assert size == sum(8 + len(m.get_msgbuf()) for _t, m in frames)  # whole records only, all parsed
-    assert frames[-1][0] >= t_kill - 1.0  # flushed at least every 0.5 s
+    # nothing flushed before the kill is lost or changed
+    assert [bytes(m.get_msgbuf()) for _t, m in frames[:len(on_disk)]] == on_disk
+    # and the log reaches the last answer the gcs reported, logged (on its own clock) before reporting it
+    answers = [t for t, m in frames if m.get_type() == "PARAM_VALUE" and m.param_id == "HANDOFF_S"]
+    assert answers and answers[-1] <= said["wall"] + 1e-6

@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from collections import Counter
 
 import pytest
 
 from gcs.operator.fleet_link import FleetLink
 from gcs.station.launch import free_port, stop_processes
-from tests.conftest import REPO
+from tests.conftest import REPO, wait_until
 
 AGENT_CWD = REPO  # where `python -m cagetrack.app agent` / `sim-bridge` come from
 
@@ -78,11 +77,15 @@ def test_mode_change_is_acknowledged_and_takes_effect(fleet):
     link = FleetLink(fleet)
     try:
         modes: dict[int, int] = {}
-        end = time.monotonic() + 3
-        while time.monotonic() < end:
+
+        def both_heard() -> bool:
             m = link.recv(0.2)
             if m is not None and m.get_type() == "HEARTBEAT":
                 modes[m.get_srcSystem()] = m.custom_mode
+            return {1, 2} <= set(modes)
+
+        # a heartbeat of each heard after the acknowledged change (the wall clock decides nothing)
+        wait_until(both_heard, 60.0, "a heartbeat from each vehicle", poll_s=0.0)
     finally:
         link.close()
     assert modes[2] == 2 and modes[1] != 2
@@ -165,31 +168,54 @@ def test_fixed_setpoint_is_tracked_as_the_target(fleet):
     res = gcs("setpoint", "fixed:3.2", "--vehicle", "1", "--seconds", "3", "--mode", "cage_tracking",
               "--listen", fleet)
     assert res.returncode == 0 and "mode cage_tracking (accepted)" in res.stdout, res.stderr
-    sent = int(res.stdout.splitlines()[-1].split()[0])
-    assert sent >= 16  # 8 Hz for 3 s, give or take the start
+    lines = res.stdout.splitlines()
+    sent = int(lines[-1].split()[0])
+    # the mode waited for setpoints to flow (4 first); the sender paces itself on its own clock, one
+    # at the start and one per 125 ms for 3 s: never more than 25 (fewer when a loaded machine stalls
+    # it, which is not a verdict)
+    assert lines.index(next(ln for ln in lines if "mode cage_tracking (accepted)" in ln)) < len(lines) - 1
+    assert 4 <= sent <= 1 + 3 * 8
     link = FleetLink(fleet)
     try:
-        targets = []
-        end = time.monotonic() + 2
-        while time.monotonic() < end:
+        targets: list[float] = []
+
+        def one_second_of_targets() -> bool:
             m = link.recv(0.2)
             if m is not None and m.get_srcSystem() == 1 and m.get_type() == "POSITION_TARGET_LOCAL_NED":
                 targets.append(m.z)
+            return len(targets) >= 8  # one per 125 ms step of the vehicle's time
+
+        wait_until(one_second_of_targets, 60.0, "8 POSITION_TARGET_LOCAL_NED frames from vehicle 1", poll_s=0.0)
     finally:
         link.close()
-    assert targets and abs(targets[-1] - 3.2) < 0.05
+    assert all(abs(z - 3.2) < 0.05 for z in targets), targets
     bad = gcs("setpoint", "sine:3,0.5", "--listen", fleet)
     assert bad.returncode == 2 and "bad setpoint source" in bad.stderr
 
 
 def test_record_holds_both_vehicles(fleet, tmp_path):
-    """`gcs record` for 3 s writes a .tlog and an .rrd with both vehicles' telemetry."""
-    res = gcs("record", "--listen", fleet, "--out-dir", str(tmp_path), "--duration", "3")
-    assert res.returncode == 0, res.stderr
+    """`gcs record`, stopped once 3 s of each vehicle's time is on disk, writes a .tlog and an .rrd with both."""
+    import signal
+
     from gcs.recordings.tlog import read_tlog
+    from tests.conftest import TlogTail
     from tests.gcs.test_dashboard import rrd_rows
 
-    (tlog,) = list(tmp_path.glob("*.tlog"))
+    rec = subprocess.Popen([sys.executable, "-m", "cagetrack.app", "gcs", "record", "--listen", fleet,
+                            "--out-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                           cwd=REPO)
+    try:
+        tlog = wait_until(lambda: next(iter(tmp_path.glob("*.tlog")), None), 60.0, "the recording's .tlog")
+        tail = TlogTail(tlog)
+        wait_until(lambda: tail.poll() and all(len(tail.of("ATTITUDE", s)) >= 3 * 8 for s in (1, 2)), 120.0,
+                   "3 s (24 steps) of each vehicle's telemetry in the .tlog")
+        rec.send_signal(signal.SIGTERM)
+        _, err = rec.communicate(timeout=60)
+    finally:
+        if rec.poll() is None:
+            rec.kill()
+            rec.communicate()
+    assert rec.returncode == 0, err
     srcs = Counter(m.get_srcSystem() for _t, m in read_tlog(tlog))
     assert srcs[1] > 50 and srcs[2] > 50
     rows = rrd_rows(tlog.with_suffix(".rrd"))

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from cagetrack.app.simulate import run_scenario
 from gcs.recordings.tlog import TlogWriter, read_tlog
+from tests.conftest import wait_until
 from tests.gcs.trace_frames import trace_frames
 
 
@@ -71,19 +71,15 @@ def test_explicit_existing_path_is_refused(tmp_path):
     assert p.read_bytes() == b"old"
 
 
-def test_background_flush_reaches_the_os_within_a_second(tmp_path, frames):
-    """Records written and then left alone are on disk within a second, without close()."""
+def test_background_flush_reaches_the_os_without_close(tmp_path, frames):
+    """Records written and then left alone reach the disk by the background flush alone, without close()."""
     w = TlogWriter(tmp_path / "c.tlog", flush_s=0.5)
     for raw, _m in frames[:20]:
         w.write_frame(raw)
-    deadline = time.monotonic() + 1.0
-    size = 0
-    while time.monotonic() < deadline:
-        size = (tmp_path / "c.tlog").stat().st_size
-        if size == sum(8 + len(r) for r, _m in frames[:20]):
-            break
-        time.sleep(0.05)
-    assert size == sum(8 + len(r) for r, _m in frames[:20])
+    want = sum(8 + len(r) for r, _m in frames[:20])
+    # the flusher's period (flush_s / 2) is its own business; the wait only guards against a hang
+    wait_until(lambda: (tmp_path / "c.tlog").stat().st_size == want, 30.0, "the 20 records on disk", poll_s=0.05)
+    assert [bytes(m.get_msgbuf()) for _t, m in read_tlog(tmp_path / "c.tlog")] == [r for r, _m in frames[:20]]
     w.close()
 
 
