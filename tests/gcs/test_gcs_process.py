@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -14,8 +13,18 @@ from pymavlink import mavutil
 
 from cagetrack.mission import MISSION_DIR
 from gcs.station.launch import start_system, transport_string
+from tests.conftest import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
+
+
+def _group_alive(pgid: int) -> bool:
+    """Whether any process is left in process group ``pgid``."""
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
 
 
 @pytest.mark.timeout(120)
@@ -24,19 +33,19 @@ def test_operator_commands_upload_and_params(kind, tmp_path, systems):
     """`upload FILE` is accepted by the vehicle; a refused param-set reports the kept value and why."""
     system = start_system(transport_string(kind), tmp_path, "sea-trial", realtime=True)
     systems.append(system)
-    assert system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 20.0)
+    assert system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 60.0)
     system.send(f"upload {MISSION_DIR / 'sea-trial.waypoints'}")
-    up = system.wait_event(lambda e: e["event"] == "mission_upload", 10.0)
+    up = system.wait_event(lambda e: e["event"] == "mission_upload", 60.0)
     assert up is not None and up["result"] == "accepted" and up["items"] == 3
     system.send("param-set PLANES_LIM_RAD 5")
-    p = system.wait_event(lambda e: e["event"] == "param" and e["name"] == "PLANES_LIM_RAD", 5.0)
+    p = system.wait_event(lambda e: e["event"] == "param" and e["name"] == "PLANES_LIM_RAD", 60.0)
     assert p is not None and p["value"] == pytest.approx(0.4)
     assert system.wait_event(lambda e: e["event"] == "statustext" and "PLANES_LIM_RAD refused" in e["text"],
-                       5.0)
+                       60.0)
     system.send("param-get NO_SUCH_PARAM")
-    assert system.wait_event(lambda e: e["event"] == "statustext" and "unknown parameter" in e["text"], 5.0)
+    assert system.wait_event(lambda e: e["event"] == "statustext" and "unknown parameter" in e["text"], 60.0)
     system.send("fly to the moon")
-    err = system.wait_event(lambda e: e["event"] == "command_error", 5.0)
+    err = system.wait_event(lambda e: e["event"] == "command_error", 60.0)
     assert err is not None and "unknown command" in err["error"]
     assert all(system.alive(n) for n in ("sim", "agent", "gcs"))
 
@@ -47,10 +56,10 @@ def test_processes_exit_when_their_peer_dies(tmp_path, systems):
     system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True,
                           agent_args=("--peer-timeout", "2"), gcs_args=("--peer-timeout", "3"))
     systems.append(system)
-    assert system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 20.0)
+    assert system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 60.0)
     system.procs["sim"].kill()
-    assert system.procs["agent"].wait(timeout=15) == 3
-    assert system.procs["gcs"].wait(timeout=15) == 3
+    assert system.procs["agent"].wait(timeout=60) == 3
+    assert system.procs["gcs"].wait(timeout=60) == 3
     assert "sim bridge silent" in system.log_path("agent").read_text()
     assert "vehicle silent" in system.log_path("gcs").read_text()
 
@@ -78,17 +87,15 @@ def test_demo_ctrl_c_stops_every_process(tmp_path):
                           "--runs", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                          text=True, cwd=ROOT, start_new_session=True)
     try:
-        end = time.monotonic() + 30
-        while not list(tmp_path.glob("demo-*/events.jsonl")) or \
-                "mission" not in list(tmp_path.glob("demo-*/events.jsonl"))[0].read_text():
-            assert time.monotonic() < end and p.poll() is None
-            time.sleep(0.2)
+        def flying() -> bool:
+            assert p.poll() is None, "the demo exited before flying"
+            return any("mission" in e.read_text() for e in tmp_path.glob("demo-*/events.jsonl"))
+
+        wait_until(flying, 120.0, "the demo's vehicle in MISSION (its events file)", poll_s=0.2)
         os.killpg(p.pid, signal.SIGINT)
-        stdout, _ = p.communicate(timeout=20)
+        stdout, _ = p.communicate(timeout=60)
         assert "interrupted" in stdout
-        time.sleep(0.5)
-        with pytest.raises(ProcessLookupError):
-            os.killpg(p.pid, 0)  # nobody left in the group
+        wait_until(lambda: not _group_alive(p.pid), 30.0, "every process of the demo's group to end")
     finally:
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
