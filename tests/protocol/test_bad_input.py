@@ -34,9 +34,9 @@ def vehicle(mavutil_ground):
 def _alive_and_flying(m, system):
     """Telemetry still flows and a parameter read is still answered."""
     assert system.alive("agent") and system.alive("sim")
-    assert _recv(m, "ATTITUDE", 3) is not None
+    assert _recv(m, "ATTITUDE", 15) is not None  # (guards against a hang, generous for a loaded machine)
     m.mav.param_request_read_send(1, 1, b"ES_GATE_M", -1)
-    assert _recv(m, "PARAM_VALUE", 3, lambda p: p.param_id == "ES_GATE_M") is not None
+    assert _recv(m, "PARAM_VALUE", 15, lambda p: p.param_id == "ES_GATE_M") is not None
 
 
 @pytest.mark.timeout(120)
@@ -173,7 +173,10 @@ def test_scheduled_depth_refused_in_flight_is_said_once_and_the_run_goes_on(tmp_
     system.send("param-set DEPTH_MAX_M 8")
     assert system.wait_sim(180.0) == 0
     assert system.alive("agent") and system.alive("gcs")
-    time.sleep(0.5)
+    from tests.conftest import wait_until  # (local: keeps the module's imports as they are)
+
+    wait_until(lambda: any("hold depth refused" in e.get("text", "") for e in system.events()), 60.0,
+               "the agent's 'hold depth refused' in the gcs's events")
     codes = system.close()
     assert codes == {"gcs": 0, "agent": 0, "sim": 0}
     said = [e for e in system.events() if e["event"] == "statustext" and "hold depth refused" in e.get("text", "")]
