@@ -12,7 +12,7 @@ import pytest
 
 from gcs.recordings.tlog import read_tlog
 from gcs.station.launch import free_port, stop_processes
-from tests.conftest import REPO
+from tests.conftest import REPO, TlogTail, wait_until
 from tests.gcs.test_dashboard import rrd_rows
 
 
@@ -36,7 +36,7 @@ def test_two_vehicles_over_zenoh_record_status_and_mode(tmp_path):
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         client = f"zenoh:{ep}?listen=0"
         status = None
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120  # retries until both are listed; only a guard against a hang
         while time.monotonic() < deadline:
             status = subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", "status", "--listen", client,
                                      "--seconds", "2"], capture_output=True, text=True, timeout=60, cwd=REPO)
@@ -48,7 +48,11 @@ def test_two_vehicles_over_zenoh_record_status_and_mode(tmp_path):
         mode = subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", "mode", "depth_hold", "--vehicle", "2",
                                "--listen", client], capture_output=True, text=True, timeout=60, cwd=REPO)
         assert mode.returncode == 0 and "accepted" in mode.stdout, mode.stderr
-        time.sleep(1.5)
+        # stop recording once vehicle 2's new mode and 2 s of each vehicle's telemetry are on disk
+        tail = TlogTail(next(iter(tmp_path.glob("*.tlog"))))
+        wait_until(lambda: tail.poll() and any(m.custom_mode == 2 for m in tail.of("HEARTBEAT", 2))
+                   and all(len(tail.of("ATTITUDE", s)) > 16 for s in (1, 2)), 120.0,
+                   "vehicle 2's ALT_HOLD heartbeat and 17 ATTITUDE of each vehicle in the .tlog")
     finally:
         rec.send_signal(signal.SIGTERM)
         rec.communicate(timeout=60)
