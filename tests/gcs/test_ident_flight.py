@@ -22,7 +22,6 @@ import dataclasses
 import re
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +33,7 @@ from cagetrack.scenario import SCENARIO_DIR, load_scenario
 from cagetrack.vehicle import load_coefficients
 from gcs.station.demo import read_trace
 from gcs.station.launch import start_system, transport_string
+from tests.conftest import TlogTail, wait_until
 
 ARIES = load_coefficients("aries")
 WINDOW = (10.0, None)  # as docs/ident.md: skip the first approach to the schedule
@@ -111,7 +111,7 @@ def cli_ident(tlog: Path, out: Path) -> subprocess.CompletedProcess[str]:
                           env={"COLUMNS": "200", "PATH": "/usr/bin:/bin"})
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(600)  # a guard against a hang: identification is CPU-bound on a shared machine
 def test_noisy_excitation_flight_tlog_identifies_as_the_in_process_run(tmp_path, systems):
     """10 min with noise, three processes: .tlog and vehicle-log estimates equal in-process's to 0.01 sigma."""
     tlog, ref, flown, inproc = fly_and_identify(tmp_path, 600.0, True, systems)
@@ -140,7 +140,7 @@ def test_noisy_excitation_flight_tlog_identifies_as_the_in_process_run(tmp_path,
     assert written.Mdpl == ARIES.Mdpl and written.Zdpl == ARIES.Zdpl and written.Mtheta == ARIES.Mtheta
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(600)  # a guard against a hang: identification is CPU-bound on a shared machine
 def test_noise_free_excitation_flight_tlog_identifies_aries_to_1_percent(tmp_path, systems):
     """4 min without sensor noise over three processes: Zw, Zq, Mw, Mq from the .tlog within 1 % of ARIES."""
     tlog, _, flown_id, inproc_id = fly_and_identify(tmp_path, 240.0, False, systems)
@@ -156,20 +156,19 @@ def test_noise_free_excitation_flight_tlog_identifies_aries_to_1_percent(tmp_pat
         assert flown[k] == pytest.approx(inproc[k], rel=1e-5), k
 
 
-@pytest.mark.timeout(240)
+@pytest.mark.timeout(600)  # a guard against a hang: identification is CPU-bound on a shared machine
 def test_operator_surfacing_mid_excitation_ends_the_test_signal(tmp_path, systems):
     """`mode surface` mid-excitation: the agent says once that the programme ended, and surfaces without the signal."""
     scenario = excitation_copy(tmp_path, 600.0, noise=False)
     system = start_system(transport_string("udp"), tmp_path / "flight", str(scenario))
     systems.append(system)
-    end = time.monotonic() + 30
-    while not any(e["event"] == "mode" for e in system.events()):
-        assert time.monotonic() < end
-        time.sleep(0.05)
-    time.sleep(1.0)
+    wait_until(lambda: any(e["event"] == "mode" for e in system.events()), 60.0, "the vehicle's first mode event")
+    # mid-excitation on the vehicle's own clock: 10 s (ten test-signal levels) flown, as the gcs logged it
+    TlogTail(system.tlog_path).wait_vehicle_time(10.0, 120.0)
     system.send("mode surface")
     assert system.wait_sim(150.0) == 0
-    time.sleep(0.5)
+    wait_until(lambda: any("scenario programme ended" in e.get("text", "") for e in system.events()), 60.0,
+               "the agent's 'scenario programme ended' in the gcs's events")
     assert system.close() == {"gcs": 0, "agent": 0, "sim": 0}
     ended = [e for e in system.events() if "scenario programme ended" in e.get("text", "")]
     assert len(ended) == 1
