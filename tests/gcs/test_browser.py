@@ -14,7 +14,7 @@ from urllib.parse import urlparse
 
 from cagetrack.app.simulate import run_scenario
 from gcs.station.launch import free_port
-from tests.conftest import REPO
+from tests.conftest import REPO, wait_until
 from tests.gcs.headless_chromium import Chromium
 from tests.gcs.test_dashboard import blueprint_view_origins, rrd_rows
 from tests.gcs.trace_frames import trace_frames
@@ -57,28 +57,30 @@ def test_web_viewer_shows_two_vehicles_without_errors(tmp_path, chromium):
                            text=True, cwd=REPO)
     browser = None
     try:
-        url = ""
-        deadline = time.monotonic() + 60
-        lines = []
-        while not url and time.monotonic() < deadline:
-            line = gcs.stderr.readline()
+        lines: list[str] = []
+
+        def served_url() -> str | None:
+            line = gcs.stderr.readline()  # blocks until the next line (or EOF, if the gcs died)
+            if not line and gcs.poll() is not None:
+                raise AssertionError("the dashboard exited before serving:\n" + "".join(lines))
             lines.append(line)
-            joined = "".join(lines).replace("\n", "")
-            m = re.search(r"(http://127\.0\.0\.1:\d+/\?url=\S+proxy)", joined)
-            if m:
-                url = m.group(1)
-        assert url, "".join(lines)
+            m = re.search(r"(http://127\.0\.0\.1:\d+/\?url=\S+proxy)", "".join(lines).replace("\n", ""))
+            return m.group(1) if m else None
+
+        url = wait_until(served_url, 120.0, "the viewer's URL on the dashboard's stderr", poll_s=0.0)
         assert urlparse(url).hostname == "127.0.0.1"
         sent = send_frames(udp, (1, 2), steps=400)
         browser = Chromium(tmp_path / "chromium-profile")
         browser.open(url)
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and not any("Wasm loaded" in t for t in browser.console_text()):
-            time.sleep(0.5)
-        assert any("Wasm loaded" in t for t in browser.console_text()), browser.console_text()[:10]
-        time.sleep(8)  # let the viewer fetch the recording from the gRPC server and draw it
+        wait_until(lambda: any("Wasm loaded" in t for t in browser.console_text()), 180.0,
+                   "'Wasm loaded' on the viewer's console", poll_s=0.5)
         ARTIFACTS.mkdir(exist_ok=True)
-        png = browser.screenshot(ARTIFACTS / "dashboard-two-vehicles.png")
+        shot = ARTIFACTS / "dashboard-two-vehicles.png"
+        # the viewer fetches the recording from the gRPC server and draws it: wait until it has drawn
+        # (a blank or half-built page is a small PNG), not for a fixed time
+        wait_until(lambda: len(browser.screenshot(shot)) > 20_000, 180.0, "a drawn dashboard (PNG > 20 kB)",
+                   poll_s=1.0)
+        png = browser.screenshot(shot)
         assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000  # a drawn dashboard, not a blank page
         assert browser.evaluate("document.querySelectorAll('canvas').length") >= 1
         # Offline by design: the viewer's calls to outside hosts (fonts, its telemetry, release checks)
