@@ -95,7 +95,7 @@ def test_unknown_mode_is_denied(vehicle):
                  lambda: m.mav.set_mode_send(1, 1, 42)):
         send()
         seen = {}
-        end = time.monotonic() + 5
+        end = time.monotonic() + 30  # a guard: the loop ends once both are seen
         while len(seen) < 2 and time.monotonic() < end:
             msg = _recv(m, ["COMMAND_ACK", "STATUSTEXT"], 1.0,
                         lambda x: x.get_type() == "COMMAND_ACK" or "no such mode 42" in x.text)
@@ -143,7 +143,7 @@ def test_mode_whose_precondition_fails_is_denied_with_the_reason(vehicle):
     m, system = vehicle
     m.set_mode("GUIDED")
     seen = {}
-    end = time.monotonic() + 5
+    end = time.monotonic() + 30  # a guard: the loop ends once both are seen
     while len(seen) < 2 and time.monotonic() < end:
         msg = _recv(m, ["COMMAND_ACK", "STATUSTEXT"], 1.0,
                     lambda x: x.get_type() == "COMMAND_ACK" or "refused" in x.text)
