@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from cagetrack.errors import CagetrackError, NonFiniteInputError
+from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError
 from cagetrack.modes import Mode
 
 mav = mavlink  # re-export: the dialect every node uses
@@ -219,10 +219,12 @@ def actuator_msg(time_usec: int, planes_rad: float) -> mavlink.MAVLink_message:
 
 
 def decode_actuator(msg: mavlink.MAVLink_message) -> tuple[int, float]:
-    """(time_usec, planes_rad) of a HIL_ACTUATOR_CONTROLS."""
-    planes = float(msg.controls[0]) * PLANES_FULL_SCALE_RAD
-    _finite(planes_rad=planes)
-    return int(msg.time_usec), planes
+    """(time_usec, planes_rad) of a HIL_ACTUATOR_CONTROLS; a non-finite or out-of-range control is refused."""
+    control = float(msg.controls[0])
+    _finite(planes_rad=control)
+    if not -1.0 <= control <= 1.0:  # MAVLink's controls are normalised to -1 .. 1
+        raise OutOfRangeError(f"planes control {control} outside -1 .. 1")
+    return int(msg.time_usec), control * PLANES_FULL_SCALE_RAD
 
 
 # --- the cage: ship's sensor -> ground station -> vehicle --------------------------------
