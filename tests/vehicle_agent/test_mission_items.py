@@ -117,3 +117,53 @@ def test_finite_last_item_completes_and_holds():
     assert done == [15.0]
     assert all(c == 0.0 for c in f.command_m[40:])
     assert f.depth_m[-1] < SURFACED_M
+
+
+class Capture:
+    """A link that keeps what the agent sends (packed, so each frame carries its sender as on a wire)."""
+
+    def __init__(self) -> None:
+        from cagetrack import messages as mm
+
+        self.sent: list = []
+        self._mav = mm.new_mav(mm.VEHICLE_SYSID, mm.VEHICLE_COMPID)
+
+    def send(self, msg) -> None:
+        msg.pack(self._mav)
+        self.sent.append(msg)
+
+    def send_all(self, msgs) -> None:
+        for m in msgs:
+            self.send(m)
+
+
+def test_ground_sees_mission_current_and_texts_at_each_item_change():
+    """Over MAVLink the agent sends MISSION_CURRENT 0, 1, 2 (of 3) and the item texts at the steps the items change."""
+    from cagetrack import messages as mm
+    from vehicle_agent.node import AgentNode
+
+    core = VehicleCore()
+    core.modes.mission.plan = PLAN
+    hil, ground = Capture(), Capture()
+    node = AgentNode({"hil": hil, "ground": ground}, None, core, lockstep=False, start_mode=Mode.MISSION)
+    plant = LinearPlant(load_coefficients("aries"), DT_S, 0.0)
+    current: list[tuple[int, int, int]] = []
+    texts: list[tuple[int, str]] = []
+    assembler = mm.StatusTextAssembler()  # long texts come in 50-byte chunks
+    for k in range(int(60.0 / DT_S)):
+        t = k * DT_S
+        seen = len(ground.sent)
+        node.handle("ground", mm.setpoint_msg(1, cage_m(t), 0.0, t))
+        for f in mm.hil_sensor_msgs(t, plant.depth_m, float(plant.x[2]), float(plant.x[1]), plant.depth_rate_m_s):
+            node.handle("hil", f)
+        current += [(k, m.seq, m.total) for m in ground.sent[seen:] if m.get_type() == "MISSION_CURRENT"]
+        texts += [(k, st.text) for m in ground.sent[seen:] if m.get_type() == "STATUSTEXT"
+                  for st in assembler.add(m)]
+        reply = hil.sent[-1]
+        assert reply.get_type() == "HIL_ACTUATOR_CONTROLS" and reply.time_usec == mm.us(t)
+        plant.step(mm.decode_actuator(reply)[1])
+    assert current == [(0, 0, 3), (240, 1, 3), (400, 2, 3)]
+    items = [(k, s) for k, s in texts if s.startswith(("mission item", "handoff"))]
+    assert items == [(0, "mission item 0: hold_depth to 3 m"),
+                     (240, "handoff: depth hold -> cage tracking at t = 30.000 s into the mission"),
+                     (240, "mission item 1: track_cage"), (400, "mission item 2: surface")]
