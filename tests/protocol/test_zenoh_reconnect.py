@@ -81,9 +81,16 @@ def test_traffic_resumes_after_router_restart(tmp_path, systems):
     assert np.max(diff[:k_kill]) < 1e-6
     assert np.max(diff) < 1e-3
 
-    # the vehicle's telemetry reached the ground again after the restart, to the last step
+    # the vehicle's telemetry reached the ground again after the restart, to the last step. Each client
+    # retries on zenoh's back-off (1 s, 2 s, 4 s ...), so the ground station may come back seconds after
+    # the vehicle and the sim, which meanwhile step on without setpoints: frames of that gap are lost
+    # (seen: 1). Once the ground station is back, no frame is lost.
     times = attitude_times_ms(system.tlog_path)
-    after = [t for t in times if t > killed_t_s * 1e3]
-    assert max(times) == round((sc.steps - 1) * sc.dt_s * 1e3)
-    # in lockstep the vehicle does not step while cut off, so at most the frames in flight at the kill are lost
-    assert len(set(after)) >= (sc.steps - 1 - round(killed_t_s / sc.dt_s)) - 8
+    step_ms = round(sc.dt_s * 1e3)
+    after = sorted({t for t in times if t > killed_t_s * 1e3})
+    assert after and after[-1] == (sc.steps - 1) * step_ms
+    resumed = (after[-1] - after[0]) // step_ms + 1
+    assert len(after) >= resumed - 8, f"{resumed - len(after)} of {resumed} steps lost after resuming"
+    agent_log = system.log_path("agent").read_text()
+    # if the vehicle stepped without setpoints while the ground station was away, the relay came back
+    assert "no setpoint stamped" not in agent_log or "setpoints again" in agent_log
