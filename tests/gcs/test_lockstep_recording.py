@@ -9,6 +9,7 @@ from collections import Counter
 import pytest
 
 from cagetrack.app.simulate import run_scenario
+from cagetrack.messages import GCS_SYSID
 from cagetrack.mission import MISSION_DIR
 from gcs.recordings.runreport import load_run
 from gcs.recordings.tlog import read_tlog
@@ -100,9 +101,17 @@ def test_tlog_holds_every_ground_message_of_the_protocol(tmp_path, systems):
     assert rows["/vehicles/1/link/latency_ms"] >= 5 and rows["/vehicles/1/link/loss_pct"] >= 5
 
 
+def gcs_heartbeats_after(path, t_wall: float) -> int:
+    """How many of the ground station's own HEARTBEATs stamped after ``t_wall`` the .tlog on disk holds now."""
+    if not path.exists():
+        return 0
+    return sum(1 for t, m in read_tlog(path)
+               if t > t_wall and m.get_type() == "HEARTBEAT" and m.get_srcSystem() == GCS_SYSID)
+
+
 @pytest.mark.timeout(300)
 def test_sigkill_of_the_ground_station_keeps_its_tlog_up_to_the_last_flush(tmp_path, systems):
-    """SIGKILL the `gcs run` process mid-mission: its .tlog parses to the end and reaches within 1 s of the kill."""
+    """SIGKILL `gcs run` while only its 1 Hz heartbeats trickle in: the periodic flush alone got them to disk."""
     import signal
 
     system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True)
@@ -111,11 +120,24 @@ def test_sigkill_of_the_ground_station_keeps_its_tlog_up_to_the_last_flush(tmp_p
     while not any(e["event"] == "mode" for e in system.events()) and time.monotonic() < deadline:
         time.sleep(0.2)
     time.sleep(4.0)
-    t_kill = time.time()
-    system.procs["gcs"].send_signal(signal.SIGKILL)
-    system.procs["gcs"].wait(timeout=10)
+    # freeze the vehicle and the sim: what the station writes from now on is its own heartbeat
+    # and TIMESYNC, ~70 bytes a second, far too little to spill the file buffer by itself
+    for name in ("agent", "sim"):
+        system.procs[name].send_signal(signal.SIGSTOP)
+    try:
+        t_freeze = time.time()
+        end = time.monotonic() + 8.0  # under the station's 10 s vehicle-silence exit
+        while gcs_heartbeats_after(system.tlog_path, t_freeze + 0.2) < 2 and time.monotonic() < end:
+            time.sleep(0.1)
+        t_kill = time.time()
+        system.procs["gcs"].send_signal(signal.SIGKILL)
+        system.procs["gcs"].wait(timeout=10)
+    finally:
+        for name in ("agent", "sim"):
+            system.procs[name].send_signal(signal.SIGCONT)
     frames = list(read_tlog(system.tlog_path))
     assert len(frames) > 8 * 4 * 5  # seconds of 8 Hz telemetry sets
     size = system.tlog_path.stat().st_size
     assert size == sum(8 + len(m.get_msgbuf()) for _t, m in frames)  # whole records only, all parsed
+    assert gcs_heartbeats_after(system.tlog_path, t_freeze + 0.2) >= 2, "the trickle after the freeze never hit disk"
     assert frames[-1][0] >= t_kill - 1.0  # flushed at least every 0.5 s

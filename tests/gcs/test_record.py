@@ -34,35 +34,44 @@ def frames():
     return [raw for raw, _m in trace_frames(run_scenario("sea-trial"), 1)]
 
 
+def wait_size(path_glob, size: int, timeout_s: float = 30.0) -> int:
+    """The on-disk size of the one file matching ``path_glob`` once it reaches ``size`` (or at the time-out)."""
+    end = time.monotonic() + timeout_s
+    got = 0
+    while time.monotonic() < end:
+        files = list(path_glob())
+        got = files[0].stat().st_size if files else 0
+        if got >= size:
+            return got
+        time.sleep(0.05)
+    return got
+
+
 def test_sigkill_leaves_a_log_that_parses_up_to_the_last_flush(tmp_path, frames):
-    """SIGKILL mid-run: the .tlog parses, holds exactly the frames sent, in order, up to at most 1 s before the kill."""
+    """SIGKILL after a stream too slow to spill the write buffer: only the periodic flush put the frames on disk."""
     port = free_port()
     proc = start_record(tmp_path, port)
-    sent_at: list[float] = []
+    # 3 frames a second for 3 s: ~0.5 KB in all, far under the file buffer, so nothing
+    # but the flusher thread moves them from the process to the OS before the kill
+    slow = frames[:9]
+    assert sum(8 + len(f) for f in slow) < 1024
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        t0 = time.monotonic()
-        for k, raw in enumerate(frames):
+        for raw in slow:
             sock.sendto(raw, ("127.0.0.1", port))
-            sent_at.append(time.monotonic())
-            if k % 20 == 0:
-                time.sleep(0.01)
-            if time.monotonic() - t0 > 4.0:
-                break
-    time.sleep(0.3)
-    t_kill = time.monotonic()
+            time.sleep(1 / 3)
+    want_size = sum(8 + len(f) for f in slow)
+    # a condition, not a sleep: the flushed records reach the OS (what a SIGKILL cannot take back)
+    on_disk = wait_size(lambda: tmp_path.glob("*.tlog"), want_size)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=10)
     proc.stdout.close()
     proc.stderr.close()
+    assert on_disk == want_size, f"only {on_disk} of {want_size} bytes reached the file before the kill"
     tlogs = list(tmp_path.glob("*.tlog"))
     assert len(tlogs) == 1
     back = [bytes(m.get_msgbuf()) for _t, m in read_tlog(tlogs[0])]
-    assert back == frames[:len(back)]  # nothing garbled, nothing reordered
-    # flushed at least every 0.5 s: everything sent more than a second before the kill is on disk
-    must_have = sum(1 for t in sent_at if t < t_kill - 1.0)
-    assert len(back) >= must_have > 0
-    size = tlogs[0].stat().st_size
-    assert size == sum(8 + len(f) for f in back)  # whole records only (the last flush ends on a record)
+    assert back == slow  # every frame, nothing garbled, nothing reordered
+    assert tlogs[0].stat().st_size == want_size  # whole records only
 
 
 def test_restart_writes_a_new_file_and_keeps_the_old(tmp_path, frames):
