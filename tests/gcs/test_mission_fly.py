@@ -4,6 +4,8 @@ judged on its own .tlog; a new recording per start; what a restart must leave be
 from __future__ import annotations
 
 import json
+import re
+import signal
 import subprocess
 import sys
 import time
@@ -15,6 +17,7 @@ from pymavlink import mavutil
 
 from cagetrack.app.simulate import run_scenario
 from cagetrack.scenario import SCENARIO_DIR, load_scenario
+from gcs.station.demo import read_trace
 from gcs.station.fly import check_restart, next_recording, read_recordings, recordings
 from gcs.station.launch import start_system, transport_string
 
@@ -126,40 +129,93 @@ def test_each_start_records_to_a_new_file(tmp_path):
     assert not (out / "ready").exists()
 
 
-def split_tlog(src: Path, out: Path, stop_s: float, start_s: float) -> None:
-    """Write src's records stamped up to vehicle time stop_s to flight-01, from start_s to flight-02."""
-    data = src.read_bytes()
-    conn = mavutil.mavlink_connection(str(src))
-    first, second = bytearray(), bytearray()
-    t = 0.0
-    while (m := conn.recv_match()) is not None:
-        # each stamped message goes by its own vehicle time: the cage readings run a few
-        # steps ahead of the vehicle's telemetry in the stream, more so on a loaded machine
-        if hasattr(m, "time_boot_ms"):
-            t = m.time_boot_ms / 1e3
-        rec = int(m._timestamp * 1e6).to_bytes(8, "big") + bytes(m.get_msgbuf())
-        if t <= stop_s:
-            first += rec
-        elif t >= start_s:
-            second += rec
-    assert len(first) + len(second) < len(data)
-    (out / "flight-01.tlog").write_bytes(bytes(first))
-    (out / "flight-02.tlog").write_bytes(bytes(second))
+def vehicle_time_in_tlog(path: Path) -> float:
+    """The latest vehicle time (the vehicle's ATTITUDE) of the .tlog as it is on disk now; -1 if none yet."""
+    from gcs.recordings.tlog import read_tlog
+
+    if not path.exists():
+        return -1.0
+    t = -1.0
+    for _w, m in read_tlog(path):
+        if m.get_type() == "ATTITUDE" and m.get_srcSystem() == 1:
+            t = max(t, m.time_boot_ms / 1e3)
+    return t
 
 
-def test_recordings_around_a_gap_merge_and_pass_the_restart_check(flown, tmp_path):
-    """Two recordings with 20 s missing between them merge with the gap seen, and check-restart holds."""
-    out, code, _ = flown
-    assert code == 0
-    split_tlog(out / "mission" / "flight-01.tlog", tmp_path, 75.0, 95.0)
-    sc = load_scenario("sea-trial")
-    merged = read_recordings(recordings(tmp_path), sc)
+def vehicle_time_in_log(path: Path) -> float:
+    """The latest step of the agent's own log (its first column, t_s) as flushed so far; -1 if none."""
+    if not path.exists():
+        return -1.0
+    t = -1.0
+    for line in path.read_text().splitlines()[1:]:
+        try:
+            t = max(t, float(line.split(",", 1)[0]))
+        except ValueError:
+            pass  # the line being written
+    return t
+
+
+def wait_for(what: str, cond, timeout_s: float) -> None:
+    """Poll ``cond()`` until it holds; fail naming ``what`` after ``timeout_s`` (a hang, not a threshold)."""
+    end = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < end, f"never: {what}"
+        time.sleep(0.2)
+
+
+@pytest.mark.timeout(600)
+def test_ground_station_stopped_mid_flight_and_started_again(tmp_path, systems):
+    """`gcs fly` stopped at vehicle time 75 s and started again 15 s later: two recordings around the gap, the
+    vehicle tracking through it, the mission judged on both."""
+    # settled from 65.5 s, so the last 40 s (70-110 s) are judged on tracking; in real time the
+    # mission starts at the first step with a cage setpoint, a step or more late on a loaded
+    # machine, so the hand-off is judged within a second of 40 s
+    text = re.sub(r"(?m)^duration_s = .*$", "duration_s = 110.0", (SCENARIO_DIR / "sea-trial.toml").read_text())
+    sc_path = tmp_path / "sea-trial-110s.toml"
+    sc_path.write_text(re.sub(r"(?m)^handoff_s = .*$", "handoff_s = [39.9, 41.0]", text))
+    sc = load_scenario(sc_path)
+    link = transport_string("udp")
+    out = tmp_path / "mission"
+    first = fly(str(sc_path), out, "--link", link, "--no-rrd")
+    # real time: the vehicle flies on its own clock while nobody listens (as the docker gcs-restart case)
+    system = start_system(link, tmp_path / "vehicle", str(sc_path), realtime=True, gcs=False)
+    systems.append(system)
+    try:
+        wait_for("vehicle time 75 s in flight-01.tlog", lambda: vehicle_time_in_tlog(out / "flight-01.tlog") >= 75.0,
+                 300)
+        first.send_signal(signal.SIGTERM)
+        _, err1 = first.communicate(timeout=60)
+        stopped_s = vehicle_time_in_tlog(out / "flight-01.tlog")
+        wait_for("the vehicle 15 s further on", lambda: vehicle_time_in_log(system.vehicle_log_path)
+                 >= stopped_s + 15.0, 120)
+        assert system.alive("agent") and system.alive("sim")  # nobody waited for the station
+        second = fly(str(sc_path), out, "--link", link, "--no-rrd")
+        _, err2 = second.communicate(timeout=200)
+    finally:
+        for proc in (first, locals().get("second")):
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+    assert first.returncode == 3, err1  # stopped before the end: no verdict from the first run
+    assert second.returncode == 0, err2  # the mission judged on both recordings, and passed
+    assert system.wait_sim(60) == 0
+    assert [p.name for p in recordings(out)] == ["flight-01.tlog", "flight-02.tlog"]
+    one, two = (read_recordings([p], sc) for p in recordings(out))
+    assert one.heartbeats[0] > 0 and two.heartbeats[0] > 0
+    assert one.t_s[0] < 1.0 and one.t_s[-1] == stopped_s  # from the start to where the station was stopped
+    assert two.t_s[0] >= stopped_s + 15.0  # the second picks the vehicle up where it flew to meanwhile
+    assert two.t_s[-1] == pytest.approx((sc.steps - 1) * sc.dt_s)
+    assert 40.0 <= one.handoff_s <= 41.0  # in the first recording
+    merged = read_recordings(recordings(out), sc)
     [(gap_from, gap_to)] = merged.gaps()
-    assert gap_from == 75.0 and gap_to == 95.0
-    assert set(np.unique(merged.source)) == {0, 1}
-    assert merged.handoff_s == pytest.approx(40.0)
-    assert check_restart(tmp_path, "sea-trial", out / "vehicle" / "trace.csv") == []
-    assert check_restart(tmp_path, "sea-trial", min_gap_s=30.0)  # a 20 s gap is not a 30 s one
+    assert (gap_from, gap_to) == (one.t_s[-1], two.t_s[0])
+    assert check_restart(out, str(sc_path), system.trace_path) == []
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["passed"] and [r["file"] for r in doc["recordings"]] == ["flight-01.tlog", "flight-02.tlog"]
+    # the vehicle side's truth: every step flown, and tracking through the gap
+    truth = read_trace(system.trace_path)
+    assert truth["t_s"].size == sc.steps
+    away = (truth["t_s"] > gap_from) & (truth["t_s"] < gap_to)
+    assert away.sum() >= 15 * 8 - 1 and np.max(np.abs(truth["error_m"][away])) < 0.01
 
 
 def test_restart_check_fails_without_a_second_recording(flown, tmp_path):
