@@ -91,12 +91,18 @@ class Chromium:
             raise RuntimeError(f"{method}: {ans['error']}")
         return ans.get("result", {})
 
-    def open(self, url: str) -> None:
-        """Attach to a new tab, enable console/exception reporting, navigate to ``url``."""
+    def open(self, url: str, init_scripts: tuple[str, ...] = ()) -> None:
+        """Attach to a new tab, enable console/exception reporting, navigate to ``url``.
+
+        ``init_scripts`` run in the page before any of its own scripts (e.g. to keep a handle
+        the page would otherwise hold in a local variable).
+        """
         target = self.call("Target.createTarget", session=False, url="about:blank")["targetId"]
         self.session = self.call("Target.attachToTarget", session=False, targetId=target, flatten=True)["sessionId"]
         for domain in ("Page", "Runtime", "Log"):
             self.call(f"{domain}.enable")
+        for source in init_scripts:
+            self.call("Page.addScriptToEvaluateOnNewDocument", source=source)
         nav = self.call("Page.navigate", url=url)
         if nav.get("errorText"):
             raise RuntimeError(f"cannot load {url}: {nav['errorText']}")
@@ -123,9 +129,13 @@ class Chromium:
         return [" ".join(str(a.get("value", a.get("description", ""))) for a in ev["params"].get("args", []))
                 for ev in events if ev.get("method") == "Runtime.consoleAPICalled"]
 
-    def evaluate(self, expression: str):
-        """Value of a JavaScript expression in the page."""
-        return self.call("Runtime.evaluate", expression=expression, returnByValue=True)["result"].get("value")
+    def evaluate(self, expression: str, timeout_s: float = 30.0):
+        """Value of a JavaScript expression in the page (a promise is awaited); raises on a JS exception."""
+        ans = self.call("Runtime.evaluate", timeout_s=timeout_s, expression=expression, returnByValue=True,
+                        awaitPromise=True)
+        if "exceptionDetails" in ans:
+            raise RuntimeError(f"{expression[:60]}: {json.dumps(ans['exceptionDetails'])[:500]}")
+        return ans["result"].get("value")
 
     def screenshot(self, path: Path) -> bytes:
         """Save a PNG of the page; returns its bytes."""

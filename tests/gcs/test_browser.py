@@ -1,54 +1,101 @@
-"""The browser path: the ground station serves rerun's web viewer and headless Chromium shows the fleet."""
+"""The browser path: real vehicles fly into the ground station's web viewer, and the page's viewer holds them."""
 
 from __future__ import annotations
 
-import os
+import base64
+import io
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
 from collections import Counter
 from urllib.parse import urlparse
 
-from cagetrack.app.simulate import run_scenario
-from gcs.station.launch import free_port
+import numpy as np
+
+from gcs.recordings.tlog import read_tlog
+from gcs.station.launch import free_port, stop_processes
 from tests.conftest import REPO
 from tests.gcs.headless_chromium import Chromium
 from tests.gcs.test_dashboard import blueprint_view_origins, rrd_rows
-from tests.gcs.trace_frames import trace_frames
 
 ARTIFACTS = REPO / "test-artifacts"
+SYSIDS = (1, 2)
+
+#: Run before the page's scripts: keep every rerun WebHandle the page makes (it holds its one in a
+#: local variable), so the test can ask the viewer what it holds.
+KEEP_HANDLES = """
+(() => {
+  const poll = setInterval(() => {
+    let wb;
+    try { wb = wasm_bindgen; } catch (e) { return; }  // re_viewer.js not loaded yet
+    if (!wb || !wb.WebHandle) return;
+    clearInterval(poll);
+    wb.WebHandle = new Proxy(wb.WebHandle, {construct(target, args, newTarget) {
+      const h = Reflect.construct(target, args, newTarget);
+      (window.__rerunHandles = window.__rerunHandles || []).push(h);
+      return h;
+    }});
+  }, 2);
+})();
+"""
+
+#: The viewer's active recording (or blueprint) as .rrd bytes in base64; null while it has none.
+SAVE = """
+(() => {
+  const hs = window.__rerunHandles || [];
+  if (!hs.length) return null;
+  let bytes;
+  try { bytes = hs[hs.length - 1].%s(); } catch (e) { return null; }
+  if (!bytes || !bytes.length) return null;
+  let s = '';
+  for (let i = 0; i < bytes.length; i += 0x8000) s += String.fromCharCode.apply(null, bytes.subarray(i, i + 0x8000));
+  return btoa(s);
+})()
+"""
 
 
-def send_frames(port: int, sysids: tuple[int, ...], steps: int, speedup: float = 10.0) -> int:
-    """Send ``steps`` 8 Hz steps of the sea-trial run per vehicle over UDP, ``speedup`` times real time.
-
-    Returns the number of frames sent.
-    """
-    trace = run_scenario("sea-trial")
-    streams = [list(trace_frames(trace, s)) for s in sysids]
-    n = 0
-    t0 = time.monotonic()
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        for stream in streams:
-            stream.reverse()
-        for k in range(steps):
-            for stream in streams:
-                # one step: every frame up to and including the cage sensor's (the step's last)
-                while stream:
-                    raw, msg = stream.pop()
-                    sock.sendto(raw, ("127.0.0.1", port))
-                    n += 1
-                    if msg.get_srcSystem() == 100:
-                        break
-            time.sleep(max(0.0, t0 + (k + 1) * 0.125 / speedup - time.monotonic()))
-    return n
+def start_vehicles(ground_port: int) -> list[subprocess.Popen]:
+    """A real agent and sim bridge per vehicle in real time, their telemetry sent to ``ground_port``."""
+    procs = []
+    for sysid in SYSIDS:
+        hil = free_port()
+        for args in (("agent", "--link", f"udp:127.0.0.1:{ground_port}", "--realtime", "--sysid", str(sysid),
+                      "--hil", f"udpin:127.0.0.1:{hil}", "--ground", f"udpout:127.0.0.1:{ground_port}",
+                      "--scenario", "sea-trial", "--peer-timeout", "60"),
+                     ("sim-bridge", "sea-trial", "--link", f"udp:127.0.0.1:{ground_port}", "--realtime",
+                      "--sysid", str(sysid), "--hil", f"udpout:127.0.0.1:{hil}",
+                      "--cage", f"udpout:127.0.0.1:{free_port()}", "--peer-timeout", "60")):
+            procs.append(subprocess.Popen([sys.executable, "-m", "cagetrack.app", *args], cwd=REPO,
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    return procs
 
 
-def test_web_viewer_shows_two_vehicles_without_errors(tmp_path, chromium):
-    """`cagetrack gcs dashboard --view serve` serves the viewer; Chromium loads it without errors; screenshot kept."""
+def viewer_store(browser: Chromium, what: str, path) -> bool:
+    """Save what the page's viewer holds (``save_recording`` or ``save_blueprint``) to ``path``; False if nothing."""
+    b64 = browser.evaluate(SAVE % what, timeout_s=60.0)
+    if not b64:
+        return False
+    path.write_bytes(base64.b64decode(b64))
+    return True
+
+
+def viewer_rows(browser: Chromium, path) -> Counter:
+    """Rows per entity of the page viewer's active recording (empty while it has none)."""
+    return rrd_rows(path) if viewer_store(browser, "save_recording", path) else Counter()
+
+
+def pixels(png: bytes) -> np.ndarray:
+    """RGB pixels of a PNG, shape (height, width, 3), int."""
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=int)
+
+
+def test_web_viewer_shows_two_flying_vehicles(tmp_path, chromium):
+    """Two real vehicles fly into `gcs dashboard --view serve`: the page's viewer holds vehicles/1 and vehicles/2,
+    laid out, and its plots differ from the blank viewer's."""
     udp, grpc, web = free_port(), free_port(), free_port()
     gcs = subprocess.Popen([sys.executable, "-m", "cagetrack.app",
                             "gcs", "dashboard", "--listen", f"udpin:127.0.0.1:{udp}",
@@ -56,6 +103,8 @@ def test_web_viewer_shows_two_vehicles_without_errors(tmp_path, chromium):
                             "--out-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                            text=True, cwd=REPO)
     browser = None
+    vehicles: list[subprocess.Popen] = []
+    seen = tmp_path / "viewer.rrd"
     try:
         url = ""
         deadline = time.monotonic() + 60
@@ -69,18 +118,40 @@ def test_web_viewer_shows_two_vehicles_without_errors(tmp_path, chromium):
                 url = m.group(1)
         assert url, "".join(lines)
         assert urlparse(url).hostname == "127.0.0.1"
-        sent = send_frames(udp, (1, 2), steps=400)
         browser = Chromium(tmp_path / "chromium-profile")
-        browser.open(url)
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and not any("Wasm loaded" in t for t in browser.console_text()):
+        browser.open(url, init_scripts=(KEEP_HANDLES,))
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not browser.evaluate("(window.__rerunHandles || []).length"):
             time.sleep(0.5)
         assert any("Wasm loaded" in t for t in browser.console_text()), browser.console_text()[:10]
-        time.sleep(8)  # let the viewer fetch the recording from the gRPC server and draw it
+        assert browser.evaluate("(window.__rerunHandles || []).length") == 1
+        # the blank viewer, connected to the station before any vehicle: no vehicle entity, its picture kept
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not viewer_store(browser, "save_blueprint", tmp_path / "bp0.rrd"):
+            time.sleep(0.5)
+        assert not [e for e in viewer_rows(browser, seen) if e.startswith("/vehicles/")]
+        blank = pixels(browser.screenshot(tmp_path / "blank.png"))
+
+        vehicles = start_vehicles(udp)
+        # a condition, not a sleep: the viewer in the page holds a few seconds of both vehicles
+        deadline = time.monotonic() + 240
+        rows: Counter = Counter()
+        while time.monotonic() < deadline:
+            rows = viewer_rows(browser, seen)
+            if all(rows[f"/vehicles/{s}/depth/vehicle"] >= 40 for s in SYSIDS):
+                break
+            time.sleep(1.0)
+        for s in SYSIDS:
+            assert rows[f"/vehicles/{s}/depth/vehicle"] >= 40, rows
+            assert rows[f"/vehicles/{s}/planes/angle"] > 0 and rows[f"/vehicles/{s}/attitude/pitch"] > 0, rows
+        assert viewer_store(browser, "save_blueprint", tmp_path / "bp.rrd")
+        assert {f"vehicles/{s}/depth" for s in SYSIDS} <= max(blueprint_view_origins(tmp_path / "bp.rrd"), key=len)
+        # and it is drawn: below the viewer's top bar, the picture is no longer the blank viewer's
         ARTIFACTS.mkdir(exist_ok=True)
-        png = browser.screenshot(ARTIFACTS / "dashboard-two-vehicles.png")
-        assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000  # a drawn dashboard, not a blank page
-        assert browser.evaluate("document.querySelectorAll('canvas').length") >= 1
+        flown = pixels(browser.screenshot(ARTIFACTS / "dashboard-two-vehicles.png"))
+        assert flown.shape == blank.shape
+        changed = np.any(np.abs(flown - blank)[60:] > 24, axis=-1)
+        assert changed.mean() > 0.02, changed.mean()
         # Offline by design: the viewer's calls to outside hosts (fonts, its telemetry, release checks)
         # cannot resolve. Those and their "Failed to fetch" echoes are expected; nothing else is.
         errors = browser.errors()
@@ -90,20 +161,18 @@ def test_web_viewer_shows_two_vehicles_without_errors(tmp_path, chromium):
         assert not other, other
         assert len(echoes) <= len(external), errors
     finally:
+        stop_processes(vehicles, grace_s=10.0)
         if browser is not None:
             browser.close()
         gcs.send_signal(signal.SIGTERM)
         out, err = gcs.communicate(timeout=60)
     assert gcs.returncode == 0, err
-    rrds = list(tmp_path.glob("*.rrd"))
-    tlogs = list(tmp_path.glob("*.tlog"))
+    rrds = list(tmp_path.glob("gcs-*.rrd"))
+    tlogs = list(tmp_path.glob("gcs-*.tlog"))
     assert len(rrds) == 1 and len(tlogs) == 1
-    rows = rrd_rows(rrds[0])
-    for s in (1, 2):
-        assert rows[f"/vehicles/{s}/depth/vehicle"] == 400
-    assert {"vehicles/1/depth", "vehicles/2/depth"} <= max(blueprint_view_origins(rrds[0]), key=len)
-    from gcs.recordings.tlog import read_tlog
-
+    # what the page held is what the station recorded, up to the moment it was asked
+    recorded = rrd_rows(rrds[0])
+    for s in SYSIDS:
+        assert recorded[f"/vehicles/{s}/depth/vehicle"] >= rows[f"/vehicles/{s}/depth/vehicle"]
     srcs = Counter(m.get_srcSystem() for _t, m in read_tlog(tlogs[0]))
-    assert srcs[1] > 0 and srcs[2] > 0 and sum(srcs.values()) == sent
-    assert os.path.getsize(ARTIFACTS / "dashboard-two-vehicles.png") > 0
+    assert srcs[1] > 0 and srcs[2] > 0
