@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import re
+import time
 from collections import Counter
 
 import pytest
 
 from cagetrack.app.simulate import run_scenario
+from cagetrack.messages import GCS_SYSID
 from cagetrack.mission import MISSION_DIR
 from gcs.recordings.runreport import load_run
 from gcs.recordings.tlog import read_tlog
@@ -121,32 +123,40 @@ def test_tlog_holds_every_ground_message_of_the_protocol(tmp_path, systems):
     assert rows["/vehicles/1/link/latency_ms"] >= 5 and rows["/vehicles/1/link/loss_pct"] >= 5
 
 
+def gcs_heartbeats_after(path, t_wall: float) -> int:
+    """How many of the ground station's own HEARTBEATs stamped after ``t_wall`` the .tlog on disk holds now."""
+    if not path.exists():
+        return 0
+    return sum(1 for t, m in read_tlog(path)
+               if t > t_wall and m.get_type() == "HEARTBEAT" and m.get_srcSystem() == GCS_SYSID)
+
+
 @pytest.mark.timeout(300)
 def test_sigkill_of_the_ground_station_keeps_its_tlog_up_to_the_last_flush(tmp_path, systems):
-    """SIGKILL the `gcs run` process mid-mission: its .tlog parses to the end and holds all it had flushed."""
+    """SIGKILL `gcs run` while only its 1 Hz heartbeats trickle in: the periodic flush alone got them to disk."""
     import signal
 
     system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True)
     systems.append(system)
     wait_until(lambda: any(e["event"] == "mode" for e in system.events()), 60.0, "the vehicle's first mode event")
-    tail = TlogTail(system.tlog_path)
-    tail.wait_vehicle_time(4.0, 120.0)  # seconds of 8 Hz telemetry sets on disk
-    # a last answer just before the kill: the gcs reports it (events file, written at once) after its
-    # link thread logged the frame; kill as soon as a background flush has put that frame on disk
-    n = len(system.events())
-    system.send("param-get HANDOFF_S")
-    said = wait_until(lambda: next((e for e in system.events()[n:] if e["event"] == "param"), None), 60.0,
-                      "the gcs's param event")
-    wait_until(lambda: tail.poll() and tail.of("PARAM_VALUE", 1), 60.0, "the PARAM_VALUE flushed to the .tlog")
-    on_disk = [bytes(m.get_msgbuf()) for _t, m in tail.records]
-    system.procs["gcs"].send_signal(signal.SIGKILL)
-    system.procs["gcs"].wait(timeout=30)
+    TlogTail(system.tlog_path).wait_vehicle_time(4.0, 120.0)  # seconds of 8 Hz telemetry sets on disk
+    # freeze the vehicle and the sim: what the station writes from now on is its own heartbeat
+    # and TIMESYNC, ~70 bytes a second, far too little to spill the file buffer by itself
+    for name in ("agent", "sim"):
+        system.procs[name].send_signal(signal.SIGSTOP)
+    try:
+        t_freeze = time.time()
+        end = time.monotonic() + 8.0  # a guard under the station's 10 s vehicle-silence exit, not a verdict
+        while gcs_heartbeats_after(system.tlog_path, t_freeze + 0.2) < 2 and time.monotonic() < end:
+            time.sleep(0.1)
+        system.procs["gcs"].send_signal(signal.SIGKILL)
+        system.procs["gcs"].wait(timeout=30)
+    finally:
+        for name in ("agent", "sim"):
+            system.procs[name].send_signal(signal.SIGCONT)
     frames = list(read_tlog(system.tlog_path))
     assert len(frames) > 8 * 4 * 5
     size = system.tlog_path.stat().st_size
     assert size == sum(8 + len(m.get_msgbuf()) for _t, m in frames)  # whole records only, all parsed
-    # nothing flushed before the kill is lost or changed
-    assert [bytes(m.get_msgbuf()) for _t, m in frames[:len(on_disk)]] == on_disk
-    # and the log reaches the last answer the gcs reported, logged (on its own clock) before reporting it
-    answers = [t for t, m in frames if m.get_type() == "PARAM_VALUE" and m.param_id == "HANDOFF_S"]
-    assert answers and answers[-1] <= said["wall"] + 1e-6
+    # only the periodic flush can have put the trickle after the freeze on disk (no buffer spill)
+    assert gcs_heartbeats_after(system.tlog_path, t_freeze + 0.2) >= 2, "the trickle after the freeze never hit disk"

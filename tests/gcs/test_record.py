@@ -34,37 +34,44 @@ def frames():
     return [raw for raw, _m in trace_frames(run_scenario("sea-trial"), 1)]
 
 
-def test_sigkill_leaves_a_log_that_parses_up_to_the_last_flush(tmp_path, frames):
-    """SIGKILL mid-run: the .tlog parses, holds exactly the frames sent, in order, and all it had flushed."""
-    from tests.conftest import TlogTail, wait_until
+def wait_size(path_glob, size: int, timeout_s: float = 30.0) -> int:
+    """The on-disk size of the one file matching ``path_glob`` once it reaches ``size`` (or at the time-out)."""
+    end = time.monotonic() + timeout_s
+    got = 0
+    while time.monotonic() < end:
+        files = list(path_glob())
+        got = files[0].stat().st_size if files else 0
+        if got >= size:
+            return got
+        time.sleep(0.05)
+    return got
 
+
+def test_sigkill_leaves_a_log_that_parses_up_to_the_last_flush(tmp_path, frames):
+    """SIGKILL after a stream too slow to spill the write buffer: only the periodic flush put the frames on disk."""
     port = free_port()
     proc = start_record(tmp_path, port)
-    tail = TlogTail(next(iter(tmp_path.glob("*.tlog"))))
+    # 3 frames a second for 3 s: ~0.5 KB in all, far under the file buffer, so nothing
+    # but the flusher thread moves them from the process to the OS before the kill
+    slow = frames[:9]
+    assert sum(8 + len(f) for f in slow) < 1024
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        # a first batch, until the background flush has put all of it on disk (no close, no wall-clock
-        # bound); then a second batch, and the kill while it is still arriving
-        first, second = frames[:600], frames[600:1200]
-        for k, raw in enumerate(first):
+        for raw in slow:
             sock.sendto(raw, ("127.0.0.1", port))
-            if k % 20 == 0:
-                time.sleep(0.01)  # pacing the sender only
-        wait_until(lambda: len(tail.poll()) >= len(first), 60.0, f"{len(first)} frames flushed to the .tlog")
-        flushed = len(tail.records)
-        for raw in second:
-            sock.sendto(raw, ("127.0.0.1", port))
+            time.sleep(1 / 3)
+    want_size = sum(8 + len(f) for f in slow)
+    # a condition, not a sleep: the flushed records reach the OS (what a SIGKILL cannot take back)
+    on_disk = wait_size(lambda: tmp_path.glob("*.tlog"), want_size)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=10)
     proc.stdout.close()
     proc.stderr.close()
+    assert on_disk == want_size, f"only {on_disk} of {want_size} bytes reached the file before the kill"
     tlogs = list(tmp_path.glob("*.tlog"))
     assert len(tlogs) == 1
     back = [bytes(m.get_msgbuf()) for _t, m in read_tlog(tlogs[0])]
-    assert back == frames[:len(back)]  # nothing garbled, nothing reordered
-    # everything that was on disk before the kill still is
-    assert len(back) >= flushed == len(first)
-    size = tlogs[0].stat().st_size
-    assert size == sum(8 + len(f) for f in back)  # whole records only (the last flush ends on a record)
+    assert back == slow  # every frame, nothing garbled, nothing reordered
+    assert tlogs[0].stat().st_size == want_size  # whole records only
 
 
 def test_restart_writes_a_new_file_and_keeps_the_old(tmp_path, frames):
