@@ -38,12 +38,12 @@ from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
 from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import SensorSample
-from vehicle_agent.core import VehicleCore
+from vehicle_agent.core import StepResult, VehicleCore
 from vehicle_agent.onboard_log import OnboardLog
 from vehicle_agent.scenario_program import ScenarioProgram
 from vehicle_agent.step import StepRunner
 
-mav = mm.mavlink
+mav = mm.mav
 log = logging.getLogger("agent")
 
 
@@ -292,7 +292,7 @@ class AgentNode:
         for ev in res.events:
             self.say(ev.text, ev.severity)
 
-    def telemetry(self, s: mm.HilSample, res, planes_rad: float) -> None:
+    def telemetry(self, s: mm.HilSample, res: StepResult, planes_rad: float) -> None:
         """The 8 Hz telemetry set, plus MISSION_CURRENT when the item changes.
 
         ``planes_rad`` is what was sent to the actuator (the command plus any test signal).
