@@ -13,54 +13,30 @@ Each step k (t = k dt):
    and count the step late;
 4. advance the plant one step with the planes held.
 
-The trace (one row per step, the planes applied during that step) goes to a CSV file.
+The trace (:class:`cagetrack.trace.Trace`, one row per step, the planes applied during that
+step; the vehicle's internals, :data:`cagetrack.trace.VEHICLE_COLUMNS`, unknown) goes to a
+CSV file.
 Dead peer: in lockstep, when no reply comes for ``peer_timeout_s`` the run is aborted
 (partial trace written, exit code 3).
 """
 
 from __future__ import annotations
 
-import csv
 import logging
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from cagetrack import messages as mm
 from cagetrack.link import Inbox, Link
 from cagetrack.node import Every, StopFlag
 from cagetrack.scenario import Scenario
+from cagetrack.trace import VEHICLE_COLUMNS, TraceBuilder
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.plant import LinearPlant
 from sim_bridge.sensors import SensorModel
 
 mav = mm.mavlink
 log = logging.getLogger("sim")
-
-TRACE_COLUMNS = ("t_s", "depth_m", "cage_m", "planes_rad", "error_m", "pitch_rad", "pitch_rate_rad_s",
-                 "heave_m_s", "depth_rate_m_s", "late", "sp_to_planes_s")
-
-
-@dataclass
-class SimTrace:
-    """Rows of the run (lists of floats, one per step)."""
-
-    rows: list[tuple] = field(default_factory=list)
-    late_steps: int = 0
-    resends: int = 0
-
-    def column(self, name: str) -> list[float]:
-        """One column by name."""
-        i = TRACE_COLUMNS.index(name)
-        return [r[i] for r in self.rows]
-
-    def write_csv(self, path: str | Path) -> None:
-        """CSV with a header row; floats as repr (exact round trip)."""
-        with open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(TRACE_COLUMNS)
-            for r in self.rows:
-                w.writerow([repr(v) if isinstance(v, float) else v for v in r])
 
 
 class SimNode:
@@ -87,7 +63,9 @@ class SimNode:
         self.plant = LinearPlant(load_coefficients(scenario.truth), scenario.dt_s, scenario.initial_depth_m,
                                  scenario.planes_lag_tau)
         self.sensors = SensorModel(scenario.noise, scenario.seed)
-        self.trace = SimTrace()
+        self.trace = TraceBuilder(unknown=VEHICLE_COLUMNS)  # the vehicle's internals are the agent's
+        self.late_steps = 0
+        self.resends = 0
         self._heartbeat = Every(1.0)
         self.replies: dict[int, tuple[float, float]] = {}  # time_usec -> (planes, wall arrival)
 
@@ -149,7 +127,7 @@ class SimNode:
                         return 3
                     if now - last_send > self.resend_s:
                         self._send_step(t, reading)
-                        self.trace.resends += 1
+                        self.resends += 1
                         last_send = now
                     self._pump(0.02)
             else:
@@ -158,7 +136,7 @@ class SimNode:
                     self._pump(min(0.02, deadline - now))
                 if t_us not in self.replies:
                     late = True
-                    self.trace.late_steps += 1
+                    self.late_steps += 1
             if t_us in self.replies:
                 planes, arrived = self.replies[t_us]
                 latency = arrived - wall_sent
@@ -168,12 +146,16 @@ class SimNode:
                 del self.replies[old]
             cage = sc.cage.depth_m(t)
             x = plant.x
-            self.trace.rows.append((t, plant.depth_m, cage, planes, plant.depth_m - cage, float(x[2]),
-                                    float(x[1]), float(x[0]), plant.depth_rate_m_s, int(late), latency))
+            self.trace.append(t_s=t, depth_m=plant.depth_m, cage_m=cage, planes_rad=planes,
+                              error_m=plant.depth_m - cage, pitch_rad=float(x[2]), pitch_rate_rad_s=float(x[1]),
+                              heave_m_s=float(x[0]), depth_rate_m_s=plant.depth_rate_m_s,
+                              meas_depth_m=reading.depth_m, meas_pitch_rad=reading.pitch_rad,
+                              meas_pitch_rate_rad_s=reading.pitch_rate_rad_s,
+                              meas_depth_rate_m_s=reading.depth_rate_m_s, late=late, sp_to_planes_s=latency)
             plant.step(planes)
         self.stepping_wall_s = time.monotonic() - t0
         log.info("scenario complete: %d steps, %d resends, %d late, stepping took %.3f s wall",
-                 sc.steps, self.trace.resends, self.trace.late_steps, self.stepping_wall_s)
+                 sc.steps, self.resends, self.late_steps, self.stepping_wall_s)
         return 0
 
 
@@ -197,7 +179,7 @@ def serve(transport: str, scenario: str, lockstep: bool = True, trace_path: Path
     finally:
         if trace_path is not None:
             Path(trace_path).parent.mkdir(parents=True, exist_ok=True)
-            node.trace.write_csv(trace_path)
-            log.info("trace written to %s (%d rows)", trace_path, len(node.trace.rows))
+            node.trace.build().write_csv(trace_path)
+            log.info("trace written to %s (%d rows)", trace_path, len(node.trace))
         for link in links.values():
             link.close()

@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from cagetrack.errors import OutOfRangeError, require_finite
+from cagetrack.events import Event as Event  # re-exported: the traces (shared layer) keep the events
 from cagetrack.params import ParamStore
 from cagetrack.vehicle import VehicleCoefficients, design_model
 from vehicle_agent.cage_target import CageTarget
@@ -41,16 +42,6 @@ class SensorSample:
     def __post_init__(self) -> None:
         require_finite(t_s=self.t_s, depth_m=self.depth_m, pitch_rad=self.pitch_rad,
                        pitch_rate_rad_s=self.pitch_rate_rad_s, depth_rate_m_s=self.depth_rate_m_s)
-
-
-@dataclass
-class Event:
-    """Something an operator should see: mode changes, handoff, gate, saturation."""
-
-    t_s: float
-    kind: str
-    text: str
-    severity: str = "info"  # info, notice, warning
 
 
 @dataclass

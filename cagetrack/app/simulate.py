@@ -7,79 +7,35 @@ agent answers a planes command, and the plant advances one step with it held.
 
 from __future__ import annotations
 
-import csv
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from cagetrack.metrics import TrackingMetrics, handoff_time_s, tracking_metrics
+from cagetrack import trace
+from cagetrack.events import Event
 from cagetrack.scenario import Scenario, load_scenario
+from cagetrack.trace import TRACE_COLUMNS as TRACE_COLUMNS  # the one column list, re-exported
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.plant import LinearPlant
 from sim_bridge.sensors import SensorModel
 from vehicle_agent.cage_target import CageSetpoint
-from vehicle_agent.context import Event, SensorSample
+from vehicle_agent.context import SensorSample
 from vehicle_agent.step import StepRunner
 
-TRACE_COLUMNS = ("t_s", "depth_m", "command_m", "cage_m", "planes_rad", "mode", "error_m",
-                 "pitch_rad", "pitch_rate_rad_s", "heave_m_s", "depth_rate_m_s", "saturated",
-                 "xcom1", "xcom2", "meas_depth_m", "meas_pitch_rad", "meas_pitch_rate_rad_s",
-                 "meas_depth_rate_m_s")
+#: What the in-process loop does not know: it has no link whose latency it could time.
+UNKNOWN = frozenset({"sp_to_planes_s"})
 
 
-@dataclass
-class Trace:
-    """Time series of a run, one row per step; ``planes_rad[k]`` is held over step k.
+@dataclass(eq=False, kw_only=True)
+class Trace(trace.Trace):
+    """The in-process run's :class:`cagetrack.trace.Trace`, with the scenario it ran.
 
-    Every array has shape (n,). ``command_m`` is the depth the active controller aimed at;
-    ``error_m`` is the vehicle's depth minus the cage's. ``depth_m`` ... ``depth_rate_m_s``
-    are the plant's true states; the ``meas_*`` columns are what the vehicle's sensors read
-    (with the scenario's noise), i.e. what an onboard log would hold.
+    Every column is known but ``sp_to_planes_s``; ``late`` is all False (the loop waits for
+    every step), ``events`` are the vehicle's.
     """
 
     scenario: Scenario
-    t_s: np.ndarray
-    depth_m: np.ndarray
-    command_m: np.ndarray
-    cage_m: np.ndarray
-    planes_rad: np.ndarray
-    mode: list[str]
-    error_m: np.ndarray
-    pitch_rad: np.ndarray
-    pitch_rate_rad_s: np.ndarray
-    heave_m_s: np.ndarray
-    depth_rate_m_s: np.ndarray
-    saturated: np.ndarray
-    xcom1: np.ndarray
-    xcom2: np.ndarray
-    meas_depth_m: np.ndarray
-    meas_pitch_rad: np.ndarray
-    meas_pitch_rate_rad_s: np.ndarray
-    meas_depth_rate_m_s: np.ndarray
-    events: list[Event] = field(default_factory=list)
-
-    @property
-    def handoff_s(self) -> float | None:
-        """Time of the first hand-off event, if any."""
-        return handoff_time_s(self.events)
-
-    def metrics(self) -> TrackingMetrics:
-        """Tracking metrics of the run."""
-        return tracking_metrics(self.t_s, self.error_m, self.saturated, self.handoff_s)
-
-    def write_csv(self, path: str | Path) -> None:
-        """Write the trace with a header row (columns :data:`TRACE_COLUMNS`)."""
-        with open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(TRACE_COLUMNS)
-            for k in range(self.t_s.size):
-                w.writerow([f"{self.t_s[k]:.3f}"] + [
-                    self.mode[k] if c == "mode" else
-                    int(self.saturated[k]) if c == "saturated" else
-                    repr(float(getattr(self, c)[k]))
-                    for c in TRACE_COLUMNS[1:]
-                ])
 
 
 def run_scenario(scenario: Scenario | str | Path) -> Trace:
@@ -89,9 +45,9 @@ def run_scenario(scenario: Scenario | str | Path) -> Trace:
     sensors = SensorModel(sc.noise, sc.seed)
     vehicle = StepRunner.for_scenario(sc, start_reason=f"scenario {sc.name} start")
     n = sc.steps
-    cols = {c: np.zeros(n) for c in TRACE_COLUMNS if c not in ("mode", "saturated")}
-    saturated = np.zeros(n, dtype=bool)
-    modes: list[str] = []
+    cols = trace.allocate_columns(n, UNKNOWN)
+    modes = cols["mode"]
+    saturated = cols["saturated"]
     events: list[Event] = []
     for k in range(n):
         t = k * sc.dt_s
@@ -121,6 +77,6 @@ def run_scenario(scenario: Scenario | str | Path) -> Trace:
         cols["meas_pitch_rate_rad_s"][k] = r.pitch_rate_rad_s
         cols["meas_depth_rate_m_s"][k] = r.depth_rate_m_s
         saturated[k] = res.output.saturated
-        modes.append(res.mode.label)
+        modes[k] = res.mode.label
         plant.step(planes)
-    return Trace(scenario=sc, mode=modes, saturated=saturated, events=events, **cols)
+    return Trace(scenario=sc, events=events, unknown=UNKNOWN, **cols)  # type: ignore[arg-type]

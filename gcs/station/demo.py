@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import csv
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from cagetrack.metrics import TextEvent, handoff_time_s, tracking_metrics
+from cagetrack.metrics import TextEvent, handoff_time_s
 from cagetrack.scenario import load_scenario
+from cagetrack.trace import Trace
 from gcs.station.launch import free_port_at, start_system, transport_string
 
 
@@ -24,12 +24,9 @@ class DemoResult:
     exit_code: int = 0
 
 
-def read_trace(path: Path) -> dict[str, np.ndarray]:
-    """The sim bridge's trace CSV as columns, shape (n,) each."""
-    with open(path) as fh:
-        rows = list(csv.reader(fh))
-    head, body = rows[0], rows[1:]
-    return {h: np.array([float(r[i]) for r in body]) for i, h in enumerate(head)}
+def read_trace(path: Path) -> Trace:
+    """The sim bridge's trace CSV (columns by name, ``tr["t_s"]``, shape (n,) each; see cagetrack.trace)."""
+    return Trace.read_csv(path)
 
 
 def handoff_from_events(events: list[dict]) -> float | None:
@@ -68,19 +65,18 @@ def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path
     if not system.trace_path.exists():
         return DemoResult(f"{sc.name}: no trace", [], notes, 1)
     tr = read_trace(system.trace_path)
-    limit = sc.planes_limit_rad
-    saturated = np.abs(tr["planes_rad"]) >= limit - 1e-9
-    handoff = handoff_from_events(system.events())
-    m = tracking_metrics(tr["t_s"], tr["error_m"], saturated, handoff)
+    # the sim bridge does not know the controller's flag: saturated is the planes at their limit
+    saturated = np.abs(tr.planes_rad) >= sc.planes_limit_rad - 1e-9
+    m = tr.metrics(saturated=saturated, handoff_s=handoff_from_events(system.events()))
     mode = "real time" if realtime else "lockstep"
     rows = list(m.rows()) + [
         ("transport", conn),
-        ("steps flown", f"{tr['t_s'].size} of {sc.steps}"),
+        ("steps flown", f"{len(tr)} of {sc.steps}"),
         ("wall time", f"{wall:.1f} s ({sc.duration_s / wall:.1f}x real time)" if not interrupted
          else f"{wall:.1f} s (interrupted)"),
     ]
     if realtime:
-        rows.append(("late steps (planes held)", f"{int(tr['late'].sum())}"))
+        rows.append(("late steps (planes held)", f"{int(tr.late.sum())}"))
     title = f"{sc.name} over MAVLink, three processes, {mode}"
     if interrupted:
         notes.append("interrupted: every process stopped")
