@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from cagetrack.errors import CagetrackError, NonFiniteInputError
+from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError
 from cagetrack.modes import Mode
 
 mav = mavlink  # re-export: the dialect every node uses
@@ -117,6 +117,18 @@ def _finite(**kw: float) -> None:
             raise NonFiniteInputError(f"{name} = {v} is not finite")
 
 
+#: The largest magnitude a MAVLink float (float32) field carries; pymavlink's pack raises beyond it.
+FLOAT32_MAX = 3.4028234663852886e38
+INT32_MAX = 2**31 - 1
+
+
+def _fits_float32(**kw: float) -> None:
+    """Refuse a finite value a float32 field cannot carry (so it never fails in pymavlink's pack)."""
+    for name, v in kw.items():
+        if abs(v) > FLOAT32_MAX:
+            raise OutOfRangeError(f"{name} = {v:g} does not fit a MAVLink float (float32)")
+
+
 # --- hardware boundary (sim bridge <-> vehicle agent), PX4 HIL pattern -----------------
 
 @dataclass(frozen=True)
@@ -149,11 +161,15 @@ def hil_sensor_msgs(t_s: float, depth_m: float, pitch_rad: float, pitch_rate_rad
     """
     _finite(t_s=t_s, depth_m=depth_m, pitch_rad=pitch_rad, pitch_rate_rad_s=pitch_rate_rad_s,
             depth_rate_m_s=depth_rate_m_s)
+    _fits_float32(abs_pressure_hpa=SURFACE_PRESSURE_HPA + HPA_PER_M * depth_m, pitch_rate_rad_s=pitch_rate_rad_s,
+                  depth_rate_m_s=depth_rate_m_s)
     t = us(t_s)
     q = [math.cos(pitch_rad / 2.0), 0.0, math.sin(pitch_rad / 2.0), 0.0]
+    # the int16 / int32 fields are for tools only: clamped, as they cannot carry every depth
     vz_cm = max(-32767, min(32767, int(round(depth_rate_m_s * 100.0))))
+    alt_mm = max(-INT32_MAX, min(INT32_MAX, int(round(-depth_m * 1000.0))))
     state = mavlink.MAVLink_hil_state_quaternion_message(
-        t, q, 0.0, pitch_rate_rad_s, 0.0, 0, 0, int(round(-depth_m * 1000.0)), 0, 0, vz_cm, 0, 0, 0, 0, 0)
+        t, q, 0.0, pitch_rate_rad_s, 0.0, 0, 0, alt_mm, 0, 0, vz_cm, 0, 0, 0, 0, 0)
     speed = mavlink.MAVLink_vision_speed_estimate_message(t, 0.0, 0.0, depth_rate_m_s)
     sensor = mavlink.MAVLink_hil_sensor_message(
         t, 0.0, 0.0, 0.0, 0.0, pitch_rate_rad_s, 0.0, 0.0, 0.0, 0.0,
@@ -202,6 +218,8 @@ def decode_hil(state: mavlink.MAVLink_message, sensor: mavlink.MAVLink_message,
                speed: mavlink.MAVLink_message) -> HilSample:
     """The sample of a sensor step (see :func:`hil_sensor_msgs` for the fields)."""
     q = state.attitude_quaternion
+    # atan2 of an infinite component is finite: check the components themselves
+    _finite(q0=float(q[0]), q2=float(q[2]))
     pitch = 2.0 * math.atan2(float(q[2]), float(q[0]))
     sample = HilSample(int(sensor.time_usec) / 1e6, -float(sensor.pressure_alt), pitch,
                        float(sensor.ygyro), float(speed.z))
@@ -213,6 +231,7 @@ def decode_hil(state: mavlink.MAVLink_message, sensor: mavlink.MAVLink_message,
 def actuator_msg(time_usec: int, planes_rad: float) -> mavlink.MAVLink_message:
     """HIL_ACTUATOR_CONTROLS: controls[0] = planes / PLANES_FULL_SCALE_RAD, time echoed."""
     _finite(planes_rad=planes_rad)
+    _fits_float32(planes_rad=planes_rad)
     controls = [planes_rad / PLANES_FULL_SCALE_RAD] + [0.0] * 15
     return mavlink.MAVLink_hil_actuator_controls_message(
         time_usec, controls, mavlink.MAV_MODE_FLAG_HIL_ENABLED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0)
@@ -230,6 +249,7 @@ def decode_actuator(msg: mavlink.MAVLink_message) -> tuple[int, float]:
 def cage_sensor_msg(t_s: float, depth_m: float, rate_m_s: float) -> mavlink.MAVLink_message:
     """LOCAL_POSITION_NED from the cage system: z = cage depth (m), vz = its rate (m/s)."""
     _finite(depth_m=depth_m, rate_m_s=rate_m_s)
+    _fits_float32(depth_m=depth_m, rate_m_s=rate_m_s)
     return mavlink.MAVLink_local_position_ned_message(ms(t_s), 0.0, 0.0, depth_m, 0.0, 0.0, rate_m_s)
 
 
@@ -257,11 +277,14 @@ class Setpoint:
 def decode_setpoint(msg: mavlink.MAVLink_message) -> Setpoint:
     """The setpoint of a SET_POSITION_TARGET_LOCAL_NED (or a cage LOCAL_POSITION_NED).
 
-    Raises CagetrackError on a frame other than LOCAL_NED or a non-finite value.
+    Raises CagetrackError on a frame other than LOCAL_NED, a type_mask that ignores z (no
+    depth in it), or a non-finite value.
     """
     is_target = msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"
     if is_target and msg.coordinate_frame != mavlink.MAV_FRAME_LOCAL_NED:
         raise CagetrackError(f"setpoint frame {msg.coordinate_frame} is not MAV_FRAME_LOCAL_NED (1)")
+    if is_target and msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE:
+        raise CagetrackError(f"setpoint type_mask 0x{msg.type_mask:x} ignores z: it carries no depth")
     vz = float(msg.vz)
     if is_target and msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE:
         vz = 0.0
@@ -388,12 +411,22 @@ def mission_item_msg(target_system: int, target_component: int, seq: int, kind: 
 
 
 def mission_item_fields(msg: mavlink.MAVLink_message) -> tuple[str, float, float]:
-    """(kind, duration_s, depth_m) of a MISSION_ITEM_INT; CagetrackError if not ours."""
+    """(kind, duration_s, depth_m) of a MISSION_ITEM_INT; CagetrackError if not ours.
+
+    Refused: a command not in :data:`MISSION_CMDS`, a frame other than MAV_FRAME_LOCAL_NED
+    (in a global frame z is an altitude, up, not a depth), a negative or non-finite duration,
+    a non-finite depth.
+    """
     kind = MISSION_KINDS.get(int(msg.command))
     if kind is None:
         known = ", ".join(f"{v} ({k})" for k, v in MISSION_CMDS.items())
         raise CagetrackError(f"mission command {msg.command} not supported; known: {known}")
+    if msg.frame != mavlink.MAV_FRAME_LOCAL_NED:
+        raise CagetrackError(f"mission item frame {msg.frame} is not MAV_FRAME_LOCAL_NED (1)")
     dur = float(msg.param2 if kind == "track_cage" else msg.param1)
     if not math.isfinite(dur) or dur < 0:
         raise CagetrackError(f"mission item duration {dur} must be finite and >= 0")
-    return kind, (math.inf if dur == 0 else dur), float(msg.z) if kind == "hold_depth" else 0.0
+    depth = float(msg.z) if kind == "hold_depth" else 0.0
+    if not math.isfinite(depth):
+        raise NonFiniteInputError(f"mission item depth {depth} is not finite")
+    return kind, (math.inf if dur == 0 else dur), depth
