@@ -14,6 +14,8 @@ from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError
 
 #: The planes saturation the thesis flies (0.4 rad): the agent's PLANES_LIM_RAD default, and
@@ -24,6 +26,11 @@ PLANES_LIMIT_DEFAULT_RAD = 0.4
 MAX_NAME_LEN = 16
 
 
+def _float32(x: float) -> float:
+    """``x`` as a MAVLink float (float32) carries it: what a PARAM_SET of ``x`` delivers."""
+    return float(np.float32(x))
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     """One tunable.
@@ -31,11 +38,12 @@ class ParamSpec:
     Attributes
     ----------
     name : str
-        At most 16 characters, upper case by convention.
+        1 to 16 printable ASCII characters (MAVLink's param_id), upper case by convention.
     unit : str
         SI unit, or ``"-"`` for a pure number, ``"enum"`` for a choice.
     minimum, maximum : float
-        Inclusive range.
+        Inclusive range. A bound's float32 rounding counts as the bound (it is what a
+        ground station's PARAM_SET of the bound delivers) and is stored as the bound.
     default : float
     description : str
     integer : bool
@@ -54,8 +62,9 @@ class ParamSpec:
     choices: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
-        if not 0 < len(self.name) <= MAX_NAME_LEN:
-            raise CagetrackError(f"parameter name {self.name!r} must be 1..{MAX_NAME_LEN} chars")
+        # MAVLink's param_id is char[16]: a longer, non-ASCII or control-character name would not round-trip
+        if not (0 < len(self.name) <= MAX_NAME_LEN and self.name.isascii() and self.name.isprintable()):
+            raise CagetrackError(f"parameter name {self.name!r} must be 1..{MAX_NAME_LEN} printable ASCII chars")
         if not self.minimum <= self.default <= self.maximum:
             raise CagetrackError(f"{self.name}: default {self.default} outside its range")
 
@@ -65,12 +74,18 @@ class ParamSpec:
             value = float(value)
         except (TypeError, ValueError):
             raise NonFiniteInputError(f"{self.name}: {value!r} is not a number") from None
+        except OverflowError:  # an integer beyond any float
+            raise OutOfRangeError(f"{self.name}: {value} {self.unit} outside [{self.minimum:g}, {self.maximum:g}]"
+                                  ) from None
         if not math.isfinite(value):
             raise NonFiniteInputError(f"{self.name}: {value} is not finite")
-        if not self.minimum <= value <= self.maximum:
+        lo = min(self.minimum, _float32(self.minimum))
+        hi = max(self.maximum, _float32(self.maximum))
+        if not lo <= value <= hi:
             raise OutOfRangeError(
                 f"{self.name}: {value:g} {self.unit} outside [{self.minimum:g}, {self.maximum:g}]"
             )
+        value = min(max(value, self.minimum), self.maximum)  # a bound's float32 rounding is the bound
         if self.integer and value != round(value):
             raise OutOfRangeError(f"{self.name}: {value:g} must be a whole number")
         return value
@@ -137,9 +152,14 @@ class ParamStore(Mapping[str, float]):
         if not p.is_file():
             raise CagetrackError(f"parameter file not found: {p}")
         try:
-            table = tomllib.loads(p.read_text()).get("params", {})
-        except tomllib.TOMLDecodeError as exc:
+            table = tomllib.loads(p.read_text(encoding="utf-8")).get("params", {})
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise CagetrackError(f"cannot parse {p}: {exc}") from exc
-        staged = {name: self.spec(name).validate(value) for name, value in table.items()}
+        if not isinstance(table, dict):
+            raise CagetrackError(f"{p}: params must be a [params] table, not {type(table).__name__}")
+        try:
+            staged = {name: self.spec(name).validate(value) for name, value in table.items()}
+        except CagetrackError as exc:
+            raise type(exc)(f"{p}: {exc}") from exc
         self._values.update(staged)
         return list(staged)
