@@ -1,0 +1,179 @@
+"""Stateful property test of the vehicle's control core: any inputs, in any order, never a bad planes command."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, event, example, given, settings
+from hypothesis import strategies as st
+from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
+
+from cagetrack.errors import CagetrackError, ModeChangeRefused, NonFiniteInputError
+from cagetrack.mission import KINDS, MissionItem
+from cagetrack.modes import Mode
+from vehicle_agent.cage_target import CageSetpoint
+from vehicle_agent.context import SensorSample
+from vehicle_agent.core import VehicleCore
+from vehicle_agent.params import SPECS, default_params
+
+SPEC = {s.name: s for s in SPECS}
+
+
+def physical(lo: float, hi: float) -> st.SearchStrategy[float]:
+    """Mostly values in a plausible range, sometimes any finite float (a broken sensor, a hostile operator)."""
+    return st.one_of(st.floats(lo, hi), st.floats(lo, hi), st.floats(lo, hi),
+                     st.floats(allow_nan=False, allow_infinity=False))
+
+
+any_float = st.floats(allow_nan=True, allow_infinity=True)
+depth = physical(-5.0, 60.0)
+param_value = st.sampled_from(sorted(SPEC)).flatmap(lambda n: st.tuples(st.just(n), st.one_of(
+    st.floats(SPEC[n].minimum, SPEC[n].maximum), st.sampled_from([SPEC[n].minimum, SPEC[n].maximum]),
+    st.integers(int(SPEC[n].minimum), int(SPEC[n].maximum)), any_float)))
+mission_item = st.builds(MissionItem, st.sampled_from(KINDS),
+                         st.one_of(st.just(math.inf), st.floats(0.125, 200.0)), st.floats(0.0, 30.0))
+
+
+class CoreMachine(RuleBasedStateMachine):
+    """Rules feed the core everything a node can: samples, setpoints, parameters, modes, hold depths, manual planes,
+    mission plans. After every control step the planes command is finite and within the active limit."""
+
+    @initialize(thesis=st.booleans())
+    def start(self, thesis: bool) -> None:
+        self.core = VehicleCore(params=default_params(ES_ANTIWINDUP=0, ES_BUMPLESS=0) if thesis else None)
+        self.t_s = 0.0
+        self.sampled = False
+        self.last_planes: float | None = None
+        if not thesis:  # mostly a vehicle already sensing (modes need a sample); sometimes commands come first
+            self.step(0.125, 3.0, 0.0, 0.0, 0.0)
+
+    def limit(self) -> float:
+        """The planes limit the core must respect now."""
+        return min(self.core.ctx.params["PLANES_LIM_RAD"], self.core.ctx.coeffs.planes_limit_rad)
+
+    def check_planes(self) -> None:
+        """control() on the latest sample: finite planes within the limit (the invariant)."""
+        res = self.core.control()
+        assert math.isfinite(res.planes_rad), f"non-finite planes {res.planes_rad} in {res.mode.label}"
+        assert abs(res.planes_rad) <= self.limit(), f"planes {res.planes_rad} beyond {self.limit()}"
+        self.last_planes = res.planes_rad
+        event(f"control in {res.mode.label}")
+
+    def step(self, dt_s: float, depth_m: float, pitch_rad: float, q_rad_s: float, w_m_s: float) -> None:
+        """A new sensor sample, then a control step."""
+        self.t_s += dt_s
+        self.core.sense(SensorSample(self.t_s, depth_m, pitch_rad, q_rad_s, w_m_s))
+        self.sampled = True
+        self.check_planes()
+
+    # control steps are most of what a vehicle does: the same rule three times makes them 3/12 of the rules
+    step_rule = sample_rule = steady_rule = rule(
+        dt_s=st.one_of(st.just(0.125), st.floats(1e-3, 30.0)), depth_m=depth, pitch_rad=physical(-1.0, 1.0),
+        q_rad_s=physical(-1.0, 1.0), w_m_s=physical(-2.0, 2.0))(step)
+
+    @rule(values=st.tuples(any_float, any_float, any_float, any_float))
+    def non_finite_sample(self, values: tuple) -> None:
+        """A sample with a non-finite value never reaches the core."""
+        if all(math.isfinite(v) for v in values):
+            return
+        with pytest.raises(NonFiniteInputError):
+            SensorSample(self.t_s + 0.125, *values)
+
+    @precondition(lambda self: self.sampled)
+    @rule()
+    def control_again(self) -> None:
+        """control() again on the same sample (a mode change between sense and control does this)."""
+        self.check_planes()
+
+    @rule(depth_m=depth, rate_m_s=physical(-2.0, 2.0), age_s=st.one_of(st.floats(-1.0, 5.0), any_float))
+    def push_setpoint(self, depth_m: float, rate_m_s: float, age_s: float) -> None:
+        """A relayed cage setpoint measured ``age_s`` before now: accepted or refused with a domain error."""
+        try:
+            self.core.push_setpoint(CageSetpoint(depth_m, rate_m_s, self.t_s - age_s))
+        except CagetrackError:
+            pass
+
+    @rule(nv=param_value)
+    def set_param(self, nv: tuple[str, float]) -> None:
+        """A PARAM_SET: accepted (the controllers redesigned) or refused with a domain error, changing nothing."""
+        name, value = nv
+        before = dict(self.core.ctx.params)
+        try:
+            self.core.set_param(name, value)
+        except CagetrackError:
+            assert dict(self.core.ctx.params) == before
+
+    @rule(mode=st.one_of(st.sampled_from(list(Mode)), st.sampled_from(list(Mode)), st.sampled_from(list(Mode)),
+                         st.integers(-1, 25), st.sampled_from(
+        ["ALT_HOLD", "auto", "guided", "surface", "manual", "cage-tracking", "bogus", ""])))
+    def set_mode(self, mode: Mode | int | str) -> None:
+        """A SET_MODE: the new mode is active, or ModeChangeRefused and the old one stays."""
+        old = self.core.mode
+        try:
+            new = self.core.set_mode(mode, "property test")
+        except ModeChangeRefused:
+            assert self.core.mode is old
+            return
+        assert self.core.mode is new
+
+    @rule(depth_m=st.one_of(depth, any_float))
+    def set_hold_depth(self, depth_m: float) -> None:
+        """A depth-hold target: accepted or refused with a domain error."""
+        try:
+            self.core.set_hold_depth(depth_m)
+        except CagetrackError:
+            pass
+
+    @rule(planes_rad=st.one_of(physical(-1.0, 1.0), any_float))
+    def set_manual_planes(self, planes_rad: float) -> None:
+        """An operator's manual planes angle: accepted (clamped when applied) or refused as non-finite."""
+        try:
+            self.core.set_manual_planes(planes_rad)
+        except NonFiniteInputError:
+            assert not math.isfinite(planes_rad)
+
+    @rule(plan=st.lists(mission_item, min_size=1, max_size=3))
+    def load_mission(self, plan: list[MissionItem]) -> None:
+        """A mission upload (the node sets the plan once every item is accepted)."""
+        self.core.modes.mission.plan = tuple(plan)
+
+    @invariant()
+    def last_command_is_sane(self) -> None:
+        """The last planes command is finite and within the limit it was given under."""
+        if self.last_planes is not None:
+            assert math.isfinite(self.last_planes)
+            assert abs(self.last_planes) <= SPEC["PLANES_LIM_RAD"].maximum
+
+
+@pytest.mark.filterwarnings("ignore:overflow:RuntimeWarning", "ignore:invalid value:RuntimeWarning")
+@pytest.mark.xfail(strict=True, raises=AssertionError,
+                   reason="vehicle_agent: a finite but absurd sample (pitch 1e308) overflows the error-space feedback "
+                          "to inf, the compensator state becomes inf then NaN and stays NaN; min/max clamp NaN to "
+                          "+limit, so the planes stay pinned at +limit on every ordinary sample after it. Needs a "
+                          "physical range on SensorSample or a finiteness guard in ErrorSpaceController.update")
+@settings(max_examples=20, deadline=None)
+@given(absurd=st.tuples(st.floats(-1e308, 1e308).filter(lambda v: abs(v) > 1e200), st.floats(-1e308, 1e308)))
+@example(absurd=(1e308, -1e308))
+def test_one_absurd_sample_does_not_pin_the_planes(absurd: tuple[float, float]):
+    """After any one finite sample, however absurd, ordinary samples give a command that follows them again: the
+    controller state is finite and the planes respond to the depth error (not stuck at a limit)."""
+    core = VehicleCore()
+    core.step(SensorSample(0.125, 3.0, 0.0, 0.0))
+    core.push_setpoint(CageSetpoint(3.0, 0.0, 0.125))
+    core.set_mode(Mode.CAGE_TRACKING, "property test")
+    core.step(SensorSample(0.25, 3.0, absurd[0], absurd[1]))
+    planes = set()
+    for i in range(3, 40):  # ~5 s of ordinary samples, alternately 1 m above and below the cage
+        core.push_setpoint(CageSetpoint(3.0, 0.0, i * 0.125))
+        planes.add(core.step(SensorSample(i * 0.125, 3.0 + (-1) ** i, 0.0, 0.0)).planes_rad)
+    assert np.all(np.isfinite(core.ctx.es.xcom)), f"compensator state {core.ctx.es.xcom}"
+    assert len(planes) > 1, f"planes stuck at {planes}"
+
+
+CoreMachine.TestCase.settings = settings(max_examples=40, stateful_step_count=50, deadline=None,
+                                         suppress_health_check=[HealthCheck.too_slow])
+# absurd samples overflow inside the controllers (see the xfail above): numpy warns, the invariant still holds
+test_core_never_commands_bad_planes = pytest.mark.filterwarnings(
+    "ignore:overflow:RuntimeWarning", "ignore:invalid value:RuntimeWarning")(CoreMachine.TestCase)
