@@ -124,7 +124,8 @@ def test_every_default_round_trips_through_the_wire():
 
 
 @FAST
-@given(name=st.text(max_size=24), value=st.floats(0, 1))
+@given(name=st.one_of(st.text(max_size=24), st.sampled_from(NAMES).flatmap(lambda n: st.sampled_from(
+    [n.lower(), n[:-1], n + "X", n.replace("_", ""), n[1:], n + " ", n + "_" + n]))), value=st.floats(0, 1))
 def test_unknown_names_are_refused_and_change_nothing(name: str, value: float):
     """Any name that is not declared (longer than MAVLink's 16 chars among them) is refused by set() and by
     reading, with a CagetrackError, and the store is unchanged."""
@@ -180,7 +181,7 @@ entry = file_name.flatmap(lambda n: st.tuples(st.just(n), any_value(SPEC.get(n, 
     lambda v: v is not None and (not isinstance(v, int) or -(2**63) <= v < 2**63))))
 
 
-@FAST
+@settings(FAST, max_examples=100)
 @given(entries=st.lists(entry, max_size=6, unique_by=lambda e: e[0]))
 def test_loading_a_parameter_file_is_all_or_nothing(tmp_path_factory, entries: list):
     """Any [params] table: load_toml sets exactly what set() would accept entry by entry, or, if any entry is

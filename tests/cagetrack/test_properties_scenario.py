@@ -29,6 +29,11 @@ toml_value = st.recursive(toml_scalar, lambda inner: st.one_of(
     max_leaves=6)
 
 
+#: Values of the kinds a schema key most often does not take.
+wrong_type = st.one_of(st.booleans(), st.text(max_size=4), st.lists(toml_scalar, max_size=2),
+                       st.sampled_from([math.nan, math.inf, -math.inf]), st.dates(), toml_int)
+
+
 def typos(word: str) -> st.SearchStrategy[str]:
     """Near misses of ``word``: a letter dropped or doubled, a unit left off, another case."""
     cands = {word[:i] + word[i + 1:] for i in range(len(word))} | {word + "s", word.upper(), word.split("_")[0],
@@ -109,7 +114,7 @@ def mutated(draw: st.DrawFn, doc: dict[str, Any]) -> dict[str, Any]:
         if how == "key typo":
             doc[t][draw(typos(k))] = doc[t].pop(k)
         else:
-            doc[t][k] = draw(toml_value)
+            doc[t][k] = draw(st.one_of(wrong_type, toml_value))
     elif how == "table typo" and doc:
         t = draw(st.sampled_from(sorted(doc)))
         doc[draw(typos(t))] = doc.pop(t)

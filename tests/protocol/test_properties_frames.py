@@ -206,19 +206,28 @@ hil_sensor_frame = st.builds(
 speed_frame = st.builds(mav.MAVLink_vision_speed_estimate_message, u64, any_f32, any_f32, any_f32)
 
 
+@st.composite
+def sensor_steps(draw: st.DrawFn) -> list[mav.MAVLink_message]:
+    """Frames of several sensor steps (any field values, stamps 0..9, some frames missing), shuffled together with
+    other frames."""
+    frames = []
+    for stamp in draw(st.lists(st.integers(0, 9), max_size=8)):
+        for kind, strategy in (("HIL_STATE_QUATERNION", hil_state_frame), ("HIL_SENSOR", hil_sensor_frame),
+                               ("VISION_SPEED_ESTIMATE", speed_frame)):
+            if draw(st.integers(0, 5)):  # 1 in 6 lost
+                m = draw(strategy)
+                setattr(m, "usec" if kind == "VISION_SPEED_ESTIMATE" else "time_usec", stamp)
+                frames.append(m)
+    frames += draw(st.lists(some_valid_frame(), max_size=3))
+    return draw(st.permutations(frames))
+
+
 @FAST
-@given(frames=st.lists(st.one_of(hil_state_frame, hil_sensor_frame, speed_frame, some_valid_frame()),
-                       max_size=12),
-       stamps=st.lists(st.integers(0, 3), min_size=12, max_size=12))
-def test_hil_assembler_on_any_frames_gives_finite_samples_or_domain_errors(frames: list, stamps: list):
-    """Any sequence of frames with any field values fed to HilAssembler: each add() returns None, a sample whose
-    values are all finite and whose time is the frames' stamp, or raises a CagetrackError; nothing else."""
-    for m, s in zip(frames, stamps, strict=False):
-        # few distinct stamps, so steps do complete
-        if m.get_type() == "VISION_SPEED_ESTIMATE":
-            m.usec = s
-        elif m.get_type() in mm.HIL_STEP_MESSAGES:
-            m.time_usec = s
+@given(frames=sensor_steps())
+def test_hil_assembler_on_any_frames_gives_finite_samples_or_domain_errors(frames: list):
+    """Any frames of sensor steps, with any field values, in any order, some lost, mixed with other frames: each
+    HilAssembler.add() returns None, a sample whose values are all finite and whose time is the frame's stamp, or
+    raises a CagetrackError; nothing else, and it keeps at most ``keep`` frames of each kind."""
     asm = mm.HilAssembler(keep=4)
     for m in through_link(wire(*frames)):
         try:
@@ -230,7 +239,7 @@ def test_hil_assembler_on_any_frames_gives_finite_samples_or_domain_errors(frame
             assert sample.time_usec == mm._stamp_us(m)
             assert all(math.isfinite(v) for v in (sample.t_s, sample.depth_m, sample.pitch_rad,
                                                    sample.pitch_rate_rad_s, sample.depth_rate_m_s))
-    assert all(len(book) <= 4 for book in asm._books.values())
+        assert all(len(book) <= 4 for book in asm._books.values())
 
 
 @FAST
@@ -263,9 +272,12 @@ def test_actuator_round_trips(time_usec: int, planes: float):
 
 
 @FAST
-@given(time_usec=u64, controls=st.lists(any_f32, min_size=16, max_size=16), mode=u8, flags=u64)
-def test_decode_actuator_on_any_frame_is_finite_or_refused(time_usec: int, controls: list, mode: int, flags: int):
+@given(time_usec=u64, planes=st.one_of(st.sampled_from([math.nan, math.inf, -math.inf]), any_f32),
+       others=st.lists(any_f32, min_size=15, max_size=15), mode=u8, flags=u64)
+def test_decode_actuator_on_any_frame_is_finite_or_refused(time_usec: int, planes: float, others: list, mode: int,
+                                                           flags: int):
     """Any HIL_ACTUATOR_CONTROLS: decode_actuator gives a finite planes angle or raises NonFiniteInputError."""
+    controls = [planes, *others]
     (msg,) = through_link(wire(mav.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, flags)))
     if math.isfinite(controls[0]):
         assert mm.decode_actuator(msg) == (time_usec, controls[0] * mm.PLANES_FULL_SCALE_RAD)
@@ -301,11 +313,15 @@ def test_decode_setpoint_on_any_fields(time_boot_ms: int, target: int, comp: int
 
 
 @FAST
-@given(depth=finite_f32, rate=finite_f32, stamp_ms=u32)
-def test_setpoint_round_trips(depth: float, rate: float, stamp_ms: int):
-    """setpoint_msg then decode_setpoint through the wire gives back depth and rate (float32) and the stamp (ms)."""
-    (msg,) = through_link(wire(mm.setpoint_msg(1, depth, rate, stamp_ms / 1e3)))
-    assert mm.decode_setpoint(msg) == mm.Setpoint(depth, rate, stamp_ms / 1e3)
+@given(depth=finite_f32, rate=finite_f32, stamp_s=st.one_of(st.integers(0, 2**32 - 1).map(lambda n: n / 1e3),
+                                                          st.floats(0, (2**32 - 1) / 1e3)))
+def test_setpoint_round_trips(depth: float, rate: float, stamp_s: float):
+    """setpoint_msg then decode_setpoint through the wire gives back depth and rate (float32) and the stamp to the
+    nearest millisecond (time_boot_ms)."""
+    (msg,) = through_link(wire(mm.setpoint_msg(1, depth, rate, stamp_s)))
+    sp = mm.decode_setpoint(msg)
+    assert (sp.depth_m, sp.rate_m_s) == (depth, rate)
+    assert abs(sp.stamp_s - stamp_s) <= 0.5e-3 * (1 + 1e-9)
 
 
 @FAST
@@ -325,7 +341,7 @@ def test_decode_setpoint_of_a_cage_position_is_finite_or_refused(time_boot_ms: i
 
 # --- names: PARAM_* param_id, NAMED_VALUE_FLOAT / STATUSTEXT text ------------------------------
 
-ascii_name = st.text(st.characters(min_codepoint=0x21, max_codepoint=0x7E), min_size=1, max_size=16)
+ascii_name = st.text(st.characters(min_codepoint=0x20, max_codepoint=0x7E), min_size=1, max_size=16)
 
 
 @FAST
@@ -342,10 +358,12 @@ def test_param_value_round_trips(name: str, value: float, index: int, count: int
 def test_param_id_of_any_bytes_is_the_c_string(raw: bytes, value: float):
     """Any 16-byte param_id: param_id() is a str of at most 16 chars, the bytes up to the first NUL (MAVLink's
     char[16] is NUL-terminated when shorter), without an exception."""
-    (msg,) = through_link(wire(mav.MAVLink_param_set_message(1, 1, raw, value, mav.MAV_PARAM_TYPE_REAL32)))
-    name = mm.param_id(msg)
-    assert isinstance(name, str) and len(name) <= 16
-    assert name == raw.split(b"\x00", 1)[0].decode("ascii", "replace")
+    out = mav.MAVLink_param_set_message(1, 1, raw, value, mav.MAV_PARAM_TYPE_REAL32)
+    (msg,) = through_link(wire(out))
+    for m in (out, msg):  # as built (the in-process path) and as received
+        name = mm.param_id(m)
+        assert isinstance(name, str) and len(name) <= 16
+        assert name == raw.split(b"\x00", 1)[0].decode("ascii", "replace")
 
 
 @FAST

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
-from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, precondition, rule
+from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
 
 from cagetrack.errors import CagetrackError, ModeChangeRefused, NonFiniteInputError
 from cagetrack.mission import KINDS, MissionItem
@@ -40,13 +40,17 @@ class CoreMachine(RuleBasedStateMachine):
     """Rules feed the core everything a node can: samples, setpoints, parameters, modes, hold depths, manual planes,
     mission plans. After every control step the planes command is finite and within the active limit."""
 
-    @initialize(thesis=st.booleans())
-    def start(self, thesis: bool) -> None:
-        self.core = VehicleCore(params=default_params(ES_ANTIWINDUP=0, ES_BUMPLESS=0) if thesis else None)
+    @initialize(thesis=st.booleans(), planes_lim_rad=st.one_of(st.just(0.4), st.floats(0.05, 0.6)),
+                custom_poles=st.booleans(), sensing=st.integers(0, 3))
+    def start(self, thesis: bool, planes_lim_rad: float, custom_poles: bool, sensing: int) -> None:
+        params = default_params(PLANES_LIM_RAD=planes_lim_rad, ES_POLE_SET=2 if custom_poles else 0)
+        if thesis:
+            params = default_params(**{**dict(params), "ES_ANTIWINDUP": 0, "ES_BUMPLESS": 0})
+        self.core = VehicleCore(params=params)
         self.t_s = 0.0
         self.sampled = False
         self.last_planes: float | None = None
-        if not thesis:  # mostly a vehicle already sensing (modes need a sample); sometimes commands come first
+        if sensing:  # mostly a vehicle already sensing (modes need a sample); sometimes commands come first
             self.step(0.125, 3.0, 0.0, 0.0, 0.0)
 
     def limit(self) -> float:
@@ -68,8 +72,8 @@ class CoreMachine(RuleBasedStateMachine):
         self.sampled = True
         self.check_planes()
 
-    # control steps are most of what a vehicle does: the same rule three times makes them 3/12 of the rules
-    step_rule = sample_rule = steady_rule = rule(
+    # control steps are most of what a vehicle does: the same rule twice makes them 2/10 of the rules
+    step_rule = sample_rule = rule(
         dt_s=st.one_of(st.just(0.125), st.floats(1e-3, 30.0)), depth_m=depth, pitch_rad=physical(-1.0, 1.0),
         q_rad_s=physical(-1.0, 1.0), w_m_s=physical(-2.0, 2.0))(step)
 
@@ -81,11 +85,12 @@ class CoreMachine(RuleBasedStateMachine):
         with pytest.raises(NonFiniteInputError):
             SensorSample(self.t_s + 0.125, *values)
 
-    @precondition(lambda self: self.sampled)
-    @rule()
-    def control_again(self) -> None:
-        """control() again on the same sample (a mode change between sense and control does this)."""
-        self.check_planes()
+    @invariant()
+    def control_is_sane(self) -> None:
+        """Whatever the last input was, control() now (on the latest sample) gives sane planes: the node may run a
+        step at any point, and a mode change between sense and control runs it again on the same sample."""
+        if self.sampled:
+            self.check_planes()
 
     @rule(depth_m=depth, rate_m_s=physical(-2.0, 2.0), age_s=st.one_of(st.floats(-1.0, 5.0), any_float))
     def push_setpoint(self, depth_m: float, rate_m_s: float, age_s: float) -> None:
@@ -139,13 +144,6 @@ class CoreMachine(RuleBasedStateMachine):
         """A mission upload (the node sets the plan once every item is accepted)."""
         self.core.modes.mission.plan = tuple(plan)
 
-    @invariant()
-    def last_command_is_sane(self) -> None:
-        """The last planes command is finite and within the limit it was given under."""
-        if self.last_planes is not None:
-            assert math.isfinite(self.last_planes)
-            assert abs(self.last_planes) <= SPEC["PLANES_LIM_RAD"].maximum
-
 
 @pytest.mark.filterwarnings("ignore:overflow:RuntimeWarning", "ignore:invalid value:RuntimeWarning")
 @pytest.mark.xfail(strict=True, raises=AssertionError,
@@ -172,7 +170,7 @@ def test_one_absurd_sample_does_not_pin_the_planes(absurd: tuple[float, float]):
     assert len(planes) > 1, f"planes stuck at {planes}"
 
 
-CoreMachine.TestCase.settings = settings(max_examples=40, stateful_step_count=50, deadline=None,
+CoreMachine.TestCase.settings = settings(max_examples=30, stateful_step_count=40, deadline=None,
                                          suppress_health_check=[HealthCheck.too_slow])
 # absurd samples overflow inside the controllers (see the xfail above): numpy warns, the invariant still holds
 test_core_never_commands_bad_planes = pytest.mark.filterwarnings(
