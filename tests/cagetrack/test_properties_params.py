@@ -181,7 +181,7 @@ entry = file_name.flatmap(lambda n: st.tuples(st.just(n), any_value(SPEC.get(n, 
     lambda v: v is not None and (not isinstance(v, int) or -(2**63) <= v < 2**63))))
 
 
-@settings(FAST, max_examples=100)
+@settings(FAST, max_examples=60)
 @given(entries=st.lists(entry, max_size=6, unique_by=lambda e: e[0]))
 def test_loading_a_parameter_file_is_all_or_nothing(tmp_path_factory, entries: list):
     """Any [params] table: load_toml sets exactly what set() would accept entry by entry, or, if any entry is

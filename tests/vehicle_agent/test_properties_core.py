@@ -40,7 +40,8 @@ class CoreMachine(RuleBasedStateMachine):
     """Rules feed the core everything a node can: samples, setpoints, parameters, modes, hold depths, manual planes,
     mission plans. After every control step the planes command is finite and within the active limit."""
 
-    @initialize(thesis=st.booleans(), planes_lim_rad=st.one_of(st.just(0.4), st.floats(0.05, 0.6)),
+    @initialize(thesis=st.booleans(),
+                planes_lim_rad=st.one_of(st.sampled_from([0.05, 0.4, 0.6]), st.floats(0.05, 0.6)),
                 custom_poles=st.booleans(), sensing=st.integers(0, 3))
     def start(self, thesis: bool, planes_lim_rad: float, custom_poles: bool, sensing: int) -> None:
         params = default_params(PLANES_LIM_RAD=planes_lim_rad, ES_POLE_SET=2 if custom_poles else 0)
