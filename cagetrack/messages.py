@@ -494,7 +494,7 @@ def text_of(msg: mavlink.MAVLink_message) -> str:
     v = msg.text if hasattr(msg, "text") else msg.name
     if isinstance(v, bytes):
         v = v.decode("utf-8", "replace")
-    return v.rstrip("\x00")
+    return str(v).rstrip("\x00")
 
 
 def param_value_msg(name: str, value: float, index: int, count: int) -> mavlink.MAVLink_message:
@@ -508,7 +508,7 @@ def param_id(msg: mavlink.MAVLink_message) -> str:
     v = msg.param_id
     if isinstance(v, bytes):
         v = v.decode("ascii", "replace")
-    return v.rstrip("\x00")
+    return str(v).rstrip("\x00")
 
 
 def mission_item_msg(target_system: int, target_component: int, seq: int, kind: str, duration_s: float,
@@ -523,6 +523,10 @@ def mission_item_msg(target_system: int, target_component: int, seq: int, kind: 
         p1, p2, 0.0, 0.0, 0, 0, z, mavlink.MAV_MISSION_TYPE_MISSION)
 
 
+class UnsupportedMissionCommand(CagetrackError):
+    """A mission item whose command this vehicle does not fly (MAV_MISSION_UNSUPPORTED)."""
+
+
 def mission_item_fields(msg: mavlink.MAVLink_message) -> tuple[str, float, float]:
     """(kind, duration_s, depth_m) of a MISSION_ITEM_INT; CagetrackError if not ours.
 
@@ -533,7 +537,7 @@ def mission_item_fields(msg: mavlink.MAVLink_message) -> tuple[str, float, float
     kind = MISSION_KINDS.get(int(msg.command))
     if kind is None:
         known = ", ".join(f"{v} ({k})" for k, v in MISSION_CMDS.items())
-        raise CagetrackError(f"mission command {msg.command} not supported; known: {known}")
+        raise UnsupportedMissionCommand(f"mission command {msg.command} not supported; known: {known}")
     if msg.frame != mavlink.MAV_FRAME_LOCAL_NED:
         raise CagetrackError(f"mission item frame {msg.frame} is not MAV_FRAME_LOCAL_NED (1)")
     dur = float(msg.param2 if kind == "track_cage" else msg.param1)

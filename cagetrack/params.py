@@ -123,6 +123,14 @@ class ParamStore(Mapping[str, float]):
         self.spec(name)
         return self._values[name]
 
+    def __contains__(self, name: object) -> bool:
+        # Mapping's own `in` and `get` catch only KeyError; unknown names raise CagetrackError here
+        return name in self.specs
+
+    def get(self, name: str, default: float | None = None) -> float | None:  # type: ignore[override]
+        """The value of ``name``, or ``default`` for a name not declared."""
+        return self._values[name] if name in self.specs else default
+
     def __iter__(self) -> Iterator[str]:
         return iter(self.specs)
 

@@ -33,7 +33,7 @@ import struct
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -243,7 +243,8 @@ class _Builder:
         source = np.array([self.depth_file.get(t, self.first_file.get(t, 0)) for t in stamps], dtype=int)
         events = sorted(self.events, key=lambda e: e.t_s)
         return VehicleSeries(self.sysid, list(files), t_s, mode=mode, received=received, source=source,
-                             events=events, heartbeats=list(self.heartbeats), frames=list(frames), **cols)
+                             events=events, heartbeats=list(self.heartbeats), frames=list(frames),
+                             **cast("dict[str, Any]", cols))
 
 
 @dataclass
@@ -382,7 +383,7 @@ def read_csv_log(path: str | Path, use_measured: bool = True, sysid: int = mm.VE
     arrays = {q: cols.get(q, np.full(n, math.nan)) for q in QUANTITIES}
     mode = np.array(modes if mode_col is not None else [""] * n, dtype=object)
     return VehicleSeries(sysid, [p], cols["t_s"], mode=mode, received=received, source=np.zeros(n, dtype=int),
-                         frames=[n], measured=measured, **arrays)
+                         frames=[n], measured=measured, **cast("dict[str, Any]", arrays))
 
 
 def unbroken_stretch(t_s: np.ndarray, window_s: tuple[float | None, float | None], what: str | Path) -> np.ndarray:

@@ -177,7 +177,9 @@ class Table:
 
 def _cage_default(name: str) -> float:
     """CageMotion's own default, so the schema and the dataclass cannot disagree."""
-    return {f.name: f.default for f in dataclasses.fields(CageMotion)}[name]
+    default = {f.name: f.default for f in dataclasses.fields(CageMotion)}[name]
+    assert isinstance(default, float)
+    return default
 
 
 _DT_REASON = (f"the vehicle's controllers are discretised at {CONTROL_DT_S:g} s and the HIL link runs at 8 Hz; "
@@ -362,13 +364,24 @@ def _check_range(name: str, key: Key, value: float) -> None:
                               f"{'in ' if allowed[0] in '([' else ''}{allowed}{_unit(key)}")
 
 
+def _float_or_none(value: int | float) -> float | None:
+    """``value`` as a float; None for an integer too large for one (tomllib reads any size)."""
+    try:
+        return float(value)
+    except OverflowError:
+        return None
+
+
 def _check_number(name: str, key: Key, value: Any) -> float:
     if not _is_number(value):
         raise CagetrackError(f"{name} = {_toml(value)} must be a number, not {_what(value)}")
+    if _float_or_none(value) is None:
+        raise OutOfRangeError(f"{name} = {_toml(value)} is too large for a number")
     if not math.isfinite(value):
         raise NonFiniteInputError(f"{name} = {_toml(value)} must be finite")
     _check_range(name, key, value)
-    return value
+    number: float = value  # as the file gave it (an int stays an int)
+    return number
 
 
 def _parse_schedule(name: str, raw: object) -> list[tuple[float, float]]:
@@ -379,7 +392,10 @@ def _parse_schedule(name: str, raw: object) -> list[tuple[float, float]]:
     for item in raw:
         if not (isinstance(item, list) and len(item) == 2 and all(_is_number(v) for v in item)):
             raise CagetrackError(f"{name} entry {_toml(item)} is not [t_s, depth_m]")
-        t_s, depth_m = float(item[0]), float(item[1])
+        t_f, depth_f = _float_or_none(item[0]), _float_or_none(item[1])
+        if t_f is None or depth_f is None:
+            raise OutOfRangeError(f"{name} entry {_toml(item)} is too large for a number")
+        t_s, depth_m = t_f, depth_f
         if not (math.isfinite(t_s) and math.isfinite(depth_m)):
             raise NonFiniteInputError(f"{name} entry {_toml(item)} must be finite")
         if out and t_s <= out[-1][0]:
@@ -563,9 +579,13 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     """
     path = find_scenario(name_or_path)
     try:
-        doc = tomllib.loads(path.read_text())
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise CagetrackError(f"{path}: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise CagetrackError(f"{path}: not UTF-8 text, as TOML must be ({exc})") from exc
+    except OSError as exc:
+        raise CagetrackError(f"{path}: cannot read: {exc}") from exc
     values, problems = _validate(doc)
     if not problems:
         problems = _cross_rules(values)

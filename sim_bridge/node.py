@@ -35,7 +35,7 @@ from cagetrack.vehicle import load_coefficients
 from sim_bridge.plant import LinearPlant
 from sim_bridge.sensors import SensorModel
 
-mav = mm.mavlink
+mav = mm.mav
 log = logging.getLogger("sim")
 
 

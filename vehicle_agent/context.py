@@ -5,6 +5,7 @@ Pure data and controllers; no sockets and no clock (time comes in with each samp
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from cagetrack.errors import OutOfRangeError, require_finite
@@ -15,6 +16,15 @@ from vehicle_agent.cage_target import CageTarget
 from vehicle_agent.controllers.error_space import ErrorSpaceController, design_error_space
 from vehicle_agent.controllers.sliding_mode import SlidingModeController, SlidingModeGains
 from vehicle_agent.params import poles_from_params
+
+#: What any vehicle's sensors can read, per SensorSample field: (min, max). Far wider than ARIES
+#: flies; a reading outside is a sensor or link fault, not a state to control on.
+PHYSICAL_RANGE: dict[str, tuple[float, float]] = {
+    "depth_m": (-100.0, 11_000.0),
+    "pitch_rad": (-math.pi, math.pi),
+    "pitch_rate_rad_s": (-10.0, 10.0),
+    "depth_rate_m_s": (-20.0, 20.0),
+}
 
 
 @dataclass(frozen=True)
@@ -42,6 +52,12 @@ class SensorSample:
     def __post_init__(self) -> None:
         require_finite(t_s=self.t_s, depth_m=self.depth_m, pitch_rad=self.pitch_rad,
                        pitch_rate_rad_s=self.pitch_rate_rad_s, depth_rate_m_s=self.depth_rate_m_s)
+        # A finite but absurd reading (e.g. pitch 1e308) would overflow the controllers' states
+        # to inf/NaN for good; no vehicle reads these, so they are refused like NaN.
+        for name, (lo, hi) in PHYSICAL_RANGE.items():
+            value = getattr(self, name)
+            if not lo <= value <= hi:
+                raise OutOfRangeError(f"sensor {name} = {value:g} outside any vehicle's range [{lo:g}, {hi:g}]")
 
 
 @dataclass

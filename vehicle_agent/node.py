@@ -422,7 +422,9 @@ class AgentNode:
         except ValueError as exc:
             self.upload = None
             self.say(f"mission refused: item {msg.seq}: {exc}", "warning")
-            self._mission_ack(mav.MAV_MISSION_INVALID, up.sysid, up.compid)
+            unsupported = isinstance(exc, mm.UnsupportedMissionCommand)
+            self._mission_ack(mav.MAV_MISSION_UNSUPPORTED if unsupported else mav.MAV_MISSION_INVALID,
+                              up.sysid, up.compid)
             return
         up.items.append(item)
         up.next_seq += 1

@@ -207,7 +207,8 @@ def fit_output_error(data: IdentData, base: VehicleCoefficients,
         # a trial step may make the model unstable; a big finite misfit sends it back
         with np.errstate(over="ignore", invalid="ignore"):
             r = ((sim(x) - Y) * weights).ravel()
-        return np.clip(np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6), -1e6, 1e6)
+        clipped: np.ndarray = np.clip(np.nan_to_num(r, nan=1e6, posinf=1e6, neginf=-1e6), -1e6, 1e6)
+        return clipped
 
     def solve(x_start: np.ndarray) -> scipy.optimize.OptimizeResult:
         return scipy.optimize.least_squares(residual, x_start, x_scale="jac", method="trf",
@@ -215,7 +216,7 @@ def fit_output_error(data: IdentData, base: VehicleCoefficients,
 
     def reweight(x: np.ndarray, depth_on: bool) -> np.ndarray:
         spread = np.std(sim(x) - Y, axis=0)
-        w = 1.0 / np.maximum(spread, 1e-6 * ystd)
+        w: np.ndarray = 1.0 / np.maximum(spread, 1e-6 * ystd)
         if not depth_on:
             w[3] = 0.0
         return w

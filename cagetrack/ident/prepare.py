@@ -87,10 +87,13 @@ def heave_from_depth_rate(depth_rate_m_s: np.ndarray, pitch_rad: np.ndarray, U_m
     """
     zdot = np.asarray(depth_rate_m_s, dtype=float)
     theta = np.asarray(pitch_rad, dtype=float)
+    heave: np.ndarray
     if kinematics == "linear":
-        return zdot + U_m_s * theta
+        heave = zdot + U_m_s * theta
+        return heave
     if kinematics == "eq35":
-        return (zdot + U_m_s * np.sin(theta)) / np.cos(theta)
+        heave = (zdot + U_m_s * np.sin(theta)) / np.cos(theta)
+        return heave
     raise OutOfRangeError(f"kinematics must be one of {', '.join(KINEMATICS)}, got {kinematics!r}")
 
 

@@ -20,7 +20,7 @@ from typing import Any
 from cagetrack import messages as mm
 from cagetrack.mission import MissionItem, item_msg
 
-mav = mm.mavlink
+mav = mm.mav
 REQUESTS = ("MISSION_REQUEST_INT", "MISSION_REQUEST")
 TIMEOUT_S = 1.5
 RETRIES = 5

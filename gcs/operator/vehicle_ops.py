@@ -211,8 +211,8 @@ def mission_upload(link: FleetLink, sysid: int, items: list[MissionItem],
     if up.timed_out:
         raise CagetrackError(f"mission upload to vehicle {sysid} timed out after {RETRIES} retries")
     if not up.accepted:
-        raise CagetrackError(f"vehicle {sysid} refused the mission: {mission_result_name(up.result)}; "
-                             f"{texts.joined()}".rstrip("; "))
+        result = mission_result_name(up.result if up.result is not None else -1)
+        raise CagetrackError(f"vehicle {sysid} refused the mission: {result}; {texts.joined()}".rstrip("; "))
 
 
 def mission_download(link: FleetLink, sysid: int,

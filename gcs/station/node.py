@@ -41,7 +41,7 @@ from cagetrack.node import Every, StopFlag
 from gcs.operator import mission_client
 from gcs.station.relay import CageRelay
 
-mav = mm.mavlink
+mav = mm.mav
 log = logging.getLogger("gcs")
 
 

@@ -54,7 +54,6 @@ def test_outward_rounding_bounds_exist():
     assert ("PLANES_LIM_RAD", 0.6) in OUTWARD and ("SMC_PHI", 0.01) in OUTWARD
 
 
-@pytest.mark.xfail(strict=True, reason="float32 bound rounding, fixed on h-props")
 @pytest.mark.parametrize("name, bound", OUTWARD, ids=[f"{n}={b:g}" for n, b in OUTWARD])
 def test_bound_sent_over_mavlink_is_accepted(name, bound):
     """A declared bound sent by PARAM_SET (float32) is accepted, stored inside the declared range."""
@@ -177,8 +176,6 @@ def test_unknown_names_refused_with_a_hint():
     assert len(store) == n and list(store) == [s.name for s in SPECS] and store["ES_GATE_M"] == 1.0
 
 
-@pytest.mark.xfail(strict=True, raises=CagetrackError,
-                   reason="ParamStore.__getitem__ raises CagetrackError, not KeyError: Mapping's in/get raise")
 def test_unknown_name_is_not_in_the_store():
     """An unknown name is simply not in the store: ``in`` says False and ``get`` gives the default."""
     store = default_params()

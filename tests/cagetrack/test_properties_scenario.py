@@ -18,7 +18,7 @@ from cagetrack.scenario import MODES, SCHEMA, Key, load_scenario
 FAST = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                         HealthCheck.function_scoped_fixture])
 
-#: TOML's integers are 64-bit (the spec); tomllib reads larger ones too, see the xfail test below.
+#: TOML's integers are 64-bit (the spec); tomllib reads larger ones too, see the huge-integer test below.
 toml_int = st.integers(-(2**63), 2**63 - 1)
 toml_float = st.floats(allow_nan=True, allow_infinity=True)
 toml_scalar = st.one_of(
@@ -262,10 +262,6 @@ def check_scenario(sc: Any, doc: dict[str, Any]) -> None:
         assert sc.name == "generated"
 
 
-@pytest.mark.xfail(strict=True, raises=OverflowError,
-                   reason="scenario.py: an integer beyond float range (TOML allows 64 bits, tomllib reads any) "
-                          "in a number key raises OverflowError from math.isfinite in _check_number, not a "
-                          "CagetrackError naming the file")
 @FAST
 @given(digits=st.integers(310, 400), key=st.sampled_from([("scenario", "duration_s"), ("cage", "mean_m"),
                                                            ("params", "HANDOFF_S"), ("expect", "handoff_s")]))
@@ -279,9 +275,6 @@ def test_an_integer_beyond_float_range_is_a_domain_error(tmp_path_factory, digit
         load_scenario(path)
 
 
-@pytest.mark.xfail(strict=True, raises=UnicodeDecodeError,
-                   reason="scenario.py: load_scenario reads with path.read_text() and lets UnicodeDecodeError "
-                          "escape for a file that is not UTF-8, instead of a CagetrackError naming the file")
 @FAST
 @given(raw=st.binary(min_size=1, max_size=40).filter(lambda b: not _is_utf8(b)))
 def test_a_file_that_is_not_utf8_is_a_domain_error(tmp_path_factory, raw: bytes):

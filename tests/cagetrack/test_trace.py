@@ -233,7 +233,7 @@ def test_lockstep_sim_bridge_trace_equals_in_process_on_the_truth(tmp_path, syst
     assert len(tr) == len(ref) == 160
     assert tr.unknown == set(VEHICLE_COLUMNS) and ref.unknown == {"sp_to_planes_s"}
     assert_same_columns(tr, ref, ("t_s", "cage_m", "late"))
-    # float32 on the wire (planes, sensor readings), fed back through the loop (tests/gcs/test_ident_flight.py)
+    # float32 on the wire (planes, sensor readings), fed back through the loop (tests/cagetrack/app/test_ident_flight)
     for c in TRUTH_COLUMNS + ("meas_depth_m", "meas_pitch_rad", "meas_pitch_rate_rad_s", "meas_depth_rate_m_s"):
         np.testing.assert_allclose(tr[c], ref[c], rtol=0, atol=1e-5, err_msg=c)
     assert np.max(np.abs(tr.depth_m - ref.depth_m)) < 1e-6

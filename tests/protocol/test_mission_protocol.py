@@ -216,8 +216,6 @@ def test_unsupported_command_refused(vehicle):
     assert download(m) == [_row(i) for i in KNOWN]
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="node.py acks an unsupported command MAV_MISSION_INVALID, not UNSUPPORTED")
 @pytest.mark.timeout(180)
 def test_unsupported_command_is_acked_unsupported(vehicle):
     """The refusal of an item with an unknown command is MAV_MISSION_UNSUPPORTED, the protocol's code for it."""

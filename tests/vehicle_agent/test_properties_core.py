@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, rule
 
-from cagetrack.errors import CagetrackError, ModeChangeRefused, NonFiniteInputError
+from cagetrack.errors import CagetrackError, ModeChangeRefused, NonFiniteInputError, OutOfRangeError
 from cagetrack.mission import KINDS, MissionItem
 from cagetrack.modes import Mode
 from vehicle_agent.cage_target import CageSetpoint
@@ -69,7 +69,11 @@ class CoreMachine(RuleBasedStateMachine):
     def step(self, dt_s: float, depth_m: float, pitch_rad: float, q_rad_s: float, w_m_s: float) -> None:
         """A new sensor sample, then a control step."""
         self.t_s += dt_s
-        self.core.sense(SensorSample(self.t_s, depth_m, pitch_rad, q_rad_s, w_m_s))
+        try:
+            sample = SensorSample(self.t_s, depth_m, pitch_rad, q_rad_s, w_m_s)
+        except OutOfRangeError:  # no vehicle's reading (PHYSICAL_RANGE): never reaches the core
+            return
+        self.core.sense(sample)
         self.sampled = True
         self.check_planes()
 
@@ -147,14 +151,11 @@ class CoreMachine(RuleBasedStateMachine):
 
 
 @pytest.mark.filterwarnings("ignore:overflow:RuntimeWarning", "ignore:invalid value:RuntimeWarning")
-@pytest.mark.xfail(strict=True, raises=AssertionError,
-                   reason="vehicle_agent: a finite but absurd sample (pitch 1e308) overflows the error-space feedback "
-                          "to inf, the compensator state becomes inf then NaN and stays NaN; min/max clamp NaN to "
-                          "+limit, so the planes stay pinned at +limit on every ordinary sample after it. Needs a "
-                          "physical range on SensorSample or a finiteness guard in ErrorSpaceController.update")
 @settings(max_examples=20, deadline=None)
-@given(absurd=st.tuples(st.floats(-1e308, 1e308).filter(lambda v: abs(v) > 1e200), st.floats(-1e308, 1e308)))
+@given(absurd=st.tuples(st.one_of(st.floats(-1e308, 1e308).filter(lambda v: abs(v) > 1e200), st.floats(-4.0, 4.0)),
+                        st.one_of(st.floats(-1e308, 1e308), st.floats(-12.0, 12.0))))
 @example(absurd=(1e308, -1e308))
+@example(absurd=(3.14159, 10.0))  # the edge of PHYSICAL_RANGE: taken, and the loop recovers
 def test_one_absurd_sample_does_not_pin_the_planes(absurd: tuple[float, float]):
     """After any one finite sample, however absurd, ordinary samples give a command that follows them again: the
     controller state is finite and the planes respond to the depth error (not stuck at a limit)."""
@@ -162,7 +163,10 @@ def test_one_absurd_sample_does_not_pin_the_planes(absurd: tuple[float, float]):
     core.step(SensorSample(0.125, 3.0, 0.0, 0.0))
     core.push_setpoint(CageSetpoint(3.0, 0.0, 0.125))
     core.set_mode(Mode.CAGE_TRACKING, "property test")
-    core.step(SensorSample(0.25, 3.0, absurd[0], absurd[1]))
+    try:  # refused as no vehicle's reading (vehicle_agent.context.PHYSICAL_RANGE), or taken: either way ...
+        core.step(SensorSample(0.25, 3.0, absurd[0], absurd[1]))
+    except ValueError:
+        pass
     planes = set()
     for i in range(3, 40):  # ~5 s of ordinary samples, alternately 1 m above and below the cage
         core.push_setpoint(CageSetpoint(3.0, 0.0, i * 0.125))
@@ -173,6 +177,6 @@ def test_one_absurd_sample_does_not_pin_the_planes(absurd: tuple[float, float]):
 
 CoreMachine.TestCase.settings = settings(max_examples=30, stateful_step_count=40, deadline=None,
                                          suppress_health_check=[HealthCheck.too_slow])
-# absurd samples overflow inside the controllers (see the xfail above): numpy warns, the invariant still holds
+# absurd samples are refused before the controllers (PHYSICAL_RANGE); the filters stay for the machine's own draws
 test_core_never_commands_bad_planes = pytest.mark.filterwarnings(
     "ignore:overflow:RuntimeWarning", "ignore:invalid value:RuntimeWarning")(CoreMachine.TestCase)

@@ -15,7 +15,7 @@ from cagetrack.mission import MISSION_DIR
 from gcs.station.launch import start_system, transport_string
 from tests.conftest import wait_until
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 def _group_alive(pgid: int) -> bool:

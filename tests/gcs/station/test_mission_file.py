@@ -19,7 +19,7 @@ from gcs.recordings.tlog import read_tlog
 from gcs.station.launch import free_port
 from gcs.station.node import GcsNode
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 MISSION = MISSION_DIR / "sea-trial.waypoints"
 
 

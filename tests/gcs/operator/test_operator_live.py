@@ -199,7 +199,7 @@ def test_record_holds_both_vehicles(fleet, tmp_path):
 
     from gcs.recordings.tlog import read_tlog
     from tests.conftest import TlogTail
-    from tests.gcs.test_dashboard import rrd_rows
+    from tests.gcs.dashboard.test_dashboard import rrd_rows
 
     rec = subprocess.Popen([sys.executable, "-m", "cagetrack.app", "gcs", "record", "--listen", fleet,
                             "--out-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,

@@ -17,8 +17,8 @@ import numpy as np
 from gcs.recordings.tlog import read_tlog
 from gcs.station.launch import free_port, stop_processes
 from tests.conftest import REPO
-from tests.gcs.headless_chromium import Chromium
-from tests.gcs.test_dashboard import blueprint_view_origins, rrd_rows
+from tests.gcs.dashboard.headless_chromium import Chromium
+from tests.gcs.dashboard.test_dashboard import blueprint_view_origins, rrd_rows
 
 ARTIFACTS = REPO / "test-artifacts"
 SYSIDS = (1, 2)

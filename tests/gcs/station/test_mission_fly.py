@@ -21,7 +21,7 @@ from gcs.station.demo import read_trace
 from gcs.station.fly import check_restart, next_recording, read_recordings, recordings
 from gcs.station.launch import start_system, transport_string
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 MUST_FAIL = REPO / "docker" / "scenarios" / "must-fail-cage-period.toml"
 CLI = [sys.executable, "-m", "cagetrack.app"]
 

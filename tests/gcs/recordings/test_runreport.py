@@ -78,7 +78,7 @@ def test_report_and_replay_commands(recorded, tmp_path):
     import sys
 
     from tests.conftest import REPO
-    from tests.gcs.test_dashboard import rrd_rows
+    from tests.gcs.dashboard.test_dashboard import rrd_rows
 
     trace, tlog, _rrd = recorded
     cli = [sys.executable, "-m", "cagetrack.app", "gcs"]

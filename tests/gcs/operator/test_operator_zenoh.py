@@ -13,7 +13,7 @@ import pytest
 from gcs.recordings.tlog import read_tlog
 from gcs.station.launch import free_port, stop_processes
 from tests.conftest import REPO, TlogTail, wait_until
-from tests.gcs.test_dashboard import rrd_rows
+from tests.gcs.dashboard.test_dashboard import rrd_rows
 
 
 def _cli(*args: str, **kw) -> subprocess.Popen:

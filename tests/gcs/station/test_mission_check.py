@@ -13,7 +13,7 @@ from cagetrack.errors import CagetrackError
 from cagetrack.metrics import TrackingMetrics
 from gcs.station.judge import judge, parse_expect
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 MUST_FAIL = REPO / "docker" / "scenarios" / "must-fail-cage-period.toml"
 CLI = [sys.executable, "-m", "cagetrack.app"]
 

@@ -16,7 +16,7 @@ from gcs.recordings.tlog import read_tlog
 from gcs.station.demo import read_trace
 from gcs.station.launch import start_system, transport_string
 from tests.conftest import REPO, TlogTail, wait_until
-from tests.gcs.test_dashboard import blueprint_view_origins, rrd_rows
+from tests.gcs.dashboard.test_dashboard import blueprint_view_origins, rrd_rows
 
 
 def protocol_messages() -> dict[str, str]:
