@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Annotated, Any, NamedTuple
 
 import typer
 from rich.table import Table
@@ -214,6 +214,10 @@ def report(
 
 VEHICLE_HELP = "the vehicle's MAVLink system id"
 WAIT_HELP = "how long to wait for the vehicle's heartbeat (s)"
+# The options every command to one vehicle takes, declared once.
+Vehicle = Annotated[int, typer.Option("--vehicle", help=VEHICLE_HELP)]
+Listen = Annotated[str, typer.Option("--listen")]
+Wait = Annotated[float, typer.Option("--wait", help=WAIT_HELP)]
 
 
 class VehicleSession(NamedTuple):
@@ -298,9 +302,9 @@ def status(
 @operator_app.command()
 def mode(
     name: str = typer.Argument(..., help="depth_hold, mission, cage_tracking, surface, manual (ArduSub names too)"),
-    vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
-    listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
-    wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP),
+    vehicle: Vehicle = 1,
+    listen: Listen = DEFAULT_LISTEN,
+    wait_s: Wait = 10.0,
 ) -> None:
     """Change a vehicle's mode (acknowledged, or refused with the vehicle's reason)."""
     from cagetrack.modes import Mode
@@ -322,9 +326,9 @@ operator_app.add_typer(missions_app, name="missions")
 
 
 @params_app.command("list")
-def params_list(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
-                listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
-                wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+def params_list(vehicle: Vehicle = 1,
+                listen: Listen = DEFAULT_LISTEN,
+                wait_s: Wait = 10.0) -> None:
     """List every parameter of a vehicle."""
     from gcs.operator.vehicle_ops import param_list
 
@@ -340,9 +344,9 @@ def params_list(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
 
 @params_app.command("get")
 def params_get(name: str = typer.Argument(..., help="parameter name, e.g. PLANES_LIM_RAD"),
-               vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
-               listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
-               wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+               vehicle: Vehicle = 1,
+               listen: Listen = DEFAULT_LISTEN,
+               wait_s: Wait = 10.0) -> None:
     """Read one parameter."""
     from gcs.operator.vehicle_ops import param_get
 
@@ -353,9 +357,9 @@ def params_get(name: str = typer.Argument(..., help="parameter name, e.g. PLANES
 
 @params_app.command("set")
 def params_set(name: str = typer.Argument(...), value: float = typer.Argument(...),
-               vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
-               listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
-               wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+               vehicle: Vehicle = 1,
+               listen: Listen = DEFAULT_LISTEN,
+               wait_s: Wait = 10.0) -> None:
     """Set one parameter (refused values are reported with the vehicle's reason; the old value stays)."""
     from gcs.operator.vehicle_ops import param_set
 
@@ -366,9 +370,9 @@ def params_set(name: str = typer.Argument(...), value: float = typer.Argument(..
 
 @params_app.command("save")
 def params_save(path: Path = typer.Argument(..., help="file to write (NAME VALUE per line)"),
-                vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
-                listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
-                wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+                vehicle: Vehicle = 1,
+                listen: Listen = DEFAULT_LISTEN,
+                wait_s: Wait = 10.0) -> None:
     """Save every parameter of a vehicle to a file."""
     from gcs.operator.vehicle_ops import param_list, save_params
 
@@ -383,9 +387,9 @@ def params_save(path: Path = typer.Argument(..., help="file to write (NAME VALUE
 
 @params_app.command("load")
 def params_load(path: Path = typer.Argument(..., help="file written by `params save` (NAME VALUE per line)"),
-                vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
-                listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
-                wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+                vehicle: Vehicle = 1,
+                listen: Listen = DEFAULT_LISTEN,
+                wait_s: Wait = 10.0) -> None:
     """Set every parameter in a file; stops at the first refusal and says which."""
     from gcs.operator.vehicle_ops import load_params, param_set
 
@@ -404,9 +408,9 @@ def params_load(path: Path = typer.Argument(..., help="file written by `params s
 @missions_app.command("upload")
 def missions_upload(path: Path = typer.Argument(..., help="QGC WPL 110 mission file (MAVProxy wp save format) "
                                                   "or a bundled mission's name (sea-trial)"),
-                    vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
-                    listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
-                    wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+                    vehicle: Vehicle = 1,
+                    listen: Listen = DEFAULT_LISTEN,
+                    wait_s: Wait = 10.0) -> None:
     """Upload a mission to a vehicle (MAVLink mission protocol with retries)."""
     from cagetrack.mission import find_mission, read_wpl
     from gcs.operator.vehicle_ops import mission_upload
@@ -423,9 +427,9 @@ def missions_upload(path: Path = typer.Argument(..., help="QGC WPL 110 mission f
 
 @missions_app.command("download")
 def missions_download(path: Path = typer.Argument(..., help="file to write (QGC WPL 110)"),
-                      vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
-                      listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
-                      wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+                      vehicle: Vehicle = 1,
+                      listen: Listen = DEFAULT_LISTEN,
+                      wait_s: Wait = 10.0) -> None:
     """Download a vehicle's mission to a file."""
     from cagetrack.mission import write_wpl
     from gcs.operator.vehicle_ops import mission_download
@@ -440,9 +444,9 @@ def missions_download(path: Path = typer.Argument(..., help="file to write (QGC 
 
 
 @missions_app.command("start")
-def missions_start(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
-                   listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
-                   wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+def missions_start(vehicle: Vehicle = 1,
+                   listen: Listen = DEFAULT_LISTEN,
+                   wait_s: Wait = 10.0) -> None:
     """Start the uploaded mission (mode MISSION / ArduSub AUTO)."""
     from gcs.operator.vehicle_ops import set_mode
 
@@ -452,9 +456,9 @@ def missions_start(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP
 
 
 @missions_app.command("clear")
-def missions_clear(vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
-                   listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
-                   wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP)) -> None:
+def missions_clear(vehicle: Vehicle = 1,
+                   listen: Listen = DEFAULT_LISTEN,
+                   wait_s: Wait = 10.0) -> None:
     """Clear a vehicle's uploaded mission."""
     from gcs.operator.vehicle_ops import mission_clear
 
@@ -481,12 +485,12 @@ def parse_source(source: str) -> tuple[str, tuple[float, ...]]:
 @operator_app.command()
 def setpoint(
     source: str = typer.Argument(..., help="relay | fixed:DEPTH_M | sine:MEAN_M,AMPLITUDE_M,PERIOD_S"),
-    vehicle: int = typer.Option(1, "--vehicle", help=VEHICLE_HELP),
-    listen: str = typer.Option(DEFAULT_LISTEN, "--listen"),
+    vehicle: Vehicle = 1,
+    listen: Listen = DEFAULT_LISTEN,
     cage: str = typer.Option("udpin:127.0.0.1:14551", "--cage", help="where the cage sensor sends (relay)"),
     seconds: float = typer.Option(0.0, "--seconds", help="stop after this long (0: until Ctrl-C)"),
     rate_hz: float = typer.Option(8.0, "--rate", help="setpoints per second (fixed, sine)"),
-    wait_s: float = typer.Option(10.0, "--wait", help=WAIT_HELP),
+    wait_s: Wait = 10.0,
     then_mode: str | None = typer.Option(None, "--mode", help="enter this mode once setpoints flow "
                                          "(e.g. cage_tracking, which needs a setpoint first)"),
 ) -> None:
