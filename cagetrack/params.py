@@ -114,6 +114,10 @@ class ParamStore(Mapping[str, float]):
     def __len__(self) -> int:
         return len(self.specs)
 
+    def __contains__(self, name: object) -> bool:
+        # Mapping's own __contains__ catches only KeyError; an unknown name here raises CagetrackError.
+        return name in self.specs
+
     def copy(self) -> ParamStore:
         """An independent store with the same specs and values."""
         return ParamStore(self.specs.values(), dict(self._values))
