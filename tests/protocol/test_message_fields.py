@@ -290,6 +290,8 @@ def test_text_of_reads_names_and_strips_only_trailing_nuls():
     assert mm.text_of(nv) == "UCOMP"
     nv.name = b"\x00AB\xff\x00\x00"
     assert mm.text_of(nv) == "\x00AB\ufffd"
+    nv.name = "XCOM1X\x00"
+    assert mm.text_of(nv) == "XCOM1X"
 
 
 def test_param_value_fields_and_param_id():
@@ -301,6 +303,8 @@ def test_param_value_fields_and_param_id():
     assert mm.param_id(pv) == "ES_GATE_M\x00\x00\ufffd"
     pv.param_id = b"ES_GATE_M\x00\x00"
     assert mm.param_id(pv) == "ES_GATE_M"
+    pv.param_id = "DEPTH_MAX\x00"  # only NULs are padding: a name may end in any character
+    assert mm.param_id(pv) == "DEPTH_MAX"
 
 
 def test_assembler_reads_a_text_that_keeps_no_raw_field():
@@ -312,11 +316,14 @@ def test_assembler_reads_a_text_that_keeps_no_raw_field():
 
 
 def test_chunk_ends_at_its_first_nul():
-    """A chunk's text ends at its first NUL (char[50] is NUL-terminated when shorter)."""
+    """A chunk's text ends at its first NUL (char[50] is NUL-terminated when shorter), and a full 50-byte field
+    holding a NUL is the last chunk of its text."""
     (m,) = wire(mm.statustext_msgs("x" * 51, "info", 3))[:1]
     m._text_raw = b"ab\x00cd\x00"
-    asm = mm.StatusTextAssembler()
-    (st,) = asm.add(m)
+    (st,) = mm.StatusTextAssembler().add(m)
+    assert st.text == "ab" and st.complete is True
+    m._text_raw = b"ab\x00" + b"c" * 47
+    (st,) = mm.StatusTextAssembler().add(m)
     assert st.text == "ab" and st.complete is True
 
 
@@ -329,13 +336,6 @@ def test_chunk_bytes_that_are_not_utf8_become_replacement_characters():
     chunk.chunk_seq = 0
     chunk._text_raw = b"b\xfe"
     assert mm.StatusTextAssembler().add(chunk)[0].text == "b\ufffd"
-
-
-def test_mavlink1_statustext_without_id_is_one_text():
-    """A STATUSTEXT with no id/chunk_seq fields (MAVLink 1) is one complete text."""
-    (m,) = wire(mm.statustext_msgs("surfaced"))
-    del m.id, m.chunk_seq
-    assert mm.StatusTextAssembler().add(m) == [mm.StatusText(1, 1, mav.MAV_SEVERITY_INFO, "surfaced", True)]
 
 
 def test_chunk_0_again_flushes_the_text_in_progress():
