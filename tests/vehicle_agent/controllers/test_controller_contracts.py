@@ -32,8 +32,9 @@ def test_default_pole_set_is_the_tracking_set(model, design):
     np.testing.assert_array_equal(design_error_space(model, 20.0).K, design.K)
 
 
-def test_design_records_its_period_and_internal_model(design):
+def test_design_keeps_its_period_and_the_internal_model(model):
     """The design keeps its cage period and Ec = Ar = [[0, 1], [-w^2, 0]] (eq 50) with w = 2 pi / 20 s."""
+    design = design_error_space(model, 20.0, "tracking")  # built here, not shared: this test checks the build
     w = 2 * math.pi / 20.0
     assert design.cage_period_s == 20.0 and design.dt_s == 0.125
     np.testing.assert_allclose(design.Ec, [[0.0, 1.0], [-(w**2), 0.0]], rtol=0, atol=1e-15)
