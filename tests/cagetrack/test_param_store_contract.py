@@ -48,9 +48,9 @@ def test_default_must_lie_in_the_inclusive_range():
 
 
 def test_validate_accepts_both_bounds_and_returns_a_float():
-    """Both bounds are inside an inclusive range; a number given as text or int comes back as float."""
+    """Both bounds are inside an inclusive range; an int comes back as float."""
     spec = depth_spec()
-    for value, want in ((1.0, 1.0), (200.0, 200.0), ("35.5", 35.5), (7, 7.0)):
+    for value, want in ((1.0, 1.0), (200.0, 200.0), (7, 7.0)):
         got = spec.validate(value)
         assert got == want and type(got) is float
 

@@ -66,7 +66,7 @@ def test_hil_sensor_fields_are_pitch_rate_pressure_altitude_and_hydrostatic_pres
     _, _, sensor = wire(mm.hil_sensor_msgs(2.0, 10.0, 0.1, -0.03, 0.0))
     assert sensor.ygyro == pytest.approx(-0.03, rel=F32)
     assert sensor.pressure_alt == -10.0
-    assert sensor.abs_pressure == pytest.approx(1013.25 + HPA_PER_M * 10.0, rel=F32)  # 2018.5 hPa at 10 m
+    assert sensor.abs_pressure == pytest.approx(1013.25 + HPA_PER_M * 10.0, rel=F32)  # 2018.4 hPa at 10 m
     assert sensor.fields_updated == mav.HIL_SENSOR_UPDATED_YGYRO | mav.HIL_SENSOR_UPDATED_PRESSURE_ALT
     zeros = (sensor.xacc, sensor.yacc, sensor.zacc, sensor.xgyro, sensor.zgyro, sensor.xmag, sensor.ymag,
              sensor.zmag, sensor.diff_pressure, sensor.id)
