@@ -177,8 +177,9 @@ any_float = st.floats(allow_nan=True, allow_infinity=True)
 def test_encoders_refuse_what_the_wire_cannot_carry_and_always_pack_what_they_accept(encoder: str, t_s: float,
                                                                                      values: tuple):
     """hil_sensor_msgs, actuator_msg, cage_sensor_msg for any float values: NonFiniteInputError for a non-finite
-    one, OutOfRangeError only for one beyond float32 (times the unit scaling), otherwise frames that pymavlink
-    packs and the link reads back (never a struct or overflow error in a node's send)."""
+    one, OutOfRangeError only for one beyond float32 (times the unit scaling) or, for the planes, beyond the
+    actuator's full scale, otherwise frames that pymavlink packs and the link reads back (never a struct or
+    overflow error in a node's send)."""
     n_values = {"hil_sensor_msgs": 4, "actuator_msg": 1, "cage_sensor_msg": 2}[encoder]
     values = values[:n_values]
     stamp = mm.us(t_s) if encoder == "actuator_msg" else t_s
@@ -188,7 +189,10 @@ def test_encoders_refuse_what_the_wire_cannot_carry_and_always_pack_what_they_ac
         assert not all(math.isfinite(v) for v in values)
         return
     except OutOfRangeError:
-        assert max(abs(v) for v in values) > FLOAT32_MAX / 200  # the pressure is ~100 hPa per metre of depth
+        if encoder == "actuator_msg":  # the control is normalised to -1 .. 1 of the full scale
+            assert abs(values[0]) > mm.PLANES_FULL_SCALE_RAD
+        else:
+            assert max(abs(v) for v in values) > FLOAT32_MAX / 200  # the pressure is ~100 hPa per metre of depth
         return
     frames = frames if isinstance(frames, list) else [frames]
     assert all(math.isfinite(v) for v in values)
@@ -266,7 +270,12 @@ def test_a_non_finite_sensor_value_is_refused(state: dict, field: str, bad: floa
 @FAST
 @given(time_usec=u64, planes=finite_f32)
 def test_actuator_round_trips(time_usec: int, planes: float):
-    """actuator_msg then decode_actuator through the wire gives back the time exactly and the planes as float32."""
+    """actuator_msg then decode_actuator through the wire gives back the time exactly and the planes as float32,
+    for planes within the full scale (MAVLink's controls are -1 .. 1); beyond it the encoder refuses."""
+    if abs(planes) > mm.PLANES_FULL_SCALE_RAD:
+        with pytest.raises(OutOfRangeError):
+            mm.actuator_msg(time_usec, planes)
+        return
     (msg,) = through_link(wire(mm.actuator_msg(time_usec, planes)))
     assert mm.decode_actuator(msg) == (time_usec, planes)
 
@@ -276,14 +285,18 @@ def test_actuator_round_trips(time_usec: int, planes: float):
        others=st.lists(any_f32, min_size=15, max_size=15), mode=u8, flags=u64)
 def test_decode_actuator_on_any_frame_is_finite_or_refused(time_usec: int, planes: float, others: list, mode: int,
                                                            flags: int):
-    """Any HIL_ACTUATOR_CONTROLS: decode_actuator gives a finite planes angle or raises NonFiniteInputError."""
+    """Any HIL_ACTUATOR_CONTROLS: decode_actuator gives a finite planes angle for a control in -1 .. 1, raises
+    NonFiniteInputError for a non-finite one and OutOfRangeError beyond -1 .. 1."""
     controls = [planes, *others]
     (msg,) = through_link(wire(mav.MAVLink_hil_actuator_controls_message(time_usec, controls, mode, flags)))
-    if math.isfinite(controls[0]):
-        assert mm.decode_actuator(msg) == (time_usec, controls[0] * mm.PLANES_FULL_SCALE_RAD)
-    else:
+    if not math.isfinite(controls[0]):
         with pytest.raises(NonFiniteInputError):
             mm.decode_actuator(msg)
+    elif abs(controls[0]) > 1.0:
+        with pytest.raises(OutOfRangeError):
+            mm.decode_actuator(msg)
+    else:
+        assert mm.decode_actuator(msg) == (time_usec, controls[0] * mm.PLANES_FULL_SCALE_RAD)
 
 
 # --- setpoints (SET_POSITION_TARGET_LOCAL_NED) ------------------------------------------------
