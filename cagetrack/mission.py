@@ -122,6 +122,8 @@ def read_wpl(path: str | Path) -> list[MissionItem]:
     loader = _wp_loader()
     try:
         loader.load(str(p))
+    except UnicodeDecodeError as exc:  # a ValueError too, but not a number's fault
+        raise CagetrackError(f"cannot read mission file {p}: {exc}") from None
     except ValueError as exc:
         raise CagetrackError(f"{p}: a waypoint value is not a number ({exc})") from None
     except Exception as exc:  # mavwp.MAVWPError: a line without 12 values
@@ -139,8 +141,18 @@ def read_wpl(path: str | Path) -> list[MissionItem]:
 
 
 def write_wpl(items: Sequence[MissionItem], path: str | Path) -> None:
-    """Write mission items as a QGC WPL 110 file with pymavlink's ``mavwp.MAVWPLoader``."""
+    """Write mission items as a QGC WPL 110 file, the columns of pymavlink's ``mavwp.MAVWPLoader.save``.
+
+    The values are written in full (Python's shortest round-trip repr), not with ``save``'s ``%f``:
+    six decimals turned a duration of 1e-7 s into 0 (read back as "until told otherwise") and
+    0.3 s into 0.300000 != 0.1 + 0.2, so :func:`read_wpl` gives back exactly the items written.
+    """
     loader = _wp_loader()
     for seq, it in enumerate(items):
         loader.add(item_msg(it, seq))
-    loader.save(str(path))
+    lines = [WPL_HEADER]
+    for w in loader.wpoints:
+        lines.append("\t".join([str(int(v)) for v in (w.seq, w.current, w.frame, w.command)]
+                               + [repr(float(v)) for v in (w.param1, w.param2, w.param3, w.param4, w.x, w.y, w.z)]
+                               + [str(int(w.autocontinue))]))
+    Path(path).write_text("\n".join(lines) + "\n")
