@@ -132,15 +132,27 @@ class System:
                 pass  # a line being written
         return out
 
-    def wait_event(self, pred: Callable[[dict], bool], timeout_s: float) -> dict | None:
-        """The first event line for which ``pred`` holds, polled until ``timeout_s``; None if none."""
+    def wait_event(self, pred: Callable[[dict], bool], timeout_s: float, what: str = "an event") -> dict:
+        """The first event line for which ``pred`` holds, polled as the ground station writes them.
+
+        ``timeout_s`` only guards against a hang (make it generous: the machine may be loaded); it
+        never decides a verdict, so running out, or the ground station exiting first, raises a
+        CagetrackError naming ``what`` was awaited instead of returning something a caller could
+        mistake for an answer.
+        """
         end = time.monotonic() + timeout_s
-        while time.monotonic() < end:
+        while True:
+            gone = "gcs" in self.procs and not self.alive("gcs")  # before reading: its last lines are on disk
             for ev in self.events():
                 if pred(ev):
                     return ev
+            if gone:
+                raise CagetrackError(f"the ground station exited ({self.procs['gcs'].returncode}) before {what} "
+                                     f"(see {self.events_path}, {self.log_path('gcs')})")
+            if time.monotonic() > end:
+                raise CagetrackError(f"waited {timeout_s:.0f} s (a guard against a hang) for {what} "
+                                     f"(see {self.events_path}, {self.log_path('gcs')})")
             time.sleep(0.1)
-        return None
 
     def wait_sim(self, timeout_s: float) -> int:
         """Wait for the sim bridge to finish the scenario; its exit code."""

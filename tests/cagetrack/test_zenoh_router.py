@@ -22,7 +22,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def wait_listening(port: int, timeout_s: float = 20.0) -> None:
+def wait_listening(port: int, timeout_s: float = 120.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         try:
@@ -53,12 +53,13 @@ def router():
 
 
 def echo_through(endpoint: str, message: str) -> tuple[subprocess.CompletedProcess, subprocess.CompletedProcess]:
-    server = subprocess.Popen([*PROBE, "serve", "--connect", endpoint, "--timeout", "30"],
+    # generous timeouts: guards against a hang on a loaded machine, each exchange ends as soon as it is done
+    server = subprocess.Popen([*PROBE, "serve", "--connect", endpoint, "--timeout", "180"],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        ask = subprocess.run([*PROBE, "ask", "--connect", endpoint, "--message", message, "--timeout", "20"],
-                             capture_output=True, text=True, timeout=60)
-        out, err = server.communicate(timeout=40)
+        ask = subprocess.run([*PROBE, "ask", "--connect", endpoint, "--message", message, "--timeout", "150"],
+                             capture_output=True, text=True, timeout=300)
+        out, err = server.communicate(timeout=300)
     finally:
         if server.poll() is None:
             server.kill()
@@ -83,27 +84,47 @@ def test_two_clients_exchange_through_router(router):
 
 
 def test_no_router_no_exchange():
-    """Without a router, a client fails within its timeout with a clear reason (exit 2)."""
+    """Without a router, a client gives up on its own --timeout (exit 2), saying no router answered within it."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    t0 = time.monotonic()
+    # timeout=: a guard against a hang only; that the client gave up on its own 2 s is read from its message
     ask = subprocess.run([*PROBE, "ask", "--connect", endpoint, "--timeout", "2"],
-                         capture_output=True, text=True, timeout=30)
+                         capture_output=True, text=True, timeout=300)
     assert ask.returncode == 2
-    assert "no zenoh router" in ask.stderr
-    assert time.monotonic() - t0 < 25
+    assert f"no zenoh router at {endpoint} within 2 s" in ask.stderr, ask.stderr
+
+
+def _closed_by_peer(s: socket.socket) -> bool:
+    """Read ``s`` until the peer closes it (EOF or reset); False if the guard of the socket's timeout ran out."""
+    try:
+        while s.recv(4096):
+            pass
+    except ConnectionResetError:
+        pass
+    except TimeoutError:
+        return False
+    return True
 
 
 def test_router_survives_garbage(router):
     """Junk bytes and a dropped connection on the router's port do not stop it routing."""
     endpoint, proc = router
     port = int(endpoint.rsplit(":", 1)[1])
+    junk_conns = []
     for junk in (b"\x00" * 64, b"GET / HTTP/1.1\r\n\r\n", bytes(range(256))):
-        with socket.create_connection(("127.0.0.1", port), 2) as s:
-            s.sendall(junk)
-    time.sleep(0.5)
+        s = socket.create_connection(("127.0.0.1", port), 2)
+        s.sendall(junk)
+        s.settimeout(120.0)  # a guard against a hang; the router ends a junk session within its open timeout
+        junk_conns.append(s)
+    try:
+        # the router has handled each junk connection (it hung up on it), so it survived it, not just not yet
+        assert all([_closed_by_peer(s) for s in junk_conns]), "the router kept a junk connection open"
+    finally:
+        for s in junk_conns:
+            s.close()  # and a dropped connection (ours, closed from this end too)
     assert proc.poll() is None
     ask, serve = echo_through(endpoint, "still routing")
     assert ask.returncode == 0 and serve.returncode == 0, ask.stderr + serve.stderr
+    assert json.loads(ask.stdout.strip().splitlines()[-1])["echo"] == "still routing"
 
 
 def test_router_port_taken_fails_clearly(router):

@@ -57,8 +57,9 @@ def test_traffic_resumes_after_router_restart(tmp_path, systems):
     try:
         system = start_system(f"zenoh:tcp/127.0.0.1:{port}?listen=0", tmp_path, "sea-trial")
         systems.append(system)
-        handoff = system.wait_event(lambda e: e["event"] == "statustext" and "handoff" in e["text"], 300)
-        assert handoff is not None, system.log_path("sim").read_text()[-2000:]
+        # a condition with a guard: raises (naming the logs) on a hang or if the station exits first
+        system.wait_event(lambda e: e["event"] == "statustext" and "handoff" in e["text"], 300,
+                          "the handoff STATUSTEXT")
         router.kill()  # a crash: no goodbye to the sessions
         router.wait(10)
         killed_t_s = max(e["t_s"] for e in system.events())

@@ -22,6 +22,20 @@ def rrd_rows(path) -> Counter:
     return rows
 
 
+def last_scalar(path, entity: str) -> float:
+    """The value of scalar series ``entity`` at its latest ``vehicle_time`` in an .rrd."""
+    latest: tuple[int, float] | None = None
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path == entity and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            for t, v in zip(batch.column("vehicle_time").to_pylist(), batch.column("Scalars:scalars").to_pylist(),
+                            strict=True):
+                if latest is None or t > latest[0]:
+                    latest = (t, v[0])
+    assert latest is not None, f"no {entity} in {path}"
+    return latest[1]
+
+
 def blueprint_view_origins(path) -> list[set[str]]:
     """For each blueprint stored in an .rrd: the space origins of its views."""
     reader = RrdReader(path)
@@ -78,6 +92,8 @@ def test_lossy_link_shows_in_link_health(tmp_path, sea_trial):
     dash.close()
     assert fleet.vehicles[3].loss_pct == pytest.approx(10.0, abs=0.2)
     assert fleet.vehicles[3].cage_frames.loss_pct == 0.0
+    # what the recording's link series shows at the end of the run, read back with rerun's reader
+    assert last_scalar(tmp_path / "lossy.rrd", "/vehicles/3/link/loss_pct") == pytest.approx(10.0, abs=0.2)
 
 
 def test_existing_recording_is_never_overwritten(tmp_path):

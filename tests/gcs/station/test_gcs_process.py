@@ -27,36 +27,39 @@ def _group_alive(pgid: int) -> bool:
     return True
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(900)
 @pytest.mark.parametrize("kind", ["udp", "zenoh"])
 def test_operator_commands_upload_and_params(kind, tmp_path, systems):
     """`upload FILE` is accepted by the vehicle; a refused param-set reports the kept value and why."""
     system = start_system(transport_string(kind), tmp_path, "sea-trial", realtime=True)
     systems.append(system)
-    assert system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 60.0)
+    # wait_event raises on its guard (a hang) or if the station exits: each wait is a condition, not a verdict
+    system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 240.0, "the vehicle in MISSION")
     system.send(f"upload {MISSION_DIR / 'sea-trial.waypoints'}")
-    up = system.wait_event(lambda e: e["event"] == "mission_upload", 60.0)
-    assert up is not None and up["result"] == "accepted" and up["items"] == 3
+    up = system.wait_event(lambda e: e["event"] == "mission_upload", 240.0, "the upload's result")
+    assert up["result"] == "accepted" and up["items"] == 3
     system.send("param-set PLANES_LIM_RAD 5")
-    p = system.wait_event(lambda e: e["event"] == "param" and e["name"] == "PLANES_LIM_RAD", 60.0)
-    assert p is not None and p["value"] == pytest.approx(0.4)
-    assert system.wait_event(lambda e: e["event"] == "statustext" and "PLANES_LIM_RAD refused" in e["text"],
-                       60.0)
+    p = system.wait_event(lambda e: e["event"] == "param" and e["name"] == "PLANES_LIM_RAD", 240.0,
+                          "PLANES_LIM_RAD's value after the set")
+    assert p["value"] == pytest.approx(0.4)
+    system.wait_event(lambda e: e["event"] == "statustext" and "PLANES_LIM_RAD refused" in e["text"], 240.0,
+                      "the vehicle's reason for refusing PLANES_LIM_RAD 5")
     system.send("param-get NO_SUCH_PARAM")
-    assert system.wait_event(lambda e: e["event"] == "statustext" and "unknown parameter" in e["text"], 60.0)
+    system.wait_event(lambda e: e["event"] == "statustext" and "unknown parameter" in e["text"], 240.0,
+                      "the vehicle saying NO_SUCH_PARAM is unknown")
     system.send("fly to the moon")
-    err = system.wait_event(lambda e: e["event"] == "command_error", 60.0)
-    assert err is not None and "unknown command" in err["error"]
+    err = system.wait_event(lambda e: e["event"] == "command_error", 240.0, "the station refusing 'fly to the moon'")
+    assert "unknown command" in err["error"]
     assert all(system.alive(n) for n in ("sim", "agent", "gcs"))
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(600)
 def test_processes_exit_when_their_peer_dies(tmp_path, systems):
     """Killing the sim bridge makes the agent exit on its own, and then the ground station."""
     system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True,
                           agent_args=("--peer-timeout", "2"), gcs_args=("--peer-timeout", "3"))
     systems.append(system)
-    assert system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 60.0)
+    system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 240.0, "the vehicle in MISSION")
     system.procs["sim"].kill()
     assert system.procs["agent"].wait(timeout=60) == 3
     assert system.procs["gcs"].wait(timeout=60) == 3

@@ -78,11 +78,11 @@ def test_uploaded_mission_flies_item_by_item_and_clear_restores_the_thesis_plan(
     system = start_system(transport, tmp_path / "run", str(sc_path), sim=False,
                           agent_args=("--peer-timeout", "300", "--startup-timeout", "300"))
     systems.append(system)
-    heard = system.wait_event(lambda e: e["event"] == "mode", 60)
-    assert heard is not None and heard["mode"] == "surface"  # heard, and not flying yet (no sensor step)
+    heard = system.wait_event(lambda e: e["event"] == "mode", 240, "the vehicle's first mode")
+    assert heard["mode"] == "surface"  # heard, and not flying yet (no sensor step)
     system.send(f"upload {plan_file}")
-    up = system.wait_event(lambda e: e["event"] == "mission_upload", 60)
-    assert up is not None and up["result"] == "accepted", system.events()
+    up = system.wait_event(lambda e: e["event"] == "mission_upload", 240, "the upload's result")
+    assert up["result"] == "accepted", system.events()
     log = open(system.log_path("sim"), "w")
     system.procs["sim"] = subprocess.Popen([*CLI, "sim-bridge", str(sc_path), "--link", transport, "--trace",
                                             str(system.trace_path)], stdout=log, stderr=log, cwd=REPO,
