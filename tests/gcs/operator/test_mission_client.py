@@ -105,11 +105,13 @@ def test_wpl_refuses_an_empty_mission_and_bad_numbers(tmp_path):
     """A file with no items, or a value that is not a number, is refused with the file named."""
     p = tmp_path / "m.waypoints"
     p.write_text("QGC WPL 110\n")
-    with pytest.raises(CagetrackError, match="no items"):
+    with pytest.raises(CagetrackError, match="no items") as empty:
         read_wpl(p)
+    assert str(p) in str(empty.value)
     p.write_text("QGC WPL 110\n0 1 1 19 forty 0 0 0 0 0 3 1\n")
-    with pytest.raises(CagetrackError, match="not a number"):
+    with pytest.raises(CagetrackError, match="not a number") as nan:
         read_wpl(p)
+    assert str(p) in str(nan.value)
 
 
 def test_cage_relay_passes_finite_readings_and_refuses_the_rest():

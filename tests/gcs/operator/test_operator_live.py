@@ -6,6 +6,7 @@ in real time, both sending their telemetry to the ground port the operator comma
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from collections import Counter
@@ -50,8 +51,9 @@ def fleet():
 
 def gcs(*args: str, timeout: float = 90) -> subprocess.CompletedProcess:
     """Run `cagetrack gcs ...` to completion."""
+    # a wide console: rich's tables neither truncate nor wrap their cells
     return subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO)
+                          timeout=timeout, cwd=REPO, env={**os.environ, "COLUMNS": "250"})
 
 
 def test_status_shows_both_vehicles(fleet):
@@ -61,6 +63,9 @@ def test_status_shows_both_vehicles(fleet):
     rows = [ln for ln in res.stdout.splitlines() if ln.startswith("│")]
     assert len(rows) == 2 and rows[0].split("│")[1].strip() == "1" and rows[1].split("│")[1].strip() == "2"
     assert all("mission" in r or "depth_hold" in r or "cage_tracking" in r for r in rows)
+    # the depth column: a depth in metres where a sea-trial vehicle can be (surface to well below the 3 m cage)
+    depths = [float(r.split("│")[4]) for r in rows]
+    assert all(0.0 <= d <= 10.0 for d in depths), rows
 
 
 def test_status_of_an_unknown_vehicle_fails(fleet):

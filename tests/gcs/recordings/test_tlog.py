@@ -31,6 +31,9 @@ def test_tlog_round_trips_through_pymavlink(tmp_path, frames):
     assert [m.get_type() for _t, m in back] == [m.get_type() for _r, m in frames]
     assert back[10][0] == pytest.approx((t0 + 10_000) / 1e6)
     assert bytes(back[-1][1].get_msgbuf()) == frames[-1][0]
+    # every frame, byte for byte, and every timestamp (tlog stamps are integer microseconds)
+    assert [bytes(m.get_msgbuf()) for _t, m in back] == [raw for raw, _m in frames]
+    assert [round(t * 1e6) for t, _m in back] == [t0 + 1000 * k for k in range(len(frames))]
 
 
 def test_mavlogdump_reads_the_log(tmp_path, frames):

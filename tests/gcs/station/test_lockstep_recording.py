@@ -131,12 +131,14 @@ def gcs_heartbeats_after(path, t_wall: float) -> int:
                if t > t_wall and m.get_type() == "HEARTBEAT" and m.get_srcSystem() == GCS_SYSID)
 
 
-@pytest.mark.timeout(300)
+@pytest.mark.timeout(600)
 def test_sigkill_of_the_ground_station_keeps_its_tlog_up_to_the_last_flush(tmp_path, systems):
     """SIGKILL `gcs run` while only its 1 Hz heartbeats trickle in: the periodic flush alone got them to disk."""
     import signal
 
-    system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True)
+    # the station's vehicle-silence exit far beyond the wait below, so that wait is only a guard
+    system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True,
+                          gcs_args=("--peer-timeout", "200"))
     systems.append(system)
     wait_until(lambda: any(e["event"] == "mode" for e in system.events()), 60.0, "the vehicle's first mode event")
     TlogTail(system.tlog_path).wait_vehicle_time(4.0, 120.0)  # seconds of 8 Hz telemetry sets on disk
@@ -146,9 +148,10 @@ def test_sigkill_of_the_ground_station_keeps_its_tlog_up_to_the_last_flush(tmp_p
         system.procs[name].send_signal(signal.SIGSTOP)
     try:
         t_freeze = time.time()
-        end = time.monotonic() + 8.0  # a guard under the station's 10 s vehicle-silence exit, not a verdict
-        while gcs_heartbeats_after(system.tlog_path, t_freeze + 0.2) < 2 and time.monotonic() < end:
-            time.sleep(0.1)
+        # a condition: two of the station's own heartbeats after the freeze reached the disk
+        wait_until(lambda: gcs_heartbeats_after(system.tlog_path, t_freeze + 0.2) >= 2, 150.0,
+                   "two ground-station heartbeats after the freeze in the .tlog on disk")
+        assert system.alive("gcs")  # still the station that wrote them, not one that exited on vehicle silence
         system.procs["gcs"].send_signal(signal.SIGKILL)
         system.procs["gcs"].wait(timeout=30)
     finally:

@@ -31,7 +31,7 @@ def fly(scenario: str, out: Path, *extra: str) -> subprocess.Popen:
     ready = out / "ready"
     proc = subprocess.Popen([*CLI, "gcs", "fly", scenario, "--out", str(out), "--ready-file", str(ready), *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    end = time.monotonic() + 30
+    end = time.monotonic() + 120  # a guard against a hang (start-up on a loaded machine)
     while not ready.exists() and proc.poll() is None:
         assert time.monotonic() < end, "gcs fly never opened its links"
         time.sleep(0.05)
@@ -84,6 +84,10 @@ def test_sea_trial_flown_and_judged_on_the_recording(flown):
     assert got["peak_last40_m"] < 1e-5
     for name in ("report.md", "mission.rrd", "trace.csv", "events-01.jsonl"):
         assert (out / "mission" / name).stat().st_size > 0
+    # and they hold this flight: the verdict, every step of the trace (header + 1200), the handoff event
+    assert "**PASS**" in (out / "mission" / "report.md").read_text()
+    assert len((out / "mission" / "trace.csv").read_text().splitlines()) == 1201
+    assert "handoff" in (out / "mission" / "events-01.jsonl").read_text()
     # the recording is a .tlog that pymavlink's own reader takes
     conn = mavutil.mavlink_connection(str(out / "mission" / "flight-01.tlog"))
     kinds = set()
