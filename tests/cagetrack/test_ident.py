@@ -205,8 +205,9 @@ def test_noisy_constant_depth_run_is_refused_as_ill_conditioned(tmp_path: Path) 
 
 def test_missing_log_is_a_clear_error(tmp_path: Path) -> None:
     """A log path that does not exist gives an error naming it."""
-    with pytest.raises(CagetrackError, match="not found"):
+    with pytest.raises(CagetrackError, match="not found") as err:
         ident.read_run_log(tmp_path / "nope.csv")
+    assert str(tmp_path / "nope.csv") in str(err.value)
 
 
 def test_nan_in_log_is_refused_with_its_row(tmp_path: Path) -> None:
@@ -243,9 +244,8 @@ def test_garbage_and_missing_columns_are_refused(tmp_path: Path) -> None:
 @pytest.mark.parametrize("window", [(500.0, 700.0), (-50.0, 20.0), (30.0, 20.0), (10.0, 11.0)])
 def test_window_outside_or_too_short_is_refused(clean_log: ident.RunLog, window: tuple[float, float]) -> None:
     """A window past the end, before the start, reversed, or of a few samples is refused."""
-    short = dataclasses.replace(clean_log)
     with pytest.raises(OutOfRangeError):
-        ident.prepare(short, ARIES.U, window if window[0] != 500.0 else (500.0, 700.0))
+        ident.prepare(clean_log, ARIES.U, window)
 
 
 def test_parse_window_accepts_open_ends_and_refuses_garbage() -> None:

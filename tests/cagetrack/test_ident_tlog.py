@@ -59,6 +59,7 @@ def test_tlog_reader_returns_the_vehicles_measurements(trace: Trace, tmp_path: P
     assert log.t_s.size == trace.t_s.size
     np.testing.assert_allclose(log.depth_m, trace.meas_depth_m, rtol=1e-6)
     np.testing.assert_allclose(log.pitch_rad, trace.meas_pitch_rad, atol=1e-7)
+    np.testing.assert_allclose(log.pitch_rate_rad_s, trace.meas_pitch_rate_rad_s, atol=1e-7)
     np.testing.assert_allclose(log.depth_rate_m_s, trace.meas_depth_rate_m_s, atol=1e-7)
     np.testing.assert_allclose(log.planes_rad, trace.planes_rad, atol=1e-7)
 
@@ -87,6 +88,14 @@ def test_tlog_without_vehicle_telemetry_is_refused(tmp_path: Path) -> None:
     """A .tlog of garbage bytes, or with no vehicle attitude, is refused and says what it found."""
     path = tmp_path / "junk.tlog"
     path.write_bytes(bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8)))
+    with pytest.raises(ident.IdentificationError, match="no sample of vehicle 1"):
+        ident.read_run_log(path)
+    # well-formed frames, but only the cage sensor's (sysid 100): no vehicle attitude
+    cage = mavlink2.MAVLink(None, srcSystem=100, srcComponent=1)
+    path = tmp_path / "cage-only.tlog"
+    path.write_bytes(b"".join(struct.pack(">Q", int(1.7e15) + 125_000 * k)
+                              + cage.local_position_ned_encode(125 * k, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0).pack(cage)
+                              for k in range(50)))
     with pytest.raises(ident.IdentificationError, match="no sample of vehicle 1"):
         ident.read_run_log(path)
 

@@ -51,6 +51,7 @@ def test_tlog_reads_as_the_vehicles_series(trace: Trace, frames, tmp_path: Path)
     for name in ("depth_m", "pitch_rad", "planes_rad", "cage_depth_m"):
         assert s.count(name) == trace.t_s.size, name
     np.testing.assert_allclose(s.depth_m, trace.depth_m, atol=1e-5)
+    np.testing.assert_allclose(s.pitch_rad, trace.pitch_rad, atol=1e-6)
     np.testing.assert_allclose(s.pitch_rate_rad_s, trace.pitch_rate_rad_s, atol=1e-6)
     np.testing.assert_allclose(s.planes_rad, trace.planes_rad, atol=1e-6)
     np.testing.assert_allclose(s.cage_depth_m, trace.cage_m, atol=1e-5)
@@ -157,7 +158,8 @@ def test_the_sim_trace_reads_measured_or_true(tmp_path: Path) -> None:
 
 
 def test_unreadable_recordings_are_refused(tmp_path: Path) -> None:
-    """A missing .tlog, no file at all, and a CSV without the needed columns each give a RecordingError."""
+    """A missing .tlog, no file at all, and a CSV without the needed columns each give a RecordingError; a .tlog of
+    random bytes reads as no telemetry (pymavlink finds no valid frame in it)."""
     with pytest.raises(recording.RecordingError, match="no telemetry log"):
         recording.read_tlogs([tmp_path / "none.tlog"])
     with pytest.raises(recording.RecordingError, match="no .tlog"):

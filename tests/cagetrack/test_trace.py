@@ -94,7 +94,8 @@ def test_in_process_csv_round_trip_is_exact(tmp_path, noisy_run):
     back = Trace.read_csv(path)
     assert back.unknown == noisy_run.unknown == {"sp_to_planes_s"}
     assert_same_columns(back, noisy_run)
-    # the run is not trivial: noise, saturation, NaN command where the controller aims at no depth
+    # the run is not trivial: sensor noise and saturation (a NaN command is test_a_nan_command_is_a_value_not_...;
+    # this run holds depth throughout, so its command is never NaN)
     assert np.any(noisy_run.meas_depth_m != noisy_run.depth_m) and noisy_run.saturated.any()
     again = tmp_path / "again.csv"
     back.write_csv(again)
