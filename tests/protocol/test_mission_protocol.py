@@ -53,9 +53,11 @@ class Ground:
         self.conn = conn
         self.mav = conn.mav
         self.texts: list[str] = []
+        self.taken: list = []  # every frame received since the last drain, whatever was awaited
         self._assembler = mm.StatusTextAssembler()
 
     def _take(self, msg) -> None:
+        self.taken.append(msg)
         if msg.get_type() == "STATUSTEXT":
             self.texts += [t.text for t in self._assembler.add(msg)]
 
@@ -81,11 +83,31 @@ class Ground:
                 return hit
             self.recv("STATUSTEXT", 0.2)
 
+    def sent_before_a_later_answer(self, types, guard_s: float = 120.0) -> list:
+        """The frames of ``types`` the vehicle sent since the last drain and before it answers a parameter read
+        sent now (frames an earlier wait passed over included).
+
+        The agent handles its ground link's frames in order, so whatever it was going to send in
+        answer to the frames before comes first: an absence shown by an order, not a wall-clock wait.
+        """
+        types = [types] if isinstance(types, str) else list(types)
+        self.mav.param_request_read_send(1, 1, b"ES_GATE_M", -1)
+        end = time.monotonic() + guard_s  # only a guard against a hang
+        while time.monotonic() < end:
+            msg = self.conn.recv_match(blocking=True, timeout=0.2)
+            if msg is None:
+                continue
+            self._take(msg)
+            if msg.get_type() == "PARAM_VALUE" and mm.param_id(msg) == "ES_GATE_M":
+                return [f for f in self.taken if f.get_type() in types]
+        raise AssertionError(f"waited {guard_s:.0f} s (a guard) for the answer to a parameter read")
+
     def drain(self) -> None:
         """Drop what the agent sent before (heartbeats, texts of an earlier test)."""
         while (msg := self.conn.recv_match(blocking=False)) is not None:
             self._take(msg)
         self.texts.clear()
+        self.taken.clear()
 
 
 def recv(m: Ground, types, timeout_s: float = 10.0, cond=lambda msg: True):
@@ -273,7 +295,7 @@ def test_request_for_a_missing_item(vehicle):
     drain(m)
     m.mav.mission_request_int_send(1, 1, len(KNOWN))
     assert text(m, f"mission item {len(KNOWN)} does not exist (0..{len(KNOWN) - 1})") is not None
-    assert recv(m, "MISSION_ITEM_INT", 1.0) is None
+    assert m.sent_before_a_later_answer("MISSION_ITEM_INT") == []
     assert download(m) == [_row(i) for i in KNOWN]
 
 
@@ -298,7 +320,7 @@ def test_upload_for_another_system_is_ignored(vehicle):
     drain(m)
     m.mav.mission_count_send(7, 1, 1, mav.MAV_MISSION_TYPE_MISSION)
     assert text(m, "addressed to system 7") is not None
-    assert recv(m, ["MISSION_REQUEST_INT", "MISSION_ACK"], 1.5) is None
+    assert m.sent_before_a_later_answer(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"]) == []
     assert download(m) == [_row(i) for i in KNOWN]
 
 
