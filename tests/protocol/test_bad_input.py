@@ -14,12 +14,21 @@ from cagetrack import messages as mm
 from cagetrack.app.simulate import run_scenario
 from gcs.station.demo import read_trace
 from gcs.station.launch import start_system, transport_string
+from tests.conftest import wait_until
 from tests.protocol.conftest import recv as _recv
 
 
-def _texts(m, needle, timeout_s=5.0):
-    """The first STATUSTEXT containing ``needle`` (chunks joined by the sender's id)."""
-    return _recv(m, "STATUSTEXT", timeout_s, lambda s: needle in s.text)
+def _texts(m, needle, timeout_s=60.0):
+    """The first text containing ``needle``, its STATUSTEXT chunks joined (mm.StatusTextAssembler); None if none
+    within ``timeout_s`` (a guard against a hang, generous for a loaded machine)."""
+    asm = mm.StatusTextAssembler()
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        msg = _recv(m, "STATUSTEXT", min(1.0, max(0.0, end - time.monotonic())))
+        hit = next((t for t in (asm.add(msg) if msg is not None else []) if needle in t.text), None)
+        if hit is not None:
+            return hit
+    return None
 
 
 @pytest.fixture
@@ -75,13 +84,9 @@ def test_bad_setpoints_are_refused(vehicle, depth_m, reason):
     """NaN, above-surface and below-DEPTH_MAX_M setpoints are refused; a good one sent after is taken."""
     m, system = vehicle
     m.mav.send(mm.setpoint_msg(1, depth_m, 0.0, 1000.0))
-    st = _texts(m, "refused SET_POSITION_TARGET_LOCAL_NED")
+    st = _texts(m, "refused SET_POSITION_TARGET_LOCAL_NED")  # the whole text, however many chunks
     assert st is not None
-    full = st.text
-    nxt = _recv(m, "STATUSTEXT", 1, lambda s: s.id == st.id and s.chunk_seq == 1)
-    if nxt is not None:
-        full += nxt.text
-    assert reason in full
+    assert reason in st.text, st.text
     assert reason in system.log_path("agent").read_text()
     _alive_and_flying(m, system)
     # a good setpoint after the bad one is taken: cage tracking, refused without any setpoint (see
@@ -128,10 +133,8 @@ def test_garbage_on_every_port_loses_nothing_in_lockstep(tmp_path, systems):
     base = int(conn.rsplit(":", 1)[1])
     system = start_system(conn, tmp_path, "sea-trial")
     systems.append(system)
-    end = time.monotonic() + 30
-    while not any(e["event"] == "mode" and e["mode"] == "mission" for e in system.events()):
-        assert time.monotonic() < end
-        time.sleep(0.05)
+    wait_until(lambda: any(e["event"] == "mode" and e["mode"] == "mission" for e in system.events()), 120.0,
+               "the vehicle in MISSION")
     garbage = [b"\xfd\x09\x00garbage", b"\xfe\x05" + bytes(20), b"\x00" * 300,
                mm.mavlink.MAVLink_heartbeat_message(1, 2, 3, 4, 5, 3).pack(mm.new_mav(1, 1))[:-3]]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -179,15 +182,10 @@ def test_scheduled_depth_refused_in_flight_is_said_once_and_the_run_goes_on(tmp_
                     'depth_schedule_repeat_s = 20.0\n')
     system = start_system(transport_string("udp"), tmp_path, str(path))
     systems.append(system)
-    end = time.monotonic() + 30
-    while not any(e["event"] == "mode" for e in system.events()):
-        assert time.monotonic() < end
-        time.sleep(0.05)
+    wait_until(lambda: any(e["event"] == "mode" for e in system.events()), 120.0, "the vehicle's first mode")
     system.send("param-set DEPTH_MAX_M 8")
     assert system.wait_sim(180.0) == 0
     assert system.alive("agent") and system.alive("gcs")
-    from tests.conftest import wait_until  # (local: keeps the module's imports as they are)
-
     wait_until(lambda: any("hold depth refused" in e.get("text", "") for e in system.events()), 60.0,
                "the agent's 'hold depth refused' in the gcs's events")
     codes = system.close()

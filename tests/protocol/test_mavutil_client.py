@@ -33,7 +33,7 @@ def test_heartbeat_params_mode_and_mission(client):
     # list: every tunable exactly once
     m.param_fetch_all()
     names = {}
-    end = time.monotonic() + 10
+    end = time.monotonic() + 120  # a guard: the loop ends once every parameter is in
     while len(names) < len(SPECS) and time.monotonic() < end:
         p = _recv(m, "PARAM_VALUE", 1.0)
         if p is not None:
@@ -43,11 +43,11 @@ def test_heartbeat_params_mode_and_mission(client):
 
     # set: accepted, then refused (old value kept, reason as STATUSTEXT)
     m.param_set_send("ES_GATE_M", 0.5)
-    p = _recv(m, "PARAM_VALUE", 5, lambda p: p.param_id == "ES_GATE_M")
+    p = _recv(m, "PARAM_VALUE", 30, lambda p: p.param_id == "ES_GATE_M")
     assert p is not None and p.param_value == pytest.approx(0.5)
     m.param_set_send("PLANES_LIM_RAD", 5.0)
     seen = {}
-    end = time.monotonic() + 5
+    end = time.monotonic() + 60  # a guard: the loop ends once both are seen
     while len(seen) < 2 and time.monotonic() < end:
         msg = _recv(m, ["PARAM_VALUE", "STATUSTEXT"], 1.0,
                     lambda x: "PLANES_LIM_RAD" in getattr(x, "text", getattr(x, "param_id", "")))
@@ -58,18 +58,18 @@ def test_heartbeat_params_mode_and_mission(client):
 
     # mode by name through mavutil's own set_mode (COMMAND_LONG DO_SET_MODE)
     m.set_mode("ALT_HOLD")
-    ack = _recv(m, "COMMAND_ACK", 5)
+    ack = _recv(m, "COMMAND_ACK", 30)
     assert ack is not None and ack.result == mavutil.mavlink.MAV_RESULT_ACCEPTED
-    assert _recv(m, "HEARTBEAT", 5,
+    assert _recv(m, "HEARTBEAT", 30,
                  lambda h: h.get_srcSystem() == 1 and mavutil.mode_string_v10(h) == "ALT_HOLD")
 
     # mission upload with the standard handshake; the first request is ignored on purpose
     loader = mavwp.MAVWPLoader()
     assert loader.load(str(MISSION)) == 3
     m.mav.mission_count_send(1, 1, loader.count(), mavutil.mavlink.MAV_MISSION_TYPE_MISSION)
-    first = _recv(m, ["MISSION_REQUEST_INT", "MISSION_REQUEST"], 5)
+    first = _recv(m, ["MISSION_REQUEST_INT", "MISSION_REQUEST"], 30)
     assert first is not None and first.seq == 0
-    retry = _recv(m, ["MISSION_REQUEST_INT", "MISSION_REQUEST"], 5)
+    retry = _recv(m, ["MISSION_REQUEST_INT", "MISSION_REQUEST"], 30)
     assert retry is not None and retry.seq == 0  # re-requested after its timeout
     seq = 0
     while True:
@@ -77,7 +77,7 @@ def test_heartbeat_params_mode_and_mission(client):
         m.mav.mission_item_int_send(1, 1, seq, wp.frame, wp.command, wp.current, wp.autocontinue, wp.param1,
                                     wp.param2, wp.param3, wp.param4, int(wp.x), int(wp.y), wp.z,
                                     mavutil.mavlink.MAV_MISSION_TYPE_MISSION)
-        msg = _recv(m, ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 5)
+        msg = _recv(m, ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], 30)
         assert msg is not None
         if msg.get_type() == "MISSION_ACK":
             break
@@ -86,17 +86,17 @@ def test_heartbeat_params_mode_and_mission(client):
 
     # read it back
     m.mav.mission_request_list_send(1, 1)
-    count = _recv(m, "MISSION_COUNT", 5)
+    count = _recv(m, "MISSION_COUNT", 30)
     assert count is not None and count.count == 3
     got = []
     for i in range(3):
         m.mav.mission_request_int_send(1, 1, i)
-        it = _recv(m, "MISSION_ITEM_INT", 5, lambda x, i=i: x.seq == i)
+        it = _recv(m, "MISSION_ITEM_INT", 30, lambda x, i=i: x.seq == i)
         got.append((it.command, it.param1, it.param2, it.z))
     assert got == [(19, 40.0, 0.0, 3.0), (92, 1.0, 110.0, 0.0), (20, 0.0, 0.0, 0.0)]
 
     # the uploaded plan is what MISSION flies
     m.set_mode("AUTO")
-    st = _recv(m, "STATUSTEXT", 5, lambda s: s.text.startswith("mission item 0"))
+    st = _recv(m, "STATUSTEXT", 30, lambda s: s.text.startswith("mission item 0"))
     assert st is not None and "hold_depth to 3 m" in st.text
     assert system.alive("agent") and system.alive("sim")

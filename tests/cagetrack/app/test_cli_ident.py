@@ -40,7 +40,8 @@ def test_ident_writes_loadable_coefficients_and_a_figure_9_plot(excitation_csv: 
 
 
 def test_identified_file_drives_a_simulation(excitation_csv: Path, tmp_path: Path) -> None:
-    """A scenario with design = the identified file runs under `cagetrack sim` (the agent uses the model)."""
+    """A scenario with design = the identified file runs under `cagetrack sim`; the file is what the controllers are
+    designed from (the same scenario naming a design file that is not there is refused, naming it)."""
     out = tmp_path / "id.toml"
     assert _cli("ident", str(excitation_csv), "--window", "10:", "--out", str(out)).returncode == 0
     sc = tmp_path / "fig10-identified.toml"
@@ -49,6 +50,10 @@ def test_identified_file_drives_a_simulation(excitation_csv: Path, tmp_path: Pat
     done = _cli("sim", str(sc))
     assert done.returncode == 0, done.stderr
     assert "RMS error" in done.stdout
+    gone = tmp_path / "gone.toml"
+    sc.write_text(text.replace("[vehicle]\n", f'[vehicle]\ndesign = "{gone}"\n', 1))
+    done = _cli("sim", str(sc))
+    assert done.returncode == 2 and "gone.toml" in done.stderr, done.stderr
 
 
 def test_missing_log_exits_2_with_a_message(tmp_path: Path) -> None:

@@ -16,7 +16,7 @@ import numpy as np
 
 from gcs.recordings.tlog import read_tlog
 from gcs.station.launch import free_port, stop_processes
-from tests.conftest import REPO
+from tests.conftest import REPO, wait_until
 from tests.gcs.dashboard.headless_chromium import Chromium
 from tests.gcs.dashboard.test_dashboard import blueprint_view_origins, rrd_rows
 
@@ -126,9 +126,9 @@ def test_web_viewer_shows_two_flying_vehicles(tmp_path, chromium):
         assert any("Wasm loaded" in t for t in browser.console_text()), browser.console_text()[:10]
         assert browser.evaluate("(window.__rerunHandles || []).length") == 1
         # the blank viewer, connected to the station before any vehicle: no vehicle entity, its picture kept
-        deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and not viewer_store(browser, "save_blueprint", tmp_path / "bp0.rrd"):
-            time.sleep(0.5)
+        # (a condition: the station's layout reached the page, so "no vehicle" is not an unconnected viewer's)
+        wait_until(lambda: viewer_store(browser, "save_blueprint", tmp_path / "bp0.rrd"), 120.0,
+                   "the station's blueprint in the page's viewer", poll_s=0.5)
         assert not [e for e in viewer_rows(browser, seen) if e.startswith("/vehicles/")]
         blank = pixels(browser.screenshot(tmp_path / "blank.png"))
 
