@@ -96,7 +96,9 @@ def test_tlog_without_vehicle_telemetry_is_refused(tmp_path: Path) -> None:
     path.write_bytes(b"".join(struct.pack(">Q", int(1.7e15) + 125_000 * k)
                               + cage.local_position_ned_encode(125 * k, 0.0, 0.0, 3.0, 0.0, 0.0, 0.0).pack(cage)
                               for k in range(50)))
-    with pytest.raises(ident.IdentificationError, match="no sample of vehicle 1"):
+    # and it says what it found: none of the cage's 50 positions counted as the vehicle's
+    found = r"no sample of vehicle 1.*\(ATTITUDE 0, LOCAL_POSITION_NED 0, "
+    with pytest.raises(ident.IdentificationError, match=found):
         ident.read_run_log(path)
 
 
