@@ -150,7 +150,7 @@ class System:
                 raise CagetrackError(f"the ground station exited ({self.procs['gcs'].returncode}) before {what} "
                                      f"(see {self.events_path}, {self.log_path('gcs')})")
             if time.monotonic() > end:
-                raise CagetrackError(f"waited {timeout_s:.0f} s (a guard against a hang) for {what} "
+                raise CagetrackError(f"waited {timeout_s:g} s (a guard against a hang) for {what} "
                                      f"(see {self.events_path}, {self.log_path('gcs')})")
             time.sleep(0.1)
 
