@@ -33,7 +33,7 @@ def test_names_are_1_to_16_characters_as_mavlink_param_id():
     for bad in ("A" * 17, ""):
         with pytest.raises(CagetrackError) as info:
             depth_spec(name=bad)
-        assert str(info.value) == f"parameter name {bad!r} must be 1..16 chars"
+        assert str(info.value) == f"parameter name {bad!r} must be 1..16 printable ASCII chars"
 
 
 def test_default_must_lie_in_the_inclusive_range():
