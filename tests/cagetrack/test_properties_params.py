@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError, NonFiniteInputError
 from cagetrack.params import MAX_NAME_LEN, ParamSpec
+from tests.toml_text import toml
 from vehicle_agent.params import SPECS, default_params
 
 FAST = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow,
@@ -159,21 +160,6 @@ def test_a_declared_name_fits_mavlink_param_id(name: str):
 
 # --- parameter files -------------------------------------------------------------------------
 
-def toml_value(v: object) -> str:
-    """``v`` spelled as TOML."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return {math.inf: "inf", -math.inf: "-inf"}.get(v, "nan" if math.isnan(v) else repr(v))
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list):
-        return "[" + ", ".join(toml_value(x) for x in v) + "]"
-    return '"none"'
-
-
 toml_int = st.integers(-(2**63), 2**63 - 1)
 file_name = st.one_of(st.sampled_from(NAMES), st.sampled_from(["PLANES_LIM", "SMC_PH", "planes_lim_rad",
                                                                   "ES_POLE_SET_X", "A" * 17]))
@@ -187,7 +173,7 @@ def test_loading_a_parameter_file_is_all_or_nothing(tmp_path_factory, entries: l
     """Any [params] table: load_toml sets exactly what set() would accept entry by entry, or, if any entry is
     refused, raises a CagetrackError naming the file and leaves the whole store unchanged."""
     path = Path(tmp_path_factory.mktemp("params")) / "p.toml"
-    path.write_text("[params]\n" + "".join(f"{json.dumps(n)} = {toml_value(v)}\n" for n, v in entries))
+    path.write_text("[params]\n" + "".join(f"{json.dumps(n)} = {toml(v)}\n" for n, v in entries))
     store = default_params()
     before = dict(store)
     expected = default_params()

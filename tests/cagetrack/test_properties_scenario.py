@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from cagetrack.errors import CagetrackError
 from cagetrack.scenario import MODES, SCHEMA, Key, load_scenario
+from tests.toml_text import toml
 
 FAST = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                         HealthCheck.function_scoped_fixture])
@@ -124,23 +125,6 @@ def mutated(draw: st.DrawFn, doc: dict[str, Any]) -> dict[str, Any]:
 
 
 document = st.one_of(valid_document, valid_document.flatmap(mutated))
-
-
-def toml(v: Any) -> str:
-    """``v`` as a TOML value (inline)."""
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, float):
-        return {math.inf: "inf", -math.inf: "-inf"}.get(v, "nan" if math.isnan(v) else repr(v))
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, dt.datetime | dt.date | dt.time):
-        return v.isoformat()
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(toml(x) for x in v) + "]"
-    return "{" + ", ".join(f"{json.dumps(k)} = {toml(x)}" for k, x in v.items()) + "}"
 
 
 def write_doc(doc: dict[str, Any], path: Path) -> None:
