@@ -28,6 +28,7 @@ ground station  255        190 (MAV_COMP_ID_MISSIONPLANNER)
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -503,6 +504,35 @@ def param_value_msg(name: str, value: float, index: int, count: int) -> mavlink.
     """PARAM_VALUE (every parameter travels as MAV_PARAM_TYPE_REAL32, value in its unit)."""
     return mavlink.MAVLink_param_value_message(name.encode(), float(value), mavlink.MAV_PARAM_TYPE_REAL32,
                                                count, index)
+
+
+# PARAM_SET integer types carried byte-wise in the float field (MAVLink parameter protocol): struct format.
+_PARAM_BYTEWISE = {
+    mavlink.MAV_PARAM_TYPE_UINT8: "<B", mavlink.MAV_PARAM_TYPE_INT8: "<b",
+    mavlink.MAV_PARAM_TYPE_UINT16: "<H", mavlink.MAV_PARAM_TYPE_INT16: "<h",
+    mavlink.MAV_PARAM_TYPE_UINT32: "<I", mavlink.MAV_PARAM_TYPE_INT32: "<i",
+}
+
+
+def param_set_value(msg: mavlink.MAVLink_message) -> float:
+    """The value of a PARAM_SET as its param_type says.
+
+    REAL32 is the float itself; the integer types (UINT8 .. INT32) sit byte-wise in the float's four
+    bytes, as the MAVLink parameter protocol's byte-wise encoding (PX4, QGroundControl) has it.
+
+    Raises
+    ------
+    ValueError
+        For a 64-bit or unknown param_type (they do not fit the float field).
+    """
+    kind = msg.param_type
+    if kind == mavlink.MAV_PARAM_TYPE_REAL32:
+        return float(msg.param_value)
+    fmt = _PARAM_BYTEWISE.get(kind)
+    if fmt is None:
+        raise ValueError(f"param_type {kind} not supported (REAL32 or UINT8 .. INT32 byte-wise)")
+    raw = struct.pack("<f", msg.param_value)
+    return float(struct.unpack_from(fmt, raw)[0])
 
 
 def param_id(msg: mavlink.MAVLink_message) -> str:

@@ -24,10 +24,12 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from pymavlink import mavftp_op
 from pymavlink.dialects.v20.common import MAVLink_message
 
 from cagetrack import messages as mm
@@ -45,6 +47,9 @@ from vehicle_agent.step import StepRunner
 
 mav = mm.mav
 log = logging.getLogger("agent")
+
+FTP_UNKNOWN_COMMAND = 7  # MAVLink FTP NAK error codes (pymavlink.mavftp.FtpError; that module pulls in more)
+FTP_FILE_NOT_FOUND = 10
 
 
 @dataclass
@@ -117,6 +122,8 @@ class AgentNode:
         self.started_wall = time.monotonic()
         self._heartbeat = Every(1.0)
         self._text_id = 0
+        self._said_unsupported: set[int] = set()  # command ids already explained once by STATUSTEXT
+        self._requester = (0, 0)  # (srcSystem, srcComponent) of the ground frame being handled
 
     # --- outputs ------------------------------------------------------------------------
 
@@ -127,10 +134,11 @@ class AgentNode:
         self.links["ground"].send_all(mm.statustext_msgs(text, severity, self._text_id))
 
     def ack(self, command: int, result: int, text: str | None = None, severity: str = "warning") -> None:
-        """COMMAND_ACK, with a STATUSTEXT saying why when there is a reason."""
+        """COMMAND_ACK to the requester, with a STATUSTEXT saying why when there is a reason."""
         if text:
             self.say(text, severity)
-        self.links["ground"].send(mav.MAVLink_command_ack_message(command, result, 0, 0, 0, 0))
+        sysid, compid = self._requester
+        self.links["ground"].send(mav.MAVLink_command_ack_message(command, result, 0, 0, sysid, compid))
 
     # --- the loop -----------------------------------------------------------------------
 
@@ -205,6 +213,7 @@ class AgentNode:
         if handler is None:
             log.debug("ignoring %s", kind)
             return
+        self._requester = (msg.get_srcSystem(), msg.get_srcComponent())
         handler(msg)
 
     # --- hardware boundary and stepping ---------------------------------------------------
@@ -321,6 +330,16 @@ class AgentNode:
             self.ack(cmd, mav.MAV_RESULT_DENIED, f"mode {custom_mode} refused: not a mode number")
             return
         try:
+            wanted = Mode.parse(int(custom_mode))
+        except ValueError:
+            wanted = None  # set_mode refuses it with the reason
+        if wanted is self.core.mode:
+            # ArduSub answers a request for the active mode at once, without re-entering it: a
+            # re-entry would reset the compensator or restart the mission (and retransmissions repeat it).
+            log.info("%s: already in %s", source, wanted.label)
+            self.ack(cmd, mav.MAV_RESULT_ACCEPTED)
+            return
+        try:
             new = self.core.set_mode(int(custom_mode), source)
         except (ModeChangeRefused, CagetrackError) as exc:
             self.core.ctx.events.clear()  # the refusal event: the ACK's STATUSTEXT carries it
@@ -340,8 +359,29 @@ class AgentNode:
     def on_command_long(self, msg: MAVLink_message) -> None:
         if msg.command == mav.MAV_CMD_DO_SET_MODE:
             self._set_mode(msg.param2, "ground station DO_SET_MODE")
-        else:
-            self.ack(msg.command, mav.MAV_RESULT_UNSUPPORTED, f"command {msg.command} not supported")
+            return
+        # Ground stations poll some commands (MAVProxy: GET_HOME_POSITION every 2 s): explain once, then only ACK.
+        log.debug("command %d not supported", msg.command)
+        text = None
+        if msg.command not in self._said_unsupported:
+            self._said_unsupported.add(msg.command)
+            text = f"command {msg.command} not supported"
+        self.ack(msg.command, mav.MAV_RESULT_UNSUPPORTED, text)
+
+    def on_file_transfer_protocol(self, msg: MAVLink_message) -> None:
+        """MAVLink FTP: no file system here; every request gets a NAK so the client falls back at once.
+
+        Open and list requests are answered FileNotFound, anything else UnknownCommand (the FTP spec's codes;
+        MAVProxy then fetches parameters over the PARAM protocol without waiting for its time-outs).
+        """
+        seq, session, opcode = struct.unpack_from("<HBB", bytes(msg.payload))
+        lookups = (mavftp_op.OP_OpenFileRO, mavftp_op.OP_ListDirectory, mavftp_op.OP_CalcFileCRC32,
+                   mavftp_op.OP_OpenFileWO, mavftp_op.OP_CreateFile)
+        error = FTP_FILE_NOT_FOUND if opcode in lookups else FTP_UNKNOWN_COMMAND
+        nak = mavftp_op.FTP_OP((seq + 1) % 0x10000, session, mavftp_op.OP_Nack, 1, opcode, 0, 0, bytearray([error]))
+        payload = bytes(nak.pack()).ljust(251, b"\0")
+        sysid, compid = self._requester
+        self.links["ground"].send(mav.MAVLink_file_transfer_protocol_message(0, sysid, compid, payload))
 
     def on_set_mode(self, msg: MAVLink_message) -> None:
         self._set_mode(msg.custom_mode, "ground station SET_MODE")
@@ -365,15 +405,32 @@ class AgentNode:
                 raise CagetrackError(f"parameter index {msg.param_index} out of range (0..{len(names) - 1})")
             name = names[msg.param_index]
         if name not in names:
-            raise CagetrackError(f"unknown parameter {name!r}")
+            self._param_error(msg, name)
         self._param_value(name)
+
+    def _param_error(self, msg: MAVLink_message, name: str) -> None:
+        """PARAM_ERROR DOES_NOT_EXIST to the requester, then refuse (the STATUSTEXT gives the reason).
+
+        PARAM_ERROR is in common.xml (id 345, work in progress); clients that do not know it drop it and see
+        the STATUSTEXT, as ArduPilot gives; no PARAM_VALUE is sent for a name that does not exist.
+        """
+        sysid, compid = self._requester
+        self.links["ground"].send(mav.MAVLink_param_error_message(
+            sysid, compid, name.encode(), getattr(msg, "param_index", -1), mav.MAV_PARAM_ERROR_DOES_NOT_EXIST))
+        raise CagetrackError(f"unknown parameter {name!r}")
 
     def on_param_set(self, msg: MAVLink_message) -> None:
         name = mm.param_id(msg)
         if name not in self.core.ctx.params:
-            raise CagetrackError(f"unknown parameter {name!r}")
+            self._param_error(msg, name)
         try:
-            self.core.set_param(name, float(msg.param_value))
+            value = mm.param_set_value(msg)
+        except ValueError as exc:
+            self.say(f"PARAM_SET {name} refused, kept {self.core.ctx.params[name]:g}: {exc}", "warning")
+            self._param_value(name)
+            return
+        try:
+            self.core.set_param(name, value)
         except ValueError as exc:
             self.say(f"PARAM_SET {name} refused, kept {self.core.ctx.params[name]:g}: {exc}", "warning")
         else:

@@ -1,0 +1,130 @@
+"""What third-party ground stations (MAVProxy, QGroundControl) expect of a vehicle, over a real agent process."""
+
+from __future__ import annotations
+
+import struct
+import time
+
+import pytest
+from pymavlink import mavftp_op, mavutil
+
+from tests.protocol.conftest import recv
+
+mav = mavutil.mavlink
+GCS_SYSID, GCS_COMPID = 255, 190  # the mavutil_ground fixture's source ids
+
+
+def _texts(m, within_s: float, cond=lambda t: True) -> list[str]:
+    """Every STATUSTEXT for which ``cond`` holds in the next ``within_s`` seconds."""
+    got = []
+    end = time.monotonic() + within_s
+    while time.monotonic() < end:
+        st = m.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+        if st is not None and cond(st.text):
+            got.append(st.text)
+    return got
+
+
+def _up(m):
+    """Wait for the vehicle in AUTO (the sea-trial start) and the mission's first item reported."""
+    assert m.wait_heartbeat(timeout=30) is not None
+    assert recv(m, "HEARTBEAT", 30, lambda h: h.get_srcSystem() == 1 and mavutil.mode_string_v10(h) == "AUTO")
+
+
+def _do_set_mode(m, custom_mode: int, confirmation: int = 0) -> None:
+    m.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MODE, confirmation,
+                            mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, 0, 0, 0, 0, 0)
+
+
+@pytest.mark.timeout(120)
+def test_same_mode_request_is_accepted_without_reentry(mavutil_ground):
+    """AUTO asked for while in AUTO (twice, as a retransmission) is ACCEPTED, addressed to us, and not re-entered."""
+    m, system = mavutil_ground
+    _up(m)
+    for confirmation in (0, 1):
+        _do_set_mode(m, 3, confirmation)
+        ack = recv(m, "COMMAND_ACK", 20, lambda a: a.command == mav.MAV_CMD_DO_SET_MODE)
+        assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
+        assert (ack.target_system, ack.target_component) == (GCS_SYSID, GCS_COMPID)
+    # a re-entry would say "mode mission -> mission" and restart the mission at item 0
+    assert _texts(m, 3.0, lambda t: t.startswith("mode ") or t.startswith("mission item 0")) == []
+    # a real change is still made and acknowledged to the sender
+    _do_set_mode(m, 2)
+    ack = recv(m, "COMMAND_ACK", 20, lambda a: a.command == mav.MAV_CMD_DO_SET_MODE)
+    assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED and ack.target_system == GCS_SYSID
+    assert recv(m, "HEARTBEAT", 20, lambda h: h.get_srcSystem() == 1 and mavutil.mode_string_v10(h) == "ALT_HOLD")
+    assert system.alive("agent")
+
+
+@pytest.mark.timeout(120)
+def test_polled_unsupported_command_acked_without_text_flood(mavutil_ground):
+    """Ten GET_HOME_POSITION requests are each ACKed UNSUPPORTED to the sender, with at most one STATUSTEXT."""
+    m, _ = mavutil_ground
+    _up(m)
+    acks = []
+    texts = []
+    for _ in range(10):
+        m.mav.command_long_send(1, 1, mav.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0)
+        end = time.monotonic() + 10.0  # a guard: the loop ends once the ACK is in
+        while time.monotonic() < end:
+            msg = m.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.2)
+            if msg is None:
+                continue
+            if msg.get_type() == "STATUSTEXT":
+                texts.append(msg.text)
+            elif msg.command == mav.MAV_CMD_GET_HOME_POSITION:
+                acks.append(msg)
+                break
+    texts += _texts(m, 1.0)
+    assert len(acks) == 10
+    assert all(a.result == mav.MAV_RESULT_UNSUPPORTED and a.target_system == GCS_SYSID for a in acks)
+    assert len([t for t in texts if "not supported" in t]) <= 1
+
+
+@pytest.mark.timeout(120)
+def test_ftp_request_gets_a_nak(mavutil_ground):
+    """An FTP OpenFileRO of MAVProxy's parameter file is answered at once with a NAK FileNotFound."""
+    m, _ = mavutil_ground
+    _up(m)
+    path = b"@PARAM/param.pck"
+    req = mavftp_op.FTP_OP(7, 0, mavftp_op.OP_OpenFileRO, len(path), 0, 0, 0, bytearray(path))
+    m.mav.file_transfer_protocol_send(0, 1, 1, bytes(req.pack()).ljust(251, b"\0"))
+    reply = recv(m, "FILE_TRANSFER_PROTOCOL", 10)
+    assert reply is not None and reply.target_system == GCS_SYSID
+    seq, _session, opcode, size, req_opcode = struct.unpack_from("<HBBBB", bytes(reply.payload))
+    assert (seq, opcode, size, req_opcode) == (8, mavftp_op.OP_Nack, 1, mavftp_op.OP_OpenFileRO)
+    assert reply.payload[12] == 10  # FtpError.FileNotFound
+
+
+@pytest.mark.timeout(120)
+def test_param_set_int32_bytewise_and_unknown_names(mavutil_ground):
+    """SMC_ETA = 3 sent as INT32 (byte-wise) reads back 3.0; unknown names get PARAM_ERROR and no PARAM_VALUE."""
+    m, _ = mavutil_ground
+    _up(m)
+    bytewise = struct.unpack("<f", struct.pack("<i", 3))[0]
+    m.mav.param_set_send(1, 1, b"SMC_ETA", bytewise, mav.MAV_PARAM_TYPE_INT32)
+    p = recv(m, "PARAM_VALUE", 20, lambda p: p.param_id == "SMC_ETA")
+    assert p is not None and p.param_value == pytest.approx(3.0)
+    m.mav.param_request_read_send(1, 1, b"SMC_ETA", -1)
+    p = recv(m, "PARAM_VALUE", 20, lambda p: p.param_id == "SMC_ETA")
+    assert p is not None and p.param_value == pytest.approx(3.0)
+
+    m.mav.param_set_send(1, 1, b"SMC_ETA", 1.0, mav.MAV_PARAM_TYPE_INT64)  # does not fit the float field
+    st = recv(m, "STATUSTEXT", 20, lambda s: "SMC_ETA refused" in s.text)
+    assert st is not None and "param_type" in st.text
+
+    for send in (lambda: m.mav.param_request_read_send(1, 1, b"NO_SUCH_P", -1),
+                 lambda: m.mav.param_set_send(1, 1, b"NO_SUCH_P", 1.0, mav.MAV_PARAM_TYPE_REAL32)):
+        send()
+        seen = {}
+        end = time.monotonic() + 5.0  # a guard: collects what comes back for the unknown name
+        while time.monotonic() < end:
+            msg = m.recv_match(type=["PARAM_ERROR", "PARAM_VALUE", "STATUSTEXT"], blocking=True, timeout=0.2)
+            # the STATUSTEXT is chunked at 50 characters: its first chunk names the reason, not the name
+            if msg is not None and ("unknown parameter" in getattr(msg, "text", "")
+                                    or getattr(msg, "param_id", "") == "NO_SUCH_P"):
+                seen.setdefault(msg.get_type(), msg)
+        assert "PARAM_VALUE" not in seen, seen
+        assert seen["PARAM_ERROR"].error == mav.MAV_PARAM_ERROR_DOES_NOT_EXIST
+        assert seen["PARAM_ERROR"].target_system == GCS_SYSID
+        assert "unknown parameter" in seen["STATUSTEXT"].text, seen
