@@ -41,13 +41,20 @@ def test_same_mode_request_is_accepted_without_reentry(mavutil_ground):
     """AUTO asked for while in AUTO (twice, as a retransmission) is ACCEPTED, addressed to us, and not re-entered."""
     m, system = mavutil_ground
     _up(m)
+    acks, texts = [], []
     for confirmation in (0, 1):
         _do_set_mode(m, 3, confirmation)
-        ack = recv(m, "COMMAND_ACK", 20, lambda a: a.command == mav.MAV_CMD_DO_SET_MODE)
-        assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED
-        assert (ack.target_system, ack.target_component) == (GCS_SYSID, GCS_COMPID)
+        end = time.monotonic() + 3.0  # both kinds collected together: a re-entry's text comes before its ACK
+        while time.monotonic() < end:
+            msg = m.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.2)
+            if msg is not None and msg.get_type() == "STATUSTEXT":
+                texts.append(msg.text)
+            elif msg is not None and msg.command == mav.MAV_CMD_DO_SET_MODE:
+                acks.append(msg)
+    assert [a.result for a in acks] == [mav.MAV_RESULT_ACCEPTED] * 2
+    assert all((a.target_system, a.target_component) == (GCS_SYSID, GCS_COMPID) for a in acks)
     # a re-entry would say "mode mission -> mission" and restart the mission at item 0
-    assert _texts(m, 3.0, lambda t: t.startswith("mode ") or t.startswith("mission item 0")) == []
+    assert [t for t in texts if t.startswith("mode ") or t.startswith("mission item 0")] == []
     # a real change is still made and acknowledged to the sender
     _do_set_mode(m, 2)
     ack = recv(m, "COMMAND_ACK", 20, lambda a: a.command == mav.MAV_CMD_DO_SET_MODE)
