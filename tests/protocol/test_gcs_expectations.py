@@ -8,6 +8,7 @@ import time
 import pytest
 from pymavlink import mavftp_op, mavutil
 
+from cagetrack import messages as mm
 from tests.protocol.conftest import recv
 
 mav = mavutil.mavlink
@@ -36,14 +37,11 @@ def _do_set_mode(m, custom_mode: int, confirmation: int = 0) -> None:
                             mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, 0, 0, 0, 0, 0)
 
 
-@pytest.mark.timeout(120)
-def test_same_mode_request_is_accepted_without_reentry(mavutil_ground):
-    """AUTO asked for while in AUTO (twice, as a retransmission) is ACCEPTED, addressed to us, and not re-entered."""
-    m, system = mavutil_ground
-    _up(m)
+def _set_mode_twice(m, custom_mode: int) -> tuple[list, list[str]]:
+    """DO_SET_MODE with confirmation 0 then 1 (a retransmission): the ACKs and STATUSTEXTs that came back."""
     acks, texts = [], []
     for confirmation in (0, 1):
-        _do_set_mode(m, 3, confirmation)
+        _do_set_mode(m, custom_mode, confirmation)
         end = time.monotonic() + 3.0  # both kinds collected together: a re-entry's text comes before its ACK
         while time.monotonic() < end:
             msg = m.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.2)
@@ -51,10 +49,26 @@ def test_same_mode_request_is_accepted_without_reentry(mavutil_ground):
                 texts.append(msg.text)
             elif msg is not None and msg.command == mav.MAV_CMD_DO_SET_MODE:
                 acks.append(msg)
+    return acks, texts
+
+
+@pytest.mark.timeout(120)
+def test_same_mode_request_is_accepted_without_reentry(mavutil_ground):
+    """AUTO, then GUIDED, asked for while active (twice, as a retransmission) is ACCEPTED to us, not re-entered."""
+    m, system = mavutil_ground
+    _up(m)
+    acks, texts = _set_mode_twice(m, 3)
     assert [a.result for a in acks] == [mav.MAV_RESULT_ACCEPTED] * 2
     assert all((a.target_system, a.target_component) == (GCS_SYSID, GCS_COMPID) for a in acks)
     # a re-entry would say "mode mission -> mission" and restart the mission at item 0
     assert [t for t in texts if t.startswith("mode ") or t.startswith("mission item 0")] == []
+    # GUIDED (cage tracking, needs one cage setpoint) re-sent: a re-entry would reset the compensator
+    m.mav.send(mm.setpoint_msg(1, 3.0, 0.0, 0.001))
+    _do_set_mode(m, 4)
+    assert recv(m, "HEARTBEAT", 20, lambda h: h.get_srcSystem() == 1 and mavutil.mode_string_v10(h) == "GUIDED")
+    acks, texts = _set_mode_twice(m, 4)
+    assert [a.result for a in acks] == [mav.MAV_RESULT_ACCEPTED] * 2
+    assert [t for t in texts if t.startswith("mode ")] == []
     # a real change is still made and acknowledged to the sender
     _do_set_mode(m, 2)
     ack = recv(m, "COMMAND_ACK", 20, lambda a: a.command == mav.MAV_CMD_DO_SET_MODE)
