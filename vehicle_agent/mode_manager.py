@@ -41,7 +41,7 @@ class ModeManager:
         return mode
 
     def set_mode(self, new: Mode | int | str, reason: str) -> Mode:
-        """Change mode, or refuse with the reason.
+        """Change mode, or refuse with the reason; the active mode asked for again changes nothing.
 
         Parameters
         ----------
@@ -65,6 +65,10 @@ class ModeManager:
         except ValueError as exc:
             self.ctx.emit("mode_refused", str(exc), "warning")
             raise ModeChangeRefused(str(exc)) from None
+        if target is self.active.mode:
+            # ArduSub's Sub::set_mode returns at once for the active mode: a re-entry would reset the
+            # compensator or restart the mission (and a ground station's retransmission repeats it)
+            return target
         mode = self.modes[target]
         why = mode.refusal(self.ctx)
         if why is not None:

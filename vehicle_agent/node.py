@@ -332,16 +332,6 @@ class AgentNode:
             self.ack(cmd, mav.MAV_RESULT_DENIED, f"mode {custom_mode} refused: not a mode number")
             return
         try:
-            wanted = Mode.parse(int(custom_mode))
-        except ValueError:
-            wanted = None  # set_mode refuses it with the reason
-        if wanted is self.core.mode:
-            # ArduSub answers a request for the active mode at once, without re-entering it: a
-            # re-entry would reset the compensator or restart the mission (and retransmissions repeat it).
-            log.info("%s: already in %s", source, wanted.label)
-            self.ack(cmd, mav.MAV_RESULT_ACCEPTED)
-            return
-        try:
             new = self.core.set_mode(int(custom_mode), source)
         except (ModeChangeRefused, CagetrackError) as exc:
             self.core.ctx.events.clear()  # the refusal event: the ACK's STATUSTEXT carries it
