@@ -118,3 +118,19 @@ def tracking_metrics(t_s: np.ndarray, error_m: np.ndarray, saturated: np.ndarray
         saturated_share=float(np.mean(np.asarray(saturated, dtype=bool))),
         handoff_s=handoff_s,
     )
+
+
+#: Planes within this of their limit count as saturated: the planes travel as float32 on the wire
+#: (0.35 rad comes back as 0.3499999940), so an exact comparison misses a command held at the limit.
+PLANES_LIMIT_TOL_RAD = 1e-6
+
+
+def at_planes_limit(planes_rad: np.ndarray, limit_rad: float) -> np.ndarray:
+    """Whether each planes angle, shape (n,), is at its limit, for a recording without the controller's flag.
+
+    Returns
+    -------
+    ndarray of bool, shape (n,)
+    """
+    at_limit: np.ndarray = np.abs(np.asarray(planes_rad, dtype=float)) >= limit_rad - PLANES_LIMIT_TOL_RAD
+    return at_limit

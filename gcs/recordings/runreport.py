@@ -26,7 +26,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cagetrack.errors import CagetrackError  # noqa: E402
-from cagetrack.metrics import TextEvent, TrackingMetrics, handoff_time_s, tracking_metrics  # noqa: E402
+from cagetrack.metrics import TextEvent, TrackingMetrics, at_planes_limit, handoff_time_s, tracking_metrics  # noqa: E402
 from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD  # noqa: E402
 from gcs.dashboard.telemetry import Fleet, Reading  # noqa: E402
 
@@ -83,7 +83,7 @@ class VehicleRun:
         if tp.size == 0:
             return np.zeros(t.size, dtype=bool)
         idx = np.clip(np.searchsorted(tp, t, side="right") - 1, 0, tp.size - 1)
-        return np.abs(p[idx]) >= self.planes_limit_rad - 1e-6
+        return at_planes_limit(p[idx], self.planes_limit_rad)
 
     def metrics(self) -> TrackingMetrics:
         """Tracking metrics (:func:`cagetrack.metrics.tracking_metrics`) of the run."""

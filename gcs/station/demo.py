@@ -6,9 +6,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
-from cagetrack.metrics import TextEvent, handoff_time_s
+from cagetrack.metrics import TextEvent, at_planes_limit, handoff_time_s
 from cagetrack.scenario import load_scenario
 from cagetrack.trace import Trace
 from gcs.station.launch import free_port_at, start_system, transport_string
@@ -66,7 +64,7 @@ def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path
         return DemoResult(f"{sc.name}: no trace", [], notes, 1)
     tr = read_trace(system.trace_path)
     # the sim bridge does not know the controller's flag: saturated is the planes at their limit
-    saturated = np.abs(tr.planes_rad) >= sc.planes_limit_rad - 1e-9
+    saturated = at_planes_limit(tr.planes_rad, sc.planes_limit_rad)
     m = tr.metrics(saturated=saturated, handoff_s=handoff_from_events(system.events()))
     mode = "real time" if realtime else "lockstep"
     rows = list(m.rows()) + [

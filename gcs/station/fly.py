@@ -35,7 +35,7 @@ import numpy as np
 
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
-from cagetrack.metrics import TextEvent, TrackingMetrics, handoff_time_s, tracking_metrics
+from cagetrack.metrics import TextEvent, TrackingMetrics, at_planes_limit, handoff_time_s, tracking_metrics
 from cagetrack.node import StopFlag
 from cagetrack.recording import read_tlogs
 from cagetrack.scenario import Scenario, load_scenario
@@ -132,7 +132,7 @@ def read_recordings(files: list[Path], scenario: Scenario, vehicle: int = mm.VEH
     d, c, p = series.depth_m[steps], series.cage_depth_m[steps], series.planes_rad[steps]
     events = [Ev(e.t_s, TextEvent(e.t_s, e.text).kind, e.text) for e in series.events]
     return TlogTrace(scenario, list(files), series.t_s[steps], d, c, d - c, p,
-                     np.abs(p) >= scenario.planes_limit_rad - 1e-6,  # float32 on the wire
+                     at_planes_limit(p, scenario.planes_limit_rad),
                      series.source[steps], events, list(series.heartbeats), list(series.frames))
 
 
