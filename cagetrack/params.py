@@ -31,6 +31,11 @@ def _float32(x: float) -> float:
     return float(np.float32(x))
 
 
+def valid_param_name(name: str) -> bool:
+    """1 to 16 printable ASCII characters: what round-trips through MAVLink's char[16] param_id."""
+    return 0 < len(name) <= MAX_NAME_LEN and name.isascii() and name.isprintable()
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     """One tunable.
@@ -63,7 +68,7 @@ class ParamSpec:
 
     def __post_init__(self) -> None:
         # MAVLink's param_id is char[16]: a longer, non-ASCII or control-character name would not round-trip
-        if not (0 < len(self.name) <= MAX_NAME_LEN and self.name.isascii() and self.name.isprintable()):
+        if not valid_param_name(self.name):
             raise CagetrackError(f"parameter name {self.name!r} must be 1..{MAX_NAME_LEN} printable ASCII chars")
         if not self.minimum <= self.default <= self.maximum:
             raise CagetrackError(f"{self.name}: default {self.default} outside its range")

@@ -59,7 +59,7 @@ import numpy as np
 from cagetrack.cage import CageMotion
 from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError
 from cagetrack.modes import Mode
-from cagetrack.params import MAX_NAME_LEN
+from cagetrack.params import MAX_NAME_LEN, valid_param_name
 
 # Package data, so a non-editable install finds them too. A Path (not only a Traversable):
 # a scenario's relative coefficient references resolve beside its file; wheels install unzipped.
@@ -495,9 +495,9 @@ def _validate(doc: dict[str, Any]) -> tuple[dict[str, dict[str, Any]], list[Cage
                 problems.append(CagetrackError(_unknown_key(table_name, key)))
                 continue
             try:
-                if table.any_key is not None and not 0 < len(key) <= MAX_NAME_LEN:
-                    raise CagetrackError(f"{table_name}.{key}: a parameter name has 1 to {MAX_NAME_LEN} characters "
-                                         "(MAVLink's param_id)")
+                if table.any_key is not None and not valid_param_name(key):
+                    raise CagetrackError(f"{table_name}.{key}: a parameter name has 1 to {MAX_NAME_LEN} characters, "
+                                         "printable ASCII (MAVLink's param_id)")
                 accepted[table_name][key] = _check_value(f"{table_name}.{key}", spec, value)
             except CagetrackError as exc:
                 problems.append(exc)

@@ -293,6 +293,7 @@ class TraceBuilder:
         self.unknown = frozenset(unknown)
         _check_names(self.unknown, "unknown column")
         self.columns = tuple(c for c in TRACE_COLUMNS if c not in self.unknown)
+        self._column_set = frozenset(self.columns)  # append() checks every step's row against it
         self._rows: list[dict[str, float | bool | str]] = []
 
     def __len__(self) -> int:
@@ -307,9 +308,9 @@ class TraceBuilder:
         CagetrackError
             A known column missing, or a column that is unknown or not a trace column.
         """
-        if row.keys() != set(self.columns):
-            missing = sorted(set(self.columns) - row.keys())
-            extra = sorted(row.keys() - set(self.columns))
+        if row.keys() != self._column_set:
+            missing = sorted(self._column_set - row.keys())
+            extra = sorted(row.keys() - self._column_set)
             raise CagetrackError(f"trace row: missing {missing}, not expected {extra}")
         self._rows.append(row)
 

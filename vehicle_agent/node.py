@@ -30,6 +30,7 @@ import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NoReturn
 
 from pymavlink import mavftp_op
 from pymavlink.dialects.v20.common import MAVLink_message
@@ -400,7 +401,7 @@ class AgentNode:
             self._param_error(msg, name)
         self._param_value(name)
 
-    def _param_error(self, msg: MAVLink_message, name: str) -> None:
+    def _param_error(self, msg: MAVLink_message, name: str) -> NoReturn:
         """PARAM_ERROR DOES_NOT_EXIST to the requester, then refuse (the STATUSTEXT gives the reason).
 
         PARAM_ERROR is in common.xml (id 345, work in progress); clients that do not know it drop it and see
@@ -416,13 +417,7 @@ class AgentNode:
         if name not in self.core.ctx.params:
             self._param_error(msg, name)
         try:
-            value = mm.param_set_value(msg)
-        except ValueError as exc:
-            self.say(f"PARAM_SET {name} refused, kept {self.core.ctx.params[name]:g}: {exc}", "warning")
-            self._param_value(name)
-            return
-        try:
-            self.core.set_param(name, value)
+            self.core.set_param(name, mm.param_set_value(msg))
         except ValueError as exc:
             self.say(f"PARAM_SET {name} refused, kept {self.core.ctx.params[name]:g}: {exc}", "warning")
         else:

@@ -26,11 +26,9 @@ from cagetrack.errors import CagetrackError
 from cagetrack.mission import MissionItem, item_from_msg
 from cagetrack.modes import Mode
 from gcs.operator.fleet_link import FleetLink
-from gcs.operator.mission_client import MissionUpload, mission_result_name
+from gcs.operator.mission_client import RETRIES, TIMEOUT_S, MissionUpload, mission_result_name
 
 COMPID = mm.VEHICLE_COMPID
-TIMEOUT_S = 1.5
-RETRIES = 5
 
 
 class _Reasons:
