@@ -286,8 +286,6 @@ class AgentNode:
         stepped = self.runner.step(sensed, sp)
         if stepped.start_refusal is not None:
             log.warning("start mode not yet possible (%s): retrying each step", stepped.start_refusal)
-        for text, severity in stepped.notes:
-            self.say(text, severity)
         res, planes = stepped.result, stepped.planes_rad
         t_us = s.time_usec
         self.steps += 1

@@ -9,10 +9,11 @@ test signal added to the command. :class:`vehicle_agent.node.AgentNode` wraps it
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from cagetrack.errors import ModeChangeRefused
+from cagetrack.events import Event
 from cagetrack.modes import Mode
 from cagetrack.vehicle import load_coefficients
 from vehicle_agent.cage_target import CageSetpoint
@@ -39,17 +40,14 @@ class Stepped:
     planes_rad : float
         Sent to the actuator: the controller's command plus any test signal, clipped.
     result : StepResult
-        The core's step (mode, telemetry, events).
-    notes : list of (str, str)
-        Texts and severities for the operator beyond ``result.events`` (programme refusals
-        and its end), each said once.
+        The core's step (mode, telemetry, events; the programme's refusals and its end are
+        events of the step too, kind ``"programme"``, each said once).
     start_refusal : str or None
         Why the start mode could not be entered on the first step (it is retried each step).
     """
 
     planes_rad: float
     result: StepResult
-    notes: list[tuple[str, str]] = field(default_factory=list)
     start_refusal: str | None = None
 
 
@@ -87,7 +85,7 @@ class StepRunner:
     def step(self, sample: SensorSample, setpoint: CageSetpoint | None = None) -> Stepped:
         """Take one step on ``sample`` (and the setpoint stamped for it, if any)."""
         core = self.core
-        notes: list[tuple[str, str]] = []
+        said: list[Event] = []  # the programme's, added to the step's events after control()
         start_refusal: str | None = None
         if setpoint is not None:
             core.push_setpoint(setpoint)
@@ -101,8 +99,9 @@ class StepRunner:
                 # e.g. DEPTH_MAX_M lowered in flight below a scheduled depth: the old target is
                 # kept, and said once per reason (not at every step the schedule asks again)
                 if str(exc) != self._program_refusal:
-                    notes.append((f"scenario hold depth refused at t = {sample.t_s:.3f} s, target kept: {exc}",
-                                  "warning"))
+                    said.append(Event(sample.t_s, "programme",
+                                      f"scenario hold depth refused at t = {sample.t_s:.3f} s, target kept: {exc}",
+                                      "warning"))
                 self._program_refusal = str(exc)
         if self.start_mode is not None:
             # Entered at the first step whose preconditions hold (in real time the first
@@ -120,7 +119,9 @@ class StepRunner:
             planes = self.program.planes_rad(sample.t_s, res.planes_rad, res.mode)
             if self.program.ended is not None and not self._program_end_said:
                 self._program_end_said = True
-                notes.append((f"scenario programme ended ({self.program.ended}): no more scenario hold "
-                              "targets or planes test signal", "info"))
+                said.append(Event(sample.t_s, "programme",
+                                  f"scenario programme ended ({self.program.ended}): no more scenario hold "
+                                  "targets or planes test signal"))
+        res.events.extend(said)
         self.steps += 1
-        return Stepped(planes, res, notes, start_refusal)
+        return Stepped(planes, res, start_refusal)
