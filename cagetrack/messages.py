@@ -232,7 +232,6 @@ def decode_hil(state: mavlink.MAVLink_message, sensor: mavlink.MAVLink_message,
 def actuator_msg(time_usec: int, planes_rad: float) -> mavlink.MAVLink_message:
     """HIL_ACTUATOR_CONTROLS: controls[0] = planes / PLANES_FULL_SCALE_RAD, time echoed."""
     _finite(planes_rad=planes_rad)
-    _fits_float32(planes_rad=planes_rad)
     if not -PLANES_FULL_SCALE_RAD <= planes_rad <= PLANES_FULL_SCALE_RAD:  # the control is normalised to -1 .. 1
         raise OutOfRangeError(f"planes {planes_rad} rad beyond the full scale +-{PLANES_FULL_SCALE_RAD} rad")
     controls = [planes_rad / PLANES_FULL_SCALE_RAD] + [0.0] * 15
