@@ -2,7 +2,9 @@
 
 A :class:`ParamStore` holds the current values and refuses a non-finite or out-of-range
 value with a clear reason, keeping the old value (ArduPilot ``@Param``, PX4 params.yaml).
-Names are at most 16 characters so they fit MAVLink's PARAM_* ``param_id``.
+Names are at most 16 characters so they fit MAVLink's PARAM_* ``param_id``. Rules between
+parameters (:class:`ParamRule`, e.g. a minimum below its maximum) are declared as data too and
+checked on every change, all-or-nothing.
 """
 
 from __future__ import annotations
@@ -96,18 +98,96 @@ class ParamSpec:
         return value
 
 
-class ParamStore(Mapping[str, float]):
-    """Current values of a set of :class:`ParamSpec`, validated on every set."""
+@dataclass(frozen=True)
+class ParamRule:
+    """An order two parameters must keep: ``low`` below ``high`` (at most, unless ``strict``).
 
-    def __init__(self, specs: Iterable[ParamSpec], values: Mapping[str, float] | None = None):
+    Attributes
+    ----------
+    low, high : str
+        Parameter names.
+    strict : bool
+        ``low < high`` if True, else ``low <= high``.
+    when : tuple of str
+        The parameters whose change checks the rule (both when empty). A target kept inside
+        limits names only the target: setting it outside is refused, but tightening the limits
+        past it never is (it is refused where it is used, with the limits of that moment).
+    why : str
+        What would break, said in the refusal.
+    """
+
+    low: str
+    high: str
+    strict: bool = False
+    when: tuple[str, ...] = ()
+    why: str = ""
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The parameters whose change checks the rule."""
+        return self.when or (self.low, self.high)
+
+    def broken(self, values: Mapping[str, float], units: Mapping[str, str]) -> str | None:
+        """Why ``values`` break the rule, or None when they keep it."""
+        lo, hi = values[self.low], values[self.high]
+        if lo < hi or (lo == hi and not self.strict):
+            return None
+        order = "below" if self.strict else "at most"
+
+        def quantity(name: str, value: float) -> str:
+            unit = units.get(name, "-")
+            return f"{name} {value:g}" + ("" if unit in ("-", "", "enum", "bool") else f" {unit}")
+
+        text = f"{quantity(self.low, lo)} must be {order} {quantity(self.high, hi)}"
+        return f"{text}: {self.why}" if self.why else text
+
+
+class ParamStore(Mapping[str, float]):
+    """Current values of a set of :class:`ParamSpec`, validated on every set.
+
+    Parameters
+    ----------
+    specs : iterable of ParamSpec
+    values : mapping of str to float, optional
+        Set over the defaults all together (:meth:`update`): the rules see them as one change.
+    rules : iterable of ParamRule
+        Checked on :meth:`set`, :meth:`update` and :meth:`load_toml`; a change that breaks one
+        is refused with the reason and changes nothing.
+    """
+
+    def __init__(self, specs: Iterable[ParamSpec], values: Mapping[str, float] | None = None,
+                 rules: Iterable[ParamRule] = ()):
         self.specs: dict[str, ParamSpec] = {}
         for spec in specs:
             if spec.name in self.specs:
                 raise CagetrackError(f"parameter {spec.name} declared twice")
             self.specs[spec.name] = spec
+        self.rules = tuple(rules)
+        for rule in self.rules:
+            for name in (rule.low, rule.high, *rule.when):
+                self.spec(name)  # a rule on an undeclared name is a declaration error
         self._values = {name: spec.default for name, spec in self.specs.items()}
-        for name, value in (values or {}).items():
-            self.set(name, value)
+        self.update(values or {})
+
+    def _check_rules(self, candidate: Mapping[str, float], changed: Iterable[str]) -> None:
+        changed = set(changed)
+        units = {name: spec.unit for name, spec in self.specs.items()}
+        for rule in self.rules:
+            if changed.intersection(rule.names) and (why := rule.broken(candidate, units)) is not None:
+                raise OutOfRangeError(why)
+
+    def update(self, values: Mapping[str, float]) -> list[str]:
+        """Validate and store several values as one change; all-or-nothing.
+
+        Returns
+        -------
+        list of str
+            Names that were set.
+        """
+        staged = {name: self.spec(name).validate(value) for name, value in values.items()}
+        self._check_rules({**self._values, **staged}, staged)
+        self._values.update(staged)
+        return list(staged)
 
     def spec(self, name: str) -> ParamSpec:
         """The declaration of ``name``; unknown names raise with the known ones listed."""
@@ -121,6 +201,7 @@ class ParamStore(Mapping[str, float]):
     def set(self, name: str, value: float) -> float:
         """Validate and store; on refusal the old value stays."""
         accepted = self.spec(name).validate(value)
+        self._check_rules({**self._values, name: accepted}, (name,))
         self._values[name] = accepted
         return accepted
 
@@ -144,7 +225,9 @@ class ParamStore(Mapping[str, float]):
 
     def copy(self) -> ParamStore:
         """An independent store with the same specs and values."""
-        return ParamStore(self.specs.values(), dict(self._values))
+        store = ParamStore(self.specs.values(), rules=self.rules)
+        store._values = dict(self._values)  # already valid together: no re-check (and no order to get wrong)
+        return store
 
     def to_toml(self) -> str:
         """The values as a TOML ``[params]`` table, with unit and description comments."""
@@ -154,7 +237,7 @@ class ParamStore(Mapping[str, float]):
         return "\n".join(lines) + "\n"
 
     def load_toml(self, path: str | Path) -> list[str]:
-        """Set every value of a ``[params]`` table; all-or-nothing.
+        """Set every value of a ``[params]`` table as one change (:meth:`update`); all-or-nothing.
 
         Returns
         -------
@@ -171,8 +254,6 @@ class ParamStore(Mapping[str, float]):
         if not isinstance(table, dict):
             raise CagetrackError(f"{p}: params must be a [params] table, not {type(table).__name__}")
         try:
-            staged = {name: self.spec(name).validate(value) for name, value in table.items()}
+            return self.update(table)
         except CagetrackError as exc:
             raise type(exc)(f"{p}: {exc}") from exc
-        self._values.update(staged)
-        return list(staged)

@@ -5,7 +5,9 @@ Pure data and controllers; no sockets and no clock (time comes in with each samp
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 from cagetrack.errors import OutOfRangeError, require_finite
@@ -13,9 +15,30 @@ from cagetrack.events import Event as Event  # re-exported: the traces (shared l
 from cagetrack.params import ParamStore
 from cagetrack.vehicle import VehicleCoefficients, design_model
 from vehicle_agent.cage_target import CageTarget
-from vehicle_agent.controllers.error_space import ErrorSpaceController, design_error_space
+from vehicle_agent.controllers.error_space import ErrorSpaceController, ErrorSpaceDesign, design_error_space
 from vehicle_agent.controllers.sliding_mode import SlidingModeController, SlidingModeGains
-from vehicle_agent.params import poles_from_params
+from vehicle_agent.params import CAGE_PARAMS, ES_CONTROLLER_PARAMS, ES_DESIGN_PARAMS, SMC_PARAMS, poles_from_params
+
+#: Error-space designs kept (by their inputs): a ground station toggling a design parameter
+#: between a few values redesigns each once; a sweep through many values keeps memory bounded.
+DESIGN_CACHE_SIZE = 32
+
+#: The controllers' sample time (the HIL sensor rate, 8 Hz).
+CONTROL_DT_S = 0.125
+
+
+@functools.lru_cache(maxsize=DESIGN_CACHE_SIZE)
+def error_space_design(coeffs: VehicleCoefficients, cage_period_s: float, poles: str | tuple[complex, ...],
+                       dt_s: float = CONTROL_DT_S) -> ErrorSpaceDesign:
+    """:func:`design_error_space` on the design model of ``coeffs``, memoised by its inputs.
+
+    The cached design is shared by every controller built on it, so its arrays are made
+    read-only. A refused design (DesignError) is not cached.
+    """
+    design = design_error_space(design_model(coeffs), cage_period_s, poles, dt_s)
+    for array in (design.E, design.F, design.poles, design.K, design.Ec, design.Fc, design.Ecd, design.Fcd):
+        array.flags.writeable = False
+    return design
 
 #: What any vehicle's sensors can read, per SensorSample field: (min, max). Far wider than ARIES
 #: flies; a reading outside is a sensor or link fault, not a state to control on.
@@ -106,25 +129,48 @@ class VehicleContext:
         """Record an event for telemetry."""
         self.events.append(Event(self.t_s, kind, text, severity))
 
-    def rebuild_controllers(self) -> None:
+    def rebuild_controllers(self, changed: Iterable[str] | None = None) -> None:
         """(Re)design the controllers from the current parameters.
+
+        Parameters
+        ----------
+        changed : iterable of str, optional
+            The parameters that changed: only what depends on them is rebuilt (the error-space
+            design only for its own inputs, :data:`vehicle_agent.params.ES_DESIGN_PARAMS`,
+            and then from the memo :func:`error_space_design` when those inputs were seen
+            before); nothing for a parameter no controller is built from. None: everything.
 
         Raises DesignError (and changes nothing) when the parameters give no design.
         """
+        names = None if changed is None else set(changed)
         p = self.params
-        design = design_error_space(design_model(self.coeffs), p["CAGE_PERIOD_S"],
-                                    poles_from_params(p), dt_s=0.125)
+
+        def touched(group: frozenset[str]) -> bool:
+            return names is None or not names.isdisjoint(group)
+
         limit = min(p["PLANES_LIM_RAD"], self.coeffs.planes_limit_rad)
-        es = ErrorSpaceController(design, gate_m=p["ES_GATE_M"], planes_limit_rad=limit,
-                                  anti_windup=bool(p["ES_ANTIWINDUP"]),
-                                  aw_rate_rad_s=p["ES_AW_RATE"])
-        gains = SlidingModeGains(gain=p["SMC_GAIN"], eta=p["SMC_ETA"], phi=p["SMC_PHI"])
-        self.smc = SlidingModeController(gains, planes_limit_rad=limit)
+        es = smc = None
         old = getattr(self, "es", None)
-        if old is not None:
-            es.xcom = old.xcom.copy()
-        self.es = es
-        if hasattr(self, "cage"):
+        if old is None or touched(ES_DESIGN_PARAMS | ES_CONTROLLER_PARAMS):
+            design = old.design if old is not None and not touched(ES_DESIGN_PARAMS) else None
+            if design is None:
+                poles = poles_from_params(p)
+                key = poles if isinstance(poles, str) else tuple(complex(x) for x in poles)
+                design = error_space_design(self.coeffs, float(p["CAGE_PERIOD_S"]), key, CONTROL_DT_S)
+            es = ErrorSpaceController(design, gate_m=p["ES_GATE_M"], planes_limit_rad=limit,
+                                      anti_windup=bool(p["ES_ANTIWINDUP"]), aw_rate_rad_s=p["ES_AW_RATE"])
+            if old is not None:  # a redesign in flight continues the compensator where it was
+                es.xcom = old.xcom.copy()
+                es.gate_open = old.gate_open
+        if getattr(self, "smc", None) is None or touched(SMC_PARAMS):
+            gains = SlidingModeGains(gain=p["SMC_GAIN"], eta=p["SMC_ETA"], phi=p["SMC_PHI"])
+            smc = SlidingModeController(gains, planes_limit_rad=limit)
+        # built all before any is kept: a refusal above changes nothing
+        if es is not None:
+            self.es = es
+        if smc is not None:
+            self.smc = smc
+        if hasattr(self, "cage") and touched(CAGE_PARAMS):
             self.cage.period_s = p["CAGE_PERIOD_S"]
             self.cage.stale_s = p["SP_STALE_S"]
 

@@ -57,15 +57,21 @@ class VehicleCore:
         return self.modes.set_mode(new, reason)
 
     def set_param(self, name: str, value: float) -> float:
-        """Set a tunable, redesigning the controllers; refused values change nothing."""
+        """Set a tunable, rebuilding what is built from it; refused values change nothing.
+
+        The value a parameter already has changes nothing (no redesign); a parameter no
+        controller is built from rebuilds nothing (:meth:`VehicleContext.rebuild_controllers`).
+        Raises ValueError with the reason (range, a rule between parameters, no design).
+        """
         store = self.ctx.params
         old = store[name]
         accepted = store.set(name, value)
+        if accepted == old:
+            return accepted
         try:
-            self.ctx.rebuild_controllers()
+            self.ctx.rebuild_controllers((name,))
         except ValueError:
-            store.set(name, old)
-            self.ctx.rebuild_controllers()
+            store.set(name, old)  # the controllers were not touched: nothing to rebuild back
             raise
         return accepted
 

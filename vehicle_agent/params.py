@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD, ParamSpec, ParamStore
+from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD, ParamRule, ParamSpec, ParamStore
 from vehicle_agent.controllers.error_space import POLE_SETS
 
 POLE_SET_NAMES = ("tracking", "damped", "custom")
@@ -44,13 +44,40 @@ SPECS: tuple[ParamSpec, ...] = (
     *_custom_pole_specs(),
 )
 
+# --- rules between parameters (checked on PARAM_SET, on a scenario's [params], on a file load) ---
+# The depth window must be a window. A default target (HOLD_DEPTH_M, MIS_DEPTH_M) set outside it
+# is refused at once, as depth hold or the mission would refuse it later; but the window itself
+# may always be tightened past a target (an operator closing in the limits in shallow water must
+# not be made to move the targets first): that target is then refused where it is used (mode
+# entry, mission start) with the limits of that moment.
+RULES: tuple[ParamRule, ...] = (
+    ParamRule("DEPTH_MIN_M", "DEPTH_MAX_M", strict=True,
+              why="an empty depth window refuses every setpoint and every depth hold"),
+    *(rule for target, use in (("HOLD_DEPTH_M", "depth hold"), ("MIS_DEPTH_M", "the mission"))
+      for rule in (ParamRule("DEPTH_MIN_M", target, when=(target,),
+                             why=f"{use} would refuse a target outside the depth limits"),
+                   ParamRule(target, "DEPTH_MAX_M", when=(target,),
+                             why=f"{use} would refuse a target outside the depth limits"))),
+)
+
+# --- what a change rebuilds (VehicleContext.rebuild_controllers); any other parameter is read where it is used ---
+#: The error-space design's inputs (pole placement and the internal model: python-control, about a millisecond).
+ES_DESIGN_PARAMS = frozenset({"CAGE_PERIOD_S", "ES_POLE_SET",
+                              *(f"ES_P{i}_{part}" for i in range(1, 6) for part in ("RE", "IM"))})
+#: The error-space controller's own settings (built on the design, which is kept).
+ES_CONTROLLER_PARAMS = frozenset({"ES_GATE_M", "ES_ANTIWINDUP", "ES_AW_RATE", "PLANES_LIM_RAD"})
+#: The sliding-mode controller's settings.
+SMC_PARAMS = frozenset({"SMC_GAIN", "SMC_ETA", "SMC_PHI", "PLANES_LIM_RAD"})
+#: The cage target's settings (no controller is rebuilt for them).
+CAGE_PARAMS = frozenset({"CAGE_PERIOD_S", "SP_STALE_S"})
+
 #: The thesis's experiment: both improvements off.
 THESIS_OVERRIDES = {"ES_ANTIWINDUP": 0, "ES_BUMPLESS": 0}
 
 
 def default_params(**overrides: float) -> ParamStore:
     """A fresh store with the product defaults, then ``overrides`` (validated)."""
-    return ParamStore(SPECS, overrides)
+    return ParamStore(SPECS, overrides, RULES)
 
 
 def poles_from_params(params: ParamStore) -> str | np.ndarray:

@@ -18,7 +18,7 @@ SPEC_IDS = [s.name for s in SPECS]
 @pytest.mark.parametrize("spec", SPECS, ids=SPEC_IDS)
 def test_declared_bounds_are_accepted(spec):
     """A value exactly at a parameter's minimum or maximum is accepted and stored as given."""
-    store = default_params()
+    store = default_params(DEPTH_MAX_M=200.0)  # the widest depth window: every bound alone keeps the RULES
     for bound in (spec.minimum, spec.maximum):
         assert store.set(spec.name, bound) == bound
         assert store[spec.name] == bound

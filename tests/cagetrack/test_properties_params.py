@@ -87,7 +87,7 @@ def test_set_accepts_every_value_inside_the_bounds_and_refuses_every_value_outsi
     spec = SPEC[name]
     if isinstance(value, bool) or not isinstance(value, int | float):
         return
-    store = default_params()
+    store = default_params(DEPTH_MAX_M=200.0)  # the widest depth window: a bound alone keeps the RULES
     if isinstance(value, int) and abs(value) > 2**1000:  # beyond any float: far outside every range
         with pytest.raises(CagetrackError):
             store.set(name, value)
@@ -112,7 +112,7 @@ def test_every_value_a_param_set_can_carry_for_the_declared_range_is_accepted(na
     if spec.integer:
         value = float(round(value))
     for v in (value, spec.minimum, spec.maximum):
-        store = default_params()
+        store = default_params(DEPTH_MAX_M=200.0)  # the widest depth window: a bound alone keeps the RULES
         assert f32(store.set(name, f32(v))) == f32(v)
 
 

@@ -143,7 +143,8 @@ def test_depth_hold_telemetry_is_eq18_with_the_target_as_command():
 def test_depth_hold_uses_the_commanded_depth_over_the_parameter():
     """A commanded hold depth inside the limits is accepted even when HOLD_DEPTH_M is beyond them, and it is
     the target flown."""
-    core = VehicleCore(params=default_params(HOLD_DEPTH_M=50.0))
+    core = VehicleCore(params=default_params(DEPTH_MAX_M=60.0, HOLD_DEPTH_M=50.0))
+    core.set_param("DEPTH_MAX_M", 20.0)  # the window may be tightened past the target (RULES)
     core.sense(sample(0.0))
     core.set_hold_depth(5.0)
     core.set_mode(Mode.DEPTH_HOLD, "test")
@@ -153,7 +154,8 @@ def test_depth_hold_uses_the_commanded_depth_over_the_parameter():
 def test_depth_hold_refusal_names_the_hold_depth_and_the_limits():
     """With no commanded depth, HOLD_DEPTH_M = 50 m beyond DEPTH_MAX_M = 20 m is refused with exactly
     'hold depth 50 m outside the depth limits [0, 20] m'."""
-    core = VehicleCore(params=default_params(HOLD_DEPTH_M=50.0))
+    core = VehicleCore(params=default_params(DEPTH_MAX_M=60.0, HOLD_DEPTH_M=50.0))
+    core.set_param("DEPTH_MAX_M", 20.0)  # the window may be tightened past the target (RULES)
     core.sense(sample(0.0))
     with pytest.raises(ModeChangeRefused) as info:
         core.set_mode(Mode.DEPTH_HOLD, "test")
