@@ -390,8 +390,9 @@ def params_load(path: Path = typer.Argument(..., help="file written by `params s
                 vehicle: Vehicle = 1,
                 listen: Listen = DEFAULT_LISTEN,
                 wait_s: Wait = 10.0) -> None:
-    """Set every parameter in a file; stops at the first refusal and says which."""
-    from gcs.operator.vehicle_ops import load_params, param_set
+    """Set every parameter in a file; a refused one is retried after the rest (rules between parameters), and
+    the load stops saying which when nothing more can be set."""
+    from gcs.operator.vehicle_ops import load_params, param_set_all
 
     try:
         values = load_params(path)
@@ -399,9 +400,7 @@ def params_load(path: Path = typer.Argument(..., help="file written by `params s
         fail(str(exc), "write one with: cagetrack gcs params save FILE")
         return
     with vehicle_session(listen, vehicle, wait_s, "setting parameters") as (link, progress):
-        for i, (k, v) in enumerate(values.items(), start=1):
-            param_set(link, vehicle, k, v)
-            progress(i, len(values))
+        param_set_all(link, vehicle, values, progress)
     console.print(f"{len(values)} parameters loaded from {path}")
 
 

@@ -158,6 +158,31 @@ def param_set(link: FleetLink, sysid: int, name: str, value: float) -> float:
                          "check the name with: cagetrack gcs params list")
 
 
+def param_set_all(link: FleetLink, sysid: int, values: dict[str, float],
+                  progress: Callable[[int, int], None] | None = None) -> None:
+    """Set several parameters, one PARAM_SET each, in passes: a value the vehicle refuses is tried again
+    after the others, since a rule between parameters may need another set first (a file moving the
+    depth window deeper sets DEPTH_MIN_M before DEPTH_MAX_M, refused until DEPTH_MAX_M is raised).
+    Stops when a pass sets nothing, raising the first refusal left (CagetrackError with the vehicle's reason).
+    """
+    pending = dict(values)
+    done = 0
+    while pending:
+        refused: dict[str, CagetrackError] = {}
+        for name, value in pending.items():
+            try:
+                param_set(link, sysid, name, value)
+            except CagetrackError as exc:
+                refused[name] = exc
+                continue
+            done += 1
+            if progress is not None:
+                progress(done, len(values))
+        if len(refused) == len(pending):
+            raise next(iter(refused.values()))
+        pending = {name: pending[name] for name in refused}
+
+
 def save_params(params: dict[str, float], path: Path) -> None:
     """Write a MAVProxy-style parameter file (``NAME VALUE`` per line)."""
     Path(path).write_text("".join(f"{k:<16} {v:.9g}\n" for k, v in params.items()))

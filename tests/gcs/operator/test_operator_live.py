@@ -137,6 +137,23 @@ def test_params_list_save_and_load(fleet, tmp_path):
     assert res.returncode == 2 and "not found" in res.stderr
 
 
+def test_params_load_orders_sets_that_depend_on_each_other(fleet, tmp_path):
+    """A file moving vehicle 2's depth window to [30, 60] (DEPTH_MIN_M first, refused until DEPTH_MAX_M is raised)
+    loads whole; a file whose DEPTH_MAX_M 45 is below its DEPTH_MIN_M 50 is refused with the vehicle's reason."""
+    path = tmp_path / "deep.params"
+    path.write_text("DEPTH_MIN_M 30\nHOLD_DEPTH_M 40\nMIS_DEPTH_M 40\nDEPTH_MAX_M 60\n")
+    res = gcs("params", "load", str(path), "--vehicle", "2", "--listen", fleet)
+    assert res.returncode == 0, res.stderr
+    for name, value in (("DEPTH_MIN_M", 30), ("HOLD_DEPTH_M", 40), ("DEPTH_MAX_M", 60)):
+        got = gcs("params", "get", name, "--vehicle", "2", "--listen", fleet)
+        assert f"{name} = {value}" in got.stdout, got.stdout
+    path.write_text("DEPTH_MIN_M 50\nDEPTH_MAX_M 45\n")
+    res = gcs("params", "load", str(path), "--vehicle", "2", "--listen", fleet)
+    assert res.returncode == 2 and "must be below DEPTH_MAX_M" in res.stderr, res.stderr
+    path.write_text("DEPTH_MIN_M 0\nHOLD_DEPTH_M 3\nMIS_DEPTH_M 3\nDEPTH_MAX_M 20\n")  # back as the others expect
+    assert gcs("params", "load", str(path), "--vehicle", "2", "--listen", fleet).returncode == 0
+
+
 SEA_TRIAL = """QGC WPL 110
 0\t1\t1\t19\t40\t0\t0\t0\t0\t0\t3\t1
 1\t0\t1\t92\t1\t110\t0\t0\t0\t0\t0\t1
