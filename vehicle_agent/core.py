@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from cagetrack.errors import ModeChangeRefused, OutOfRangeError
 from cagetrack.modes import Mode
 from cagetrack.params import ParamStore
 from cagetrack.vehicle import VehicleCoefficients, load_coefficients
@@ -55,6 +56,46 @@ class VehicleCore:
     def set_mode(self, new: Mode | int | str, reason: str) -> Mode:
         """See :meth:`ModeManager.set_mode`."""
         return self.modes.set_mode(new, reason)
+
+    def start_mission(self, first: int = 0, last: int | None = None, reason: str = "mission start") -> Mode:
+        """Fly the mission from item ``first`` to item ``last`` (MAV_CMD_MISSION_START; None: the plan's end).
+
+        Enters MISSION, or restarts it when it is being flown: the explicit restart, since MISSION
+        asked for again by a mode change is a no-op.
+
+        Raises
+        ------
+        ModeChangeRefused
+            With the reason (no such item, a precondition); nothing changes.
+        """
+        mission = self.modes.mission
+        pending = mission.next_start
+        mission.start_at(first, last)
+        try:
+            if self.mode is Mode.MISSION:
+                return self.modes.restart(reason)
+            return self.modes.set_mode(Mode.MISSION, reason)
+        except ModeChangeRefused:
+            mission.start_at(*pending)
+            raise
+
+    def set_mission_current(self, seq: int) -> None:
+        """The current mission item (MISSION_SET_CURRENT): flying the mission, it continues at ``seq`` now;
+        otherwise the next entry starts there (no mode change, as the mission protocol asks).
+
+        Raises
+        ------
+        OutOfRangeError
+            No such item in the plan; nothing changes.
+        """
+        mission = self.modes.mission
+        if self.mode is Mode.MISSION:
+            mission.jump(self.ctx, seq)
+            return
+        why = mission.item_range_refusal(mission.current_plan(self.ctx), seq, None)
+        if why is not None:
+            raise OutOfRangeError(why)
+        mission.start_at(seq)
 
     def set_param(self, name: str, value: float) -> float:
         """Set a tunable, rebuilding what is built from it; refused values change nothing.

@@ -82,6 +82,28 @@ class ModeManager:
         self.ctx.emit("mode", f"mode {previous.mode.label} -> {target.label} ({reason})", "notice")
         return target
 
+    def restart(self, reason: str) -> Mode:
+        """Leave the active mode and enter it again, after its preconditions.
+
+        The one explicit re-entry (MAV_CMD_MISSION_START while flying the mission):
+        :meth:`set_mode` of the active mode never re-enters it.
+
+        Raises
+        ------
+        ModeChangeRefused
+            With the precondition that failed; the mode goes on as it was.
+        """
+        mode = self.active
+        why = mode.refusal(self.ctx)
+        if why is not None:
+            text = f"mode {mode.mode.label} restart refused: {why}"
+            self.ctx.emit("mode_refused", text, "warning")
+            raise ModeChangeRefused(text)
+        mode.exit(self.ctx)
+        mode.enter(self.ctx, mode)
+        self.ctx.emit("mode", f"mode {mode.mode.label} restarted ({reason})", "notice")
+        return mode.mode
+
     def run(self) -> StepOutput:
         """One step of the active mode."""
         return self.active.run(self.ctx)

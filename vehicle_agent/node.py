@@ -55,6 +55,13 @@ FTP_UNKNOWN_COMMAND = 7  # MAVLink FTP NAK error codes (pymavlink.mavftp.FtpErro
 FTP_FILE_NOT_FOUND = 10
 
 
+def _item_number(value: float, what: str) -> int:
+    """A mission item number from a float command parameter: whole, 0..65535 (MAVLink's uint16 seq)."""
+    if not math.isfinite(value) or value != int(value) or not 0 <= value <= 0xFFFF:
+        raise CagetrackError(f"{what} {value:g} is not a mission item number")
+    return int(value)
+
+
 @dataclass
 class _Upload:
     """State of a mission upload in progress (we are the receiver)."""
@@ -347,9 +354,71 @@ class AgentNode:
         if msg.tc1 == 0:
             self.links["ground"].send(mav.MAVLink_timesync_message(time.time_ns(), msg.ts1))
 
+    def _say_events(self) -> None:
+        """Say the events a command made at once (the step would say them a step later)."""
+        for ev in self.core.ctx.events:
+            self.say(ev.text, ev.severity)
+        self.core.ctx.events.clear()
+
+    def _mission_current(self) -> None:
+        """MISSION_CURRENT to everyone: the item being flown, or the one the next entry starts at."""
+        mission = self.core.modes.mission
+        flying = self.core.mode is Mode.MISSION
+        seq = mission.index if flying else mission.next_start[0]
+        total = len(mission._active) if flying else len(mission.current_plan(self.core.ctx))
+        self.links["ground"].send(mav.MAVLink_mission_current_message(seq, total, 0, 0))
+        self.last_mission_item = seq if flying else -1  # telemetry() repeats it only when it changes
+
+    def _mission_start(self, first_item: float, last_item: float) -> None:
+        """MAV_CMD_MISSION_START: fly the mission from param1 to param2 (0, -1 or NaN: to the plan's end).
+
+        Entering MISSION if needed, restarting it if flown; ACCEPTED, or DENIED with the reason.
+        """
+        cmd = mav.MAV_CMD_MISSION_START
+        try:
+            first = 0 if math.isnan(first_item) else _item_number(first_item, "first item")
+            last = None if math.isnan(last_item) or last_item in (0, -1) else _item_number(last_item, "last item")
+            self.core.start_mission(first, last, "ground station MISSION_START")
+        except CagetrackError as exc:
+            self.core.ctx.events.clear()  # the refusal event: the ACK's STATUSTEXT carries it
+            self.ack(cmd, mav.MAV_RESULT_DENIED, f"MISSION_START refused: {exc}")
+            return
+        self._say_events()
+        self.ack(cmd, mav.MAV_RESULT_ACCEPTED)
+        self.links["ground"].send(mm.heartbeat_vehicle(self.core.mode))
+        self._mission_current()
+
+    def _set_mission_current(self, seq: float, command: int | None) -> None:
+        """MISSION_SET_CURRENT / MAV_CMD_DO_SET_MISSION_CURRENT: the mission continues at ``seq`` (flying it) or
+        its next entry starts there; MISSION_CURRENT on success, a STATUSTEXT (and FAILED) on refusal."""
+        try:
+            if command is None or seq != -1:  # the command's -1: "no change" (we keep no jump counters to reset)
+                self.core.set_mission_current(_item_number(seq, "mission item"))
+        except CagetrackError as exc:
+            self.core.ctx.events.clear()
+            text = f"current mission item refused: {exc}"
+            if command is None:
+                self.say(text, "warning")
+            else:
+                self.ack(command, mav.MAV_RESULT_FAILED, text)
+            return
+        self._say_events()
+        if command is not None:
+            self.ack(command, mav.MAV_RESULT_ACCEPTED)
+        self._mission_current()
+
+    def on_mission_set_current(self, msg: MAVLink_message) -> None:
+        self._set_mission_current(msg.seq, None)
+
     def on_command_long(self, msg: MAVLink_message) -> None:
         if msg.command == mav.MAV_CMD_DO_SET_MODE:
             self._set_mode(msg.param2, "ground station DO_SET_MODE")
+            return
+        if msg.command == mav.MAV_CMD_MISSION_START:
+            self._mission_start(msg.param1, msg.param2)
+            return
+        if msg.command == mav.MAV_CMD_DO_SET_MISSION_CURRENT:
+            self._set_mission_current(msg.param1, msg.command)
             return
         # Ground stations poll some commands (MAVProxy: GET_HOME_POSITION every 2 s): explain once, then only ACK.
         log.debug("command %d not supported", msg.command)
@@ -451,7 +520,9 @@ class AgentNode:
     def on_mission_item_int(self, msg: MAVLink_message) -> None:
         up = self.upload
         if up is None:
-            raise CagetrackError("MISSION_ITEM_INT without an upload in progress")
+            # as ArduPilot: MAV_MISSION_ERROR ("not accepting mission items now") to the sender, and the reason
+            self._mission_ack(mav.MAV_MISSION_ERROR, *self._requester)
+            raise CagetrackError(f"{msg.get_type()} without an upload in progress")
         if msg.seq != up.next_seq:
             log.info("mission item %d out of sequence (want %d): re-requesting", msg.seq, up.next_seq)
             self._request_item()
@@ -475,10 +546,13 @@ class AgentNode:
             self._request_item()
             return
         self.upload = None
-        self.core.modes.mission.plan = tuple(up.items)
-        when = " (applies when MISSION is next entered)" if self.core.mode is Mode.MISSION else ""
+        self.core.modes.mission.load(tuple(up.items))
+        flying = self.core.mode is Mode.MISSION
+        when = " (applies when MISSION is next entered or restarted by MISSION_START)" if flying else ""
         self.say(f"mission of {len(up.items)} items accepted{when}")
         self._mission_ack(mav.MAV_MISSION_ACCEPTED, up.sysid, up.compid)
+
+    on_mission_item = on_mission_item_int  # the deprecated float form: the same fields this vehicle reads
 
     def on_mission_request_list(self, msg: MAVLink_message) -> None:
         plan = self.core.modes.mission.current_plan(self.core.ctx)
@@ -488,6 +562,7 @@ class AgentNode:
     def on_mission_request_int(self, msg: MAVLink_message) -> None:
         plan = self.core.modes.mission.current_plan(self.core.ctx)
         if not 0 <= msg.seq < len(plan):
+            self._mission_ack(mav.MAV_MISSION_INVALID_SEQUENCE, *self._requester)  # ends the download, as the spec asks
             raise CagetrackError(f"mission item {msg.seq} does not exist (0..{len(plan) - 1})")
         it = plan[msg.seq]
         self.links["ground"].send(mm.mission_item_msg(msg.get_srcSystem(), msg.get_srcComponent(), msg.seq,
@@ -496,7 +571,7 @@ class AgentNode:
     on_mission_request = on_mission_request_int  # old clients; we answer with the INT form
 
     def on_mission_clear_all(self, msg: MAVLink_message) -> None:
-        self.core.modes.mission.plan = None
+        self.core.modes.mission.load(None)
         self.say("mission cleared: MISSION flies the thesis mission from the parameters")
         self._mission_ack(mav.MAV_MISSION_ACCEPTED, msg.get_srcSystem(), msg.get_srcComponent())
 

@@ -2,10 +2,16 @@
 
 Default plan (section V.B): depth hold to the cage mean depth (MIS_DEPTH_M) for HANDOFF_S
 seconds, then cage tracking. The hand-off is reported as an event at the moment it happens.
+
+An entry starts at item 0 unless :meth:`MissionMode.start_at` named another item (and a last
+one) for the next entry: MAV_CMD_MISSION_START's first and last items, or a current item set
+while not flying the mission (MISSION_SET_CURRENT). While flying, :meth:`MissionMode.jump`
+continues at another item.
 """
 
 from __future__ import annotations
 
+from cagetrack.errors import OutOfRangeError
 from cagetrack.mission import MissionItem, thesis_mission
 from cagetrack.modes import Mode
 from vehicle_agent.context import StepOutput, VehicleContext
@@ -30,6 +36,36 @@ class MissionMode(VehicleMode):
         self._item_start_s = 0.0
         self.started_s = 0.0
         self.finished = False
+        #: The item after which the mission ends (MISSION_START's last item); None: the plan's last.
+        self.last_index: int | None = None
+        self._next_start: tuple[int, int | None] = (0, None)
+
+    def load(self, plan: tuple[MissionItem, ...] | None) -> None:
+        """A new plan (None: the thesis mission from the parameters) for the next entry, from its item 0."""
+        self.plan = plan
+        self._next_start = (0, None)
+
+    def start_at(self, first: int = 0, last: int | None = None) -> None:
+        """Start the next entry at item ``first`` and end the mission after item ``last`` (None: the plan's last).
+
+        Checked against the plan when the mission is entered (:meth:`refusal`).
+        """
+        self._next_start = (first, last)
+
+    @property
+    def next_start(self) -> tuple[int, int | None]:
+        """(first, last) item of the next entry."""
+        return self._next_start
+
+    @staticmethod
+    def item_range_refusal(plan: tuple[MissionItem, ...], first: int, last: int | None) -> str | None:
+        """Why ``first`` (and ``last``) are no items of ``plan`` to fly, or None."""
+        n = len(plan)
+        if not 0 <= first < n:
+            return f"mission item {first} does not exist (0..{n - 1})"
+        if last is not None and not first <= last < n:
+            return f"last mission item {last} must be in {first}..{n - 1}"
+        return None
 
     def current_plan(self, ctx: VehicleContext) -> tuple[MissionItem, ...]:
         """The uploaded plan, or the thesis mission from MIS_DEPTH_M and HANDOFF_S."""
@@ -41,20 +77,41 @@ class MissionMode(VehicleMode):
         if (why := super().refusal(ctx)) is not None:
             return why
         plan = self.current_plan(ctx)
+        first, last = self._next_start
+        if (why := self.item_range_refusal(plan, first, last)) is not None:
+            return why
         for i, item in enumerate(plan):
             if item.kind == "hold_depth":
                 try:
                     ctx.check_depth(item.depth_m, f"mission item {i} depth")
                 except ValueError as exc:
                     return str(exc)
-        if plan[0].kind == "track_cage" and ctx.cage.latest is None:
+        if plan[first].kind == "track_cage" and ctx.cage.latest is None:
             return "mission starts by tracking the cage but no cage-depth setpoint was received"
         return None
 
     def enter(self, ctx: VehicleContext, previous: VehicleMode | None) -> None:
         self._active = self.current_plan(ctx)
-        self.index = 0
+        self.index, self.last_index = self._next_start
+        self._next_start = (0, None)
         self.started_s = self._item_start_s = ctx.t_s
+        self.finished = False
+        self._begin_item(ctx)
+
+    def jump(self, ctx: VehicleContext, seq: int) -> None:
+        """Continue the mission being flown at item ``seq`` (MISSION_SET_CURRENT), from now.
+
+        Raises
+        ------
+        OutOfRangeError
+            No such item in the plan being flown; nothing changes.
+        """
+        if (why := self.item_range_refusal(self._active, seq, None)) is not None:
+            raise OutOfRangeError(why)
+        self.index = seq
+        if self.last_index is not None and seq > self.last_index:
+            self.last_index = None  # asked past MISSION_START's last item: the plan's end is the end again
+        self._item_start_s = ctx.t_s
         self.finished = False
         self._begin_item(ctx)
 
@@ -72,7 +129,8 @@ class MissionMode(VehicleMode):
 
     def _advance(self, ctx: VehicleContext) -> None:
         before = self.item.kind
-        if self.index + 1 >= len(self._active):
+        last = len(self._active) - 1 if self.last_index is None else self.last_index
+        if self.index >= last:
             if not self.finished:
                 self.finished = True
                 ctx.emit("mission", "mission complete; holding the last item")
