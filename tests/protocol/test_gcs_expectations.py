@@ -149,3 +149,71 @@ def test_param_set_int32_bytewise_and_unknown_names(mavutil_ground):
         assert seen["PARAM_ERROR"].error == mav.MAV_PARAM_ERROR_DOES_NOT_EXIST
         assert seen["PARAM_ERROR"].target_system == GCS_SYSID
         assert "unknown parameter" in seen["STATUSTEXT"].text, seen
+
+
+def _mission_start(m, first: float, last: float = 0) -> tuple:
+    """MAV_CMD_MISSION_START: its ACK, the MISSION_CURRENT after it (None if none within 3 s) and the texts seen."""
+    texts: list[str] = []
+    m.mav.command_long_send(1, 1, mav.MAV_CMD_MISSION_START, 0, first, last, 0, 0, 0, 0, 0)
+    ack = current = None
+    end = time.monotonic() + 10.0  # a guard: the loop ends once the ACK and the MISSION_CURRENT are in
+    while time.monotonic() < end and (ack is None or (ack.result == mav.MAV_RESULT_ACCEPTED and current is None)):
+        msg = m.recv_match(type=["COMMAND_ACK", "STATUSTEXT", "MISSION_CURRENT"], blocking=True, timeout=0.2)
+        if msg is None:
+            continue
+        if msg.get_type() == "STATUSTEXT":
+            texts.append(msg.text)
+        elif msg.get_type() == "MISSION_CURRENT":
+            current = msg if ack is not None else current
+        elif msg.command == mav.MAV_CMD_MISSION_START:
+            ack = msg
+    return ack, current, texts
+
+
+@pytest.mark.timeout(120)
+def test_mission_start_restarts_the_mission_from_an_item(mavutil_ground):
+    """In AUTO, MISSION_START from item 1 (cage tracking) is DENIED with the reason until a cage setpoint came, then
+    ACCEPTED to us with MISSION_CURRENT 1; MISSION_START 0 restarts item 0; a missing item is DENIED."""
+    m, system = mavutil_ground
+    _up(m)
+    ack, _, texts = _mission_start(m, 1)
+    assert ack is not None and ack.result == mav.MAV_RESULT_DENIED and ack.target_system == GCS_SYSID
+    assert "no cage-depth setpoint" in "".join(texts + _texts(m, 1.0)), texts  # chunked at 50 characters
+    m.mav.send(mm.setpoint_msg(1, 3.0, 0.0, 0.001))
+    ack, current, texts = _mission_start(m, 1)
+    assert ack.result == mav.MAV_RESULT_ACCEPTED and (ack.target_system, ack.target_component) == (GCS_SYSID,
+                                                                                                  GCS_COMPID)
+    assert current is not None and (current.seq, current.total) == (1, 2)
+    texts += _texts(m, 1.0)
+    assert any(t.startswith("mode mission restarted") for t in texts), texts
+    ack, current, texts = _mission_start(m, 0)
+    assert ack.result == mav.MAV_RESULT_ACCEPTED and current is not None and current.seq == 0
+    assert any(t.startswith("mission item 0: hold_depth") for t in texts + _texts(m, 1.0)), texts
+    ack, _, texts = _mission_start(m, 5)
+    assert ack.result == mav.MAV_RESULT_DENIED
+    assert "mission item 5 does not exist" in "".join(texts + _texts(m, 1.0)), texts
+    assert recv(m, "HEARTBEAT", 5, lambda h: h.get_srcSystem() == 1 and mavutil.mode_string_v10(h) == "AUTO")
+    assert system.alive("agent")
+
+
+@pytest.mark.timeout(120)
+def test_param_set_breaking_a_rule_is_refused_with_the_kept_value(mavutil_ground):
+    """PARAM_SET DEPTH_MIN_M 30 (above DEPTH_MAX_M 20) is answered PARAM_VALUE 0 (kept) and a STATUSTEXT naming
+    both; a cage setpoint at 3 m is still taken (the vehicle enters GUIDED on it)."""
+    m, _ = mavutil_ground
+    _up(m)
+    m.mav.param_set_send(1, 1, b"DEPTH_MIN_M", 30.0, mav.MAV_PARAM_TYPE_REAL32)
+    p, texts = None, []
+    end = time.monotonic() + 10.0  # a guard: the reason's text comes before the PARAM_VALUE
+    while time.monotonic() < end and p is None:
+        msg = m.recv_match(type=["PARAM_VALUE", "STATUSTEXT"], blocking=True, timeout=0.2)
+        if msg is not None and msg.get_type() == "STATUSTEXT":
+            texts.append(msg.text)
+        elif msg is not None and msg.param_id == "DEPTH_MIN_M":
+            p = msg
+    assert p is not None and p.param_value == 0.0
+    said = "".join(texts)
+    assert "DEPTH_MIN_M refused, kept 0" in said and "DEPTH_MIN_M 30 m must be below DEPTH_MAX_M 20 m" in said, said
+    m.mav.send(mm.setpoint_msg(1, 3.0, 0.0, 0.001))
+    _do_set_mode(m, 4)
+    assert recv(m, "HEARTBEAT", 20, lambda h: h.get_srcSystem() == 1 and mavutil.mode_string_v10(h) == "GUIDED")

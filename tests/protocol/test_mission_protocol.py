@@ -289,12 +289,53 @@ def test_stalled_upload_times_out(vehicle):
 
 
 @pytest.mark.timeout(180)
+def test_item_outside_an_upload_gets_a_mission_ack_error(vehicle):
+    """A MISSION_ITEM_INT (or a legacy MISSION_ITEM) with no upload in progress is answered MISSION_ACK ERROR, to
+    its sender, with a text saying why, and changes nothing."""
+    m, _ = vehicle
+    v2 = mm.mavlink
+    legacy = v2.MAVLink_mission_item_message(1, 1, 0, v2.MAV_FRAME_LOCAL_NED, v2.MAV_CMD_NAV_LOITER_TIME, 0, 1,
+                                             5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0, v2.MAV_MISSION_TYPE_MISSION)
+    for item in (item_msg(MissionItem("surface"), 0, 1, 1), legacy):
+        drain(m)
+        send_item(m, item)
+        ack = recv(m, "MISSION_ACK", 10)
+        assert ack is not None and ack.type == mav.MAV_MISSION_ERROR
+        assert (ack.target_system, ack.target_component) == (255, 190)
+        assert text(m, f"{item.get_type()} without an upload in progress") is not None
+    assert download(m) == [_row(i) for i in KNOWN]
+
+
+@pytest.mark.timeout(180)
+def test_legacy_mission_item_upload(vehicle):
+    """An upload answered with legacy MISSION_ITEMs (float x, y) is taken as MISSION_ITEM_INTs are."""
+    m, _ = vehicle
+    v2 = mm.mavlink
+    drain(m)
+    m.mav.mission_count_send(1, 1, 1, mav.MAV_MISSION_TYPE_MISSION)
+    assert recv(m, "MISSION_REQUEST_INT", 10, lambda r: r.seq == 0) is not None
+    row = item_msg(MissionItem("hold_depth", 5.0, 2.0), 0, 1, 1)
+    send_item(m, v2.MAVLink_mission_item_message(1, 1, 0, row.frame, row.command, 0, 1, row.param1, row.param2,
+                                                 row.param3, row.param4, 0.0, 0.0, row.z, v2.MAV_MISSION_TYPE_MISSION))
+    ack = recv(m, "MISSION_ACK", 10)
+    assert ack is not None and ack.type == mav.MAV_MISSION_ACCEPTED
+    assert download(m) == [_row(MissionItem("hold_depth", 5.0, 2.0))]
+
+
+@pytest.mark.timeout(180)
 def test_request_for_a_missing_item(vehicle):
-    """A MISSION_REQUEST_INT past the plan's end gets no item, a text saying it does not exist, and changes nothing."""
+    """A MISSION_REQUEST_INT (or MISSION_REQUEST) past the plan's end gets no item but a MISSION_ACK
+    INVALID_SEQUENCE to its sender (which ends the download) and a text saying it does not exist; nothing changes."""
     m, _ = vehicle
     drain(m)
     m.mav.mission_request_int_send(1, 1, len(KNOWN))
+    ack = recv(m, "MISSION_ACK", 10)
+    assert ack is not None and ack.type == mav.MAV_MISSION_INVALID_SEQUENCE
+    assert (ack.target_system, ack.target_component) == (255, 190)
     assert text(m, f"mission item {len(KNOWN)} does not exist (0..{len(KNOWN) - 1})") is not None
+    m.mav.mission_request_send(1, 1, 7)
+    ack = recv(m, "MISSION_ACK", 10)
+    assert ack is not None and ack.type == mav.MAV_MISSION_INVALID_SEQUENCE
     assert m.sent_before_a_later_answer("MISSION_ITEM_INT") == []
     assert download(m) == [_row(i) for i in KNOWN]
 
@@ -334,6 +375,42 @@ def test_other_mission_types_unsupported(vehicle):
         ack = recv(m, "MISSION_ACK", 10)
         assert ack is not None and ack.type == mav.MAV_MISSION_UNSUPPORTED
     assert download(m) == [_row(i) for i in KNOWN]
+
+
+@pytest.mark.timeout(180)
+def test_set_current_item_is_reported_or_refused(vehicle):
+    """MISSION_SET_CURRENT 1 (not flying the mission) is answered MISSION_CURRENT seq 1 of 3 and no mode change;
+    item 7 gets a text saying it does not exist and no MISSION_CURRENT; DO_SET_MISSION_CURRENT 7 is ACKed FAILED
+    to its sender, 2 ACCEPTED with MISSION_CURRENT 2."""
+    m, _ = vehicle
+    drain(m)
+    m.mav.mission_set_current_send(1, 1, 1)
+    cur = recv(m, "MISSION_CURRENT", 10)
+    assert cur is not None and (cur.seq, cur.total) == (1, len(KNOWN))
+    drain(m)
+    m.mav.mission_set_current_send(1, 1, 7)
+    assert text(m, "current mission item refused: mission item 7 does not exist (0..2)") is not None
+    assert m.sent_before_a_later_answer("MISSION_CURRENT") == []
+    for seq, result in ((7, mav.MAV_RESULT_FAILED), (2, mav.MAV_RESULT_ACCEPTED)):
+        drain(m)
+        m.mav.command_long_send(1, 1, mav.MAV_CMD_DO_SET_MISSION_CURRENT, 0, seq, 0, 0, 0, 0, 0, 0)
+        ack = recv(m, "COMMAND_ACK", 10, lambda a: a.command == mav.MAV_CMD_DO_SET_MISSION_CURRENT)
+        assert ack is not None and ack.result == result and ack.target_system == 255
+    cur = recv(m, "MISSION_CURRENT", 10)
+    assert cur is not None and cur.seq == 2
+    hb = recv(m, "HEARTBEAT", 10)
+    assert hb is not None and mavutil.mode_string_v10(hb) != "AUTO"  # no switch to the mission, as the spec asks
+
+
+@pytest.mark.timeout(180)
+def test_mission_start_without_sensor_data_is_denied_with_the_reason(vehicle):
+    """MISSION_START on a vehicle with no sensor data yet is ACKed DENIED to its sender, the reason in a text."""
+    m, _ = vehicle
+    drain(m)
+    m.mav.command_long_send(1, 1, mav.MAV_CMD_MISSION_START, 0, 0, 0, 0, 0, 0, 0, 0)
+    ack = recv(m, "COMMAND_ACK", 10, lambda a: a.command == mav.MAV_CMD_MISSION_START)
+    assert ack is not None and ack.result == mav.MAV_RESULT_DENIED and ack.target_system == 255
+    assert text(m, "MISSION_START refused: mode mission refused: no sensor data yet") is not None
 
 
 def test_known_plan_uses_every_kind():
