@@ -6,7 +6,8 @@ Boundary (all frames through :mod:`cagetrack.messages`):
   VISION_SPEED_ESTIMATE + HIL_SENSOR in,
   HIL_ACTUATOR_CONTROLS out (time_usec echoed), HEARTBEAT.
 - ``ground`` link (ground station): SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG
-  (MAV_CMD_DO_SET_MODE), SET_MODE, PARAM_*, MISSION_*, FILE_TRANSFER_PROTOCOL in; HEARTBEAT,
+  (MAV_CMD_DO_SET_MODE, MAV_CMD_MISSION_START, MAV_CMD_DO_SET_MISSION_CURRENT), SET_MODE, PARAM_*,
+  MISSION_* (MISSION_SET_CURRENT too), FILE_TRANSFER_PROTOCOL in; HEARTBEAT,
   telemetry, STATUSTEXT, COMMAND_ACK, PARAM_VALUE, PARAM_ERROR, MISSION_*, FTP NAK out. Replies
   are addressed to the requesting system/component; a request for the active mode is ACCEPTED
   without re-entering it (as ArduSub); other commands are UNSUPPORTED (explained once per id).
