@@ -505,11 +505,21 @@ class AgentNode:
         self.links["ground"].send(mav.MAVLink_mission_request_int_message(
             up.sysid, up.compid, up.next_seq, mav.MAV_MISSION_TYPE_MISSION))
 
+    def _not_another_uploader(self, sysid: int, compid: int) -> None:
+        """While one station uploads, another's MISSION_COUNT or item is DENIED to it (as ArduPilot), the upload
+        going on; the uploader itself may restart its upload with a new MISSION_COUNT."""
+        up = self.upload
+        if up is not None and (sysid, compid) != (up.sysid, up.compid):
+            self._mission_ack(mav.MAV_MISSION_DENIED, sysid, compid)
+            raise CagetrackError(f"system {sysid} component {compid}: a mission upload from system {up.sysid} "
+                                 f"component {up.compid} is in progress")
+
     def on_mission_count(self, msg: MAVLink_message) -> None:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         if getattr(msg, "mission_type", 0) != mav.MAV_MISSION_TYPE_MISSION:
             self._mission_ack(mav.MAV_MISSION_UNSUPPORTED, sysid, compid)
             return
+        self._not_another_uploader(sysid, compid)
         if not 0 < msg.count <= 64:
             self.say(f"mission of {msg.count} items refused (1..64)", "warning")
             result = mav.MAV_MISSION_NO_SPACE if msg.count else mav.MAV_MISSION_INVALID
@@ -524,6 +534,7 @@ class AgentNode:
             # as ArduPilot: MAV_MISSION_ERROR ("not accepting mission items now") to the sender, and the reason
             self._mission_ack(mav.MAV_MISSION_ERROR, *self._requester)
             raise CagetrackError(f"{msg.get_type()} without an upload in progress")
+        self._not_another_uploader(*self._requester)
         if msg.seq != up.next_seq:
             log.info("mission item %d out of sequence (want %d): re-requesting", msg.seq, up.next_seq)
             self._request_item()

@@ -413,6 +413,33 @@ def test_mission_start_without_sensor_data_is_denied_with_the_reason(vehicle):
     assert text(m, "MISSION_START refused: mode mission refused: no sensor data yet") is not None
 
 
+@pytest.mark.timeout(180)
+def test_another_station_cannot_take_over_an_upload(vehicle):
+    """While system 255 uploads, system 254's MISSION_COUNT and item are DENIED to 254 with a text; 255's upload
+    completes with its own plan."""
+    m, _ = vehicle
+    new = (MissionItem("hold_depth", 5.0, 2.0), MissionItem("surface"))
+    drain(m)
+    m.mav.mission_count_send(1, 1, 2, mav.MAV_MISSION_TYPE_MISSION)
+    assert recv(m, "MISSION_REQUEST_INT", 10, lambda r: r.seq == 0) is not None
+    m.mav.srcSystem = 254
+    try:
+        m.mav.mission_count_send(1, 1, 1, mav.MAV_MISSION_TYPE_MISSION)
+        send_item(m, item_msg(MissionItem("surface"), 0, 1, 1))
+    finally:
+        m.mav.srcSystem = 255
+    denied = [recv(m, "MISSION_ACK", 10) for _ in range(2)]
+    assert all(a is not None and a.type == mav.MAV_MISSION_DENIED and a.target_system == 254 for a in denied)
+    assert text(m, "a mission upload from system 255 component 190 is in progress") is not None
+    for seq in (0, 1):
+        send_item(m, item_msg(new[seq], seq, 1, 1))
+        nxt = recv(m, ["MISSION_REQUEST_INT", "MISSION_ACK"], 10,
+                   lambda x, seq=seq: x.get_type() == "MISSION_ACK" or x.seq != seq)
+        assert nxt is not None
+    assert nxt.get_type() == "MISSION_ACK" and nxt.type == mav.MAV_MISSION_ACCEPTED and nxt.target_system == 255
+    assert download(m) == [_row(i) for i in new]
+
+
 def test_known_plan_uses_every_kind():
     """The plan the refusals must keep has one item of each kind the vehicle flies."""
     assert {i.kind for i in KNOWN} == set(mm.MISSION_CMDS)
