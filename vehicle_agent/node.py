@@ -127,6 +127,7 @@ class AgentNode:
         self.steps = 0
         self.refused = 0
         self.upload: _Upload | None = None
+        self._accepted_upload: tuple[int, int, int] | None = None  # (sysid, compid, last seq) of the last upload
         self.last_hil_wall: float | None = None
         self.last_ground_wall: float | None = None
         self.ground_lost = False
@@ -526,11 +527,16 @@ class AgentNode:
             self._mission_ack(result, sysid, compid)
             return
         self.upload = _Upload(msg.count, [], sysid, compid)
+        self._accepted_upload = None
         self._request_item()
 
     def on_mission_item_int(self, msg: MAVLink_message) -> None:
         up = self.upload
         if up is None:
+            if self._accepted_upload == (*self._requester, msg.seq):
+                # the last item again: our ACCEPTED was lost and the station resends (PX4 acknowledges it again)
+                self._mission_ack(mav.MAV_MISSION_ACCEPTED, *self._requester)
+                return
             # as ArduPilot: MAV_MISSION_ERROR ("not accepting mission items now") to the sender, and the reason
             self._mission_ack(mav.MAV_MISSION_ERROR, *self._requester)
             raise CagetrackError(f"{msg.get_type()} without an upload in progress")
@@ -558,6 +564,7 @@ class AgentNode:
             self._request_item()
             return
         self.upload = None
+        self._accepted_upload = (up.sysid, up.compid, up.count - 1)
         self.core.modes.mission.load(tuple(up.items))
         flying = self.core.mode is Mode.MISSION
         when = " (applies when MISSION is next entered or restarted by MISSION_START)" if flying else ""
@@ -584,6 +591,7 @@ class AgentNode:
 
     def on_mission_clear_all(self, msg: MAVLink_message) -> None:
         self.core.modes.mission.load(None)
+        self._accepted_upload = None
         self.say("mission cleared: MISSION flies the thesis mission from the parameters")
         self._mission_ack(mav.MAV_MISSION_ACCEPTED, msg.get_srcSystem(), msg.get_srcComponent())
 

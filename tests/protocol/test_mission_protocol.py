@@ -296,13 +296,28 @@ def test_item_outside_an_upload_gets_a_mission_ack_error(vehicle):
     v2 = mm.mavlink
     legacy = v2.MAVLink_mission_item_message(1, 1, 0, v2.MAV_FRAME_LOCAL_NED, v2.MAV_CMD_NAV_LOITER_TIME, 0, 1,
                                              5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 2.0, v2.MAV_MISSION_TYPE_MISSION)
-    for item in (item_msg(MissionItem("surface"), 0, 1, 1), legacy):
+    for item in (item_msg(MissionItem("surface"), 0, 1, 1), legacy):  # item 0: not the last of KNOWN
         drain(m)
         send_item(m, item)
         ack = recv(m, "MISSION_ACK", 10)
         assert ack is not None and ack.type == mav.MAV_MISSION_ERROR
         assert (ack.target_system, ack.target_component) == (255, 190)
         assert text(m, f"{item.get_type()} without an upload in progress") is not None
+    assert download(m) == [_row(i) for i in KNOWN]
+
+
+@pytest.mark.timeout(180)
+def test_last_item_resent_after_the_upload_is_acknowledged_again(vehicle):
+    """The last item sent again after the upload completed (its ACCEPTED lost) gets ACCEPTED again, as PX4 answers;
+    another item then gets ERROR."""
+    m, _ = vehicle
+    drain(m)
+    send_item(m, item_msg(KNOWN[-1], len(KNOWN) - 1, 1, 1))
+    ack = recv(m, "MISSION_ACK", 10)
+    assert ack is not None and ack.type == mav.MAV_MISSION_ACCEPTED and ack.target_system == 255
+    send_item(m, item_msg(KNOWN[0], 0, 1, 1))
+    ack = recv(m, "MISSION_ACK", 10)
+    assert ack is not None and ack.type == mav.MAV_MISSION_ERROR
     assert download(m) == [_row(i) for i in KNOWN]
 
 
