@@ -117,7 +117,7 @@ def test_a_refused_design_changes_nothing():
     assert core.ctx.params["ES_P2_IM"] == 0.0 and core.ctx.es is es
 
 
-def test_every_parameter_is_either_a_design_input_or_read_where_used():
+def test_the_rebuild_groups_name_only_declared_parameters():
     """The rebuild groups name only declared parameters (a typo there would silently skip a redesign)."""
     declared = {s.name for s in SPECS}
     assert ES_DESIGN_PARAMS | ES_CONTROLLER_PARAMS | SMC_PARAMS | CAGE_PARAMS <= declared
