@@ -22,6 +22,8 @@ sample. Zenoh key expressions are per vehicle system id (:func:`key`)::
     cagetrack/<sysid>/mavlink/veh2gcs    vehicle -> ground       (telemetry, acks, params)
     cagetrack/<sysid>/mavlink/gcs2veh    ground -> vehicle       (commands, setpoints)
     cagetrack/<sysid>/mavlink/cage2gcs   cage sensor -> ground   (cage depth)
+    cagetrack/<sysid>/mavlink/ctl2sim    test operator -> sim bridge (MAV_CMD_INJECT_FAILURE)
+    cagetrack/<sysid>/mavlink/sim2ctl    sim bridge -> test operator (COMMAND_ACK)
 
 Received frames go into one :class:`Inbox` per process (a thread-safe queue), tagged with
 the link's name, so a node's loop waits on one queue with a timeout. Frames that do not
@@ -48,9 +50,9 @@ from cagetrack.messages import is_bad, new_mav
 log = logging.getLogger("cagetrack.link")
 
 #: "unused": the side of a one-way link (the cage sensor) that nobody publishes or reads
-DIRECTIONS = ("sim2veh", "veh2sim", "veh2gcs", "gcs2veh", "cage2gcs", "unused")
+DIRECTIONS = ("sim2veh", "veh2sim", "veh2gcs", "gcs2veh", "cage2gcs", "unused", "ctl2sim", "sim2ctl")
 #: UDP port offsets from the base port of ``udp:HOST:PORT`` (see :func:`plan_links`).
-UDP_OFFSETS = {"ground": 0, "cage": 1, "hil": 10}
+UDP_OFFSETS = {"ground": 0, "cage": 1, "hil": 10, "control": 12}
 DEFAULT_UDP = "udp:127.0.0.1:14550"
 DEFAULT_ZENOH = "zenoh:tcp/127.0.0.1:7447"
 
@@ -106,12 +108,16 @@ class Link:
         self.tx_frames = 0
         self.tlog: Any = None  # optional gcs.recordings.tlog.TlogWriter (write_frame): every frame in and out
         self.on_send: Any = None  # optional callable(msg): every frame sent (the ground station's dashboard)
+        self.impair: Any = None  # optional cagetrack.impair.Impairment: link faults on every datagram, both ways
         self._lock = threading.Lock()
         self._rx_lock = threading.Lock()
 
     # pymavlink file protocol
     def write(self, buf: bytes) -> None:
-        self._transmit(bytes(buf))
+        if self.impair is not None:
+            self.impair.outgoing(bytes(buf), self._transmit)
+        else:
+            self._transmit(bytes(buf))
 
     def send(self, msg: Any) -> None:
         """Encode ``msg`` with this node's identity and send it."""
@@ -133,6 +139,11 @@ class Link:
 
     def _deliver(self, data: bytes) -> int:
         """Parse one datagram/sample (left-overs are a truncated frame); the good frames' count."""
+        if self.impair is not None:
+            return int(self.impair.incoming(data, self._deliver_unimpaired))
+        return self._deliver_unimpaired(data)
+
+    def _deliver_unimpaired(self, data: bytes) -> int:
         with self._rx_lock:
             return self._deliver_locked(data)
 
@@ -359,6 +370,9 @@ NODE_LINKS = {
     "sim": {"hil": ("udpout", "sim2veh", "veh2sim"), "cage": ("udpout", "cage2gcs", "unused")},
     "agent": {"hil": ("udpin", "veh2sim", "sim2veh"), "ground": ("udpout", "veh2gcs", "gcs2veh")},
     "gcs": {"ground": ("udpin", "gcs2veh", "veh2gcs"), "cage": ("udpin", "unused", "cage2gcs")},
+    # the sim bridge's fault-injection control link (opened apart from its other links: optional)
+    "sim-control": {"control": ("udpin", "sim2ctl", "ctl2sim")},
+    "injector": {"control": ("udpout", "ctl2sim", "sim2ctl")},
 }
 
 
@@ -369,7 +383,8 @@ def plan_links(node: str, transport: str, sysid: int = 1, overrides: dict[str, s
     ``udp:HOST:PORT`` (base port P, 14550 by default): the ground link on P (the ground
     station binds, the vehicle sends to it, as MAVLink ground stations do on 14550), the
     cage sensor on P+1 (ground station binds, sim bridge sends), the HIL link on P+10
-    (vehicle binds, sim bridge sends). ``zenoh:...``: every link on the same session, with
+    (vehicle binds, sim bridge sends), the sim bridge's fault-injection control link on P+12
+    (sim bridge binds, ``cagetrack inject-failure`` sends). ``zenoh:...``: every link on the same session, with
     the key expressions of :func:`key`; the ground station listens on the endpoints by
     default, the others connect. ``overrides`` replace single links by their own
     connection string (e.g. ``{"ground": "udpout:127.0.0.1:14560"}``).

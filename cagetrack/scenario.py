@@ -39,6 +39,10 @@ Example (``scenarios/sea-trial.toml``)::
     reports = "..."
     [expect]                   # the mission's pass mark (gcs.station.judge)
     handoff_s = [39.9, 40.1]
+    [[faults]]                 # fault injection (docs/fault-injection.md), one entry per fault
+    kind = "sensor_frozen"
+    at_s = 60.0
+    for_s = 10.0
 """
 
 from __future__ import annotations
@@ -58,6 +62,7 @@ import numpy as np
 
 from cagetrack.cage import CageMotion
 from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError
+from cagetrack.faults import CHANNELS, FAULT_KINDS, FAULT_LINKS, LINK_KINDS, NEEDS_VALUE, Fault
 from cagetrack.modes import Mode
 from cagetrack.params import MAX_NAME_LEN, valid_param_name
 
@@ -167,12 +172,16 @@ class Key:
 
 @dataclass(frozen=True)
 class Table:
-    """One scenario table: its fixed keys, or (``any_key``) one spec every key of it takes."""
+    """One scenario table: its fixed keys, or (``any_key``) one spec every key of it takes.
+
+    ``array``: an array of tables (``[[name]]``), each entry with these keys.
+    """
 
     description: str
     keys: dict[str, Key] = field(default_factory=dict)
     any_key: Key | None = None
     any_key_name: str = ""
+    array: bool = False
 
 
 def _cage_default(name: str) -> float:
@@ -245,6 +254,21 @@ SCHEMA: dict[str, Table] = {
                  maximum=None if c.unit else 1.0)  # a unitless criterion is a share
         for key, c in EXPECT_CRITERIA.items()
     }),
+    "faults": Table(
+        "fault injection (docs/fault-injection.md): an array of tables, one [[faults]] entry per fault, "
+        "applied by the sim bridge (sensor faults, time_jump, link = hil or cage) and the ground station "
+        "(link = ground)", {
+            "kind": Key("str", None, "-", "the fault (required)", choices=FAULT_KINDS, default_text="required"),
+            "at_s": Key("float", 0.0, "s", "sim time the fault starts", minimum=0.0),
+            "for_s": Key("float", None, "s", "how long it lasts; none: to the end (time_jump: one step)",
+                         minimum=0.0, above=True),
+            "channel": Key("str", "depth_m", "-", "sensor faults: the channel (sensor_dropout: the frame carrying it)",
+                           choices=CHANNELS),
+            "value": Key("float", None, "SI", "sensor_stuck: the value; sensor_bias: the step; time_jump: s; "
+                         "link_latency: s (>= 0); link_loss: share in [0, 1]; the other kinds take none"),
+            "link": Key("str", None, "-", "link faults (required): the link, both directions at its end",
+                        choices=FAULT_LINKS),
+        }, array=True),
 }
 
 
@@ -274,6 +298,7 @@ class Scenario:
     thesis_figure: str = ""
     thesis_reports: str = ""
     expect: dict[str, Any] = field(default_factory=dict)
+    faults: tuple[Fault, ...] = ()
 
     @property
     def steps(self) -> int:
@@ -484,23 +509,45 @@ def _validate(doc: dict[str, Any]) -> tuple[dict[str, dict[str, Any]], list[Cage
             hint = f"; did you mean [{close}]?" if close else ""
             problems.append(CagetrackError(f"unknown table [{table_name}]{hint} (tables: {', '.join(SCHEMA)})"))
             continue
+        if table.array:
+            if not (isinstance(content, list) and all(isinstance(e, dict) for e in content)):
+                problems.append(CagetrackError(f"{table_name} must be an array of tables, one [[{table_name}]] "
+                                               f"per entry, not {_what(content)}"))
+                continue
+            entries = []
+            for i, entry in enumerate(content):
+                got, entry_problems = _validate_keys(table_name, table, entry, f"{table_name}[{i}]")
+                problems += entry_problems
+                entries.append(got)
+            accepted[table_name] = {"entries": entries}
+            continue
         if not isinstance(content, dict):
             problems.append(CagetrackError(f"{table_name} = {_toml(content)} must be a table [{table_name}], "
                                            f"not {_what(content)}"))
             continue
-        accepted[table_name] = {}
-        for key, value in content.items():
-            spec = table.keys.get(key, table.any_key)
-            if spec is None:
-                problems.append(CagetrackError(_unknown_key(table_name, key)))
-                continue
-            try:
-                if table.any_key is not None and not valid_param_name(key):
-                    raise CagetrackError(f"{table_name}.{key}: a parameter name has 1 to {MAX_NAME_LEN} characters, "
-                                         "printable ASCII (MAVLink's param_id)")
-                accepted[table_name][key] = _check_value(f"{table_name}.{key}", spec, value)
-            except CagetrackError as exc:
-                problems.append(exc)
+        accepted[table_name], table_problems = _validate_keys(table_name, table, content, table_name)
+        problems += table_problems
+    return accepted, problems
+
+
+def _validate_keys(table_name: str, table: Table, content: dict[str, Any], where: str
+                   ) -> tuple[dict[str, Any], list[CagetrackError]]:
+    """The keys of one table (or one entry of an array of tables, named ``where``) checked against ``table``."""
+    accepted: dict[str, Any] = {}
+    problems: list[CagetrackError] = []
+    for key, value in content.items():
+        spec = table.keys.get(key, table.any_key)
+        if spec is None:
+            msg = _unknown_key(table_name, key)
+            problems.append(CagetrackError(msg if where == table_name else f"{where}: {msg}"))
+            continue
+        try:
+            if table.any_key is not None and not valid_param_name(key):
+                raise CagetrackError(f"{where}.{key}: a parameter name has 1 to {MAX_NAME_LEN} characters, "
+                                     "printable ASCII (MAVLink's param_id)")
+            accepted[key] = _check_value(f"{where}.{key}", spec, value)
+        except CagetrackError as exc:
+            problems.append(exc)
     return accepted, problems
 
 
@@ -528,7 +575,47 @@ def _cross_rules(values: dict[str, dict[str, Any]]) -> list[CagetrackError]:
     elif repeat is not None and repeat <= schedule[-1][0]:
         problems.append(CagetrackError(f"control.depth_schedule_repeat_s ({repeat:g} s) must be after the "
                                        f"schedule's last time ({schedule[-1][0]:g} s)"))
+    for i, entry in enumerate(values.get("faults", {}).get("entries", [])):
+        problems += _fault_rules(f"faults[{i}]", entry)
     return problems
+
+
+def _fault_rules(where: str, entry: dict[str, Any]) -> list[CagetrackError]:
+    """The rules between the keys of one [[faults]] entry."""
+    kind = entry.get("kind")
+    if kind is None:
+        return [CagetrackError(f"{where}.kind is required (one of {', '.join(FAULT_KINDS)})")]
+    problems = []
+    value = entry.get("value")
+    if kind in NEEDS_VALUE and value is None:
+        problems.append(CagetrackError(f"{where}: {kind} needs a value ({SCHEMA['faults'].keys['value'].description})"))
+    if kind not in NEEDS_VALUE and value is not None:
+        problems.append(CagetrackError(f"{where}: {kind} takes no value (given {_toml(value)})"))
+    if kind == "link_latency" and value is not None and value < 0:
+        problems.append(OutOfRangeError(f"{where}.value = {value:g} s: a latency must be >= 0 s"))
+    if kind == "link_loss" and value is not None and not 0.0 <= value <= 1.0:
+        problems.append(OutOfRangeError(f"{where}.value = {value:g}: a loss share must be in [0, 1]"))
+    if kind in LINK_KINDS:
+        if "link" not in entry:
+            problems.append(CagetrackError(f"{where}: {kind} needs a link ({', '.join(FAULT_LINKS)})"))
+        if "channel" in entry:
+            problems.append(CagetrackError(f"{where}: {kind} acts on a link, it takes no channel"))
+    else:
+        if "link" in entry:
+            problems.append(CagetrackError(f"{where}: {kind} acts on the sensors, it takes no link "
+                                           "(a whole step missing: link_cut on link hil)"))
+        if kind == "time_jump" and "channel" in entry:
+            problems.append(CagetrackError(f"{where}: time_jump shifts the whole step, it takes no channel"))
+    return problems
+
+
+def _faults(values: dict[str, dict[str, Any]]) -> tuple[Fault, ...]:
+    out = []
+    for e in values.get("faults", {}).get("entries", []):
+        for_s, value = e.get("for_s"), e.get("value")
+        out.append(Fault(e["kind"], float(e.get("at_s", 0.0)), None if for_s is None else float(for_s),
+                         e.get("channel", "depth_m"), None if value is None else float(value), e.get("link")))
+    return tuple(out)
 
 
 def with_params(scenario: Scenario, **params: float) -> Scenario:
@@ -625,6 +712,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         thesis_figure=get("thesis", "figure"),
         thesis_reports=get("thesis", "reports"),
         expect=dict(values.get("expect", {})),
+        faults=_faults(values),
     )
 
 
@@ -640,7 +728,8 @@ def schema_markdown() -> str:
 
     lines: list[str] = []
     for table_name, table in SCHEMA.items():
-        lines += [f"### [{table_name}]", "", cell(table.description[0].upper() + table.description[1:]) + ".", "",
+        heading = f"### [{table_name}]" + (f" (array of tables: `[[{table_name}]]`)" if table.array else "")
+        lines += [heading, "", cell(table.description[0].upper() + table.description[1:]) + ".", "",
                   "| key | type | default | unit | allowed | description |",
                   "| --- | --- | --- | --- | --- | --- |"]
         rows = list(table.keys.items())

@@ -43,7 +43,9 @@ TEXT_COLUMNS: tuple[str, ...] = ("mode",)
 #: Columns of flags (bool per step, ``0``/``1`` in the CSV).
 FLAG_COLUMNS: tuple[str, ...] = ("saturated", "late")
 #: Float columns where NaN is a value (see the module docstring); the others must be finite in a CSV read.
-NAN_COLUMNS: tuple[str, ...] = ("command_m", "xcom1", "xcom2", "sp_to_planes_s")
+NAN_COLUMNS: tuple[str, ...] = ("command_m", "xcom1", "xcom2", "sp_to_planes_s",
+                                # a faulted sensor sent NaN, or its frame was withheld (sim_bridge.faults)
+                                "meas_depth_m", "meas_pitch_rad", "meas_pitch_rate_rad_s", "meas_depth_rate_m_s")
 #: The columns every producer knows: the plant's true states and the cage, t and the planes.
 TRUTH_COLUMNS: tuple[str, ...] = ("t_s", "depth_m", "cage_m", "planes_rad", "error_m", "pitch_rad",
                                   "pitch_rate_rad_s", "heave_m_s", "depth_rate_m_s")

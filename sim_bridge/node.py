@@ -13,6 +13,17 @@ Each step k (t = k dt):
    and count the step late;
 4. advance the plant one step with the planes held.
 
+Faults (``[[faults]]`` of the scenario, or MAV_CMD_INJECT_FAILURE on the ``control`` link;
+``docs/fault-injection.md``): sensor faults and time jumps change what step 1 sends
+(:class:`sim_bridge.faults.SensorFaults`), link faults act on the ``hil`` and ``cage`` links
+in both directions (:class:`cagetrack.impair.Impairment`, on the sim time). A step with a
+fault active waits at most ``resend_s`` for its reply (it may never come), in lockstep as in
+real time: when the step's own reply is missing, the newest actuator command received since
+the last one applied is applied (an actuator keeps its last command; a vehicle may send planes
+unprompted), else the planes are held; either way the step counts late. The trace keeps the
+truth; ``meas_*`` hold what was sent (NaN where NaN was sent or the frame withheld), before
+the link faults.
+
 The trace (:class:`cagetrack.trace.Trace`, one row per step, the planes applied during that
 step; the vehicle's internals, :data:`cagetrack.trace.VEHICLE_COLUMNS`, unknown) goes to a
 CSV file.
@@ -27,11 +38,15 @@ import time
 from pathlib import Path
 
 from cagetrack import messages as mm
+from cagetrack.errors import CagetrackError
+from cagetrack.faults import Fault, InjectRefused, decode_inject
+from cagetrack.impair import Impairment
 from cagetrack.link import Inbox, Link
 from cagetrack.node import Every, StopFlag
 from cagetrack.scenario import Scenario
 from cagetrack.trace import VEHICLE_COLUMNS, TraceBuilder
 from cagetrack.vehicle import load_coefficients
+from sim_bridge.faults import SensorFaults, StepPlan
 from sim_bridge.plant import LinearPlant
 from sim_bridge.sensors import SensorModel
 
@@ -45,7 +60,8 @@ class SimNode:
     Parameters
     ----------
     links : dict of str to Link
-        ``hil`` (to the vehicle) and ``cage`` (to the ground station).
+        ``hil`` (to the vehicle) and ``cage`` (to the ground station); optionally ``control``
+        (MAV_CMD_INJECT_FAILURE in, COMMAND_ACK out).
     scenario : Scenario
         Plant truth, initial depth, cage motion, sensor noise, duration.
     lockstep : bool
@@ -67,11 +83,27 @@ class SimNode:
         self.late_steps = 0
         self.resends = 0
         self._heartbeat = Every(1.0)
-        self.replies: dict[int, tuple[float, float]] = {}  # time_usec -> (planes, wall arrival)
+        self.replies: dict[int, tuple[float, float, int]] = {}  # step time_usec -> (planes, wall arrival, seq)
+        self.t_s = 0.0  # sim time of the step being flown: the link faults' clock
+        self.sensor_faults = SensorFaults(scenario.faults, scenario.dt_s)
+        self.impairments: dict[str, Impairment] = {}
+        for i, name in enumerate(("hil", "cage")):
+            if name in links:
+                imp = Impairment([f for f in scenario.faults if f.is_link and f.link == name], lambda: self.t_s,
+                                 scenario.seed + 101 * (i + 1))
+                links[name].impair = imp
+                self.impairments[name] = imp
+        self.live_faults: list[Fault] = []
+        self.injections = 0
+        self._stamp_step: dict[int, int] = {}  # stamp sent (a time jump shifts it) -> the step's own stamp
+        self._seq = 0  # replies received so far
+        self._latest: tuple[int, float, int] | None = None  # newest reply: (step stamp, planes, seq)
+        self._applied_seq = 0
+        self._active_labels: tuple[str, ...] = ()
+        self._last_command: tuple[tuple, int] | None = None  # (sender and params, result) of the last command
 
-    def _send_step(self, t_s: float, reading) -> float:
-        self.links["hil"].send_all(mm.hil_sensor_msgs(t_s, reading.depth_m, reading.pitch_rad,
-                                                      reading.pitch_rate_rad_s, reading.depth_rate_m_s))
+    def _send_step(self, t_s: float, plan: StepPlan) -> float:
+        self.links["hil"].send_all(plan.frames(t_s))
         sent = time.monotonic()
         cage = self.sc.cage
         self.links["cage"].send(mm.cage_sensor_msg(t_s, cage.depth_m(t_s), cage.rate_m_s(t_s)))
@@ -89,14 +121,80 @@ class SimNode:
                 except ValueError as exc:
                     log.warning("refused actuator reply: %s", exc)
                 else:
-                    self.replies.setdefault(t_us, (planes, r.t_wall))
+                    step_us = self._stamp_step.get(t_us, t_us)
+                    self._seq += 1
+                    self.replies.setdefault(step_us, (planes, r.t_wall, self._seq))
+                    if self._latest is None or step_us >= self._latest[0]:
+                        self._latest = (step_us, planes, self._seq)
+            elif r.link == "control" and kind == "COMMAND_LONG":
+                self._command(r.link, m)
             elif mm.is_bad(m):
                 log.warning("%s link: dropped bad frame: %s", r.link, getattr(m, "reason", kind))
             r = self.inbox.get(0.0)
+        for imp in self.impairments.values():
+            imp.poll()
         if self._heartbeat.due():
             hb = mm.heartbeat_other(mav.MAV_TYPE_GENERIC)
             self.links["hil"].send(hb)
             self.links["cage"].send(hb)
+
+    def _command(self, link: str, m) -> None:
+        """MAV_CMD_INJECT_FAILURE: start (or clear) a live fault now; answered with COMMAND_ACK to the sender."""
+        if m.target_system not in (0, self.links["hil"].tx.srcSystem) or m.target_component not in (0, mm.SIM_COMPID):
+            return
+        ident = (m.get_srcSystem(), m.get_srcComponent(), m.command,
+                 *(repr(v) for v in (m.param1, m.param2, m.param3, m.param4)))  # repr: NaN equals NaN
+        if m.confirmation > 0 and self._last_command is not None and self._last_command[0] == ident:
+            result = self._last_command[1]  # a resend (our ACK was lost): answered again, applied once
+        elif m.command != mav.MAV_CMD_INJECT_FAILURE:
+            result = mav.MAV_RESULT_UNSUPPORTED
+        else:
+            result = mav.MAV_RESULT_ACCEPTED
+            try:
+                inj = decode_inject(int(m.param1), int(m.param2), int(m.param3), float(m.param4),
+                                    self.t_s + self.sc.dt_s)  # from the next step: this one is sent
+            except InjectRefused as exc:
+                log.warning("INJECT_FAILURE refused: %s", exc)
+                result = exc.result
+            except (ValueError, OverflowError) as exc:  # a NaN unit or type
+                log.warning("INJECT_FAILURE refused: %s", exc)
+                result = mav.MAV_RESULT_DENIED
+            else:
+                self._inject(inj.fault, inj.clear_channel, inj.clear_link)
+        self._last_command = (ident, result)
+        self.links[link].send(mav.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(),
+                                                              m.get_srcComponent()))
+
+    def _inject(self, fault: Fault | None, clear_channel: str | None, clear_link: str | None) -> None:
+        self.injections += 1
+        if fault is None:
+            ended = [f for f in self.live_faults if (f.is_link and f.link == clear_link)
+                     or (f.is_sensor and f.channel == clear_channel)]
+            self.live_faults = [f for f in self.live_faults if all(f is not e for e in ended)]
+            self.sensor_faults.faults = [f for f in self.sensor_faults.faults if all(f is not e for e in ended)]
+            for imp in self.impairments.values():
+                imp.faults = [f for f in imp.faults if all(f is not e for e in ended)]
+            log.info("t = %.3f s: live faults cleared: %s", self.t_s, ", ".join(f.label() for f in ended) or "none")
+            return
+        self.live_faults.append(fault)
+        if fault.is_link:
+            assert fault.link is not None
+            self.impairments[fault.link].add(fault)
+        else:
+            self.sensor_faults.faults.append(fault)
+        log.info("t = %.3f s: live fault %s (value %s)", self.t_s, fault.label(), fault.value)
+
+    def _log_faults(self, plan: StepPlan) -> None:
+        """One log line each time the set of active faults changes."""
+        labels = tuple(f.label() for f in plan.active) + tuple(
+            f.label() for imp in self.impairments.values() for f in imp.faults if f.active(self.t_s))
+        if labels != self._active_labels:
+            log.info("t = %.3f s: faults active: %s", self.t_s, ", ".join(labels) or "none")
+            self._active_labels = labels
+
+    def _faulted(self, plan: StepPlan) -> bool:
+        """Whether a fault acts at this step (its reply may never come)."""
+        return bool(plan.active) or any(f.active(self.t_s) for imp in self.impairments.values() for f in imp.faults)
 
     def run(self, stop: StopFlag) -> int:
         """Fly the scenario; returns 0 when complete, 3 on a dead vehicle, 130 when stopped."""
@@ -111,9 +209,16 @@ class SimNode:
                 return 130
             t = k * sc.dt_s
             t_us = mm.us(t)
+            self.t_s = t
             reading = self.sensors.read(plant)
+            plan = self.sensor_faults.plan(t, reading)
+            self._stamp_step[mm.us(max(0.0, t + plan.shift_s))] = t_us
+            for old in [u for u in self._stamp_step if u < t_us - 60_000_000]:  # a minute is plenty
+                del self._stamp_step[old]
+            self._log_faults(plan)
+            faulted = self._faulted(plan)
             wall_sent = time.time()
-            sent_wall = self._send_step(t, reading)
+            sent_wall = self._send_step(t, plan)
             late = False
             if self.lockstep:
                 last_send = time.monotonic()
@@ -121,12 +226,14 @@ class SimNode:
                     if stop:
                         return 130
                     now = time.monotonic()
+                    if faulted and now - sent_wall > self.resend_s:
+                        break  # the reply may never come: hold the planes (below)
                     if now - sent_wall > self.peer_timeout_s:
                         log.error("no reply for step %d (t = %.3f s) in %.0f s: vehicle dead, aborting",
                                   k, t, self.peer_timeout_s)
                         return 3
                     if now - last_send > self.resend_s:
-                        self._send_step(t, reading)
+                        self._send_step(t, plan)
                         self.resends += 1
                         last_send = now
                     self._pump(0.02)
@@ -134,24 +241,27 @@ class SimNode:
                 deadline = t0 + (k + 1) * sc.dt_s
                 while (now := time.monotonic()) < deadline and not stop:
                     self._pump(min(0.02, deadline - now))
-                if t_us not in self.replies:
-                    late = True
-                    self.late_steps += 1
             if t_us in self.replies:
-                planes, arrived = self.replies[t_us]
+                planes, arrived, self._applied_seq = self.replies[t_us]
                 latency = arrived - wall_sent
             else:
+                late = True
+                self.late_steps += 1
                 latency = float("nan")
+                if self._latest is not None and self._latest[2] > self._applied_seq:
+                    # the newest command the actuator was sent since the last one applied
+                    _, planes, self._applied_seq = self._latest
             for old in [u for u in self.replies if u <= t_us]:
                 del self.replies[old]
             cage = sc.cage.depth_m(t)
             x = plant.x
+            meas = plan.sent
             self.trace.append(t_s=t, depth_m=plant.depth_m, cage_m=cage, planes_rad=planes,
                               error_m=plant.depth_m - cage, pitch_rad=float(x[2]), pitch_rate_rad_s=float(x[1]),
                               heave_m_s=float(x[0]), depth_rate_m_s=plant.depth_rate_m_s,
-                              meas_depth_m=reading.depth_m, meas_pitch_rad=reading.pitch_rad,
-                              meas_pitch_rate_rad_s=reading.pitch_rate_rad_s,
-                              meas_depth_rate_m_s=reading.depth_rate_m_s, late=late, sp_to_planes_s=latency)
+                              meas_depth_m=meas.depth_m, meas_pitch_rad=meas.pitch_rad,
+                              meas_pitch_rate_rad_s=meas.pitch_rate_rad_s,
+                              meas_depth_rate_m_s=meas.depth_rate_m_s, late=late, sp_to_planes_s=latency)
             plant.step(planes)
         self.stepping_wall_s = time.monotonic() - t0
         log.info("scenario complete: %d steps, %d resends, %d late, stepping took %.3f s wall",
@@ -173,6 +283,11 @@ def serve(transport: str, scenario: str, lockstep: bool = True, trace_path: Path
     links = open_links("sim", transport, inbox,
                        {"hil": (sysid, mm.SIM_COMPID), "cage": (mm.CAGE_SYSID, mm.CAGE_COMPID)},
                        sysid, overrides)
+    try:  # optional: without it the run flies, only live fault injection is off
+        links.update(open_links("sim-control", transport, inbox, {"control": (sysid, mm.SIM_COMPID)}, sysid,
+                                overrides))
+    except CagetrackError as exc:
+        log.warning("no control link, live fault injection off: %s", exc)
     node = SimNode(links, inbox, sc, lockstep, peer_timeout_s=peer_timeout_s)
     try:
         return node.run(stop)

@@ -60,6 +60,8 @@ def sim_bridge_cmd(
     cage: str | None = typer.Option(None, "--cage", help="override the cage-sensor link"),
     peer_timeout: float = typer.Option(15.0, "--peer-timeout",
                                        help="abort when the vehicle is silent this long (s)"),
+    control: str | None = typer.Option(None, "--control", help="override the fault-injection control link "
+                                       "(e.g. udpin:127.0.0.1:14562)"),
     verbose: bool = typer.Option(False, "-v"),
 ) -> None:
     """The sim bridge: plant, sensors and cage over the HIL link (PX4 HIL pattern)."""
@@ -68,11 +70,41 @@ def sim_bridge_cmd(
 
     setup_logging("sim-bridge", verbose)
     try:
-        code = serve(link, scenario, not realtime, trace, sysid, _overrides(hil=hil, cage=cage), peer_timeout)
+        code = serve(link, scenario, not realtime, trace, sysid, _overrides(hil=hil, cage=cage, control=control),
+                     peer_timeout)
     except CagetrackError as exc:
         fail(str(exc))
         return
     raise typer.Exit(code)
+
+
+@app.command("inject-failure")
+def inject_failure_cmd(
+    unit: str = typer.Argument(..., help="depth | pitch-rate | pitch | depth-rate | time | link (or a FAILURE_UNIT)"),
+    failure_type: str = typer.Argument(..., metavar="TYPE",
+                                       help="ok | off | stuck | garbage | wrong | slow | delayed | intermittent "
+                                       "(or a FAILURE_TYPE)"),
+    instance: str = typer.Option("0", "--instance", help="link unit: hil | cage (param3)"),
+    value: float = typer.Option(float("nan"), "--value",
+                                help="param4: bias (wrong), time jump s (time wrong), latency s (link delayed), "
+                                "loss share (link intermittent)"),
+    link: str = typer.Option("udp:127.0.0.1:14550", "--link", help=LINK_HELP + "; control link P+12"),
+    control: str | None = typer.Option(None, "--control", help="override the control link (e.g. "
+                                       "udpout:127.0.0.1:14562)"),
+    sysid: int = typer.Option(1, "--sysid", help="vehicle system id"),
+    timeout: float = typer.Option(5.0, "--timeout", help="wait this long for the COMMAND_ACK (s)"),
+) -> None:
+    """Start (or, with TYPE ok, clear) a fault in a running sim bridge: MAV_CMD_INJECT_FAILURE
+    (docs/fault-injection.md). Exit 0 when ACCEPTED, 1 otherwise."""
+    from gcs.operator.inject import inject_failure
+
+    try:
+        result = inject_failure(link, unit, failure_type, instance, value, sysid, timeout, control)
+    except CagetrackError as exc:
+        fail(str(exc))
+        return
+    (console if result == "ACCEPTED" else err_console).print(f"INJECT_FAILURE {unit} {failure_type}: {result}")
+    raise typer.Exit(0 if result == "ACCEPTED" else 1)
 
 
 @app.command("agent")

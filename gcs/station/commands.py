@@ -30,6 +30,8 @@ def run(
     rrd: Path | None = typer.Option(None, "--rrd", help="the dashboard's recording (default: beside the .tlog)"),
     grpc_port: int = typer.Option(9876, "--grpc-port", help="rerun gRPC port (serve/spawn)"),
     web_port: int = typer.Option(9090, "--web-port", help="web viewer port (serve)"),
+    faults: str | None = typer.Option(None, "--faults", help="apply this scenario's ground-link [[faults]] "
+                                      "(docs/fault-injection.md)"),
     verbose: bool = typer.Option(False, "-v"),
 ) -> None:
     """Run the ground station. Stdin commands: mode NAME, set-mode NAME, param-list, param-get NAME,
@@ -40,7 +42,7 @@ def run(
     setup_logging("gcs", verbose)
     try:
         code = serve(link, sysid, {k: v for k, v in (("ground", ground), ("cage", cage)) if v}, tlog, events,
-                     commands, peer_timeout, dashboard, rrd, grpc_port, web_port)
+                     commands, peer_timeout, dashboard, rrd, grpc_port, web_port, faults)
     except CagetrackError as exc:
         fail(str(exc))
         return

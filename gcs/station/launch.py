@@ -56,7 +56,7 @@ def free_port_at(port: int, span: int = 1) -> int | None:
 def transport_string(kind: str, port: int | None = None) -> str:
     """``udp`` or ``zenoh`` as a connection string on loopback (free ports if ``port`` is None)."""
     if kind == "udp":
-        return f"udp:127.0.0.1:{port or free_port(11)}"
+        return f"udp:127.0.0.1:{port or free_port(13)}"  # ground .. control (P+12)
     if kind == "zenoh":
         return f"zenoh:tcp/127.0.0.1:{port or free_port()}"
     raise CagetrackError(f"unknown transport {kind!r}: udp or zenoh")
@@ -82,6 +82,17 @@ def _wait_listening(transport: str, gcs: subprocess.Popen, timeout_s: float = 30
             time.sleep(0.05)
     raise CagetrackError(f"the ground station is not listening on {tcp[0]} after {timeout_s:.0f} s "
                          f"(exit code {gcs.poll()}); see its log")
+
+
+def _ground_faults(scenario: str) -> tuple[str, ...]:
+    """``--faults SCENARIO`` when the scenario has ground-link faults (the ground station's end applies them)."""
+    from cagetrack.scenario import load_scenario
+
+    try:
+        sc = load_scenario(scenario)
+    except CagetrackError:
+        return ()  # the sim bridge and the agent report a bad scenario
+    return ("--faults", scenario) if any(f.link == "ground" for f in sc.faults) else ()
 
 
 def _cmd(*args: str) -> list[str]:
@@ -219,7 +230,8 @@ def start_system(transport: str, out_dir: Path, scenario: str = "sea-trial", rea
 
         if gcs:
             spawn("gcs", _cmd("gcs", "run", "--link", transport, "--tlog", str(system.tlog_path),
-                              "--events", str(system.events_path), *gcs_args), stdin=True)
+                              "--events", str(system.events_path), *_ground_faults(scenario), *gcs_args),
+                  stdin=True)
             _wait_listening(transport, system.procs["gcs"])
         system.vehicle_log_path = numbered(out_dir / "vehicle.csv")
         spawn("agent", _cmd("agent", "--link", transport, "--scenario", scenario, *rt,

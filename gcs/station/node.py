@@ -65,6 +65,7 @@ class GcsNode:
         self.events_fh = open(events_path, "w") if events_path else None
         self.peer_timeout_s = peer_timeout_s
         self.t_s = 0.0  # vehicle time of the latest telemetry
+        self._t_s_wall = time.monotonic()  # when t_s was last set (here: the start)
         self.mode: Mode | int | None = None
         self.last_vehicle_wall: float | None = None
         self.relay = CageRelay(vehicle_sysid, lambda m: self.links["ground"].send(m),
@@ -125,7 +126,15 @@ class GcsNode:
             if self.events_fh:
                 self.events_fh.close()
 
+    def vehicle_clock_s(self) -> float:
+        """The vehicle time of the latest telemetry, run on by the wall clock since it came (before
+        any: the wall time since the station started): the clock of the ground link's faults."""
+        return self.t_s + (time.monotonic() - self._t_s_wall)
+
     def periodic(self, stop: StopFlag) -> None:
+        for lk in self.links.values():
+            if lk.impair is not None:
+                lk.impair.poll()
         if self._heartbeat.due():
             hb = mm.heartbeat_other(mav.MAV_TYPE_GCS)
             self.links["ground"].send(hb)
@@ -228,6 +237,7 @@ class GcsNode:
                           ardusub=mavutil.mode_string_v10(msg))
         elif kind == "ATTITUDE":
             self.t_s = msg.time_boot_ms / 1e3
+            self._t_s_wall = time.monotonic()
             self.telemetry_frames += 1
         elif kind == "STATUSTEXT":
             for st in self._texts.add(msg):
@@ -254,13 +264,14 @@ class GcsNode:
 def serve(transport: str, sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, str] | None = None,
           tlog: Path | None = None, events: Path | None = None, commands: bool = True,
           peer_timeout_s: float = 10.0, dashboard: str | None = None, rrd: Path | None = None,
-          grpc_port: int = 9876, web_port: int = 9090) -> int:
+          grpc_port: int = 9876, web_port: int = 9090, faults: str | None = None) -> int:
     """Open the links and run the ground station; the ``cagetrack gcs run`` command.
 
     ``tlog``: every frame in and out (:class:`gcs.recordings.tlog.TlogWriter`: flushed every 0.5 s; an
     existing file is never overwritten, a restart writes ``<stem>-N.tlog``). ``dashboard``
     (record | serve | spawn): the Rerun dashboard, recorded to ``rrd`` (default: beside the
-    ``.tlog``).
+    ``.tlog``). ``faults``: a scenario whose ``link = "ground"`` faults this end applies to the
+    ground link (both directions), on :meth:`GcsNode.vehicle_clock_s`.
     """
     from cagetrack.link import open_links
     from gcs.recordings.recorder import Recorder
@@ -289,6 +300,14 @@ def serve(transport: str, sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, st
                 log.info("dashboard in the browser: %s", recorder.dashboard.web_url)
         node = GcsNode(links, inbox, sysid, events_path=events, peer_timeout_s=peer_timeout_s,
                        commands=commands, recorder=recorder)
+        if faults is not None:
+            from cagetrack.impair import Impairment
+            from cagetrack.scenario import load_scenario
+
+            sc = load_scenario(faults)
+            ground = [f for f in sc.faults if f.is_link and f.link == "ground"]
+            links["ground"].impair = Impairment(ground, node.vehicle_clock_s, sc.seed + 303)
+            log.info("ground link faults: %s", ", ".join(f"{f.label()} at {f.at_s:g} s" for f in ground) or "none")
         if writer is not None:
             node.emit("recording", tlog=str(writer.path), rrd=str(recorder.rrd_path) if recorder else None)
         return node.run(stop)
