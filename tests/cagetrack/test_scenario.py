@@ -284,3 +284,56 @@ def test_docs_table_covers_every_key():
         assert f"### [{table_name}]" in md
         for key in table.keys:
             assert re.search(rf"^\| `{re.escape(key)}` \|", md, re.M), f"{table_name}.{key}"
+
+
+# --- [[faults]] ------------------------------------------------------------------------------
+
+def test_faults_load_as_declared(tmp_path):
+    """[[faults]] entries load in order, with their defaults (channel depth_m, at_s 0, for_s to the end)."""
+    from cagetrack.faults import Fault
+
+    sc = loads(tmp_path, '[[faults]]\nkind = "sensor_bias"\nat_s = 60\nfor_s = 10.0\nvalue = 0.5\n'
+               '[[faults]]\nkind = "link_loss"\nlink = "ground"\nvalue = 0.25\n[[faults]]\nkind = "sensor_frozen"\n')
+    assert sc.faults == (Fault("sensor_bias", 60.0, 10.0, "depth_m", 0.5, None),
+                         Fault("link_loss", 0.0, None, "depth_m", 0.25, "ground"),
+                         Fault("sensor_frozen", 0.0, None, "depth_m", None, None))
+    assert loads(tmp_path, "").faults == ()
+
+
+@pytest.mark.parametrize("entry, message", [
+    ('kind = "sensor_biass"', 'faults[0].kind = "sensor_biass" is not one of'),
+    ('kind = "sensor_biass"', 'did you mean "sensor_bias"?'),
+    ('kind = "sensor_nan"\nchanel = "depth_m"', "faults[0]: unknown key faults.chanel; did you mean faults.channel?"),
+    ('kind = "sensor_nan"\nchannel = "depth"', 'faults[0].channel = "depth" is not one of depth_m'),
+    ('kind = "link_cut"\nlink = "radio"', 'faults[0].link = "radio" is not one of hil, cage, ground'),
+    ('kind = "sensor_bias"\nvalue = "0.5"', 'faults[0].value = "0.5" must be a number, not a string'),
+    ('kind = "sensor_bias"\nvalue = true', "must be a number, not a boolean"),
+    ('kind = "sensor_nan"\nat_s = -1.0', "faults[0].at_s = -1 s must be >= 0 s"),
+    ('kind = "sensor_nan"\nfor_s = 0.0', "faults[0].for_s = 0 s must be > 0 s"),
+    ('kind = "sensor_bias"\nvalue = nan', "faults[0].value = nan must be finite"),
+    ("at_s = 1.0", "faults[0].kind is required"),
+    ('kind = "sensor_bias"', "faults[0]: sensor_bias needs a value"),
+    ('kind = "time_jump"', "faults[0]: time_jump needs a value"),
+    ('kind = "sensor_frozen"\nvalue = 1.0', "faults[0]: sensor_frozen takes no value (given 1.0)"),
+    ('kind = "link_cut"', "faults[0]: link_cut needs a link (hil, cage, ground)"),
+    ('kind = "link_cut"\nlink = "hil"\nchannel = "depth_m"', "link_cut acts on a link, it takes no channel"),
+    ('kind = "sensor_dropout"\nlink = "hil"', "sensor_dropout acts on the sensors, it takes no link"),
+    ('kind = "time_jump"\nvalue = 5.0\nchannel = "pitch_rad"', "time_jump shifts the whole step"),
+    ('kind = "link_loss"\nlink = "hil"\nvalue = 1.5', "faults[0].value = 1.5: a loss share must be in [0, 1]"),
+    ('kind = "link_latency"\nlink = "hil"\nvalue = -0.1', "a latency must be >= 0 s"),
+])
+def test_bad_fault_entries_are_refused_with_the_reason(tmp_path, entry, message):
+    """A [[faults]] entry with an unknown kind or key, a wrong type, a bad range or a missing or misplaced
+    key is refused, naming the entry and the reason."""
+    assert message in refused(tmp_path, f"[[faults]]\n{entry}\n")
+
+
+def test_faults_as_a_plain_table_is_refused(tmp_path):
+    """[faults] (one table, not [[faults]]) is refused saying an array of tables is needed."""
+    assert "faults must be an array of tables, one [[faults]] per entry" in refused(
+        tmp_path, '[faults]\nkind = "sensor_nan"\n')
+
+
+def test_the_second_bad_entry_is_named_by_its_index(tmp_path):
+    """Problems in a later entry name that entry's index."""
+    assert "faults[1].kind" in refused(tmp_path, '[[faults]]\nkind = "sensor_nan"\n[[faults]]\nkind = "x"\n')

@@ -9,6 +9,8 @@ compared with the sim bridge's truth (the trace's true depth), never with the fa
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -24,7 +26,8 @@ from cagetrack.link import Inbox, open_links
 from cagetrack.node import StopFlag
 from cagetrack.scenario import load_scenario
 from gcs.operator.inject import inject_failure
-from gcs.station.launch import free_port
+from gcs.station.demo import read_trace
+from gcs.station.launch import free_port, stop_processes
 from sim_bridge.node import SimNode
 
 DT_S = 0.125
@@ -63,13 +66,17 @@ def _values(m) -> tuple[int, dict]:
 class FakeVehicle:
     """Binds the HIL port and answers each HIL_SENSOR with :func:`planes_for` its stamp (optionally gated)."""
 
-    def __init__(self, port: int, hold_at_us: int | None = None) -> None:
+    def __init__(self, port: int, hold_at_us: int | None = None, failsafe_planes: float | None = None) -> None:
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=1)
         self.got = Received()
         self.hold_at_us = hold_at_us  # the reply to this stamp waits for `release`
         self.release = threading.Event()
         self.held = threading.Event()
         self.stop = threading.Event()
+        # like a vehicle in failsafe: planes sent unprompted, stamped with the last sensor step it had,
+        # once the attitude runs two steps ahead of the sensor
+        self.failsafe_planes = failsafe_planes
+        self.last_sensor_us = 0
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
 
@@ -80,7 +87,11 @@ class FakeVehicle:
                 continue
             t, v = _values(m)
             self.got.frames.append((m.get_type(), t, v))
+            if m.get_type() == "HIL_STATE_QUATERNION" and self.failsafe_planes is not None \
+                    and t > self.last_sensor_us + 200_000:
+                self.conn.mav.send(mm.actuator_msg(self.last_sensor_us, self.failsafe_planes))
             if m.get_type() == "HIL_SENSOR":
+                self.last_sensor_us = t
                 if t == self.hold_at_us:
                     self.held.set()
                     self.release.wait(20)
@@ -134,17 +145,17 @@ class Run:
 
 
 def fly(tmp_path: Path, faults: str, duration_s: float = 3.0, during=None, hold_at_s: float | None = None,
-        resend_s: float = 0.3) -> Run:
+        resend_s: float = 0.3, lockstep: bool = True, failsafe_planes: float | None = None) -> Run:
     """Fly the scenario in lockstep against the fakes; ``during(base_port)`` runs once the fake vehicle holds."""
     sc = load_scenario(scenario_file(tmp_path, faults, duration_s))
     base = free_port(13)
-    veh = FakeVehicle(base + 10, None if hold_at_s is None else mm.us(hold_at_s))
+    veh = FakeVehicle(base + 10, None if hold_at_s is None else mm.us(hold_at_s), failsafe_planes)
     gnd = FakeGround(base + 1)
     inbox = Inbox()
     links = open_links("sim", f"udp:127.0.0.1:{base}", inbox,
                        {"hil": (1, mm.SIM_COMPID), "cage": (mm.CAGE_SYSID, mm.CAGE_COMPID)})
     links.update(open_links("sim-control", f"udp:127.0.0.1:{base}", inbox, {"control": (1, mm.SIM_COMPID)}))
-    node = SimNode(links, inbox, sc, lockstep=True, resend_s=resend_s, peer_timeout_s=30.0)
+    node = SimNode(links, inbox, sc, lockstep=lockstep, resend_s=resend_s, peer_timeout_s=30.0)
     helper = None
     if during is not None:
         def go() -> None:
@@ -259,6 +270,21 @@ def test_dropout_withholds_hil_sensor_while_the_other_frames_arrive_and_lockstep
     planes = run.truth("planes_rad")
     assert np.all(planes[inside] == planes[7])  # the actuator kept the last command
     assert run.wall_s < 15.0  # did not sit out the 30 s peer time-out
+
+
+@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "realtime"])
+def test_planes_sent_unprompted_while_the_sensor_is_silent_are_applied(tmp_path, lockstep):
+    """While HIL_SENSOR is withheld, planes the vehicle sends unprompted (stamped with its last sensor step)
+    are applied as an actuator would: the newest command received since the last one applied."""
+    run = fly(tmp_path, '[[faults]]\nkind = "sensor_dropout"\nat_s = 1.0\nfor_s = 1.0\n', lockstep=lockstep,
+              failsafe_planes=-0.3)
+    assert run.code == 0
+    planes = run.truth("planes_rad")
+    assert planes[8] == pytest.approx(planes_for(mm.us(7 * DT_S)), abs=1e-6)  # nothing new yet: held
+    assert np.allclose(planes[10:16], -0.3, atol=1e-6), planes
+    if lockstep:
+        assert np.allclose(planes[9:16], -0.3, atol=1e-6)
+        assert np.allclose(planes[16:], [planes_for(mm.us(k * DT_S)) for k in range(16, len(planes))], atol=1e-6)
 
 
 def test_time_jump_shifts_the_one_steps_stamp_and_its_reply_is_applied(tmp_path):
@@ -397,3 +423,52 @@ def test_inject_failure_without_a_sim_bridge_times_out_clearly():
     """No sim bridge on the control port: the client says so after its time-out instead of hanging."""
     with pytest.raises(CagetrackError, match="no COMMAND_ACK"):
         inject_failure(f"udp:127.0.0.1:{free_port(13)}", "depth", "off", timeout_s=0.6)
+
+
+# --- the processes ----------------------------------------------------------------------------
+
+def _app(*args: str, log: Path | None = None) -> subprocess.Popen:
+    out = open(log, "w") if log is not None else subprocess.DEVNULL
+    proc = subprocess.Popen([sys.executable, "-m", "cagetrack.app", *args], stdout=out, stderr=out,
+                            stdin=subprocess.DEVNULL, text=True)
+    if log is not None:
+        out.close()
+    return proc
+
+
+@pytest.mark.timeout(300)
+def test_sim_bridge_process_applies_a_scenario_fault_and_a_live_one_from_the_cli(tmp_path):
+    """The sim-bridge process flies a scenario's bias fault, and `cagetrack inject-failure depth garbage`
+    sent while it runs is ACCEPTED and applied from the next step (NaN depth received); the trace's truth
+    stays finite."""
+    scenario = scenario_file(tmp_path, '[[faults]]\nkind = "sensor_bias"\nat_s = 0.5\nfor_s = 0.25\nvalue = 1.0\n')
+    base = free_port(13)
+    veh = FakeVehicle(base + 10, hold_at_us=mm.us(1.0))
+    trace_path = tmp_path / "trace.csv"
+    sim = _app("sim-bridge", str(scenario), "--link", f"udp:127.0.0.1:{base}", "--trace", str(trace_path),
+               log=tmp_path / "sim.log")
+    try:
+        assert veh.held.wait(120), (tmp_path / "sim.log").read_text()
+        cli = subprocess.run([sys.executable, "-m", "cagetrack.app", "inject-failure", "depth", "garbage",
+                              "--link", f"udp:127.0.0.1:{base}"], capture_output=True, text=True, timeout=120)
+        veh.release.set()
+        code = sim.wait(120)
+    finally:
+        veh.release.set()
+        stop_processes([sim])
+        veh.close()
+    assert cli.returncode == 0 and "ACCEPTED" in cli.stdout, cli.stdout + cli.stderr
+    assert code == 0, (tmp_path / "sim.log").read_text()[-3000:]
+    tr = read_trace(trace_path)
+    depth = np.asarray(tr["depth_m"], dtype=float)
+    got = dict(veh.got.of("HIL_SENSOR"))
+    for k in range(len(depth)):
+        alt = got[mm.us(k * DT_S)]["pressure_alt"]
+        if k >= 9:
+            assert math.isnan(alt), k
+        else:
+            bias = 1.0 if k in (4, 5) else 0.0
+            assert -alt == pytest.approx(float(np.float32(depth[k] + bias)), abs=1e-6), k
+    assert np.all(np.isfinite(depth))
+    assert np.all(np.isnan(np.asarray(tr["meas_depth_m"], dtype=float)[9:]))
+    assert "live fault sensor_nan:depth_m" in (tmp_path / "sim.log").read_text()
