@@ -472,3 +472,32 @@ def test_sim_bridge_process_applies_a_scenario_fault_and_a_live_one_from_the_cli
     assert np.all(np.isfinite(depth))
     assert np.all(np.isnan(np.asarray(tr["meas_depth_m"], dtype=float)[9:]))
     assert "live fault sensor_nan:depth_m" in (tmp_path / "sim.log").read_text()
+
+
+@pytest.mark.timeout(300)
+def test_three_processes_fly_through_a_bias_step_and_a_dropout(tmp_path, systems):
+    """Sim bridge, vehicle agent and ground station in lockstep: a +1 m depth bias for 5 s drives the real
+    vehicle shallower (it believes it is deep), the trace's truth shows it while meas_depth_m carries the
+    bias; a 2 s HIL_SENSOR dropout later costs 16 late steps and the run completes."""
+    from gcs.station.launch import start_system, transport_string
+
+    path = scenario_file(tmp_path, '[[faults]]\nkind = "sensor_bias"\nat_s = 10.0\nfor_s = 5.0\nvalue = 1.0\n'
+                         '[[faults]]\nkind = "sensor_dropout"\nat_s = 20.0\nfor_s = 2.0\n', duration_s=30.0)
+    path.write_text(path.read_text().replace("initial_depth_m = 2.0", "initial_depth_m = 3.0"))
+    system = start_system(transport_string("udp"), tmp_path / "run", str(path), agent_args=("--mode", "depth_hold"))
+    systems.append(system)
+    assert system.wait_sim(240.0) == 0, system.log_path("sim").read_text()[-3000:]
+    tr = read_trace(system.trace_path)
+    t = np.asarray(tr["t_s"], dtype=float)
+    depth = np.asarray(tr["depth_m"], dtype=float)
+    meas = np.asarray(tr["meas_depth_m"], dtype=float)
+    bias = (t >= 10.0 - 1e-9) & (t < 15.0 - 1e-9)
+    assert np.allclose(meas[bias], depth[bias] + 1.0, atol=1e-9)
+    assert np.allclose(meas[t < 10.0 - 1e-9], depth[t < 10.0 - 1e-9], atol=1e-9)
+    before = depth[(t > 9.0) & (t < 10.0)].mean()
+    # the ascent a 1 m error drives in 5 s (0.25 m measured): shallower by well over any noise, and rising
+    assert depth[bias][-1] < before - 0.15 and np.all(np.diff(depth[bias][-20:]) < 0), (before, depth[bias])
+    drop = (t >= 20.0 - 1e-9) & (t < 22.0 - 1e-9)
+    late = np.asarray(tr["late"], dtype=bool)
+    assert late[drop].all() and late.sum() == drop.sum() == 16
+    assert np.all(np.isnan(meas[drop])) and np.all(np.isfinite(depth))
