@@ -34,12 +34,12 @@ TRACE_COLUMNS: tuple[str, ...] = (
     "t_s", "depth_m", "command_m", "cage_m", "planes_rad", "mode", "error_m",
     "pitch_rad", "pitch_rate_rad_s", "heave_m_s", "depth_rate_m_s", "saturated",
     "xcom1", "xcom2", "meas_depth_m", "meas_pitch_rad", "meas_pitch_rate_rad_s",
-    "meas_depth_rate_m_s", "late", "sp_to_planes_s",
+    "meas_depth_rate_m_s", "late", "sp_to_planes_s", "faults",
 )
 #: The vehicle agent's internals: only a producer that runs the vehicle in process knows them.
 VEHICLE_COLUMNS: tuple[str, ...] = ("command_m", "mode", "saturated", "xcom1", "xcom2")
 #: Columns of text (one string per step).
-TEXT_COLUMNS: tuple[str, ...] = ("mode",)
+TEXT_COLUMNS: tuple[str, ...] = ("mode", "faults")
 #: Columns of flags (bool per step, ``0``/``1`` in the CSV).
 FLAG_COLUMNS: tuple[str, ...] = ("saturated", "late")
 #: Float columns where NaN is a value (see the module docstring); the others must be finite in a CSV read.
@@ -106,7 +106,8 @@ class Trace:
     the ``meas_*`` columns are what the vehicle's sensors read (with the scenario's noise),
     i.e. what an onboard log would hold; ``late`` marks a real-time step whose reply did not
     come in time (planes held), ``sp_to_planes_s`` the wall time from sending the step's
-    sensor data to the reply (NaN without a reply).
+    sensor data to the reply (NaN without a reply); ``faults`` the faults acting at the step
+    (:meth:`cagetrack.faults.Fault.label`, space-separated; ``none``), as the sim bridge applied them.
 
     Attributes
     ----------
@@ -136,6 +137,7 @@ class Trace:
     meas_depth_rate_m_s: NDArray[np.float64]
     late: NDArray[np.bool_]
     sp_to_planes_s: NDArray[np.float64]
+    faults: NDArray[np.object_]
     unknown: frozenset[str] = frozenset()
     events: list[Event] = field(default_factory=list)
 

@@ -261,7 +261,8 @@ class SimNode:
                               heave_m_s=float(x[0]), depth_rate_m_s=plant.depth_rate_m_s,
                               meas_depth_m=meas.depth_m, meas_pitch_rad=meas.pitch_rad,
                               meas_pitch_rate_rad_s=meas.pitch_rate_rad_s,
-                              meas_depth_rate_m_s=meas.depth_rate_m_s, late=late, sp_to_planes_s=latency)
+                              meas_depth_rate_m_s=meas.depth_rate_m_s, late=late, sp_to_planes_s=latency,
+                              faults=" ".join(self._active_labels) or "none")
             plant.step(planes)
         self.stepping_wall_s = time.monotonic() - t0
         log.info("scenario complete: %d steps, %d resends, %d late, stepping took %.3f s wall",

@@ -23,8 +23,9 @@ from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import SensorSample
 from vehicle_agent.step import StepRunner
 
-#: What the in-process loop does not know: it has no link whose latency it could time.
-UNKNOWN = frozenset({"sp_to_planes_s"})
+#: What the in-process loop does not know: it has no link whose latency it could time, and it
+#: applies no [[faults]] (the sim bridge does).
+UNKNOWN = frozenset({"sp_to_planes_s", "faults"})
 
 
 @dataclass(eq=False, kw_only=True)

@@ -63,7 +63,8 @@ def sim_bridge_like(n: int = 3) -> Trace:
     for k in range(n):
         late = k == 1
         row = {c: 0.1 * k + j / 3 for j, c in enumerate(b.columns)}
-        row.update(late=late, sp_to_planes_s=float("nan") if late else 1e-3 * (k + 1) / 7)
+        row.update(late=late, sp_to_planes_s=float("nan") if late else 1e-3 * (k + 1) / 7,
+                   faults="sensor_bias:depth_m link_cut:hil" if late else "none")
         b.append(**row)
     assert len(b) == n
     return b.build()
@@ -92,7 +93,7 @@ def test_in_process_csv_round_trip_is_exact(tmp_path, noisy_run):
     path = tmp_path / "trace.csv"
     noisy_run.write_csv(path)
     back = Trace.read_csv(path)
-    assert back.unknown == noisy_run.unknown == {"sp_to_planes_s"}
+    assert back.unknown == noisy_run.unknown == {"sp_to_planes_s", "faults"}
     assert_same_columns(back, noisy_run)
     # the run is not trivial: sensor noise and saturation (a NaN command is test_a_nan_command_is_a_value_not_...;
     # this run holds depth throughout, so its command is never NaN)
@@ -162,6 +163,7 @@ def test_a_nan_command_is_a_value_not_an_unknown(tmp_path):
     cols["t_s"][:] = [0.0, 0.125]
     cols["command_m"][:] = [np.nan, 3.0]
     cols["mode"][:] = ["depth_hold", "cage_tracking"]
+    cols["faults"][:] = ["none", "sensor_nan:depth_m"]
     tr = Trace(**cols)
     tr.write_csv(tmp_path / "t.csv")
     back = Trace.read_csv(tmp_path / "t.csv")
@@ -186,11 +188,13 @@ def test_columns_must_have_one_shape_and_a_known_mode_a_text():
     """A trace whose columns differ in length, or whose known mode is empty at a step, is refused."""
     cols = trace.allocate_columns(3)
     cols["mode"][:] = "mission"
+    cols["faults"][:] = "none"
     Trace(**cols)
     cols["depth_m"] = np.zeros(2)
     with pytest.raises(CagetrackError, match="depth_m"):
         Trace(**cols)
     cols = trace.allocate_columns(3)
+    cols["faults"][:] = "none"
     with pytest.raises(CagetrackError, match="mode"):
         Trace(**cols)
     assert Trace(**cols, unknown=frozenset({"mode"})).unknown == {"mode"}
@@ -232,7 +236,8 @@ def test_lockstep_sim_bridge_trace_equals_in_process_on_the_truth(tmp_path, syst
     assert header(system.trace_path) == TRACE_COLUMNS
     tr = read_trace(system.trace_path)
     assert len(tr) == len(ref) == 160
-    assert tr.unknown == set(VEHICLE_COLUMNS) and ref.unknown == {"sp_to_planes_s"}
+    assert tr.unknown == set(VEHICLE_COLUMNS) and ref.unknown == {"sp_to_planes_s", "faults"}
+    assert set(tr.faults) == {"none"}  # a scenario without [[faults]]
     assert_same_columns(tr, ref, ("t_s", "cage_m", "late"))
     # float32 on the wire (planes, sensor readings), fed back through the loop (tests/cagetrack/app/test_ident_flight)
     for c in TRUTH_COLUMNS + ("meas_depth_m", "meas_pitch_rad", "meas_pitch_rate_rad_s", "meas_depth_rate_m_s"):

@@ -212,6 +212,8 @@ def test_bias_step_adds_the_value_to_the_depth_received_inside_its_window_only(t
     # truth untouched: the planes the vehicle sent were applied step by step
     assert np.allclose(run.truth("planes_rad"), [f32(planes_for(mm.us(k * DT_S))) for k in range(n)])
     assert np.allclose(run.truth("meas_depth_m"), depth + 0.5 * inside)
+    labels = list(run.node.trace.build()["faults"])
+    assert labels == ["sensor_bias:depth_m" if i else "none" for i in inside]
 
 
 def test_frozen_depth_repeats_the_last_value_sent_while_the_true_depth_moves(tmp_path):
@@ -472,6 +474,8 @@ def test_sim_bridge_process_applies_a_scenario_fault_and_a_live_one_from_the_cli
     assert np.all(np.isfinite(depth))
     assert np.all(np.isnan(np.asarray(tr["meas_depth_m"], dtype=float)[9:]))
     assert "live fault sensor_nan:depth_m" in (tmp_path / "sim.log").read_text()
+    faults = list(tr["faults"])
+    assert faults[4:6] == ["sensor_bias:depth_m"] * 2 and set(faults[9:]) == {"sensor_nan:depth_m"}
 
 
 @pytest.mark.timeout(300)
