@@ -35,6 +35,9 @@ def sim(
         fail(str(exc), "list the bundled scenarios with: cagetrack scenarios")
         return
     sc = trace.scenario
+    if sc.faults:
+        err_console.print(f"note: {len(sc.faults)} [[faults]] not applied in process; the sim bridge applies them "
+                          "(cagetrack demo, cagetrack sim-bridge)", markup=False)
     console.print(metrics_table(f"{sc.name}: {sc.title}", trace.metrics().rows()))
     if out is not None:
         trace.write_csv(out)

@@ -145,7 +145,8 @@ class Run:
 
 
 def fly(tmp_path: Path, faults: str, duration_s: float = 3.0, during=None, hold_at_s: float | None = None,
-        resend_s: float = 0.3, lockstep: bool = True, failsafe_planes: float | None = None) -> Run:
+        resend_s: float = 0.3, lockstep: bool = True, failsafe_planes: float | None = None,
+        control: str | None = None) -> Run:
     """Fly the scenario in lockstep against the fakes; ``during(base_port)`` runs once the fake vehicle holds."""
     sc = load_scenario(scenario_file(tmp_path, faults, duration_s))
     base = free_port(13)
@@ -154,7 +155,8 @@ def fly(tmp_path: Path, faults: str, duration_s: float = 3.0, during=None, hold_
     inbox = Inbox()
     links = open_links("sim", f"udp:127.0.0.1:{base}", inbox,
                        {"hil": (1, mm.SIM_COMPID), "cage": (mm.CAGE_SYSID, mm.CAGE_COMPID)})
-    links.update(open_links("sim-control", f"udp:127.0.0.1:{base}", inbox, {"control": (1, mm.SIM_COMPID)}))
+    links.update(open_links("sim-control", f"udp:127.0.0.1:{base}", inbox, {"control": (1, mm.SIM_COMPID)},
+                            overrides={"control": control} if control else None))
     node = SimNode(links, inbox, sc, lockstep=lockstep, resend_s=resend_s, peer_timeout_s=30.0)
     helper = None
     if during is not None:
@@ -400,6 +402,24 @@ def test_live_inject_failure_is_acknowledged_and_applied_from_the_next_step(tmp_
         bias = 0.3 if k >= 9 else 0.0
         assert got[mm.us(k * DT_S)] == pytest.approx(float(np.float32(depth[k] + bias)), abs=1e-6), k
     assert run.node.injections == 1
+
+
+def test_live_inject_failure_over_zenoh(tmp_path):
+    """The control link over Zenoh (keys ctl2sim / sim2ctl): INJECT_FAILURE (VIO, STUCK) is ACCEPTED and
+    the depth rate received is frozen from the next step."""
+    port = free_port()
+    results: list[str] = []
+
+    def during(base: int) -> None:
+        results.append(inject_failure(f"zenoh:tcp/127.0.0.1:{port}", "depth-rate", "stuck", timeout_s=20))
+
+    run = fly(tmp_path, "", during=during, hold_at_s=1.0, control=f"zenoh:tcp/127.0.0.1:{port}?listen=1")
+    assert results == ["ACCEPTED"]
+    rate = run.truth("depth_rate_m_s")
+    got = {step_of(t): v["z"] for t, v in run.vehicle.of("VISION_SPEED_ESTIMATE")}
+    assert all(got[k] == pytest.approx(rate[k], abs=1e-6) for k in range(9))
+    assert all(got[k] == got[8] for k in range(9, len(rate)))
+    assert abs(rate[-1] - rate[8]) > 1e-4  # the truth moved on
 
 
 def test_live_clear_ends_a_live_fault(tmp_path):
