@@ -99,7 +99,10 @@ def keep_rules(doc: dict[str, Any]) -> dict[str, Any]:
     return doc
 
 
-valid_document = st.lists(st.sampled_from(sorted(SCHEMA)), max_size=6, unique=True).flatmap(
+#: The plain tables ([name]); the array of tables [[faults]] has its own property below.
+PLAIN_TABLES = sorted(name for name, table in SCHEMA.items() if not table.array)
+
+valid_document = st.lists(st.sampled_from(PLAIN_TABLES), max_size=6, unique=True).flatmap(
     lambda names: st.fixed_dictionaries({n: valid_table(n) for n in names})).map(keep_rules)
 
 
@@ -120,7 +123,8 @@ def mutated(draw: st.DrawFn, doc: dict[str, Any]) -> dict[str, Any]:
         t = draw(st.sampled_from(sorted(doc)))
         doc[draw(typos(t))] = doc.pop(t)
     else:
-        doc[draw(st.sampled_from(sorted({k for t in SCHEMA.values() for k in t.keys}) + ["x"]))] = draw(toml_value)
+        stray = sorted({k for t in SCHEMA.values() if not t.array for k in t.keys}) + ["x"]
+        doc[draw(st.sampled_from(stray))] = draw(toml_value)
     return doc
 
 
@@ -232,7 +236,10 @@ def check_scenario(sc: Any, doc: dict[str, Any]) -> None:
             assert declared is not None, f"{table}.{key} is not in the schema"
             assert in_schema(declared, value), f"{table}.{key} = {value!r} accepted against the schema"
             assert shown(sc, table, key) == value
+    assert sc.faults == ()  # no [[faults]] in these documents
     for table, spec in SCHEMA.items():
+        if spec.array:
+            continue
         for key, declared in spec.keys.items():
             if key in doc.get(table, {}) or (table, key) == ("scenario", "name"):
                 continue
@@ -275,3 +282,36 @@ def _is_utf8(b: bytes) -> bool:
     except UnicodeDecodeError:
         return False
     return True
+
+
+def valid_fault() -> st.SearchStrategy[dict[str, Any]]:
+    """One [[faults]] entry the schema and its rules allow: the kind, the keys it takes, values in range."""
+    from cagetrack.faults import CHANNELS, FAULT_KINDS, FAULT_LINKS, LINK_KINDS, NEEDS_VALUE
+
+    def entry(kind: str) -> st.SearchStrategy[dict[str, Any]]:
+        parts: dict[str, st.SearchStrategy[Any]] = {"kind": st.just(kind)}
+        optional: dict[str, st.SearchStrategy[Any]] = {"at_s": st.floats(0, 1e4), "for_s": st.floats(1e-3, 1e4)}
+        if kind in LINK_KINDS:
+            parts["link"] = st.sampled_from(FAULT_LINKS)
+        elif kind != "time_jump":
+            optional["channel"] = st.sampled_from(CHANNELS)
+        if kind in NEEDS_VALUE:
+            parts["value"] = st.floats(0, 1) if kind == "link_loss" else st.floats(0, 1e3) \
+                if kind == "link_latency" else st.floats(-1e3, 1e3)
+        return st.fixed_dictionaries(parts, optional=optional)
+
+    return st.sampled_from(FAULT_KINDS).flatmap(entry)
+
+
+@FAST
+@given(entries=st.lists(valid_fault(), max_size=4))
+def test_every_fault_list_the_schema_allows_loads_as_declared(tmp_path_factory, entries: list[dict[str, Any]]):
+    """Any [[faults]] entries the schema allows load, in order, each Fault holding the entry's values or the
+    schema's defaults (at_s 0, for_s none, channel depth_m)."""
+    from cagetrack.faults import Fault
+
+    path = Path(tmp_path_factory.mktemp("sc")) / "generated.toml"
+    path.write_text("".join("[[faults]]\n" + "".join(f"{k} = {toml(v)}\n" for k, v in e.items()) for e in entries))
+    sc = load_scenario(path)
+    assert sc.faults == tuple(Fault(e["kind"], e.get("at_s", 0.0), e.get("for_s"), e.get("channel", "depth_m"),
+                                    e.get("value"), e.get("link")) for e in entries)
