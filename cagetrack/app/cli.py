@@ -83,7 +83,8 @@ def sim_bridge_cmd(
 
 @app.command("inject-failure")
 def inject_failure_cmd(
-    unit: str = typer.Argument(..., help="depth | pitch-rate | pitch | depth-rate | time | link (or a FAILURE_UNIT)"),
+    unit: str = typer.Argument(..., metavar="UNIT",
+                               help="depth | pitch-rate | pitch | depth-rate | time | link (or a FAILURE_UNIT)"),
     failure_type: str = typer.Argument(..., metavar="TYPE",
                                        help="ok | off | stuck | garbage | wrong | slow | delayed | intermittent "
                                        "(or a FAILURE_TYPE)"),
