@@ -23,27 +23,32 @@ sample. Zenoh key expressions are per vehicle system id (:func:`key`)::
     cagetrack/<sysid>/mavlink/gcs2veh    ground -> vehicle       (commands, setpoints)
     cagetrack/<sysid>/mavlink/cage2gcs   cage sensor -> ground   (cage depth)
 
-Received frames go into one :class:`Inbox` per process (a thread-safe queue), tagged with
-the link's name, so a node's loop waits on one queue with a timeout. Frames that do not
-parse are counted per link (``bad_frames``) and handed on as ``MAVLink_bad_data`` so the
-node can log them; they never stop a link.
+Received frames go into one :class:`Inbox` per process, tagged with the link's name, so a
+node's loop waits on one place with a timeout. The inbox holds one bounded queue per link
+(a frame that finds its link's queue full is dropped and counted) and hands out the links
+in a priority order (the agent: sensor link first), so a flood on one link can neither grow
+memory nor starve another. Frames that do not parse are counted per link and kind
+(:data:`BAD_KINDS`) and dropped in the reader thread: they never reach a node's loop, never
+stop a link, and cost a header check and at most one CRC each (a datagram's bytes before the
+first MAVLink start byte are skipped in one ``bytes.find``, not byte by byte in Python).
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import queue
 import socket
 import threading
 import time
+from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from cagetrack.errors import CagetrackError
-from cagetrack.messages import is_bad, new_mav
+from cagetrack.messages import new_mav
 
 log = logging.getLogger("cagetrack.link")
 
@@ -72,17 +77,96 @@ class Received:
 
 
 class Inbox:
-    """One queue for every link of a process."""
+    """One bounded queue per link, served in a priority order.
 
-    def __init__(self) -> None:
-        self.q: queue.Queue[Received] = queue.Queue()
+    Parameters
+    ----------
+    priority : sequence of str
+        Link names, most urgent first; :meth:`get` always takes from the first non-empty
+        queue in this order (links not named come after, in the order they first delivered).
+    maxlen : int
+        Frames each link's queue holds; a frame arriving at a full queue is dropped and
+        counted in :attr:`dropped`.
+
+    Attributes
+    ----------
+    dropped : dict of str to int
+        Per link: frames dropped because its queue was full.
+    """
+
+    def __init__(self, priority: Sequence[str] = (), maxlen: int = 1024) -> None:
+        if maxlen < 1:
+            raise CagetrackError(f"inbox maxlen {maxlen} must be >= 1")
+        self.maxlen = maxlen
+        self._order: list[str] = list(dict.fromkeys(priority))
+        self._queues: dict[str, deque[Received]] = {name: deque() for name in self._order}
+        self.dropped: dict[str, int] = dict.fromkeys(self._order, 0)
+        self._cond = threading.Condition()
+
+    def put(self, r: Received) -> bool:
+        """Queue a frame; False (and counted) if its link's queue is full."""
+        with self._cond:
+            q = self._queues.get(r.link)
+            if q is None:  # a link not in the priority order: served after those that are
+                q = self._queues[r.link] = deque()
+                self._order.append(r.link)
+                self.dropped[r.link] = 0
+            if len(q) >= self.maxlen:
+                self.dropped[r.link] += 1
+                return False
+            q.append(r)
+            self._cond.notify()
+            return True
+
+    def _pop(self) -> Received | None:
+        for name in self._order:
+            q = self._queues[name]
+            if q:
+                return q.popleft()
+        return None
 
     def get(self, timeout_s: float) -> Received | None:
-        """Next frame, or None after ``timeout_s``."""
-        try:
-            return self.q.get(timeout=timeout_s)
-        except queue.Empty:
-            return None
+        """The next frame of the most urgent link that has one, or None after ``timeout_s``."""
+        end = None
+        with self._cond:
+            while True:
+                r = self._pop()
+                if r is not None or timeout_s <= 0:
+                    return r
+                now = time.monotonic()
+                if end is None:
+                    end = now + timeout_s
+                elif now >= end:
+                    return None
+                self._cond.wait(end - now)
+
+    def __len__(self) -> int:
+        with self._cond:
+            return sum(len(q) for q in self._queues.values())
+
+    def queued(self, link: str) -> int:
+        """Frames waiting on ``link``."""
+        with self._cond:
+            q = self._queues.get(link)
+            return len(q) if q is not None else 0
+
+
+#: Kinds of frames that do not parse, as counted per link (:attr:`Link.bad_by_kind`).
+BAD_KINDS = ("bad_prefix", "bad_crc", "truncated", "unknown_id", "malformed")
+#: A short label per kind, for log lines and texts.
+BAD_KIND_LABELS = {"bad_prefix": "bad prefix (no MAVLink start byte)", "bad_crc": "bad CRC",
+                   "truncated": "truncated frame", "unknown_id": "unknown message id",
+                   "malformed": "malformed frame"}
+_V1, _V2 = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
+_V1_BYTE, _V2_BYTE = bytes([_V1]), bytes([_V2])
+
+
+def _next_magic(data: bytes, start: int) -> int:
+    """Index of the next MAVLink start byte at or after ``start`` (len(data) if none); C speed."""
+    a, b = data.find(_V2_BYTE, start), data.find(_V1_BYTE, start)
+    if a < 0:
+        return b if b >= 0 else len(data)
+    return a if b < 0 or a < b else b
 
 
 class Link:
@@ -92,7 +176,11 @@ class Link:
     ----------
     rx_frames, bad_frames, tx_frames : int
         Counters: parsed frames, frames that failed to parse (bad CRC, bad prefix,
-        truncated, unknown id), frames sent.
+        truncated, unknown id, malformed), frames sent.
+    bad_by_kind : dict of str to int
+        ``bad_frames`` per kind (:data:`BAD_KINDS`); ``bad_bytes`` their bytes.
+    last_bad : dict of str to str
+        The latest reason per kind (for the node's rate-limited report).
     """
 
     def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int) -> None:
@@ -103,6 +191,9 @@ class Link:
         self._parser = new_mav(sysid, compid)
         self.rx_frames = 0
         self.bad_frames = 0
+        self.bad_bytes = 0
+        self.bad_by_kind: dict[str, int] = dict.fromkeys(BAD_KINDS, 0)
+        self.last_bad: dict[str, str] = {}
         self.tx_frames = 0
         self.tlog: Any = None  # optional gcs.recordings.tlog.TlogWriter (write_frame): every frame in and out
         self.on_send: Any = None  # optional callable(msg): every frame sent (the ground station's dashboard)
@@ -139,35 +230,74 @@ class Link:
     def _on_valid(self) -> None:
         """Called before the frames of a datagram with at least one valid frame are queued."""
 
+    def _bad(self, kind: str, nbytes: int, reason: str) -> None:
+        self.bad_frames += 1
+        self.bad_bytes += nbytes
+        self.bad_by_kind[kind] += 1
+        self.last_bad[kind] = reason
+
+    def _frames(self, data: bytes) -> list[Any]:
+        """The valid frames of a datagram; the rest counted by kind.
+
+        A frame never spans two datagrams. The framing is pymavlink's (start byte, length,
+        incompat flags, signature block), done here so that garbage costs C-speed scans
+        instead of pymavlink's byte-by-byte robust-mode loop; each complete frame is then
+        decoded (CRC, fields) by pymavlink's own ``decode``.
+        """
+        out: list[Any] = []
+        n, i = len(data), 0
+        decode = self._parser.decode
+        while i < n:
+            j = _next_magic(data, i)
+            if j > i:
+                self._bad("bad_prefix", j - i, f"bad prefix ({j - i} bytes before a MAVLink start byte)")
+                i = j
+                if i >= n:
+                    break
+            v2 = data[i] == _V2
+            hdr = mavlink.HEADER_LEN_V2 if v2 else mavlink.HEADER_LEN_V1
+            if n - i < 3:
+                self._bad("truncated", n - i, f"truncated frame ({n - i} bytes)")
+                break
+            length = hdr + 2 + data[i + 1]
+            flags = data[i + 2] if v2 else 0
+            if flags & mavlink.MAVLINK_IFLAG_SIGNED:
+                length += mavlink.MAVLINK_SIGNATURE_BLOCK_LEN
+            if n - i < length:
+                self._bad("truncated", n - i, f"truncated frame ({n - i} of {length} bytes)")
+                break
+            frame = bytearray(data[i:i + length])
+            i += length
+            if flags & ~mavlink.MAVLINK_IFLAG_SIGNED:
+                self._bad("malformed", length, f"invalid incompat_flags 0x{flags:x}")
+                continue
+            try:
+                m = decode(frame)
+            except mavlink.MAVError as exc:
+                why = str(exc.message)
+                self._bad("bad_crc" if "CRC" in why else "malformed", length, why)
+                continue
+            except Exception as exc:  # pymavlink raises others on some corrupt input
+                self._bad("malformed", length, f"parse error: {exc}")
+                continue
+            if isinstance(m, mavlink.MAVLink_unknown):
+                self._bad("unknown_id", length, f"unknown message id {m.id}")
+                continue
+            out.append(m)
+        return out
+
     def _deliver_locked(self, data: bytes) -> int:
-        p = self._parser
-        try:
-            msgs = p.parse_buffer(data) or []
-        except Exception as exc:  # pymavlink raises on some corrupt input despite robust mode
-            msgs = [mavlink.MAVLink_bad_data(bytearray(data), f"parse error: {exc}")]
-        left = p.buf_len()
-        if left:
-            msgs.append(mavlink.MAVLink_bad_data(bytearray(data[-left:]), f"truncated frame ({left} bytes)"))
-        # Reset between datagrams: a frame never spans two, and garbage must not poison the next.
-        p.buf = bytearray()
-        p.buf_index = 0
-        p.expected_length = mavlink.HEADER_LEN_V1 + 2
-        p.have_prefix_error = False
+        msgs = self._frames(data)
+        if not msgs:
+            return 0
+        self._on_valid()
         now = time.time()
-        good = 0
-        bad = [is_bad(m) for m in msgs]
-        if not all(bad):
-            self._on_valid()
-        for m, m_bad in zip(msgs, bad, strict=True):
-            if m_bad:
-                self.bad_frames += 1
-            else:
-                self.rx_frames += 1
-                good += 1
-                if self.tlog is not None:
-                    self.tlog.write_frame(m.get_msgbuf())
-            self.inbox.q.put(Received(self.name, m, now))
-        return good
+        for m in msgs:
+            self.rx_frames += 1
+            if self.tlog is not None:
+                self.tlog.write_frame(m.get_msgbuf())
+            self.inbox.put(Received(self.name, m, now))
+        return len(msgs)
 
     def close(self) -> None:
         """Stop receiving and release the transport."""

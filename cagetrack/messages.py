@@ -204,10 +204,13 @@ class HilAssembler:
         if kind not in self._books:
             raise CagetrackError(f"{kind} is not a sensor-step frame ({', '.join(HIL_STEP_MESSAGES)})")
         t = _stamp_us(msg)
-        self._books[kind][t] = msg
-        for b in self._books.values():
-            while len(b) > self._keep:
-                del b[min(b)]
+        book = self._books[kind]
+        book.pop(t, None)  # a resend moves to the back: eviction is by arrival
+        book[t] = msg
+        # Evict the earliest *arrived*, not the smallest stamp: frames stamped far ahead by a
+        # sender must not push out every real frame (each would be the smallest on arrival).
+        while len(book) > self._keep:
+            del book[next(iter(book))]
         if all(t in b for b in self._books.values()):
             books = self._books
             return decode_hil(books["HIL_STATE_QUATERNION"].pop(t), books["HIL_SENSOR"].pop(t),
@@ -360,6 +363,26 @@ def telemetry_msgs(t_s: float, depth_m: float, pitch_rad: float, pitch_rate_rad_
     return out
 
 
+def _u16(n: int) -> int:
+    return max(0, min(0xFFFF, int(n)))
+
+
+def sys_status_msg(drop_rate_pct: float, errors_comm: int, bad_crc: int, bad_framing: int, unknown_id: int,
+                   refused: int) -> mavlink.MAVLink_message:
+    """SYS_STATUS with the link error counts (1 Hz on the ground link); no battery, no sensor bits.
+
+    ``drop_rate_comm`` = ``drop_rate_pct`` (share of the frames received in the last second that were
+    dropped, in %; the field is c%, 0 .. 10000). ``errors_comm``: frames dropped on every link since start
+    (bad, refused by the vehicle, or turned away by a full queue). ``errors_count1`` bad CRC,
+    ``errors_count2`` bad framing (bad prefix, truncated, malformed), ``errors_count3`` unknown message id,
+    ``errors_count4`` refused by the vehicle (wrong target, unknown parameter, a sensor step refused ...).
+    Counts saturate at 65535 (uint16): the rate, not the count, says a flood is going on.
+    """
+    return mavlink.MAVLink_sys_status_message(
+        0, 0, 0, 0, 0xFFFF, -1, -1, _u16(round(drop_rate_pct * 100.0)), _u16(errors_comm), _u16(bad_crc),
+        _u16(bad_framing), _u16(unknown_id), _u16(refused))
+
+
 def statustext_msgs(text: str, severity: str = "info", msg_id: int = 0) -> list[mavlink.MAVLink_message]:
     """STATUSTEXT frames of ``text``; longer than 50 chars is chunked (MAVLink 2 id/chunk_seq)."""
     sev = SEVERITY.get(severity, mavlink.MAV_SEVERITY_INFO)
@@ -442,11 +465,16 @@ class StatusTextAssembler:
     - a repeated chunk (same ``id``, ``chunk_seq`` already seen) is ignored.
 
     Nothing is ever dropped silently: :meth:`flush` hands out what is still in progress
-    (the end of a recording, an operator command that stops listening).
+    (the end of a recording, an operator command that stops listening). Memory is bounded
+    whatever senders say: at most ``max_senders`` texts in progress (a new sender beyond
+    flushes the oldest, ``complete`` False) and ``max_chunks`` chunks per text (256 is
+    every ``chunk_seq``).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, max_senders: int = 32, max_chunks: int = 256) -> None:
         self._pending: dict[tuple[int, int], _PendingText] = {}
+        self.max_senders = max_senders
+        self.max_chunks = max_chunks
 
     def add(self, msg: mavlink.MAVLink_message) -> list[StatusText]:
         """Feed a STATUSTEXT; the texts it completes (none, one, or a flushed one and one)."""
@@ -463,7 +491,11 @@ class StatusTextAssembler:
         if msg_id == 0:
             return [*out, StatusText(*sender, severity, data.decode("utf-8", "replace"))]
         if p is None:
+            if len(self._pending) >= self.max_senders:
+                out.append(self._finish(next(iter(self._pending)), lost_end=True))
             p = self._pending[sender] = _PendingText(msg_id, severity, 0, [], True)
+        if len(p.parts) >= self.max_chunks:
+            return out
         if seq > p.next_seq:  # chunks lost before this one
             p.parts.append((LOST_CHUNK_MARK if p.parts else LOST_CHUNK_MARK.lstrip()).encode())
             p.complete = False

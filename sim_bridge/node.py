@@ -29,6 +29,7 @@ from pathlib import Path
 from cagetrack import messages as mm
 from cagetrack.link import Inbox, Link
 from cagetrack.node import Every, StopFlag
+from cagetrack.ratelimit import BadFrameMonitor
 from cagetrack.scenario import Scenario
 from cagetrack.trace import VEHICLE_COLUMNS, TraceBuilder
 from cagetrack.vehicle import load_coefficients
@@ -68,6 +69,7 @@ class SimNode:
         self.resends = 0
         self._heartbeat = Every(1.0)
         self.replies: dict[int, tuple[float, float]] = {}  # time_usec -> (planes, wall arrival)
+        self.bad_frames = BadFrameMonitor(links, inbox)  # counted by the links, logged at most 1/s per kind
 
     def _send_step(self, t_s: float, reading) -> float:
         self.links["hil"].send_all(mm.hil_sensor_msgs(t_s, reading.depth_m, reading.pitch_rad,
@@ -93,6 +95,8 @@ class SimNode:
             elif mm.is_bad(m):
                 log.warning("%s link: dropped bad frame: %s", r.link, getattr(m, "reason", kind))
             r = self.inbox.get(0.0)
+        for _link, line in self.bad_frames.poll(time.monotonic()):
+            log.warning("%s", line)
         if self._heartbeat.due():
             hb = mm.heartbeat_other(mav.MAV_TYPE_GENERIC)
             self.links["hil"].send(hb)
@@ -169,7 +173,7 @@ def serve(transport: str, scenario: str, lockstep: bool = True, trace_path: Path
     stop = StopFlag()
     stop.install()
     sc = load_scenario(scenario)
-    inbox = Inbox()
+    inbox = Inbox(("hil", "cage"))  # the vehicle's replies first
     links = open_links("sim", transport, inbox,
                        {"hil": (sysid, mm.SIM_COMPID), "cage": (mm.CAGE_SYSID, mm.CAGE_COMPID)},
                        sysid, overrides)

@@ -17,6 +17,13 @@ setpoint for t arrives within ``setpoint_wait_s`` of wall time it steps without 
 cage target then predicts through the gap and the core reports it stale). In *real time*
 it steps on every sensor step with whatever setpoints have arrived.
 
+Bad and hostile frames cost little: the links drop frames that do not parse (counted per
+link and kind) before they reach the loop; each link has its own bounded queue and the loop
+takes the sensor link's frames first, so no flood on the ground link delays a control step;
+every text the network can cause (refusals, bad-frame reports, texts said while handling a
+ground frame) goes out at most once a second per kind, saying how many were suppressed; the
+counts go to the ground in SYS_STATUS at 1 Hz (:func:`cagetrack.messages.sys_status_msg`).
+
 Dead peer: the agent exits on its own when the HIL link has been silent for
 ``peer_timeout_s`` after the first sensor step (or ``startup_timeout_s`` before it). A
 lost ground link does not stop it: the mission runs on; it is reported as an event.
@@ -41,6 +48,7 @@ from cagetrack.link import Inbox, Link
 from cagetrack.mission import MissionItem
 from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
+from cagetrack.ratelimit import BadFrameMonitor, KindLimiter, more_since
 from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import SensorSample
 from vehicle_agent.core import StepResult, VehicleCore
@@ -53,6 +61,14 @@ log = logging.getLogger("agent")
 
 FTP_UNKNOWN_COMMAND = 7  # MAVLink FTP NAK error codes (pymavlink.mavftp.FtpError; that module pulls in more)
 FTP_FILE_NOT_FOUND = 10
+
+
+class WrongTarget(CagetrackError):
+    """A frame addressed to another system."""
+
+
+#: Link priority of the agent's inbox: sensor steps before anything from the ground.
+LINK_PRIORITY = ("hil", "ground")
 
 
 @dataclass
@@ -91,6 +107,10 @@ class AgentNode:
 
     MISSION_TIMEOUT_S = 1.0
     MISSION_RETRIES = 5
+    #: Unsupported command ids explained by STATUSTEXT once each (ids come from the network: bounded).
+    MAX_EXPLAINED = 64
+    #: Sensor steps waiting for their setpoint (lockstep has one; more is a sender gone wrong).
+    MAX_PENDING = 64
 
     def __init__(self, links: dict[str, Link], inbox: Inbox, core: VehicleCore, lockstep: bool = True,
                  start_mode: Mode | None = None, sysid: int = mm.VEHICLE_SYSID,
@@ -127,11 +147,31 @@ class AgentNode:
         self._text_id = 0
         self._said_unsupported: set[int] = set()  # command ids already explained once by STATUSTEXT
         self._requester = (0, 0)  # (srcSystem, srcComponent) of the ground frame being handled
+        self.limiter = KindLimiter(1.0)  # texts the network can cause: one per kind per second
+        self.bad_frames = BadFrameMonitor(links, inbox)
+        self.refused_by_kind: dict[str, int] = {}  # kinds from limiter.key: bounded
+        self._handling: str | None = None  # type of the ground frame being handled (the kind of its texts)
+        self._status = Every(1.0)
+        self._poll_bad = Every(0.1)
+        self._rate_base = (0, 0)  # (received, dropped) at the last SYS_STATUS
 
     # --- outputs ------------------------------------------------------------------------
 
-    def say(self, text: str, severity: str = "info") -> None:
-        """STATUSTEXT to the ground station and a log line."""
+    def say(self, text: str, severity: str = "info", kind: str | None = None) -> None:
+        """STATUSTEXT to the ground station and a log line.
+
+        Rate-limited (one per second per ``kind``, the suppressed count said in the next) when
+        ``kind`` is given, or for a warning or error said while handling a ground frame (kind: its
+        type): the network chooses how often those are said. Info texts (a mode entered, a
+        mission accepted) follow commands the vehicle obeyed and always go out.
+        """
+        if kind is None and severity in ("warning", "error"):
+            kind = self._handling
+        if kind is not None:
+            before = self.limiter.allow(kind, time.monotonic())
+            if before is None:
+                return
+            text += more_since(before)
         (log.warning if severity in ("warning", "error") else log.info)("%s", text)
         self._text_id = self._text_id % 255 + 1
         self.links["ground"].send_all(mm.statustext_msgs(text, severity, self._text_id))
@@ -154,9 +194,11 @@ class AgentNode:
                 try:
                     self.handle(r.link, r.msg)
                 except CagetrackError as exc:  # a bad frame is reported, never fatal
-                    self.refused += 1
-                    self.say(f"refused {r.msg.get_type()}: {exc}", "warning")
+                    self._refused(r.msg, exc)
+                finally:
+                    self._handling = None
             self.periodic()
+            self.report()
             now = time.monotonic()
             if self.last_hil_wall is None and now - self.started_wall > self.startup_timeout_s:
                 log.error("no sensor data for %.0f s since start: exiting", self.startup_timeout_s)
@@ -165,7 +207,50 @@ class AgentNode:
                 log.error("sim bridge silent for %.1f s: exiting", self.peer_timeout_s)
                 return 3
         log.info("stopping (%s) after %d steps", stop.reason, self.steps)
+        log.info("frames dropped: %s", self.drop_summary())
         return 0
+
+    # --- bad and refused frames: counted, said at most once a second per kind ---------------
+
+    def _refused(self, msg: MAVLink_message, exc: CagetrackError) -> None:
+        self.refused += 1
+        kind = self.limiter.key("wrong_target" if isinstance(exc, WrongTarget) else f"refused {msg.get_type()}")
+        self.refused_by_kind[kind] = self.refused_by_kind.get(kind, 0) + 1
+        self.say(f"refused {msg.get_type()}: {exc}", "warning", kind=kind)
+
+    def drop_summary(self) -> str:
+        """Every drop count so far, per link and kind, and per refusal kind (a log line)."""
+        parts = [f"{link}.{kind}={n}" for (link, kind), n in self.bad_frames.counts().items() if n]
+        parts += [f"{kind}={n}" for kind, n in sorted(self.refused_by_kind.items())]
+        return ", ".join(parts) or "none"
+
+    def report(self, now: float | None = None) -> None:
+        """Rate-limited lines for the links' bad frames; SYS_STATUS with the counts at 1 Hz."""
+        now = time.monotonic() if now is None else now
+        if not self._poll_bad.due(now):
+            return
+        for _link, line in self.bad_frames.poll(now):
+            log.warning("%s", line)
+            self._text_id = self._text_id % 255 + 1
+            self.links["ground"].send_all(mm.statustext_msgs(line[:150], "warning", self._text_id))
+        for kind, n in self.limiter.due(now):
+            log.warning("%d more %s since", n, kind)
+        if self._status.due(now):
+            self.links["ground"].send(self.sys_status())
+
+    def sys_status(self) -> MAVLink_message:
+        """SYS_STATUS with the drop counts (see :func:`cagetrack.messages.sys_status_msg`)."""
+        counts = self.bad_frames.counts()
+        by_kind = {k: sum(n for (_, kk), n in counts.items() if kk == k)
+                   for k in ("bad_crc", "bad_prefix", "truncated", "malformed", "unknown_id", "queue_full")}
+        received = sum(lk.rx_frames + lk.bad_frames for lk in self.links.values())
+        dropped = sum(counts.values()) + self.refused
+        r0, d0 = self._rate_base
+        self._rate_base = (received, dropped)
+        rate = 100.0 * (dropped - d0) / (received - r0) if received > r0 else 0.0
+        return mm.sys_status_msg(min(rate, 100.0), dropped, by_kind["bad_crc"],
+                                 by_kind["bad_prefix"] + by_kind["truncated"] + by_kind["malformed"],
+                                 by_kind["unknown_id"], self.refused)
 
     def periodic(self) -> None:
         """Heartbeats, lockstep setpoint timeout, mission upload retries, ground loss."""
@@ -191,12 +276,7 @@ class AgentNode:
     def handle(self, link: str, msg: MAVLink_message) -> None:
         """Dispatch one frame."""
         kind = msg.get_type()
-        if mm.is_bad(msg):
-            self.refused += 1
-            what = getattr(msg, "reason", "") or f"unknown message id {getattr(msg, 'id', '?')}"
-            log.warning("%s link: dropped bad frame: %s", link, what)
-            if link == "ground":
-                self.say(f"dropped bad frame: {what}"[:150], "warning")
+        if mm.is_bad(msg):  # the links drop and count these (Link.bad_by_kind); never queued
             return
         if link == "hil":
             self.last_hil_wall = time.monotonic()
@@ -211,12 +291,14 @@ class AgentNode:
             return
         target = getattr(msg, "target_system", None)
         if target is not None and target not in (0, self.sysid):
-            raise CagetrackError(f"addressed to system {target}, this vehicle is {self.sysid}")
+            raise WrongTarget(f"addressed to system {target}, this vehicle is {self.sysid}")
         handler = getattr(self, f"on_{kind.lower()}", None)
         if handler is None:
             log.debug("ignoring %s", kind)
             return
         self._requester = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind != "SET_POSITION_TARGET_LOCAL_NED":  # (that one steps in lockstep: the step's events are ours)
+            self._handling = kind  # warnings said now are the network's doing: limited per kind (say)
         handler(msg)
 
     # --- hardware boundary and stepping ---------------------------------------------------
@@ -236,6 +318,8 @@ class AgentNode:
             if self.last_reply is not None and self.last_reply[0] == t_us:
                 self.links["hil"].send(mm.actuator_msg(*self.last_reply))
             return
+        if len(self.pending) >= self.MAX_PENDING:  # stamps come from the network: memory stays bounded
+            raise CagetrackError(f"sensor step t = {sample.t_s:.3f} s refused: {len(self.pending)} steps pending")
         self.pending[t_us] = (sample, time.monotonic())
         if self.lockstep:
             self.try_step()
@@ -253,9 +337,10 @@ class AgentNode:
                 log.info("setpoints again (t = %.3f s): lockstep on the setpoint path", sp.stamp_s)
             key = mm.ms(sp.stamp_s)
             if key * 1000 > self.last_t_us:
+                self.setpoints.pop(key, None)
                 self.setpoints[key] = cage_sp
-                while len(self.setpoints) > 256:
-                    del self.setpoints[min(self.setpoints)]
+                while len(self.setpoints) > 256:  # the earliest arrived: far-future stamps must not evict real ones
+                    del self.setpoints[next(iter(self.setpoints))]
             self.try_step()
         else:
             self.core.push_setpoint(cage_sp)
@@ -355,7 +440,8 @@ class AgentNode:
         log.debug("command %d not supported", msg.command)
         text = None
         if msg.command not in self._said_unsupported:
-            self._said_unsupported.add(msg.command)
+            if len(self._said_unsupported) < self.MAX_EXPLAINED:  # ids come from the network: bounded
+                self._said_unsupported.add(msg.command)
             text = f"command {msg.command} not supported"
         self.ack(msg.command, mav.MAV_RESULT_UNSUPPORTED, text)
 
@@ -534,7 +620,7 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
     if start_mode is not None:
         mode = Mode.parse(start_mode)
     onboard = OnboardLog(log_path) if log_path is not None else None
-    inbox = Inbox()
+    inbox = Inbox(LINK_PRIORITY)
     ids = (sysid, mm.VEHICLE_COMPID)
     try:
         links = open_links("agent", transport, inbox, {"hil": ids, "ground": ids}, sysid, overrides)

@@ -72,6 +72,8 @@ CHANNEL_PATHS: dict[str, tuple[str, str, tuple[int, int, int]]] = {
     "loss_pct": ("link/loss_pct", "packet loss %", (220, 40, 40)),
     "rate_hz": ("link/rate_hz", "frames/s", (30, 90, 220)),
     "latency_ms": ("link/latency_ms", "latency ms", (30, 160, 60)),
+    "drop_rate_pct": ("link/drop_rate_pct", "frames dropped by the vehicle %", (160, 60, 20)),
+    "errors_comm": ("link/errors_comm", "frames dropped by the vehicle", (120, 40, 120)),
 }
 LIMIT_PATHS = ("planes/limit_hi", "planes/limit_lo")
 

@@ -22,6 +22,9 @@ STATUSTEXT                   ``event`` (text, with its severity; MAVLink 2 chunk
 TIMESYNC (reply)             ``latency_ms`` (half the round trip)
 PARAM_VALUE                  ``planes_limit_rad`` (PLANES_LIM_RAD); every value kept in
                              :attr:`VehicleState.params`
+SYS_STATUS                   ``drop_rate_pct`` (drop_rate_comm / 100: the vehicle's share of
+                             frames dropped, last second), ``errors_comm`` (frames dropped
+                             since start: bad, refused, queue full; saturates at 65535)
 ===========================  ================================================
 
 Time: every reading carries the vehicle's time (``time_boot_ms`` of the message, in s);
@@ -58,7 +61,8 @@ NAMED_CHANNELS = {
 #: Channels that are numbers (the rest: ``mode`` is a Mode number too, ``event`` is text).
 SCALAR_CHANNELS = ("depth_m", "depth_rate_m_s", "cage_m", "setpoint_m", "target_m", "command_m", "error_m",
                    "planes_rad", "pitch_rad", "pitch_rate_rad_s", "ucomp_rad", "ufb_rad", "xcom1", "xcom2",
-                   "sigma", "loss_pct", "rate_hz", "latency_ms", "planes_limit_rad")
+                   "sigma", "loss_pct", "rate_hz", "latency_ms", "planes_limit_rad", "drop_rate_pct",
+                   "errors_comm")
 SEVERITY_NAMES = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "WARN", 5: "INFO", 6: "INFO",
                   7: "DEBUG"}
 
@@ -249,6 +253,9 @@ class Fleet:
             v.params[name] = float(msg.param_value)
             if name == "PLANES_LIM_RAD":
                 out.append(Reading(sysid, t, "planes_limit_rad", float(msg.param_value)))
+        elif mtype == "SYS_STATUS":
+            out += [Reading(sysid, t, "drop_rate_pct", msg.drop_rate_comm / 100.0),
+                    Reading(sysid, t, "errors_comm", float(msg.errors_comm))]
         elif mtype == "TIMESYNC":
             if msg.tc1 != 0 and msg.ts1 > 0:
                 rtt_ms = (time.time_ns() - int(msg.ts1)) / 1e6

@@ -38,6 +38,7 @@ from cagetrack.link import Inbox, Link
 from cagetrack.mission import MissionItem, find_mission, read_wpl
 from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
+from cagetrack.ratelimit import BadFrameMonitor
 from gcs.operator import mission_client
 from gcs.station.relay import CageRelay
 
@@ -72,6 +73,7 @@ class GcsNode:
         self.telemetry_frames = 0
         self._texts = mm.StatusTextAssembler()
         self._heartbeat = Every(1.0)
+        self.bad_frames = BadFrameMonitor(links, inbox)  # counted by the links, logged at most 1/s per kind
         self.upload: mission_client.MissionUpload | None = None
         self.cmdq: queue.Queue[str] = queue.Queue()
         if commands:
@@ -126,6 +128,8 @@ class GcsNode:
                 self.events_fh.close()
 
     def periodic(self, stop: StopFlag) -> None:
+        for _link, line in self.bad_frames.poll(time.monotonic()):
+            log.warning("%s", line)
         if self._heartbeat.due():
             hb = mm.heartbeat_other(mav.MAV_TYPE_GCS)
             self.links["ground"].send(hb)
@@ -268,7 +272,7 @@ def serve(transport: str, sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, st
 
     stop = StopFlag()
     stop.install()
-    inbox = Inbox()
+    inbox = Inbox(("cage", "ground"))  # the cage readings (the vehicle's setpoints) first
     ids = (mm.GCS_SYSID, mm.GCS_COMPID)
     links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides)
     writer = None

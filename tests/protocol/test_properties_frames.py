@@ -88,17 +88,42 @@ def same_message(a: mav.MAVLink_message, b: mav.MAVLink_message) -> bool:
 @FAST
 @given(garbage=st.binary(max_size=300), frame=some_valid_frame())
 def test_any_datagram_is_accounted_for_and_never_poisons_the_next(garbage: bytes, frame: mav.MAVLink_message):
-    """Any bytes fed to the link: no exception escapes, every byte is in a good frame, a bad-data frame or a
-    truncated left-over counted in bad_frames, and a valid frame in the next datagram is still decoded."""
+    """Any bytes fed to the link: no exception escapes, every byte is in a good frame queued or a bad frame
+    counted by kind (bad frames never reach the queue), and a valid frame in the next datagram is still decoded."""
     link = new_link()
     good = link._deliver(garbage)
     msgs = drain(link)
-    assert sum(len(m.get_msgbuf()) for m in msgs) == len(garbage)
-    assert good == link.rx_frames == sum(not mm.is_bad(m) for m in msgs)
-    assert link.bad_frames == sum(mm.is_bad(m) for m in msgs)
+    assert not any(mm.is_bad(m) for m in msgs)
+    assert sum(len(m.get_msgbuf()) for m in msgs) + link.bad_bytes == len(garbage)
+    assert good == link.rx_frames == len(msgs)
+    assert link.bad_frames == sum(link.bad_by_kind.values())
     assert link._deliver(wire(frame)) == 1
     (after,) = drain(link)
     assert same_message(after, frame)
+
+
+def pymavlink_frames(data: bytes) -> tuple[list, int]:
+    """(good messages, bad frames) of one datagram as pymavlink's own robust parser reads it (bytes left in its
+    buffer at the end are one truncated frame)."""
+    p = mm.new_mav(mm.VEHICLE_SYSID, mm.VEHICLE_COMPID)
+    msgs = p.parse_buffer(data) or []
+    return [m for m in msgs if not mm.is_bad(m)], sum(mm.is_bad(m) for m in msgs) + (p.buf_len() > 0)
+
+
+@FAST
+@given(parts=st.lists(st.one_of(st.binary(max_size=40), some_valid_frame().map(lambda f: wire(f)),
+                                some_valid_frame().map(lambda f: bytes(wire(f))[:-1] + b"\x00")),
+                      max_size=6))
+def test_the_links_framing_reads_what_pymavlink_reads(parts: list):
+    """Random mixes of garbage, valid frames and bad-CRC frames: the link decodes exactly the frames pymavlink's
+    robust parser decodes, and counts a bad frame wherever pymavlink yields bad data (a truncated tail included)."""
+    data = b"".join(parts)
+    link = new_link()
+    link._deliver(data)
+    ours = drain(link)
+    theirs, bad = pymavlink_frames(data)
+    assert [m.get_msgbuf() for m in ours] == [m.get_msgbuf() for m in theirs]
+    assert link.bad_frames == bad
 
 
 @FAST
@@ -110,11 +135,13 @@ def test_valid_frames_after_garbage_in_the_same_datagram_are_decoded(garbage: by
     (Garbage holding a start byte can swallow the frame after it as its own body, as in every MAVLink parser:
     that frame is lost, the next datagram is not, see the test above.)
     """
-    msgs = through_link(garbage + wire(*frames))
-    good = [m for m in msgs if not mm.is_bad(m)]
+    link = new_link()
+    link._deliver(garbage + wire(*frames))
+    good = drain(link)
     assert len(good) == len(frames)
     assert all(same_message(a, b) for a, b in zip(good, frames, strict=True))
-    assert sum(len(m.get_msgbuf()) for m in msgs if mm.is_bad(m)) == len(garbage)
+    assert link.bad_bytes == len(garbage)
+    assert link.bad_by_kind["bad_prefix"] == (1 if garbage else 0)
 
 
 @FAST
@@ -122,7 +149,7 @@ def test_valid_frames_after_garbage_in_the_same_datagram_are_decoded(garbage: by
 def test_a_truncated_or_bit_flipped_frame_is_counted_bad_never_decoded(frame: mav.MAVLink_message,
                                                                         data: st.DataObject):
     """A valid frame cut short or with any one bit flipped is never decoded as a good frame (CRC-16 catches every
-    single-bit error) and its bytes are all counted as bad data."""
+    single-bit error) and its bytes are all counted as bad."""
     raw = bytearray(wire(frame))
     if data.draw(st.booleans(), label="truncate"):
         raw = raw[: data.draw(st.integers(0, len(raw) - 1), label="keep")]
@@ -131,9 +158,8 @@ def test_a_truncated_or_bit_flipped_frame_is_counted_bad_never_decoded(frame: ma
         raw[bit // 8] ^= 1 << (bit % 8)
     link = new_link()
     assert link._deliver(bytes(raw)) == 0
-    msgs = drain(link)
-    assert all(mm.is_bad(m) for m in msgs)
-    assert sum(len(m.get_msgbuf()) for m in msgs) == len(raw)
+    assert drain(link) == []
+    assert link.bad_bytes == len(raw)
 
 
 # --- sensor steps (HIL) ---------------------------------------------------------------------
