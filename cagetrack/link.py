@@ -281,7 +281,7 @@ class Link:
                 self._bad("malformed", length, f"parse error: {exc}")
                 continue
             if isinstance(m, mavlink.MAVLink_unknown):
-                self._bad("unknown_id", length, f"unknown message id {m.id}")
+                self._bad("unknown_id", length, f"unknown message id {m.get_type()[8:]}")
                 continue
             out.append(m)
         return out

@@ -229,12 +229,12 @@ class AgentNode:
         now = time.monotonic() if now is None else now
         if not self._poll_bad.due(now):
             return
-        for _link, line in self.bad_frames.poll(now):
+        lines = [line for _link, line in self.bad_frames.poll(now)]
+        lines += [f"{kind}: {n} more since" for kind, n in self.limiter.due(now)]  # a burst over: its count
+        for line in lines:  # each already limited to one a second per kind
             log.warning("%s", line)
             self._text_id = self._text_id % 255 + 1
             self.links["ground"].send_all(mm.statustext_msgs(line[:150], "warning", self._text_id))
-        for kind, n in self.limiter.due(now):
-            log.warning("%d more %s since", n, kind)
         if self._status.due(now):
             self.links["ground"].send(self.sys_status())
 
