@@ -3,7 +3,13 @@
 Connection strings
 ------------------
 ``udpin:HOST:PORT``
-    Bind HOST:PORT; reply to whoever sent the last datagram (mavutil's ``udpin``).
+    Bind HOST:PORT; reply to whoever sent the last valid frame (mavutil's ``udpin``), except
+    that a new sender takes over only once the current peer has sent nothing valid for
+    :attr:`UdpLink.PEER_HOLD_S` (another sender's frames must not steal a live link). While
+    the peer talks the socket is *connected* to it, so the kernel turns away every other
+    sender's datagrams before they fill the socket's buffer: a flood from elsewhere costs the
+    process nothing and cannot crowd the peer's datagrams out (the sensor link). Once the
+    peer is silent for the hold, the socket is disconnected and any sender may take over.
     ``udp:HOST:PORT`` means the same, as in mavutil.
 ``udpout:HOST:PORT``
     Send to HOST:PORT from an ephemeral port and receive the replies (mavutil's ``udpout``).
@@ -306,10 +312,15 @@ class Link:
 class UdpLink(Link):
     """``udpin`` (bind, reply to last sender) or ``udpout`` (send to a fixed address)."""
 
+    #: udpin: seconds the current peer must be silent before another sender becomes the peer.
+    PEER_HOLD_S = 2.0
+
     def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int, mode: str, host: str,
                  port: int) -> None:
         super().__init__(name, inbox, sysid, compid)
         self.mode = mode
+        self._peer_heard = -float("inf")
+        self._connected = False  # udpin: the socket is connected to its live peer (see the module docstring)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         if mode == "udpin":
@@ -332,6 +343,8 @@ class UdpLink(Link):
             try:
                 data, addr = self.sock.recvfrom(65535)
             except TimeoutError:
+                if self._connected and time.monotonic() - self._peer_heard > self.PEER_HOLD_S:
+                    self._disconnect()
                 continue
             except OSError:
                 if self._stop.is_set():
@@ -341,9 +354,30 @@ class UdpLink(Link):
             self._deliver(data)
 
     def _on_valid(self) -> None:
-        # Answer whoever sent the last *valid* frame: garbage must not steal the link.
+        # Answer whoever sent the last *valid* frame: garbage must not steal the link, nor may a
+        # second sender while the peer is alive (a restarted peer, on a new port, is taken after the hold).
         if self.mode == "udpin":
-            self.peer = self._addr
+            now = time.monotonic()
+            if self._addr != self.peer and now - self._peer_heard > self.PEER_HOLD_S:
+                self.peer = self._addr
+                try:
+                    self.sock.connect(self._addr)
+                    self._connected = True
+                except OSError as exc:  # stays unconnected: still answers the peer, only without the filter
+                    log.debug("%s: connect to %s failed: %s", self.name, self._addr, exc)
+            if self._addr == self.peer:
+                self._peer_heard = now
+
+    def _disconnect(self) -> None:
+        """Dissolve the socket's association (connect to AF_UNSPEC, as POSIX says) so any sender is heard."""
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        unspec = (ctypes.c_ubyte * 16)()  # a sockaddr of family AF_UNSPEC (0)
+        if libc.connect(self.sock.fileno(), unspec, ctypes.sizeof(unspec)) != 0:
+            log.debug("%s: disconnect failed: errno %d", self.name, ctypes.get_errno())
+        self._connected = False
+        log.info("%s: peer %s silent for %.1f s: listening for any sender", self.name, self.peer, self.PEER_HOLD_S)
 
     def _transmit(self, data: bytes) -> None:
         if self.peer is None:

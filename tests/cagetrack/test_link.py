@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 from cagetrack import messages as mm
 from cagetrack.link import Inbox, Link, Received
@@ -82,3 +83,63 @@ def test_a_full_inbox_drops_what_the_link_parsed_and_counts_it():
     for _ in range(10):
         link._deliver(frame)
     assert link.rx_frames == 10 and len(inbox) == 4 and inbox.dropped["ground"] == 6
+
+
+def test_a_second_sender_does_not_take_over_a_live_udpin_peer():
+    """Valid frames from an intruder while the peer talks: none is taken and the replies still go to the peer."""
+    import socket
+
+    from cagetrack.link import open_link, parse
+    from gcs.station.launch import free_port
+
+    port = free_port()
+    inbox = Inbox(("ground",))
+    link = open_link("ground", parse(f"udpin:127.0.0.1:{port}"), inbox, 1, 1)
+    hb = bytes(mm.heartbeat_other(6).pack(mm.new_mav(255, 190)))
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer, \
+                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as intruder:
+            peer.settimeout(5.0)
+            peer.sendto(hb, ("127.0.0.1", port))
+            assert inbox.get(5.0) is not None
+            for _ in range(20):
+                intruder.sendto(hb, ("127.0.0.1", port))
+            peer.sendto(bytes(mm.heartbeat_other(7).pack(mm.new_mav(255, 190))), ("127.0.0.1", port))
+            r = inbox.get(5.0)
+            assert r is not None and r.msg.type == 7 and link.rx_frames == 2  # the intruder's 20: none
+            link.send(mm.heartbeat_other(2))
+            data, _ = peer.recvfrom(4096)  # the peer, not the intruder, gets the answer
+            assert data
+    finally:
+        link.close()
+
+
+def test_a_live_udpin_peer_shuts_other_senders_out_and_a_silent_one_lets_them_in(monkeypatch):
+    """While the peer talks, another sender's datagrams never arrive; after the peer's silence they do."""
+    import socket
+
+    from cagetrack.link import UdpLink, open_link, parse
+    from gcs.station.launch import free_port
+
+    monkeypatch.setattr(UdpLink, "PEER_HOLD_S", 0.5)
+    port = free_port()
+    inbox = Inbox(("ground",))
+    link = open_link("ground", parse(f"udpin:127.0.0.1:{port}"), inbox, 1, 1)
+    hb = bytes(mm.heartbeat_other(6).pack(mm.new_mav(255, 190)))
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer, \
+                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:
+            peer.sendto(hb, ("127.0.0.1", port))
+            assert inbox.get(5.0) is not None
+            for _ in range(50):
+                other.sendto(b"\x00garbage", ("127.0.0.1", port))
+            peer.sendto(hb, ("127.0.0.1", port))
+            assert inbox.get(5.0) is not None  # the peer's frame, after the other's datagrams
+            assert link.bad_frames == 0  # the kernel turned the others away
+            end = time.monotonic() + 10.0  # a guard; the hold is 0.5 s
+            while link.bad_frames == 0 and time.monotonic() < end:
+                other.sendto(b"\x00garbage", ("127.0.0.1", port))
+                time.sleep(0.1)
+            assert link.bad_frames > 0
+    finally:
+        link.close()

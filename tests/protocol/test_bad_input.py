@@ -149,8 +149,10 @@ def test_garbage_on_every_port_loses_nothing_in_lockstep(tmp_path, systems):
     tr = read_trace(system.trace_path)
     ref = run_scenario("sea-trial")
     assert np.max(np.abs(tr["depth_m"] - ref.depth_m)) < 1e-6
-    assert "dropped bad frame" in system.log_path("agent").read_text()
-    assert "dropped bad frame" in system.log_path("gcs").read_text()
+    # Every bound port is connected to its live peer by then: the kernel turns the garbage away before any
+    # process sees it (cagetrack.link, udpin), so no process counts or reports it.
+    for name in ("agent", "gcs"):
+        assert "dropped bad frame" not in system.log_path(name).read_text()
 
 
 @pytest.mark.timeout(120)

@@ -92,7 +92,8 @@ def test_connection_strings():
 
 
 def test_unknown_id_frames_do_not_take_over_a_udpin_peer():
-    """A datagram of only unknown-id frames is counted bad and the udpin link keeps answering its real peer."""
+    """A datagram of only unknown-id frames is counted bad and never becomes the udpin link's peer; the real peer
+    that speaks next is answered (and, while it talks, the kernel turns other senders away: tests/cagetrack)."""
     port = _free_port()
     inbox = Inbox()
     link = open_link("ground", parse(f"udpin:127.0.0.1:{port}"), inbox, 1, 1)
@@ -100,17 +101,17 @@ def test_unknown_id_frames_do_not_take_over_a_udpin_peer():
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer, \
                 socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as intruder:
             peer.settimeout(5.0)
-            peer.sendto(mm.heartbeat_vehicle(mm.Mode.MISSION).pack(mm.new_mav(255, 190)), ("127.0.0.1", port))
-            assert _wait(inbox, "HEARTBEAT") is not None
             unknown = bytearray(mm.heartbeat_vehicle(mm.Mode.MISSION).pack(mm.new_mav(7, 1)))
             unknown[7:10] = b"\xf0\xf0\x00"  # message id 0x00f0f0: not in common
             intruder.sendto(bytes(unknown), ("127.0.0.1", port))
             end = time.time() + 5.0
             while link.bad_frames == 0 and time.time() < end:
                 inbox.get(0.1)
-            assert link.bad_frames == 1
+            assert link.bad_frames == 1 and link.peer is None
+            peer.sendto(mm.heartbeat_vehicle(mm.Mode.MISSION).pack(mm.new_mav(255, 190)), ("127.0.0.1", port))
+            assert _wait(inbox, "HEARTBEAT") is not None
             link.send(mm.heartbeat_vehicle(mm.Mode.SURFACE))
-            data, _ = peer.recvfrom(4096)  # the real peer still gets the answer
+            data, _ = peer.recvfrom(4096)  # the real peer gets the answer
             assert data
     finally:
         link.close()
