@@ -171,6 +171,8 @@ class Fuzzer:
     by_kind: dict[str, int] = field(default_factory=dict)
     t0: float = 0.0
     t1: float = 0.0
+    wall0: float = 0.0
+    wall1: float = 0.0
     stop: threading.Event = field(default_factory=threading.Event)
 
     def start(self) -> threading.Thread:
@@ -185,7 +187,7 @@ class Fuzzer:
         kinds = {p: [k for k, _ in pool] for p, pool in self.pools.items()}
         counts = {(p, k): 0 for p, pool in self.pools.items() for k, _ in pool}
         n = len(next(iter(seqs.values())))
-        self.t0 = time.monotonic()
+        self.t0, self.wall0 = time.monotonic(), time.time()
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             i = 0
             while self.sent < self.frames and not self.stop.is_set():
@@ -202,7 +204,7 @@ class Fuzzer:
                     ahead = self.sent / self.rate_hz - (time.monotonic() - self.t0)
                     if ahead > 0:
                         time.sleep(ahead)
-        self.t1 = time.monotonic()
+        self.t1, self.wall1 = time.monotonic(), time.time()
         self.by_kind = {f"{p}.{k}": c for (p, k), c in sorted(counts.items()) if c}
 
 
@@ -222,8 +224,9 @@ def telemetry_rate(tlog: Path, t_from: float, t_to: float) -> tuple[float, dict[
     m.close()
     t = np.asarray(stamps)
     t = t[(t >= t_from) & (t <= t_to)]
-    bins = np.floor(t - t_from)
-    per_s = np.bincount(bins.astype(int))[:-1] if t.size else np.array([0])  # the last bin is partial
+    bins = np.floor(t - t_from).astype(int)
+    whole = int(t_to - t_from)  # whole 1 s bins only
+    per_s = np.bincount(bins[bins < whole], minlength=whole) if whole >= 1 else np.array([t.size / (t_to - t_from)])
     sys_status = {} if last is None else {
         "errors_comm": last.errors_comm, "bad_crc": last.errors_count1, "bad_framing": last.errors_count2,
         "unknown_id": last.errors_count3, "refused": last.errors_count4, "drop_rate_pct": last.drop_rate_comm / 100}
@@ -286,7 +289,9 @@ def fly(scenario: Path, out: Path, frames: int, rate_hz: float, pool_size: int) 
     err = tr["error_m"][tracking]
     log_text = system.log_path("agent").read_text()
     dropped = re.findall(r"frames dropped: (.*)", log_text)
-    tel_hz, sys_status = telemetry_rate(system.tlog_path, t_wall0 + 1.0, t_wall1 - 1.0)
+    # the telemetry rate while the fuzz lasts (the whole mission for the clean run)
+    w0, w1 = (fuzzer.wall0, fuzzer.wall1) if fuzzer is not None else (t_wall0, t_wall1)
+    tel_hz, sys_status = telemetry_rate(system.tlog_path, w0, w1)
     texts = sum(1 for e in system.events() if e["event"] == "statustext")
     return Result(int(tr["late"].sum()), int(tr["t_s"].size), tel_hz, rss[0], float(np.nanmax(rss)), rss_end,
                   float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
@@ -295,44 +300,66 @@ def fly(scenario: Path, out: Path, frames: int, rate_hz: float, pool_size: int) 
                   fuzzer, snmp1 - snmp0)
 
 
+def _med(xs: list[float]) -> float:
+    return float(np.median(xs))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=1_000_000, help="datagrams to send (both ports together)")
     ap.add_argument("--seconds", type=float, default=90.0, help="length of the sea-trial mission flown (s)")
     ap.add_argument("--rate", type=float, default=0.0, help="datagrams per second (0: as fast as one thread can)")
+    ap.add_argument("--runs", type=int, default=1, help="runs of each (clean, fuzzed); medians printed")
     ap.add_argument("--pool", type=int, default=20_000, help="distinct datagrams per port, cycled")
+    ap.add_argument("--out", type=Path, default=None, help="keep the runs' logs, traces and .tlogs here")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmpdir:
-        tmp = Path(tmpdir)
+        tmp = args.out or Path(tmpdir)
+        tmp.mkdir(parents=True, exist_ok=True)
         sc = short_scenario(args.seconds, tmp)
-        runs = {"clean": fly(sc, tmp / "clean", 0, 0.0, args.pool),
-                "fuzzed": fly(sc, tmp / "fuzz", args.frames, args.rate, args.pool)}
-    clean, fz = runs["clean"], runs["fuzzed"]
-    print(f"real time, {args.seconds:g} s of the sea-trial mission, agent + sim bridge + ground station on loopback")
-    if fz.fuzz is not None:
+        clean, fuzzed = [], []
+        for i in range(args.runs):  # interleaved: a change in the machine's load hits both alike
+            clean.append(fly(sc, tmp / f"clean-{i}", 0, 0.0, args.pool))
+            fuzzed.append(fly(sc, tmp / f"fuzz-{i}", args.frames, args.rate, args.pool))
+    print(f"real time, {args.seconds:g} s of the sea-trial mission, agent + sim bridge + ground station on loopback; "
+          f"medians of {args.runs} run(s) each")
+    for fz in fuzzed:
         f = fz.fuzz
+        assert f is not None
         dur = max(f.t1 - f.t0, 1e-9)
         print(f"fuzz: {f.sent} datagrams in {dur:.1f} s = {f.sent / dur:,.0f} /s "
               f"(kernel receive-buffer drops meanwhile, all sockets: {fz.rcvbuf_drops})")
-        print("  sent by kind: " + ", ".join(f"{k}={n}" for k, n in f.by_kind.items()))
-    print(f"{'':28s}{'clean':>14s}{'fuzzed':>14s}")
-    rows = [("steps late", f"{clean.late}/{clean.steps}", f"{fz.late}/{fz.steps}"),
-            ("telemetry at ground (Hz)", f"{clean.tel_hz:.1f}", f"{fz.tel_hz:.1f}"),
-            ("agent RSS start (MB)", f"{clean.rss_start_mb:.1f}", f"{fz.rss_start_mb:.1f}"),
-            ("agent RSS peak (MB)", f"{clean.rss_peak_mb:.1f}", f"{fz.rss_peak_mb:.1f}"),
-            ("agent RSS end (MB)", f"{clean.rss_end_mb:.1f}", f"{fz.rss_end_mb:.1f}"),
-            ("RSS growth (MB)", f"{clean.rss_peak_mb - clean.rss_start_mb:.1f}",
-             f"{fz.rss_peak_mb - fz.rss_start_mb:.1f}"),
-            ("tracking error RMS t>=45s (m)", f"{clean.rms_err_m:.4f}", f"{fz.rms_err_m:.4f}"),
-            ("tracking error max t>=45s (m)", f"{clean.max_err_m:.4f}", f"{fz.max_err_m:.4f}"),
-            ("agent log lines", f"{clean.agent_log_lines}", f"{fz.agent_log_lines}"),
-            ("STATUSTEXTs at the ground", f"{clean.texts}", f"{fz.texts}")]
-    for name, a, b in rows:
-        print(f"  {name:26s}{a:>14s}{b:>14s}")
-    n = min(clean.depth.size, fz.depth.size)
-    print(f"  max |depth fuzzed - clean| over the run: {np.max(np.abs(fz.depth[:n] - clean.depth[:n])):.4f} m")
-    print(f"agent's drop counts (its last log line): {fz.dropped_line}")
-    print(f"agent's last SYS_STATUS at the ground: {fz.sys_status}")
+    f = fuzzed[-1].fuzz
+    assert f is not None
+    print("  sent by kind (last run): " + ", ".join(f"{k}={n}" for k, n in f.by_kind.items()))
+
+    def row(name: str, get: Any, fmt: str) -> None:
+        a, b = _med([get(r) for r in clean]), _med([get(r) for r in fuzzed])
+        print(f"  {name:34s}{format(a, fmt):>12s}{format(b, fmt):>12s}   (runs: "
+              f"{', '.join(format(get(r), fmt) for r in clean)} | {', '.join(format(get(r), fmt) for r in fuzzed)})")
+
+    print(f"  {'':34s}{'clean':>12s}{'fuzzed':>12s}")
+    row("steps late", lambda r: r.late, ".0f")
+    row("telemetry at ground, ATTITUDE/s", lambda r: r.tel_hz, ".1f")
+    row("agent RSS at fuzz start (MB)", lambda r: r.rss_start_mb, ".1f")
+    row("agent RSS peak (MB)", lambda r: r.rss_peak_mb, ".1f")
+    row("agent RSS at the end (MB)", lambda r: r.rss_end_mb, ".1f")
+    row("RSS growth, peak - start (MB)", lambda r: r.rss_peak_mb - r.rss_start_mb, ".1f")
+    row("tracking error RMS, t >= 45 s (m)", lambda r: r.rms_err_m, ".4f")
+    row("tracking error max, t >= 45 s (m)", lambda r: r.max_err_m, ".4f")
+    row("agent log lines", lambda r: r.agent_log_lines, ".0f")
+    row("STATUSTEXTs at the ground", lambda r: r.texts, ".0f")
+    ref = clean[0].depth
+
+    def diff(r: Result) -> float:
+        n = min(ref.size, r.depth.size)
+        return float(np.max(np.abs(r.depth[:n] - ref[:n])))
+
+    print(f"  max |depth - depth of clean run 0| (m): clean {', '.join(f'{diff(r):.4f}' for r in clean[1:]) or '-'}"
+          f" | fuzzed {', '.join(f'{diff(r):.4f}' for r in fuzzed)}")
+    print(f"steps: {clean[0].steps} per run")
+    print(f"agent's drop counts (its last log line, last fuzzed run): {fuzzed[-1].dropped_line}")
+    print(f"agent's last SYS_STATUS at the ground (last fuzzed run): {fuzzed[-1].sys_status}")
 
 
 if __name__ == "__main__":
