@@ -213,7 +213,7 @@ def telemetry_rate(tlog: Path, t_from: float, t_to: float) -> tuple[float, dict[
     from pymavlink import mavutil
 
     m = mavutil.mavlink_connection(str(tlog))
-    stamps, last = [], None
+    stamps, last, peak_drop = [], None, 0
     while (msg := m.recv_match(type=["ATTITUDE", "SYS_STATUS"])) is not None:
         if msg.get_srcSystem() != mm.VEHICLE_SYSID:
             continue
@@ -221,6 +221,7 @@ def telemetry_rate(tlog: Path, t_from: float, t_to: float) -> tuple[float, dict[
             stamps.append(msg._timestamp)
         else:
             last = msg
+            peak_drop = max(peak_drop, msg.drop_rate_comm)
     m.close()
     t = np.asarray(stamps)
     t = t[(t >= t_from) & (t <= t_to)]
@@ -229,13 +230,14 @@ def telemetry_rate(tlog: Path, t_from: float, t_to: float) -> tuple[float, dict[
     per_s = np.bincount(bins[bins < whole], minlength=whole) if whole >= 1 else np.array([t.size / (t_to - t_from)])
     sys_status = {} if last is None else {
         "errors_comm": last.errors_comm, "bad_crc": last.errors_count1, "bad_framing": last.errors_count2,
-        "unknown_id": last.errors_count3, "refused": last.errors_count4, "drop_rate_pct": last.drop_rate_comm / 100}
+        "unknown_id": last.errors_count3, "refused": last.errors_count4, "peak drop_rate_pct": peak_drop / 100}
     return float(np.median(per_s)) if per_s.size else 0.0, sys_status
 
 
 @dataclass
 class Result:
     late: int
+    late_from_fuzz: int
     steps: int
     tel_hz: float
     rss_start_mb: float
@@ -252,15 +254,16 @@ class Result:
     rcvbuf_drops: int = 0
 
 
-def fly(scenario: Path, out: Path, frames: int, rate_hz: float, pool_size: int) -> Result:
+def fly(scenario: Path, out: Path, frames: int, rate_hz: float, pools: dict[str, list[tuple[str, bytes]]]
+        ) -> Result:
     """One real-time run, fuzzed with ``frames`` datagrams (0: none) once the vehicle is in MISSION."""
     conn = transport_string("udp")
     hil_port = int(conn.rsplit(":", 1)[1]) + 10
-    pools = fuzz_pool(scenario, pool_size) if frames else {}
     system = start_system(conn, out, str(scenario), realtime=True)
     fuzzer = None
     try:
-        system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 120.0, "the vehicle in MISSION")
+        in_mission = system.wait_event(lambda e: e["event"] == "mode" and e["mode"] == "mission", 120.0,
+                                       "the vehicle in MISSION")
         pid = system.procs["agent"].pid
         ground_port = next(p for p in udp_ports(pid) if p != hil_port)
         rss = [rss_mb(pid)]
@@ -293,7 +296,9 @@ def fly(scenario: Path, out: Path, frames: int, rate_hz: float, pool_size: int) 
     w0, w1 = (fuzzer.wall0, fuzzer.wall1) if fuzzer is not None else (t_wall0, t_wall1)
     tel_hz, sys_status = telemetry_rate(system.tlog_path, w0, w1)
     texts = sum(1 for e in system.events() if e["event"] == "statustext")
-    return Result(int(tr["late"].sum()), int(tr["t_s"].size), tel_hz, rss[0], float(np.nanmax(rss)), rss_end,
+    from_fuzz = tr["t_s"] >= in_mission["t_s"]  # from the fuzz's start (the clean run: the same moment)
+    return Result(int(tr["late"].sum()), int(tr["late"][from_fuzz].sum()), int(tr["t_s"].size), tel_hz, rss[0],
+                  float(np.nanmax(rss)), rss_end,
                   float(np.sqrt(np.mean(err**2))) if err.size else float("nan"),
                   float(np.max(np.abs(err))) if err.size else float("nan"), tr["depth_m"],
                   dropped[-1] if dropped else "(no summary line)", sys_status, len(log_text.splitlines()), texts,
@@ -317,10 +322,11 @@ def main() -> None:
         tmp = args.out or Path(tmpdir)
         tmp.mkdir(parents=True, exist_ok=True)
         sc = short_scenario(args.seconds, tmp)
+        pools = fuzz_pool(sc, args.pool)  # made once, before every run: the runs start alike
         clean, fuzzed = [], []
         for i in range(args.runs):  # interleaved: a change in the machine's load hits both alike
-            clean.append(fly(sc, tmp / f"clean-{i}", 0, 0.0, args.pool))
-            fuzzed.append(fly(sc, tmp / f"fuzz-{i}", args.frames, args.rate, args.pool))
+            clean.append(fly(sc, tmp / f"clean-{i}", 0, 0.0, pools))
+            fuzzed.append(fly(sc, tmp / f"fuzz-{i}", args.frames, args.rate, pools))
     print(f"real time, {args.seconds:g} s of the sea-trial mission, agent + sim bridge + ground station on loopback; "
           f"medians of {args.runs} run(s) each")
     for fz in fuzzed:
@@ -339,7 +345,8 @@ def main() -> None:
               f"{', '.join(format(get(r), fmt) for r in clean)} | {', '.join(format(get(r), fmt) for r in fuzzed)})")
 
     print(f"  {'':34s}{'clean':>12s}{'fuzzed':>12s}")
-    row("steps late", lambda r: r.late, ".0f")
+    row("steps late, whole run", lambda r: r.late, ".0f")
+    row("steps late, from the fuzz's start", lambda r: r.late_from_fuzz, ".0f")
     row("telemetry at ground, ATTITUDE/s", lambda r: r.tel_hz, ".1f")
     row("agent RSS at fuzz start (MB)", lambda r: r.rss_start_mb, ".1f")
     row("agent RSS peak (MB)", lambda r: r.rss_peak_mb, ".1f")

@@ -38,7 +38,8 @@ class KindLimiter:
     def __init__(self, interval_s: float = 1.0, max_keys: int = 256) -> None:
         self.interval_s = interval_s
         self.max_keys = max_keys
-        self._last: dict[str, float] = {}
+        self._last: dict[str, float] = {}  # when a line of the kind was last said
+        self._seen: dict[str, float] = {}  # when the kind last occurred
         self._suppressed: dict[str, int] = {}
 
     def key(self, kind: str) -> str:
@@ -55,6 +56,7 @@ class KindLimiter:
         one and counts the rest, which then go with the next line.
         """
         k = self.key(kind)
+        self._seen[k] = now
         last = self._last.get(k)
         if last is not None and now - last < self.interval_s:
             self._suppressed[k] = self._suppressed.get(k, 0) + count
@@ -66,11 +68,14 @@ class KindLimiter:
         return before
 
     def due(self, now: float) -> list[tuple[str, int]]:
-        """Kinds with suppressed lines whose interval is over: (kind, count), each now said.
+        """Kinds with suppressed lines whose burst is over: (kind, count), each now said.
 
-        For a caller to say "N more" once a burst has ended (no later line would carry it).
+        For a caller to say "N more" once a burst has ended (no occurrence for an interval, so
+        no later line would carry the count); while the burst goes on, the next line allowed
+        carries it.
         """
-        out = [(k, n) for k, n in self._suppressed.items() if now - self._last[k] >= self.interval_s]
+        out = [(k, n) for k, n in self._suppressed.items()
+               if now - self._last[k] >= self.interval_s and now - self._seen[k] >= self.interval_s]
         for k, _ in out:
             del self._suppressed[k]
             self._last[k] = now

@@ -60,3 +60,17 @@ def test_bad_frames_of_a_flood_make_one_line_per_kind_per_second():
     assert name == "ground" and "ground link: dropped bad frame: bad prefix" in line
     later = mon.poll(1.5)
     assert later == [("ground", "ground link: 9999 more dropped (bad_prefix) since")]
+
+
+def test_during_a_flood_the_count_rides_on_the_next_line_not_on_a_separate_one():
+    """A kind occurring every 10 ms for 3 s: due() says nothing while it goes on, and each allowed line after the
+    first carries the count since the one before."""
+    lim = KindLimiter(1.0)
+    said = []
+    for i in range(300):
+        now = 0.01 * i
+        assert lim.due(now) == []
+        before = lim.allow("a", now)
+        if before is not None:
+            said.append(before)
+    assert said[0] == 0 and len(said) == 3 and all(90 <= n <= 100 for n in said[1:])

@@ -118,3 +118,16 @@ def test_a_repeated_chunk_is_ignored():
     msgs = _wire(mm.statustext_msgs(LONG, "info", 11))
     (st,) = _texts(mm.StatusTextAssembler(), [msgs[0], msgs[1], msgs[1], msgs[2], msgs[3]])
     assert st.text == LONG and st.complete
+
+
+def test_texts_in_progress_from_many_senders_stay_bounded():
+    """First chunks of 1000 texts from 1000 components: at most max_senders are held, the oldest flushed as
+    incomplete; nothing is lost silently."""
+    asm = mm.StatusTextAssembler(max_senders=8)
+    first = mm.statustext_msgs(LONG, "warning", 3)[0]
+    flushed = []
+    for i in range(1000):
+        flushed += _texts(asm, _wire([first], sysid=1 + i // 250, compid=i % 250))
+    assert len(asm._pending) == 8
+    assert len(flushed) == 992 and not any(t.complete for t in flushed)
+    assert len(asm.flush()) == 8
