@@ -24,29 +24,45 @@ def more_since(suppressed: int) -> str:
 
 
 class KindLimiter:
-    """At most one line per kind per ``interval_s``; the suppressed ones counted.
+    """At most one line per kind per ``interval_s`` (after a burst of ``burst``); the suppressed ones counted.
+
+    A token bucket per kind: ``burst`` tokens, one back every ``interval_s``, one spent per
+    line. ``burst`` 1 is a strict one-per-interval; a few let an operator's quick succession
+    of distinct refusals through while a flood is still held to one line per interval.
 
     Parameters
     ----------
     interval_s : float
-        Least time between two lines of one kind.
+        Time for one token to come back: the sustained least time between two lines of one kind.
+    burst : int
+        Lines of one kind that may go out back to back.
     max_keys : int
         Kinds remembered; beyond, every new kind shares the key :data:`OTHER` (memory stays
         bounded whatever kinds a sender makes up).
     """
 
-    def __init__(self, interval_s: float = 1.0, max_keys: int = 256) -> None:
+    def __init__(self, interval_s: float = 1.0, burst: int = 1, max_keys: int = 256) -> None:
+        if burst < 1:
+            raise ValueError(f"burst {burst} must be >= 1")
         self.interval_s = interval_s
+        self.burst = burst
         self.max_keys = max_keys
-        self._last: dict[str, float] = {}  # when a line of the kind was last said
+        self._tokens: dict[str, tuple[float, float]] = {}  # kind -> (tokens, when counted)
         self._seen: dict[str, float] = {}  # when the kind last occurred
         self._suppressed: dict[str, int] = {}
 
     def key(self, kind: str) -> str:
         """The key ``kind`` is counted under."""
-        if kind in self._last or len(self._last) < self.max_keys:
+        if kind in self._tokens or len(self._tokens) < self.max_keys:
             return kind
         return OTHER
+
+    def _take(self, k: str, now: float) -> bool:
+        tokens, then = self._tokens.get(k, (float(self.burst), now))
+        tokens = min(float(self.burst), tokens + max(0.0, now - then) / self.interval_s)
+        ok = tokens >= 1.0
+        self._tokens[k] = (tokens - 1.0 if ok else tokens, now)
+        return ok
 
     def allow(self, kind: str, now: float, count: int = 1) -> int | None:
         """Whether a line of ``kind`` may be said now, for ``count`` occurrences.
@@ -57,11 +73,9 @@ class KindLimiter:
         """
         k = self.key(kind)
         self._seen[k] = now
-        last = self._last.get(k)
-        if last is not None and now - last < self.interval_s:
+        if not self._take(k, now):
             self._suppressed[k] = self._suppressed.get(k, 0) + count
             return None
-        self._last[k] = now
         before = self._suppressed.pop(k, 0)
         if count > 1:
             self._suppressed[k] = count - 1
@@ -74,11 +88,10 @@ class KindLimiter:
         no later line would carry the count); while the burst goes on, the next line allowed
         carries it.
         """
-        out = [(k, n) for k, n in self._suppressed.items()
-               if now - self._last[k] >= self.interval_s and now - self._seen[k] >= self.interval_s]
-        for k, _ in out:
-            del self._suppressed[k]
-            self._last[k] = now
+        out = []
+        for k in [k for k in self._suppressed if now - self._seen[k] >= self.interval_s]:
+            if self._take(k, now):
+                out.append((k, self._suppressed.pop(k)))
         return out
 
     def suppressed(self) -> int:
@@ -96,7 +109,8 @@ class BadFrameMonitor:
     inbox : Inbox
         Their inbox (``dropped`` per link: frames a full queue turned away).
     limiter : KindLimiter, optional
-        Shared with the node's other lines, or its own.
+        Its own (default: one line per link and kind per second); not shared, as :meth:`poll`
+        hands out every kind's due counts.
     """
 
     def __init__(self, links: Mapping[str, Any], inbox: Any, limiter: KindLimiter | None = None) -> None:

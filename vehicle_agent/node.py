@@ -109,6 +109,8 @@ class AgentNode:
     MISSION_RETRIES = 5
     #: Unsupported command ids explained by STATUSTEXT once each (ids come from the network: bounded).
     MAX_EXPLAINED = 64
+    #: Texts of one kind the network can cause back to back before the one-a-second limit holds.
+    TEXT_BURST = 5
     #: Sensor steps waiting for their setpoint (lockstep has one; more is a sender gone wrong).
     MAX_PENDING = 64
 
@@ -147,7 +149,9 @@ class AgentNode:
         self._text_id = 0
         self._said_unsupported: set[int] = set()  # command ids already explained once by STATUSTEXT
         self._requester = (0, 0)  # (srcSystem, srcComponent) of the ground frame being handled
-        self.limiter = KindLimiter(1.0)  # texts the network can cause: one per kind per second
+        # texts the network can cause: one per kind per second, after a burst of a few (an operator's
+        # quick succession of distinct refusals still reads whole)
+        self.limiter = KindLimiter(1.0, burst=self.TEXT_BURST)
         self.bad_frames = BadFrameMonitor(links, inbox)
         self.refused_by_kind: dict[str, int] = {}  # kinds from limiter.key: bounded
         self._handling: str | None = None  # type of the ground frame being handled (the kind of its texts)

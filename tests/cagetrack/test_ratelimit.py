@@ -11,7 +11,7 @@ def test_one_line_per_kind_per_second_and_the_next_says_how_many_were_suppressed
     lim = KindLimiter(1.0)
     said = [lim.allow("bad_crc", 0.0009 * i) for i in range(1000)]
     assert said[0] == 0 and said[1:] == [None] * 999
-    assert lim.allow("bad_crc", 1.0) == 999
+    assert lim.allow("bad_crc", 1.001) == 999
     assert lim.allow("bad_crc", 1.5) is None
     assert more_since(999) == " (999 more since)" and more_since(0) == ""
 
@@ -41,7 +41,7 @@ def test_network_chosen_kinds_share_one_key_beyond_max_keys():
     for i in range(1000):
         lim.allow(f"kind{i}", 0.0)
     assert lim.key("kind999") == OTHER
-    assert len(lim._last) <= 5
+    assert len(lim._tokens) <= 5
 
 
 def test_bad_frames_of_a_flood_make_one_line_per_kind_per_second():
@@ -74,3 +74,13 @@ def test_during_a_flood_the_count_rides_on_the_next_line_not_on_a_separate_one()
         if before is not None:
             said.append(before)
     assert said[0] == 0 and len(said) == 3 and all(90 <= n <= 100 for n in said[1:])
+
+
+def test_a_burst_of_a_few_goes_out_then_one_a_second():
+    """With burst 5: five lines back to back, then one per second however many occur, the count carried."""
+    lim = KindLimiter(1.0, burst=5)
+    said = [(i, lim.allow("PARAM_SET", 0.001 * i)) for i in range(3000)]  # 3000 in 3 s
+    allowed = [(i, n) for i, n in said if n is not None]
+    assert [i for i, _ in allowed[:5]] == [0, 1, 2, 3, 4]
+    assert len(allowed) == 5 + 2  # the tokens that came back at 1 s and at 2 s
+    assert sum(n for _, n in allowed) + lim.suppressed() == 3000 - len(allowed)

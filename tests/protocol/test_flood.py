@@ -71,11 +71,12 @@ def test_a_flood_of_one_refusal_is_said_once_a_second_with_the_count(mavutil_gro
         if msg is not None and ("addressed to system 7" in msg.text or "wrong_target" in msg.text):
             texts.append(msg.text)
     assert texts, "the refusal was never said"
-    assert len(texts) <= 2 + burst_s + 5.0  # one a second while it lasts and for the 5 s listened, not 2000
+    # a burst of a few (AgentNode.TEXT_BURST), then one a second while it lasts and for the 5 s listened: not 2000
+    assert len(texts) <= 5 + 1 + burst_s + 5.0
     assert any("more since" in t for t in texts), texts
     lines = [ln for ln in system.log_path("agent").read_text().splitlines() if "addressed to system 7" in ln
              or "wrong_target" in ln]
-    assert 1 <= len(lines) <= 2 + burst_s + 5.0
+    assert 1 <= len(lines) <= 5 + 1 + burst_s + 5.0
 
 
 def _fake_sim(hil_port: int, steps: int, stop: threading.Event) -> dict[int, float]:
