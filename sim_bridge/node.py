@@ -43,6 +43,7 @@ from cagetrack.faults import Fault, InjectRefused, decode_inject
 from cagetrack.impair import Impairment
 from cagetrack.link import Inbox, Link
 from cagetrack.node import Every, StopFlag
+from cagetrack.ratelimit import BadFrameMonitor
 from cagetrack.scenario import Scenario
 from cagetrack.trace import VEHICLE_COLUMNS, TraceBuilder
 from cagetrack.vehicle import load_coefficients
@@ -101,6 +102,8 @@ class SimNode:
         self._applied_seq = 0
         self._active_labels: tuple[str, ...] = ()
         self._last_command: tuple[tuple, int] | None = None  # (sender and params, result) of the last command
+        self.replies: dict[int, tuple[float, float]] = {}  # time_usec -> (planes, wall arrival)
+        self.bad_frames = BadFrameMonitor(links, inbox)  # counted by the links, logged at most 1/s per kind
 
     def _send_step(self, t_s: float, plan: StepPlan) -> float:
         self.links["hil"].send_all(plan.frames(t_s))
@@ -133,6 +136,8 @@ class SimNode:
             r = self.inbox.get(0.0)
         for imp in self.impairments.values():
             imp.poll()
+        for _link, line in self.bad_frames.poll(time.monotonic()):
+            log.warning("%s", line)
         if self._heartbeat.due():
             hb = mm.heartbeat_other(mav.MAV_TYPE_GENERIC)
             self.links["hil"].send(hb)
@@ -280,7 +285,7 @@ def serve(transport: str, scenario: str, lockstep: bool = True, trace_path: Path
     stop = StopFlag()
     stop.install()
     sc = load_scenario(scenario)
-    inbox = Inbox()
+    inbox = Inbox(("hil", "cage"))  # the vehicle's replies first
     links = open_links("sim", transport, inbox,
                        {"hil": (sysid, mm.SIM_COMPID), "cage": (mm.CAGE_SYSID, mm.CAGE_COMPID)},
                        sysid, overrides)
