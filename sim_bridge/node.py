@@ -102,7 +102,6 @@ class SimNode:
         self._applied_seq = 0
         self._active_labels: tuple[str, ...] = ()
         self._last_command: tuple[tuple, int] | None = None  # (sender and params, result) of the last command
-        self.replies: dict[int, tuple[float, float]] = {}  # time_usec -> (planes, wall arrival)
         self.bad_frames = BadFrameMonitor(links, inbox)  # counted by the links, logged at most 1/s per kind
 
     def _send_step(self, t_s: float, plan: StepPlan) -> float:
