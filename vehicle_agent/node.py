@@ -578,7 +578,10 @@ class AgentNode:
         except ValueError as exc:
             self.say(f"PARAM_SET {name} refused, kept {self.core.ctx.params[name]:g}: {exc}", "warning")
         else:
-            log.info("parameter %s = %g", name, self.core.ctx.params[name])
+            # the operator's changes are logged; a station's flood of PARAM_SETs is not a log flood
+            before = self.limiter.allow("param_set_log", time.monotonic())
+            if before is not None:
+                log.info("parameter %s = %g%s", name, self.core.ctx.params[name], more_since(before))
         self._param_value(name)
 
     # --- missions ----------------------------------------------------------------------
