@@ -53,7 +53,9 @@ PLANES_FULL_SCALE_RAD = 1.0
 SERVO_CENTRE_US = 1500
 SERVO_HALF_RANGE_US = 500
 #: HIL_SENSOR.fields_updated bits we fill: ygyro (pitch rate) and pressure altitude.
-HIL_SENSOR_FIELDS = (1 << 4) | (1 << 11)
+HIL_SENSOR_YGYRO = 1 << 4
+HIL_SENSOR_PRESSURE_ALT = 1 << 11
+HIL_SENSOR_FIELDS = HIL_SENSOR_YGYRO | HIL_SENSOR_PRESSURE_ALT
 #: Sea water, for HIL_SENSOR.abs_pressure (telemetry only; depth travels as pressure_alt).
 SURFACE_PRESSURE_HPA = 1013.25
 HPA_PER_M = 1025.0 * 9.80665 / 100.0
@@ -92,7 +94,8 @@ MISSION_CMDS = {
 MISSION_KINDS = {v: k for k, v in MISSION_CMDS.items()}
 
 SEVERITY = {"info": mavlink.MAV_SEVERITY_INFO, "notice": mavlink.MAV_SEVERITY_NOTICE,
-            "warning": mavlink.MAV_SEVERITY_WARNING, "error": mavlink.MAV_SEVERITY_ERROR}
+            "warning": mavlink.MAV_SEVERITY_WARNING, "error": mavlink.MAV_SEVERITY_ERROR,
+            "critical": mavlink.MAV_SEVERITY_CRITICAL}  # critical: a failsafe acting
 
 
 def new_mav(sysid: int, compid: int) -> mavlink.MAVLink:
@@ -187,6 +190,29 @@ def _stamp_us(msg: mavlink.MAVLink_message) -> int:
     return int(msg.usec if msg.get_type() == "VISION_SPEED_ESTIMATE" else msg.time_usec)
 
 
+class SensorStepError(CagetrackError):
+    """A sensor step that joined but cannot be used as it is.
+
+    Attributes
+    ----------
+    partial : HilSample
+        The step with NaN where a value is missing or not finite (the vehicle still answers it,
+        with its failsafe's planes).
+    """
+
+    def __init__(self, text: str, partial: HilSample) -> None:
+        super().__init__(text)
+        self.partial = partial
+
+
+class NonFiniteSensorStep(SensorStepError, NonFiniteInputError):
+    """A sensor step with a NaN or infinite value."""
+
+
+class MissingSensorField(SensorStepError):
+    """A sensor step without a value: HIL_SENSOR never came, or its fields_updated does not flag it."""
+
+
 class HilAssembler:
     """Joins the frames of one sensor step (:data:`HIL_STEP_MESSAGES`, same ``time_usec``) into a sample."""
 
@@ -214,18 +240,63 @@ class HilAssembler:
                               books["VISION_SPEED_ESTIMATE"].pop(t))
         return None
 
+    def without_sensor(self, before_us: int) -> list[HilSample]:
+        """Steps stamped before ``before_us`` whose attitude and speed came but whose HIL_SENSOR did not.
+
+        Taken out of the assembler, oldest first, with the depth NaN (the vehicle answers them as
+        steps without a depth; a HIL_SENSOR arriving later for one of them is too late).
+        """
+        books = self._books
+        state, speed, sensor = books["HIL_STATE_QUATERNION"], books["VISION_SPEED_ESTIMATE"], books["HIL_SENSOR"]
+        out = []
+        for t in sorted(u for u in state if u < before_us and u in speed and u not in sensor):
+            out.append(_raw_hil(t, state.pop(t), None, speed.pop(t)))
+        return out
+
+    def waiting(self) -> list[int]:
+        """Stamps with an attitude and a speed frame but no HIL_SENSOR yet."""
+        books = self._books
+        return sorted(u for u in books["HIL_STATE_QUATERNION"]
+                      if u in books["VISION_SPEED_ESTIMATE"] and u not in books["HIL_SENSOR"])
+
+
+def _raw_hil(t_us: int, state: mavlink.MAVLink_message, sensor: mavlink.MAVLink_message | None,
+             speed: mavlink.MAVLink_message) -> HilSample:
+    """The step's values as they came, NaN where one is missing (no sensor frame, or not flagged updated)."""
+    q = state.attitude_quaternion
+    q0, q2 = float(q[0]), float(q[2])
+    # atan2 of an infinite component is finite: a non-finite component makes the pitch NaN
+    pitch = 2.0 * math.atan2(q2, q0) if math.isfinite(q0) and math.isfinite(q2) else math.nan
+    depth = rate = math.nan
+    if sensor is not None:
+        fields = int(sensor.fields_updated)
+        if fields & HIL_SENSOR_PRESSURE_ALT:  # fields_updated = 0 is "no depth", never depth 0
+            depth = -float(sensor.pressure_alt)
+        if fields & HIL_SENSOR_YGYRO:
+            rate = float(sensor.ygyro)
+    return HilSample(t_us / 1e6, depth, pitch, rate, float(speed.z))
+
 
 def decode_hil(state: mavlink.MAVLink_message, sensor: mavlink.MAVLink_message,
                speed: mavlink.MAVLink_message) -> HilSample:
-    """The sample of a sensor step (see :func:`hil_sensor_msgs` for the fields)."""
+    """The sample of a sensor step (see :func:`hil_sensor_msgs` for the fields).
+
+    Raises NonFiniteSensorStep for a value that is not finite, MissingSensorField for a value
+    HIL_SENSOR's fields_updated does not flag; both carry the step as it came (``partial``).
+    """
     q = state.attitude_quaternion
+    sample = _raw_hil(int(sensor.time_usec), state, sensor, speed)
+    fields = int(sensor.fields_updated)
+    missing = [name for bit, name in ((HIL_SENSOR_PRESSURE_ALT, "depth_m (pressure_alt)"),
+                                      (HIL_SENSOR_YGYRO, "pitch_rate_rad_s (ygyro)")) if not fields & bit]
     # atan2 of an infinite component is finite: check the components themselves
-    _finite(q0=float(q[0]), q2=float(q[2]))
-    pitch = 2.0 * math.atan2(float(q[2]), float(q[0]))
-    sample = HilSample(int(sensor.time_usec) / 1e6, -float(sensor.pressure_alt), pitch,
-                       float(sensor.ygyro), float(speed.z))
-    _finite(depth_m=sample.depth_m, pitch_rad=sample.pitch_rad,
-            pitch_rate_rad_s=sample.pitch_rate_rad_s, depth_rate_m_s=sample.depth_rate_m_s)
+    values = {"q0": float(q[0]), "q2": float(q[2]), "depth_m": -float(sensor.pressure_alt),
+              "pitch_rate_rad_s": float(sensor.ygyro), "depth_rate_m_s": float(speed.z)}
+    for name, v in values.items():
+        if not math.isfinite(v):
+            raise NonFiniteSensorStep(f"{name} = {v} is not finite", sample)
+    if missing:
+        raise MissingSensorField(f"HIL_SENSOR fields_updated {fields:#x} flags no {', '.join(missing)}", sample)
     return sample
 
 

@@ -77,7 +77,20 @@ class CageTarget:
             return sp.depth_m + sp.rate_m_s * age
         return self._predict(t_s)
 
-    def _predict(self, t_s: float) -> float:
+    def mean_depth_m(self) -> float | None:
+        """The cage's mean depth fitted to the last period of setpoints (the last depth with too few); None before any."""
+        if not self._history:
+            return None
+        return self._fitted()[0]
+
+    def shift_time(self, delta_s: float) -> None:
+        """Move every setpoint's stamp by ``delta_s`` (the vehicle's time was re-based)."""
+        require_finite(delta_s=delta_s)
+        self._history = deque((CageSetpoint(s.depth_m, s.rate_m_s, s.stamp_s + delta_s) for s in self._history),
+                              maxlen=self._history.maxlen)
+        self._fit = None
+
+    def _fitted(self) -> tuple[float, float, float]:
         omega = 2.0 * math.pi / self.period_s
         if self._fit is None:
             newest = self._history[-1].stamp_s
@@ -90,5 +103,9 @@ class CageTarget:
                 H = np.column_stack([np.ones_like(t), np.cos(omega * t), np.sin(omega * t)])
                 coef, *_ = np.linalg.lstsq(H, z, rcond=None)
                 self._fit = (float(coef[0]), float(coef[1]), float(coef[2]))
-        mean, a, b = self._fit
+        return self._fit
+
+    def _predict(self, t_s: float) -> float:
+        omega = 2.0 * math.pi / self.period_s
+        mean, a, b = self._fitted()
         return mean + a * math.cos(omega * t_s) + b * math.sin(omega * t_s)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from cagetrack.errors import OutOfRangeError, require_finite
 from cagetrack.events import Event as Event  # re-exported: the traces (shared layer) keep the events
@@ -16,6 +17,9 @@ from vehicle_agent.cage_target import CageTarget
 from vehicle_agent.controllers.error_space import ErrorSpaceController, design_error_space
 from vehicle_agent.controllers.sliding_mode import SlidingModeController, SlidingModeGains
 from vehicle_agent.params import poles_from_params
+
+if TYPE_CHECKING:
+    from vehicle_agent.failsafe import BlindAscent
 
 #: What any vehicle's sensors can read, per SensorSample field: (min, max). Far wider than ARIES
 #: flies; a reading outside is a sensor or link fault, not a state to control on.
@@ -88,6 +92,11 @@ class VehicleContext:
     planes_applied: bool = False
     manual_planes_rad: float = 0.0
     hold_depth_m: float | None = None
+    #: Whether the latest sample's sensors can be trusted (vehicle_agent.failsafe.SensorMonitor); when not,
+    #: ``sample`` carries dead-reckoned values and only SURFACE (blind) and MANUAL may run.
+    sensors_trusted: bool = True
+    #: The blind ascent SURFACE flies while the sensors are not trusted.
+    blind: BlindAscent | None = None
     events: list[Event] = field(default_factory=list)
     smc: SlidingModeController = field(init=False)
     es: ErrorSpaceController = field(init=False)

@@ -6,8 +6,10 @@ directly. Same code in lockstep, in real time and in process.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
+from cagetrack.errors import OutOfRangeError
 from cagetrack.modes import Mode
 from cagetrack.params import ParamStore
 from cagetrack.vehicle import VehicleCoefficients, load_coefficients
@@ -81,8 +83,16 @@ class VehicleCore:
         self.ctx.manual_planes_rad = planes_rad
 
     def push_setpoint(self, sp: CageSetpoint) -> None:
-        """Accept a relayed cage depth; out-of-limit depths are refused (ValueError)."""
+        """Accept a relayed cage depth; out-of-limit depths are refused (ValueError).
+
+        So is one stamped more than FS_TIME_JUMP_S after the vehicle's time: kept, it would be the
+        newest for good and every later setpoint "older" (the stamp guard's rule, on the setpoint path).
+        """
         self.ctx.check_depth(sp.depth_m, "cage setpoint depth")
+        ahead = sp.stamp_s - self.ctx.t_s
+        if self.ctx.sample is not None and ahead > self.ctx.params["FS_TIME_JUMP_S"]:
+            raise OutOfRangeError(f"cage setpoint stamped {ahead:.3f} s after the vehicle's time "
+                                  f"(FS_TIME_JUMP_S {self.ctx.params['FS_TIME_JUMP_S']:g} s)")
         self.ctx.cage.push(sp)
 
     def step(self, sample: SensorSample) -> StepResult:
@@ -91,10 +101,30 @@ class VehicleCore:
         return self.control()
 
     def sense(self, sample: SensorSample) -> None:
-        """Record a sample (mode changes between ``sense`` and ``control`` see it)."""
+        """Record a sample (mode changes between ``sense`` and ``control`` see it).
+
+        Time only moves forward here; the agent's stamp guard (:class:`vehicle_agent.clock.StampGuard`)
+        has already refused samples from the future or the far past, and a re-base of the vehicle's
+        time comes through :meth:`rebase`, never through one sample.
+        """
         if self.ctx.sample is not None and sample.t_s <= self.ctx.sample.t_s:
             raise ValueError(f"sample at t = {sample.t_s} s is not newer than {self.ctx.sample.t_s} s")
         self.ctx.sample = sample
+
+    def rebase(self, delta_s: float) -> None:
+        """Move every vehicle time the core keeps by ``delta_s`` (the sensors' clock was re-based).
+
+        The latest sample, the cage setpoints, the mission's timers and the blind ascent move with
+        it, so a re-base does not count as time passing (a mission item's time and a setpoint's age
+        go on from where they were).
+        """
+        ctx = self.ctx
+        if ctx.sample is not None:
+            ctx.sample = dataclasses.replace(ctx.sample, t_s=ctx.sample.t_s + delta_s)
+        ctx.cage.shift_time(delta_s)
+        self.modes.mission.shift_time(delta_s)
+        if ctx.blind is not None:
+            ctx.blind = dataclasses.replace(ctx.blind, start_s=ctx.blind.start_s + delta_s)
 
     def control(self) -> StepResult:
         """Run the active mode on the latest sample and return the planes command."""

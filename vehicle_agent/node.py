@@ -17,9 +17,21 @@ setpoint for t arrives within ``setpoint_wait_s`` of wall time it steps without 
 cage target then predicts through the gap and the core reports it stale). In *real time*
 it steps on every sensor step with whatever setpoints have arrived.
 
+Failsafes (:mod:`vehicle_agent.failsafe`, the table in ``docs/safety.md``): the ground link's
+heartbeats and the sensor link's steps are judged here on the wall clock, each ``periodic``
+tick; the sensor values, the depth limit and the cage setpoints in the step
+(:class:`vehicle_agent.step.StepRunner`). A sensor step that cannot be trusted (NaN, missing
+HIL_SENSOR, out of range, a jump, frozen) is still answered, with the failsafe's planes. With
+the sensor link silent in real time the agent sends the blind ascent's planes on its own tick,
+stamped with its estimate of the vehicle's time.
+
+Time: the sensor stamps pass :class:`vehicle_agent.clock.StampGuard` (a stamp from the future
+or the far past is refused, reported once, and never moves the vehicle's time; a re-base needs
+FS_TIME_REBASE_N stamps that agree).
+
 Dead peer: the agent exits on its own when the HIL link has been silent for
 ``peer_timeout_s`` after the first sensor step (or ``startup_timeout_s`` before it). A
-lost ground link does not stop it: the mission runs on; it is reported as an event.
+lost ground link does not stop it: FS_GCS_ENABLE says what it does.
 """
 
 from __future__ import annotations
@@ -42,8 +54,10 @@ from cagetrack.mission import MissionItem
 from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
 from vehicle_agent.cage_target import CageSetpoint
+from vehicle_agent.clock import Stamp, StampGuard
 from vehicle_agent.context import SensorSample
 from vehicle_agent.core import StepResult, VehicleCore
+from vehicle_agent.failsafe import GroundLinkRule, SensorLinkRule
 from vehicle_agent.onboard_log import OnboardLog
 from vehicle_agent.scenario_program import ScenarioProgram
 from vehicle_agent.step import StepRunner
@@ -53,6 +67,8 @@ log = logging.getLogger("agent")
 
 FTP_UNKNOWN_COMMAND = 7  # MAVLink FTP NAK error codes (pymavlink.mavftp.FtpError; that module pulls in more)
 FTP_FILE_NOT_FOUND = 10
+#: A step whose attitude and speed came but whose HIL_SENSOR has not within this (wall) is taken without a depth.
+SENSOR_FRAME_WAIT_S = 0.5
 
 
 @dataclass
@@ -121,7 +137,14 @@ class AgentNode:
         self.upload: _Upload | None = None
         self.last_hil_wall: float | None = None
         self.last_ground_wall: float | None = None
-        self.ground_lost = False
+        p = core.ctx.params
+        self.clock = StampGuard(p["FS_TIME_JUMP_S"], int(p["FS_TIME_REBASE_N"]))
+        self.ground_rule = GroundLinkRule()
+        self.sensor_link = SensorLinkRule()
+        self.last_sample: tuple[float, float] | None = None  # (vehicle t_s, wall) of the last accepted step
+        self.bad_sensor_steps = 0  # taken, but not trusted as they came (NaN, missing values)
+        self._waiting_since: dict[int, float] = {}  # stamp -> wall: attitude and speed in, HIL_SENSOR not yet
+        self._next_blind_send = 0.0
         self.started_wall = time.monotonic()
         self._heartbeat = Every(1.0)
         self._text_id = 0
@@ -184,9 +207,57 @@ class AgentNode:
             else:
                 self.upload.retries += 1
                 self._request_item()
-        if self.last_ground_wall is not None and not self.ground_lost and now - self.last_ground_wall > 5.0:
-            self.ground_lost = True
-            log.warning("ground link lost (no heartbeat for 5 s); carrying on")
+        self.failsafe_tick(now)
+
+    # --- failsafes on the wall clock ------------------------------------------------------
+
+    def _say_events(self) -> None:
+        """Say the events the core has now (a failsafe acting between steps), then drop them."""
+        for ev in self.core.ctx.events:
+            self.say(ev.text, ev.severity)
+        self.core.ctx.events.clear()
+
+    def vehicle_time_s(self, now: float) -> float:
+        """Best estimate of the vehicle's time at wall ``now``: the last step's time plus the wall time since."""
+        if self.last_sample is None:
+            return 0.0
+        t_s, wall = self.last_sample
+        return t_s + (now - wall) if not self.lockstep else t_s
+
+    def failsafe_tick(self, now: float) -> None:
+        """Ground link and sensor link rules, steps whose HIL_SENSOR never came, the blind ascent's own sends."""
+        p = self.core.ctx.params
+        self.clock.set_rule(p["FS_TIME_JUMP_S"], int(p["FS_TIME_REBASE_N"]))
+        a = self.ground_rule.tick(now, p)
+        if a is not None:
+            self.runner.apply(a)
+            self._say_events()
+        # lockstep: the simulated world waits for the sim, so its silence costs the vehicle nothing
+        # (the dead-peer exit still applies)
+        if not self.lockstep and (a := self.sensor_link.tick(now, p)) is not None:
+            t_est = self.vehicle_time_s(now)
+            self.runner.sensors_lost(t_est, f"no sensor step for {p['FS_SENS_TIMEOUT']:g} s", "sensor_link")
+            self._say_events()
+            self._next_blind_send = now
+        if self.sensor_link.fired and not self.lockstep and now >= self._next_blind_send:
+            blind = self.core.ctx.blind
+            self._next_blind_send = now + 0.125
+            t_est = self.vehicle_time_s(now)
+            planes = blind.planes_at(t_est) if blind is not None else 0.0
+            self.links["hil"].send(mm.actuator_msg(mm.us(t_est), planes))
+        for t_us in self.hil.waiting():
+            first = self._waiting_since.setdefault(t_us, now)
+            if now - first > SENSOR_FRAME_WAIT_S:
+                self._take_without_sensor(t_us + 1)
+        for t_us in [t for t in self._waiting_since if t not in set(self.hil.waiting())]:
+            del self._waiting_since[t_us]
+
+    def _take_without_sensor(self, before_us: int) -> None:
+        for raw in self.hil.without_sensor(before_us):
+            self._waiting_since.pop(raw.time_usec, None)
+            self.bad_sensor_steps += 1
+            log.debug("sensor step t = %.3f s without HIL_SENSOR: taken without a depth", raw.t_s)
+            self._offer(raw)
 
     def handle(self, link: str, msg: MAVLink_message) -> None:
         """Dispatch one frame."""
@@ -204,10 +275,12 @@ class AgentNode:
                 self.on_hil(msg)
             return
         if kind == "HEARTBEAT":
-            self.last_ground_wall = time.monotonic()
-            if self.ground_lost:
-                self.ground_lost = False
-                self.say("ground link back")
+            # a ground station's (MAV_TYPE_GCS): another vehicle's on a shared network must not keep the failsafe quiet
+            if msg.type == mav.MAV_TYPE_GCS:
+                self.last_ground_wall = time.monotonic()
+                if (a := self.ground_rule.heartbeat(self.last_ground_wall)) is not None:
+                    self.runner.apply(a)
+                    self._say_events()
             return
         target = getattr(msg, "target_system", None)
         if target is not None and target not in (0, self.sysid):
@@ -224,24 +297,65 @@ class AgentNode:
     def on_hil(self, msg: MAVLink_message) -> None:
         try:
             sample = self.hil.add(msg)
+        except mm.SensorStepError as exc:
+            # still a step: answered, with the failsafe's planes (the failsafe says why, once)
+            log.debug("sensor step t = %.3f s not usable as it came: %s", exc.partial.t_s, exc)
+            self.bad_sensor_steps += 1
+            sample = exc.partial
         except ValueError as exc:
             log.warning("refused sensor step: %s", exc)
             self.refused += 1
             return
-        if sample is None:
-            return
+        if not self.lockstep:
+            # a newer step's frame: an older step's HIL_SENSOR is not coming (a late one would be too late)
+            self._take_without_sensor(mm._stamp_us(msg))
+        if sample is not None:
+            self._offer(sample)
+
+    def _offer(self, sample: mm.HilSample) -> None:
+        """A sensor step through the stamp guard, then stepped (lockstep: once its setpoint is here)."""
         t_us = sample.time_usec
-        if t_us <= self.last_t_us:
+        verdict = self.clock.offer(t_us)
+        if verdict is Stamp.REPEAT:
             # A resend of a step already taken: answer again with the same planes.
             if self.last_reply is not None and self.last_reply[0] == t_us:
                 self.links["hil"].send(mm.actuator_msg(*self.last_reply))
             return
-        self.pending[t_us] = (sample, time.monotonic())
+        if verdict is Stamp.LATE:
+            return
+        if verdict is Stamp.REFUSED:
+            self.refused += 1
+            if self.clock.first_of_episode:
+                last = self.clock.last_us
+                self.say(f"sensor step stamped t = {sample.t_s:.3f} s refused: beyond FS_TIME_JUMP_S of the "
+                         f"vehicle's time {last / 1e6 if last is not None else 0.0:.3f} s (said once)", "warning")
+            return
+        now = time.monotonic()
+        if verdict is Stamp.REBASED:
+            self._rebase(sample)
+        self.last_sample = (sample.t_s, now)
+        self.ground_rule.sample(now)
+        if (a := self.sensor_link.sample(now)) is not None:
+            self.runner.apply(a)  # said with the step's events
+        self.pending[t_us] = (sample, now)
         if self.lockstep:
             self.try_step()
         else:
             for t in sorted(self.pending):
                 self.step(self.pending.pop(t)[0], None)
+
+    def _rebase(self, sample: mm.HilSample) -> None:
+        """FS_TIME_REBASE_N stamps agreed on a new timeline: the vehicle's times move onto it."""
+        ctx = self.core.ctx
+        old = ctx.sample.t_s if ctx.sample is not None else sample.t_s
+        delta = sample.t_s - 0.125 - old  # the new step comes one nominal step after the last
+        self.core.rebase(delta)
+        self.runner.monitor.reset_time()
+        self.pending.clear()
+        self.setpoints.clear()
+        self.last_t_us = sample.time_usec - 1
+        self.say(f"vehicle time re-based from t = {old:.3f} s to {sample.t_s:.3f} s: "
+                 f"{int(ctx.params['FS_TIME_REBASE_N'])} sensor stamps agreed", "warning")
 
     def on_set_position_target_local_ned(self, msg: MAVLink_message) -> None:
         sp = mm.decode_setpoint(msg)
@@ -281,9 +395,10 @@ class AgentNode:
             self.step(sample, sp)
 
     def step(self, s: mm.HilSample, sp: CageSetpoint | None) -> None:
-        """One control step on a sensor sample (and its setpoint in lockstep)."""
-        sensed = SensorSample(s.t_s, s.depth_m, s.pitch_rad, s.pitch_rate_rad_s, s.depth_rate_m_s)
-        stepped = self.runner.step(sensed, sp)
+        """One control step on a sensor sample (and its setpoint in lockstep); any values: the failsafes judge them."""
+        stepped = self.runner.step(s, sp)
+        sensed = self.core.ctx.sample  # as the controllers saw it (dead-reckoned where the sensors are untrusted)
+        assert sensed is not None
         if stepped.start_refusal is not None:
             log.warning("start mode not yet possible (%s): retrying each step", stepped.start_refusal)
         res, planes = stepped.result, stepped.planes_rad
@@ -298,11 +413,11 @@ class AgentNode:
             del self.setpoints[t]
         if s.t_s - self.last_tel_s >= self.telemetry_period_s - 1e-9:
             self.last_tel_s = s.t_s
-            self.telemetry(s, res, planes)
+            self.telemetry(sensed, res, planes)
         for ev in res.events:
             self.say(ev.text, ev.severity)
 
-    def telemetry(self, s: mm.HilSample, res: StepResult, planes_rad: float) -> None:
+    def telemetry(self, s: SensorSample, res: StepResult, planes_rad: float) -> None:
         """The 8 Hz telemetry set, plus MISSION_CURRENT when the item changes.
 
         ``planes_rad`` is what was sent to the actuator (the command plus any test signal).

@@ -8,6 +8,8 @@ from cagetrack.params import PLANES_LIMIT_DEFAULT_RAD, ParamSpec, ParamStore
 from vehicle_agent.controllers.error_space import POLE_SETS
 
 POLE_SET_NAMES = ("tracking", "damped", "custom")
+#: FS_GCS_ENABLE's choices, in order (vehicle_agent.failsafe.GcsAction).
+GCS_ACTIONS = ("continue", "depth_hold", "surface")
 
 
 def _custom_pole_specs() -> list[ParamSpec]:
@@ -19,6 +21,38 @@ def _custom_pole_specs() -> list[ParamSpec]:
                                f"custom pole {i}, imaginary part (pairs must be conjugate)"))
     return specs
 
+
+#: The failsafes (vehicle_agent.failsafe; the table in docs/safety.md). Wall-clock times are marked "wall".
+FAILSAFE_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("FS_GCS_ENABLE", "enum", 0, 2, 2, "ground heartbeat lost: continue (warn only), depth_hold or surface",
+              integer=True, choices=GCS_ACTIONS),
+    ParamSpec("FS_GCS_TIMEOUT", "s", 1.0, 120.0, 5.0,
+              "wall: no ground heartbeat this long (once one was heard) fires FS_GCS_ENABLE"),
+    ParamSpec("FS_GCS_NEVER_S", "s", 0.0, 3600.0, 0.0,
+              "wall: no ground heartbeat ever, this long after the first sensor step, fires FS_GCS_ENABLE "
+              "(0: warn only)"),
+    ParamSpec("FS_SP_PREDICT_S", "s", 1.0, 600.0, 20.0,
+              "tracking without a cage setpoint: predict this long, then depth hold at the cage's mean"),
+    ParamSpec("FS_SP_HOLD_S", "s", 0.0, 3600.0, 60.0,
+              "then hold the cage's mean depth this long before surfacing (0: surface at once)"),
+    ParamSpec("FS_DRATE_MAX", "m/s", 0.5, 50.0, 3.0,
+              "a depth change faster than this since the last trusted depth is a sensor fault"),
+    ParamSpec("FS_FROZEN_S", "s", 0.5, 60.0, 2.0,
+              "depth bit-identical this long while it must have moved FS_FROZEN_M is a frozen sensor"),
+    ParamSpec("FS_FROZEN_M", "m", 0.01, 10.0, 0.1,
+              "motion (measured depth rate or the design model) that a frozen depth must contradict"),
+    ParamSpec("FS_GOOD_N", "-", 1, 100, 8, "good sensor steps in a row before an untrusted depth is trusted again",
+              integer=True),
+    ParamSpec("FS_DEPTH_MARGIN", "m", 0.0, 50.0, 2.0, "depth beyond DEPTH_MAX_M plus this -> SURFACE"),
+    ParamSpec("FS_SENS_TIMEOUT", "s", 0.5, 30.0, 2.0,
+              "wall, real time only: no sensor step this long -> SURFACE with a blind ascent"),
+    ParamSpec("FS_BLIND_UP_RAD", "rad", 0.01, 0.6, 0.1, "blind ascent: planes angle up (the sign that rises)"),
+    ParamSpec("FS_BLIND_MAX_S", "s", 1.0, 600.0, 120.0, "blind ascent: longest time the planes stay up"),
+    ParamSpec("FS_TIME_JUMP_S", "s", 0.25, 60.0, 2.0,
+              "a sensor stamp more than this past the last accepted one (either way) is refused"),
+    ParamSpec("FS_TIME_REBASE_N", "-", 2, 50, 4,
+              "refused stamps in a row that agree on a new timeline re-base the vehicle's time", integer=True),
+)
 
 SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("ES_POLE_SET", "enum", 0, 2, 0, "error-space pole set: tracking, damped or custom",
@@ -42,6 +76,7 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("HOLD_DEPTH_M", "m", 0.0, 200.0, 3.0, "depth-hold mode target when none is commanded"),
     ParamSpec("SP_STALE_S", "s", 0.2, 30.0, 1.0, "cage setpoint older than this is stale (predicted)"),
     *_custom_pole_specs(),
+    *FAILSAFE_SPECS,
 )
 
 #: The thesis's experiment: both improvements off.

@@ -1,9 +1,11 @@
 """One control step, taken the same way by the agent process and the in-process simulation.
 
 The order is the vehicle's: the relayed cage setpoint (if one came for this step), the sensor
-sample, the scenario's test programme (hold targets), the start mode (entered at the first
-step whose preconditions hold), the active mode's control law, and the programme's planes
-test signal added to the command. :class:`vehicle_agent.node.AgentNode` wraps it in MAVLink;
+sample judged by the failsafes (:mod:`vehicle_agent.failsafe`: untrusted sensors -> SURFACE with
+a blind ascent, depth beyond the limit -> SURFACE), the scenario's test programme (hold
+targets), the start mode (entered at the first step whose preconditions hold), the setpoint-loss
+failsafe, the active mode's control law, and the programme's planes test signal added to the
+command. :class:`vehicle_agent.node.AgentNode` wraps it in MAVLink;
 ``cagetrack.app.simulate`` calls it directly. No I/O.
 """
 
@@ -17,8 +19,9 @@ from cagetrack.events import Event
 from cagetrack.modes import Mode
 from cagetrack.vehicle import load_coefficients
 from vehicle_agent.cage_target import CageSetpoint
-from vehicle_agent.context import SensorSample
 from vehicle_agent.core import StepResult, VehicleCore
+from vehicle_agent.failsafe import (Action, DepthLimitRule, Reading, SensorMonitor, SetpointLossRule,
+                                    plan_blind_ascent, substitute)
 from vehicle_agent.params import default_params
 from vehicle_agent.scenario_program import ScenarioProgram
 
@@ -74,6 +77,10 @@ class StepRunner:
         self.steps = 0
         self._program_refusal: str | None = None
         self._program_end_said = False
+        self.monitor = SensorMonitor(core.ctx.coeffs)
+        self.depth_limit = DepthLimitRule()
+        self.setpoint_loss = SetpointLossRule()
+        self.last_planes_rad = 0.0  # sent at the previous step (what moved the vehicle since)
 
     @classmethod
     def for_scenario(cls, scenario: Scenario, start_mode: Mode | None = None,
@@ -82,14 +89,95 @@ class StepRunner:
         core = core_for(scenario)
         return cls(core, ScenarioProgram(scenario, core), start_mode or scenario.mode, start_reason)
 
-    def step(self, sample: SensorSample, setpoint: CageSetpoint | None = None) -> Stepped:
-        """Take one step on ``sample`` (and the setpoint stamped for it, if any)."""
+    # --- failsafes ------------------------------------------------------------------------
+
+    def apply(self, action: Action) -> None:
+        """Act on a failsafe: its event (kind ``"failsafe"``) and its mode; SURFACE if that mode is refused."""
+        core, ctx = self.core, self.core.ctx
+        ctx.emit("failsafe", action.text, action.severity)
+        if action.mode is None:
+            return
+        try:
+            if action.mode is Mode.DEPTH_HOLD:
+                if not ctx.sensors_trusted or ctx.sample is None:
+                    raise ModeChangeRefused("sensors not trusted")
+                depth = action.hold_depth_m if action.hold_depth_m is not None else ctx.sample.depth_m
+                ctx.hold_depth_m = min(max(depth, ctx.params["DEPTH_MIN_M"]), ctx.params["DEPTH_MAX_M"])
+            core.set_mode(action.mode, f"failsafe {action.rule}")
+        except ModeChangeRefused:
+            core.set_mode(Mode.SURFACE, f"failsafe {action.rule}: {action.mode.label} refused")
+
+    def start_blind(self, t_s: float) -> None:
+        """Plan the blind ascent from the last trusted state, starting at ``t_s``."""
+        ctx, p, last = self.core.ctx, self.core.ctx.params, self.monitor.last
+        limit = min(p["PLANES_LIM_RAD"], ctx.coeffs.planes_limit_rad)
+        if last is None:  # never a trusted depth: assume the surface (where a vehicle starts), planes neutral
+            depth, pitch, rate = 0.0, 0.0, 0.0
+        else:
+            depth, pitch, rate = last.depth_m, last.pitch_rad, last.pitch_rate_rad_s
+        ctx.blind = plan_blind_ascent(ctx.coeffs, t_s, depth, pitch, rate, p["FS_BLIND_UP_RAD"], limit,
+                                      p["FS_BLIND_MAX_S"])
+
+    def sensors_lost(self, t_s: float, why: str, rule: str = "sensor") -> None:
+        """The sensors cannot be trusted from ``t_s``: blind ascent, SURFACE (an event saying why)."""
+        ctx = self.core.ctx
+        self.monitor.untrust(why)
+        ctx.sensors_trusted = False
+        self.start_blind(t_s)
+        self.apply(self._lost(rule, why))
+
+    def _lost(self, rule: str, why: str) -> Action:
+        b = self.core.ctx.blind
+        assert b is not None
+        return Action(rule, f"failsafe: sensors not trusted ({why}): SURFACE, blind ascent, planes "
+                      f"{b.planes_rad:+.2f} rad for {b.up_s:.1f} s from {b.from_depth_m:.2f} m, then neutral",
+                      "critical", Mode.SURFACE)
+
+    def _judge(self, sample: Reading) -> None:
+        """The sample failsafes: sensor trust, then (on a trusted depth) the depth limit."""
+        core, ctx = self.core, self.core.ctx
+        p = ctx.params
+        trusted, change = self.monitor.check(sample, self.last_planes_rad, p)
+        if change == "lost":
+            self.start_blind(sample.t_s)
+        elif change == "back":
+            ctx.blind = None
+        core.sense(substitute(sample, trusted, self.monitor.last, ctx.blind))
+        ctx.sensors_trusted = trusted
+        if change == "lost":
+            self.apply(self._lost("sensor", str(self.monitor.fault)))
+        elif change == "back":
+            self.apply(Action("sensor", f"failsafe cleared: sensors trusted again after {int(p['FS_GOOD_N'])} good "
+                              f"steps; the {core.mode.label} controller takes over", "notice"))
+        if trusted:
+            assert ctx.sample is not None
+            if (a := self.depth_limit.check(ctx.sample.depth_m, p)) is not None:
+                self.apply(a)
+
+    def _setpoint_rule(self) -> None:
+        core, ctx = self.core, self.core.ctx
+        mode = core.mode
+        tracking = mode is Mode.CAGE_TRACKING or (mode is Mode.MISSION and core.modes.mission.tracking)
+        latest = ctx.cage.latest
+        age = ctx.t_s - latest.stamp_s if latest is not None else None
+        mean = ctx.cage.mean_depth_m()
+        if mean is not None:
+            mean = min(max(mean, ctx.params["DEPTH_MIN_M"]), ctx.params["DEPTH_MAX_M"])
+        if (a := self.setpoint_loss.check(tracking, mode, age, mean, ctx.params["SP_STALE_S"], ctx.params)) is not None:
+            self.apply(a)
+
+    def step(self, sample: Reading, setpoint: CageSetpoint | None = None) -> Stepped:
+        """Take one step on ``sample`` (and the setpoint stamped for it, if any).
+
+        ``sample`` may carry NaN or absurd values (a faulty sensor): the failsafes judge it and
+        the step is still taken, on dead-reckoned values, with the failsafe's planes.
+        """
         core = self.core
         said: list[Event] = []  # the programme's, added to the step's events after control()
         start_refusal: str | None = None
         if setpoint is not None:
             core.push_setpoint(setpoint)
-        core.sense(sample)
+        self._judge(sample)
         if self.program is not None:
             latest = core.ctx.cage.latest
             try:
@@ -113,6 +201,7 @@ class StepRunner:
                 core.ctx.events.clear()
                 if self.steps == 0:
                     start_refusal = str(exc)
+        self._setpoint_rule()
         res = core.control()
         planes = res.planes_rad
         if self.program is not None:
@@ -124,4 +213,5 @@ class StepRunner:
                                   "targets or planes test signal"))
         res.events.extend(said)
         self.steps += 1
+        self.last_planes_rad = planes
         return Stepped(planes, res, start_refusal)

@@ -26,7 +26,8 @@ def test_custom_pole_specs_declare_five_poles_in_rad_s():
     assert [s.name for s in specs] == [f"ES_P{i}_{part}" for i in range(1, 6) for part in ("RE", "IM")]
     assert {s.unit for s in specs} == {"rad/s"}
     assert all(len(s.name) <= 16 for s in specs)  # MAVLink param_id
-    assert tuple(specs) == SPECS[-10:]  # the store declares exactly these
+    start = SPECS.index(specs[0])
+    assert tuple(specs) == SPECS[start:start + 10]  # the store declares exactly these (the failsafes follow)
 
 
 def test_custom_real_parts_are_confined_to_the_open_left_half_plane():

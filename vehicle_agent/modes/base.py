@@ -20,6 +20,8 @@ class VehicleMode:
         """Why this mode cannot be entered now, or None."""
         if ctx.sample is None:
             return "no sensor data yet"
+        if not ctx.sensors_trusted:
+            return "sensors not trusted (failsafe): only SURFACE or MANUAL"
         return None
 
     def enter(self, ctx: VehicleContext, previous: VehicleMode | None) -> None:

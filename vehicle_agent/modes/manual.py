@@ -12,6 +12,10 @@ class ManualMode(VehicleMode):
 
     mode = Mode.MANUAL
 
+    def refusal(self, ctx: VehicleContext) -> str | None:
+        # the operator's planes need no depth: allowed while the sensors are not trusted
+        return "no sensor data yet" if ctx.sample is None else None
+
     def enter(self, ctx: VehicleContext, previous: VehicleMode | None) -> None:
         ctx.manual_planes_rad = 0.0  # never inherit a stale manual command
 

@@ -58,6 +58,16 @@ class MissionMode(VehicleMode):
         self.finished = False
         self._begin_item(ctx)
 
+    def shift_time(self, delta_s: float) -> None:
+        """Move the mission's timers by ``delta_s`` (the vehicle's time was re-based)."""
+        self.started_s += delta_s
+        self._item_start_s += delta_s
+
+    @property
+    def tracking(self) -> bool:
+        """Whether the item being flown tracks the cage."""
+        return bool(self._active) and self.item.kind == "track_cage"
+
     @property
     def item(self) -> MissionItem:
         """The item being flown."""
