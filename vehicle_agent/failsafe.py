@@ -16,6 +16,7 @@ time judges them exactly as a real-time one.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
 from enum import IntEnum
@@ -297,7 +298,7 @@ class SensorMonitor:
     :data:`vehicle_agent.context.PHYSICAL_RANGE`, when the depth moved from the last trusted one
     faster than FS_DRATE_MAX allows, or when the depth has been bit-identical for FS_FROZEN_S while
     the vehicle must have moved more than FS_FROZEN_M: by the measured depth rate integrated over
-    that time, or by the design model driven by the change of the planes since the depth froze (a
+    the last FS_FROZEN_S, or by the design model driven by the change of the planes since the depth froze (a
     noise-free simulation at rest reads bit-identical depths too: without that evidence it is not a
     fault). One refused step makes the sensor untrusted; FS_GOOD_N good steps in a row trust it again.
     """
@@ -312,7 +313,7 @@ class SensorMonitor:
         self._prev_t_s: float | None = None
         # the frozen-depth window: since when the depth has not changed, and the evidence against it
         self._same: tuple[float, float] | None = None  # (t_s, depth_m) the depth froze at
-        self._rate_int_m = 0.0
+        self._rate_steps: deque[tuple[float, float]] = deque()  # (t_s, depth rate x dt) in the window
         self._dx = np.zeros(3)
         self._u0 = 0.0
         self.fault: str | None = None  # why the sensor is untrusted
@@ -351,16 +352,21 @@ class SensorMonitor:
                         f"(FS_DRATE_MAX {p['FS_DRATE_MAX']:g} m/s)")
         if self._same is None or r.depth_m != self._same[1] or dt is None or dt <= 0:
             self._same = (r.t_s, r.depth_m)
-            self._rate_int_m = 0.0
+            self._rate_steps.clear()
             self._dx = np.zeros(3)
             self._u0 = planes_rad
             return None
-        # still bit-identical: gather the evidence that it should have moved
-        self._rate_int_m += r.depth_rate_m_s * dt
+        # still bit-identical: gather the evidence that it should have moved. The measured rate over the
+        # last FS_FROZEN_S only (a noisy rate sensor summed over a long rest would walk away from zero);
+        # the model since the depth froze, driven by the planes' change only (a constant trim is no motion).
+        window = p["FS_FROZEN_S"]
+        self._rate_steps.append((r.t_s, r.depth_rate_m_s * dt))
+        while self._rate_steps and self._rate_steps[0][0] <= r.t_s - window + 1e-9:
+            self._rate_steps.popleft()
         Ad, Bd = self._step_matrices(dt)
         self._dx = Ad @ self._dx + Bd * (planes_rad - self._u0)
         held = r.t_s - self._same[0]
-        moved = max(abs(self._rate_int_m), abs(float(self._dx[2])))
+        moved = max(abs(sum(d for _, d in self._rate_steps)), abs(float(self._dx[2])))
         if held >= p["FS_FROZEN_S"] - 1e-9 and moved > p["FS_FROZEN_M"]:
             return (f"depth frozen at {r.depth_m:.3f} m for {held:.2f} s while the vehicle must have moved "
                     f"{moved:.2f} m")

@@ -155,7 +155,7 @@ class AgentNode:
 
     def say(self, text: str, severity: str = "info") -> None:
         """STATUSTEXT to the ground station and a log line."""
-        (log.warning if severity in ("warning", "error") else log.info)("%s", text)
+        (log.warning if severity in ("warning", "error", "critical") else log.info)("%s", text)
         self._text_id = self._text_id % 255 + 1
         self.links["ground"].send_all(mm.statustext_msgs(text, severity, self._text_id))
 

@@ -1,4 +1,4 @@
-"""NaN and infinity over the HIL link, both ways: refused at the boundary, never in the actuator or the plant.
+"""NaN and infinity over the HIL link, both ways: never in the actuator or the plant, never left unanswered.
 
 Fake peers written with pymavlink stand in for the sim bridge (sending a vehicle agent sensor
 steps with a non-finite value) and for the vehicle (answering a sim bridge with non-finite planes).
@@ -19,6 +19,7 @@ from pymavlink import mavutil
 from cagetrack import messages as mm
 from gcs.station.demo import read_trace
 from gcs.station.launch import free_port, stop_processes
+from cagetrack.modes import Mode
 from vehicle_agent.core import VehicleCore
 from vehicle_agent.node import AgentNode
 
@@ -66,18 +67,23 @@ class Capture:
 
 
 @pytest.mark.parametrize("bad", BAD, ids=BAD_IDS)
-def test_agent_node_refuses_and_counts_a_nonfinite_step(bad):
-    """In process: the step with a non-finite value is refused and counted, gets no planes; the next is answered."""
+def test_agent_node_answers_a_nonfinite_step_with_the_failsafe(bad):
+    """In process: the step with a non-finite value is still answered, with finite planes (the blind ascent's,
+    planes up), and the vehicle is in SURFACE; every step gets exactly one reply."""
     hil, ground = Capture(), Capture()
-    node = AgentNode({"hil": hil, "ground": ground}, None, VehicleCore(), lockstep=False, start_mode=None)
+    node = AgentNode({"hil": hil, "ground": ground}, None, VehicleCore(), lockstep=False, start_mode=Mode.DEPTH_HOLD)
     for k in range(3):
         for f in step_frames(k, bad if k == 1 else None):
             node.handle("hil", f)
     replies = [m for m in hil.sent if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
-    assert [m.time_usec for m in replies] == [0, 250_000]  # step 1 (125 000 us) refused
+    assert [m.time_usec for m in replies] == [0, 125_000, 250_000]
     assert all(math.isfinite(m.controls[0]) for m in replies)
-    assert node.refused == 1 and node.steps == 2
-    assert math.isfinite(node.core.ctx.last_planes_rad)
+    assert replies[1].controls[0] < 0  # planes up: positive planes dive ARIES
+    assert node.bad_sensor_steps == 1 and node.steps == 3
+    assert node.core.mode is Mode.SURFACE
+    texts = [m.text for m in ground.sent if m.get_type() == "STATUSTEXT"]
+    assert any(m.severity == mm.mav.MAV_SEVERITY_CRITICAL for m in ground.sent if m.get_type() == "STATUSTEXT")
+    assert any("failsafe" in t for t in texts)
 
 
 def _agent(out: Path, base: int, ground_port: int) -> subprocess.Popen:
@@ -91,8 +97,9 @@ def _agent(out: Path, base: int, ground_port: int) -> subprocess.Popen:
 
 
 @pytest.mark.timeout(300)
-def test_agent_process_refuses_nonfinite_sensor_steps(tmp_path):
-    """A fake sim bridge's NaN/inf steps get no planes reply; every reply stays finite; each refusal is logged."""
+def test_agent_process_answers_nonfinite_sensor_steps_with_the_failsafe(tmp_path):
+    """A fake sim bridge's NaN/inf steps are answered like every other, with finite planes (never left
+    unattended); the vehicle reports SURFACE with a critical STATUSTEXT; telemetry stays finite."""
     base, ground_port = free_port(11), free_port()
     proc = _agent(tmp_path, base, ground_port)
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{ground_port}", source_system=255, source_component=190)
@@ -107,8 +114,8 @@ def test_agent_process_refuses_nonfinite_sensor_steps(tmp_path):
             t_us = mm.us(k * DT_S)
             for f in step_frames(k, bad_steps.get(k)):
                 sim.mav.send(f)
-            # a good step is answered (the first may wait for the agent's HIL link to learn our address)
-            end = time.monotonic() + (1.5 if k in bad_steps else 30.0)
+            # every step is answered (the first may wait for the agent's HIL link to learn our address)
+            end = time.monotonic() + 30.0
             while time.monotonic() < end and t_us not in replies:
                 msg = sim.recv_match(type="HIL_ACTUATOR_CONTROLS", blocking=True, timeout=0.2)
                 if msg is None and k == 0:
@@ -116,23 +123,29 @@ def test_agent_process_refuses_nonfinite_sensor_steps(tmp_path):
                         sim.mav.send(f)  # resend step 0 until the agent is listening
                 if msg is not None:
                     replies.setdefault(int(msg.time_usec), float(msg.controls[0]))
-            if k not in bad_steps:
-                assert t_us in replies, f"good step {k} not answered"
-        # telemetry to the ground: only finite depths
-        depths = []
-        while (m := gcs.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=1.0)) is not None:
-            depths.append(m.z)
+            assert t_us in replies, f"step {k} not answered"
+        depths, texts, modes = [], [], []
+        end = time.monotonic() + 2.0
+        while time.monotonic() < end:
+            if (m := gcs.recv_match(type=["LOCAL_POSITION_NED", "STATUSTEXT", "HEARTBEAT"], blocking=True,
+                                    timeout=0.1)) is None:
+                continue
+            if m.get_type() == "LOCAL_POSITION_NED":
+                depths.append(m.z)
+            elif m.get_type() == "STATUSTEXT":
+                texts.append((m.severity, m.text))
+            else:
+                modes.append(m.custom_mode)
         assert proc.poll() is None
     finally:
         sim.close()
         gcs.close()
         stop_processes([proc])
     assert all(math.isfinite(p) and abs(p) <= 0.4 for p in replies.values())
-    assert not set(replies) & {mm.us(k * DT_S) for k in bad_steps}  # the refused steps got no planes
+    assert replies[mm.us(4 * DT_S)] < 0  # the first bad step: the blind ascent, planes up
     assert depths and all(math.isfinite(z) for z in depths)
-    log = (tmp_path / "agent.log").read_text()
-    assert log.count("refused sensor step") == len(bad_steps)
-    assert log.count("not finite") >= len(bad_steps)
+    assert modes and modes[-1] == int(Mode.SURFACE)
+    assert any(sev == mm.mav.MAV_SEVERITY_CRITICAL and "failsafe" in text for sev, text in texts)
 
 
 def _short_scenario(path: Path, duration_s: float = 5.0) -> Path:

@@ -1,0 +1,261 @@
+"""The failsafes and the stamp guard over real processes: an agent in real time, fake peers written with pymavlink.
+
+The fake sim bridge is the truth here: it integrates the design model (heave-free, eq 53/54) with the planes
+the agent sends, so what the vehicle "does" comes from the sim side, not from the agent's own account.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from cagetrack import messages as mm
+from cagetrack.modes import Mode
+from cagetrack.vehicle import design_model, load_coefficients
+from gcs.station.launch import free_port, stop_processes
+
+DT_S = 0.125
+mav = mm.mav
+
+
+def _agent(out: Path, base: int, ground_port: int, *args: str) -> subprocess.Popen:
+    log = open(out / "agent.log", "w")
+    proc = subprocess.Popen([sys.executable, "-m", "cagetrack.app", "agent", "--link", f"udp:127.0.0.1:{base}",
+                             "--ground", f"udpout:127.0.0.1:{ground_port}", "--realtime", "--mode", "depth_hold",
+                             "--startup-timeout", "900", *args],
+                            stdout=log, stderr=log, stdin=subprocess.DEVNULL, text=True)
+    log.close()
+    return proc
+
+
+class FakeSim:
+    """The design model at 8 Hz on the wall clock, sending sensor steps, applying the newest planes it got."""
+
+    def __init__(self, base: int, depth_m: float = 2.0) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{base + 10}", source_system=1,
+                                               source_component=mm.SIM_COMPID)
+        self.Ad, self.Bd = design_model(load_coefficients("aries")).discretize(DT_S)
+        self.x = np.array([0.0, 0.0, depth_m])
+        self.planes = 0.0
+        self.replies: dict[int, float] = {}  # stamp -> planes, every HIL_ACTUATOR_CONTROLS the agent sent
+        self.unprompted: list[tuple[float, int, float]] = []  # (wall, stamp, planes) not echoing a sent step
+        self.sent: set[int] = set()
+        self.depths: list[tuple[float, float]] = []  # (t_s, true depth)
+
+    def send(self, t_s: float, depth_m: float | None = None, rate_m_s: float | None = None,
+             frames: tuple[str, ...] = mm.HIL_STEP_MESSAGES) -> None:
+        z = self.x[2] if depth_m is None else depth_m
+        rate = -1.41 * self.x[1] if rate_m_s is None else rate_m_s  # zdot = -U theta (design model)
+        for f in mm.hil_sensor_msgs(t_s, z, self.x[1], self.x[0], rate):
+            if f.get_type() in frames:
+                self.conn.mav.send(f)
+        self.sent.add(mm.us(t_s))
+
+    def pump(self, until_wall: float) -> None:
+        while (left := until_wall - time.monotonic()) > 0:
+            m = self.conn.recv_match(type="HIL_ACTUATOR_CONTROLS", blocking=True, timeout=min(left, 0.05))
+            if m is None:
+                continue
+            planes = float(m.controls[0]) * mm.PLANES_FULL_SCALE_RAD
+            self.replies.setdefault(int(m.time_usec), planes)
+            if int(m.time_usec) not in self.sent:
+                self.unprompted.append((time.monotonic(), int(m.time_usec), planes))
+            self.planes = planes  # the newest command (as the real-time sim bridge applies it)
+
+    def advance(self, t_s: float) -> None:
+        self.x = self.Ad @ self.x + self.Bd.ravel() * self.planes
+        self.depths.append((t_s, float(self.x[2])))
+
+    def connect(self) -> None:
+        """Step 0 until the agent answers (its HIL link learns our address from the first frames)."""
+        end = time.monotonic() + 60
+        while 0 not in self.replies and time.monotonic() < end:
+            self.send(0.0)
+            self.pump(time.monotonic() + 0.3)
+        assert 0 in self.replies
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def _ground(port: int) -> mavutil.mavfile:
+    return mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+
+
+_TEXTS: dict[int, mm.StatusTextAssembler] = {}
+
+
+def _drain(gcs, seconds: float) -> tuple[list, list]:
+    """(STATUSTEXTs joined, as (wall, severity, text); HEARTBEATs as (wall, custom_mode)) for ``seconds``."""
+    texts, modes = [], []
+    asm = _TEXTS.setdefault(id(gcs), mm.StatusTextAssembler())
+    end = time.monotonic() + seconds
+    while True:
+        m = gcs.recv_match(type=["STATUSTEXT", "HEARTBEAT"], blocking=seconds > 0, timeout=0.05)
+        if m is None:
+            if time.monotonic() >= end:
+                break
+            continue
+        if m.get_type() == "STATUSTEXT":
+            texts += [(time.monotonic(), st.severity, st.text) for st in asm.add(m)]
+        elif m.get_srcSystem() == 1:
+            modes.append((time.monotonic(), m.custom_mode))
+    return texts, modes
+
+
+def _fly(sim: FakeSim, gcs, steps: range, t0_wall: float, bad: dict | None = None, texts=None, modes=None) -> None:
+    """Real time: one step every DT_S of wall; ``bad[k]`` gives send() keyword arguments for step k."""
+    for k in steps:
+        t = k * DT_S
+        kw = (bad or {}).get(k, {})
+        sim.send(kw.pop("stamp_s", t), **kw)
+        deadline = t0_wall + (k + 1) * DT_S
+        sim.pump(deadline)
+        sim.advance(t)
+        if gcs is not None:
+            tx, md = _drain(gcs, 0.0)
+            if texts is not None:
+                texts += tx
+            if modes is not None:
+                modes += md
+
+
+@pytest.mark.timeout(300)
+def test_a_future_stamped_step_is_refused_and_the_next_good_one_used(tmp_path):
+    """One step stamped 1000 s ahead: every later, correctly stamped step is answered and control goes on (the
+    fake sim's depth reaches the 3 m target as a run without the fault does); the refusal is said once."""
+    base, ground_port = free_port(11), free_port()
+    proc = _agent(tmp_path, base, ground_port)
+    gcs = _ground(ground_port)
+    sim = FakeSim(base, depth_m=2.0)
+    texts: list = []
+    try:
+        assert gcs.wait_heartbeat(timeout=60) is not None
+        sim.connect()
+        bad = {10: {"stamp_s": 1000.0 + 10 * DT_S}, 30: {"stamp_s": 2000.0}}
+        _fly(sim, gcs, range(1, 320), time.monotonic() - DT_S, bad, texts)
+        assert proc.poll() is None
+    finally:
+        sim.close()
+        gcs.close()
+        stop_processes([proc])
+    answered = set(sim.replies)
+    good = {mm.us(k * DT_S) for k in range(1, 320) if k not in (10, 30)}
+    assert len(good - answered) <= 3  # loopback may lose a datagram, never the rest of the run
+    assert mm.us(1000.0 + 10 * DT_S) not in answered and mm.us(2000.0) not in answered
+    depths = np.array([z for _, z in sim.depths])
+    assert abs(depths[-1] - 3.0) < 0.1  # still regulated: the hold target of depth_hold (HOLD_DEPTH_M)
+    refusals = [t for _, _, t in texts if "refused" in t and "FS_TIME_JUMP_S" in t]
+    assert len(refusals) == 1  # reported once (one episode), not per frame
+
+
+@pytest.mark.timeout(300)
+def test_a_frozen_depth_is_caught_within_fs_frozen_s(tmp_path):
+    """The depth freezes while the depth rate reads 0.3 m/s: the agent's planes go blind (up) and it reports
+    SURFACE no later than FS_FROZEN_S (2 s) + one step after the freeze, in vehicle time."""
+    base, ground_port = free_port(11), free_port()
+    proc = _agent(tmp_path, base, ground_port)
+    gcs = _ground(ground_port)
+    sim = FakeSim(base, depth_m=2.0)  # on its way to the 3 m hold target when the depth freezes
+    texts: list = []
+    modes: list = []
+    freeze_k = 40
+    try:
+        assert gcs.wait_heartbeat(timeout=60) is not None
+        sim.connect()
+        bad = {k: {"depth_m": 2.5, "rate_m_s": 0.3} for k in range(freeze_k, 80)}
+        _fly(sim, gcs, range(1, 80), time.monotonic() - DT_S, bad, texts, modes)
+        tx, md = _drain(gcs, 1.0)
+        texts += tx
+        modes += md
+    finally:
+        sim.close()
+        gcs.close()
+        stop_processes([proc])
+    frozen = [t for _, sev, t in texts if sev == mav.MAV_SEVERITY_CRITICAL and "frozen" in t]
+    assert frozen, texts
+    blind = sorted(u for u, p in sim.replies.items() if u >= mm.us(freeze_k * DT_S) and p < -0.05)
+    assert blind, "no planes-up reply after the freeze"
+    caught_s = blind[0] / 1e6 - freeze_k * DT_S
+    assert 2.0 - 1e-6 <= caught_s <= 2.0 + DT_S + 1e-6
+    assert modes[-1][1] == int(Mode.SURFACE)
+
+
+@pytest.mark.timeout(300)
+def test_a_silent_sensor_link_surfaces_and_sends_planes_up_unprompted(tmp_path):
+    """The sensor steps stop at 3 m: within FS_SENS_TIMEOUT (2 s) + 1 s the agent reports SURFACE and sends
+    HIL_ACTUATOR_CONTROLS on its own, planes up, stamped after the last step; the planes go neutral later."""
+    base, ground_port = free_port(11), free_port()
+    proc = _agent(tmp_path, base, ground_port)
+    gcs = _ground(ground_port)
+    sim = FakeSim(base, depth_m=3.0)
+    try:
+        assert gcs.wait_heartbeat(timeout=60) is not None
+        sim.connect()
+        _fly(sim, None, range(1, 24), time.monotonic() - DT_S)
+        last_us = mm.us(23 * DT_S)
+        stopped = time.monotonic()
+        texts, modes = [], []
+        while time.monotonic() < stopped + 8.0:
+            sim.pump(time.monotonic() + 0.1)
+            tx, md = _drain(gcs, 0.0)
+            texts += tx
+            modes += md
+        assert proc.poll() is None
+    finally:
+        sim.close()
+        gcs.close()
+        stop_processes([proc])
+    surface = [w for w, m in modes if m == int(Mode.SURFACE)]
+    assert surface and surface[0] - stopped <= 2.0 + 1.0
+    own = [(w, u, p) for w, u, p in sim.unprompted if u > last_us]
+    assert own and own[0][0] - stopped <= 2.0 + 1.0
+    assert own[0][2] < 0  # planes up
+    assert len(own) > 20  # sent on the agent's own tick, about 8 a second
+    stamps = [u for _, u, _ in own]
+    assert stamps == sorted(stamps)  # the vehicle time estimate moves forward
+    assert any("sensor step" in t for _, _, t in texts)
+
+
+@pytest.mark.timeout(300)
+def test_ground_heartbeats_stop_and_the_vehicle_surfaces_within_the_timeout(tmp_path):
+    """A ground that sends HEARTBEATs then stops: SURFACE (the default FS_GCS_ENABLE) within FS_GCS_TIMEOUT
+    (5 s) + 1 s, said as critical; the fake sim's depth then decreases; a heartbeat again clears, mode kept."""
+    base, ground_port = free_port(11), free_port()
+    proc = _agent(tmp_path, base, ground_port)
+    gcs = _ground(ground_port)
+    sim = FakeSim(base, depth_m=3.0)
+    texts: list = []
+    modes: list = []
+    try:
+        assert gcs.wait_heartbeat(timeout=60) is not None
+        sim.connect()
+        t0 = time.monotonic() - DT_S
+        for k in range(1, 24):  # 3 s with heartbeats at 4 Hz
+            if k % 2 == 0:
+                gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            _fly(sim, gcs, range(k, k + 1), t0, None, texts, modes)
+        stopped = time.monotonic()
+        _fly(sim, gcs, range(24, 24 + int(12 / DT_S)), t0, None, texts, modes)
+        gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        tx, md = _drain(gcs, 2.0)
+        texts += tx
+        modes += md
+    finally:
+        sim.close()
+        gcs.close()
+        stop_processes([proc])
+    surface = [w for w, m in modes if m == int(Mode.SURFACE)]
+    assert surface and 5.0 <= surface[0] - stopped <= 5.0 + 1.0
+    fs = [(w, t) for w, sev, t in texts if sev == mav.MAV_SEVERITY_CRITICAL and "ground heartbeat" in t]
+    assert fs and fs[0][0] - stopped <= 6.0
+    after = [z for t, z in sim.depths if t >= (24 + 8 / DT_S) * DT_S]
+    assert after[-1] < after[0] - 0.3  # rising toward the surface
+    assert any("failsafe cleared" in t for _, _, t in texts)
+    assert modes[-1][1] == int(Mode.SURFACE)  # cleared, but the mode stays: the operator re-commands
