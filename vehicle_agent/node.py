@@ -245,12 +245,11 @@ class AgentNode:
             t_est = self.vehicle_time_s(now)
             planes = blind.planes_at(t_est) if blind is not None else 0.0
             self.links["hil"].send(mm.actuator_msg(mm.us(t_est), planes))
-        for t_us in self.hil.waiting():
-            first = self._waiting_since.setdefault(t_us, now)
-            if now - first > SENSOR_FRAME_WAIT_S:
-                self._take_without_sensor(t_us + 1)
-        for t_us in [t for t in self._waiting_since if t not in set(self.hil.waiting())]:
-            del self._waiting_since[t_us]
+        waiting = self.hil.waiting()
+        self._waiting_since = {t: self._waiting_since.get(t, now) for t in waiting}
+        overdue = [t for t, first in self._waiting_since.items() if now - first > SENSOR_FRAME_WAIT_S]
+        if overdue:
+            self._take_without_sensor(max(overdue) + 1)
 
     def _take_without_sensor(self, before_us: int) -> None:
         for raw in self.hil.without_sensor(before_us):

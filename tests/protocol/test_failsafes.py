@@ -259,3 +259,73 @@ def test_ground_heartbeats_stop_and_the_vehicle_surfaces_within_the_timeout(tmp_
     assert after[-1] < after[0] - 0.3  # rising toward the surface
     assert any("failsafe cleared" in t for _, _, t in texts)
     assert modes[-1][1] == int(Mode.SURFACE)  # cleared, but the mode stays: the operator re-commands
+
+
+class Capture:
+    """A link that keeps what the node sends."""
+
+    def __init__(self) -> None:
+        self.sent: list = []
+
+    def send(self, msg) -> None:
+        self.sent.append(msg)
+
+    def send_all(self, msgs) -> None:
+        self.sent.extend(msgs)
+
+
+def _node(lockstep: bool = False):
+    from vehicle_agent.core import VehicleCore
+    from vehicle_agent.node import AgentNode
+
+    hil, ground = Capture(), Capture()
+    return AgentNode({"hil": hil, "ground": ground}, None, VehicleCore(), lockstep=lockstep,
+                     start_mode=Mode.DEPTH_HOLD), hil
+
+
+def _replies(hil: Capture) -> dict[int, float]:
+    return {int(m.time_usec): float(m.controls[0]) for m in hil.sent if m.get_type() == "HIL_ACTUATOR_CONTROLS"}
+
+
+def test_a_step_without_hil_sensor_is_answered_without_a_depth_in_real_time():
+    """Real time: step 3's HIL_SENSOR never comes; when step 4's frames arrive step 3 is answered anyway, with
+    the blind ascent's planes (up), and the vehicle is in SURFACE."""
+    node, hil = _node()
+    for k in range(6):
+        frames = mm.hil_sensor_msgs(k * DT_S, 3.0, 0.0, 0.0, 0.0)
+        for f in frames[:2] if k == 3 else frames:
+            node.handle("hil", f)
+    r = _replies(hil)
+    assert sorted(r) == [mm.us(k * DT_S) for k in range(6)]
+    assert r[mm.us(3 * DT_S)] < 0 and node.core.mode is Mode.SURFACE
+
+
+def test_a_step_without_hil_sensor_is_answered_after_a_wall_wait_in_lockstep():
+    """Lockstep: a step whose HIL_SENSOR does not come is answered once SENSOR_FRAME_WAIT_S of wall has passed."""
+    from vehicle_agent.node import SENSOR_FRAME_WAIT_S
+
+    node, hil = _node(lockstep=True)
+    node.setpoint_source_ok = False  # no ground station: step without setpoints
+    for f in mm.hil_sensor_msgs(0.0, 3.0, 0.0, 0.0, 0.0):
+        node.handle("hil", f)
+    for f in mm.hil_sensor_msgs(DT_S, 3.0, 0.0, 0.0, 0.0)[:2]:
+        node.handle("hil", f)
+    now = time.monotonic()
+    node.failsafe_tick(now)
+    assert mm.us(DT_S) not in _replies(hil)
+    node.failsafe_tick(now + SENSOR_FRAME_WAIT_S + 0.01)
+    assert _replies(hil)[mm.us(DT_S)] < 0 and node.core.mode is Mode.SURFACE
+
+
+def test_fields_updated_zero_is_no_depth_not_depth_zero():
+    """A HIL_SENSOR with fields_updated = 0 (pressure_alt 0) is a step without a depth: SURFACE, not 'at 0 m'."""
+    node, hil = _node()
+    for k in range(4):
+        frames = mm.hil_sensor_msgs(k * DT_S, 3.0, 0.0, 0.0, 0.0)
+        if k == 2:
+            frames[2].fields_updated = 0
+            frames[2].pressure_alt = 0.0
+        for f in frames:
+            node.handle("hil", f)
+    assert node.core.mode is Mode.SURFACE and node.bad_sensor_steps == 1
+    assert _replies(hil)[mm.us(2 * DT_S)] < 0

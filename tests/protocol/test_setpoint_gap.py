@@ -15,10 +15,12 @@ from tests.conftest import TlogTail, wait_until
 
 @pytest.mark.timeout(300)
 def test_tracking_goes_on_when_the_ground_station_dies(tmp_path, systems):
-    """Real time: with the relay dead the vehicle keeps following the cage by its internal model."""
+    """Real time: with the relay dead the vehicle keeps following the cage by its internal model (the ground
+    failsafe set to continue: its default, surface, would end the tracking FS_GCS_TIMEOUT after the death)."""
     text = find_scenario("fig10").read_text()
     scenario = tmp_path / "fig10-short.toml"
-    scenario.write_text(re.sub(r"duration_s = [0-9.]+", "duration_s = 40.0", text))
+    text = re.sub(r"duration_s = [0-9.]+", "duration_s = 40.0", text)
+    scenario.write_text(text.replace("[params]\n", "[params]\nFS_GCS_ENABLE = 0\n"))
     system = start_system(transport_string("udp"), tmp_path, str(scenario), realtime=True)
     systems.append(system)
     tracking = wait_until(lambda: next((e for e in system.events()
@@ -41,6 +43,7 @@ def test_tracking_goes_on_when_the_ground_station_dies(tmp_path, systems):
     assert system.alive("agent")
     log = system.log_path("agent").read_text()
     assert "cage setpoint stale: predicting from the internal cage model" in log
+    assert "no ground heartbeat for 5 s: continuing" in log  # the failsafe said so, and did not act
     tr = read_trace(system.trace_path)
     assert tr["t_s"].size == 320
     gap = tr["t_s"] > last_sp_s + 1.5
