@@ -6,7 +6,8 @@ Boundary (all frames through :mod:`cagetrack.messages`):
   VISION_SPEED_ESTIMATE + HIL_SENSOR in,
   HIL_ACTUATOR_CONTROLS out (time_usec echoed), HEARTBEAT.
 - ``ground`` link (ground station): SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG
-  (MAV_CMD_DO_SET_MODE), SET_MODE, PARAM_*, MISSION_*, FILE_TRANSFER_PROTOCOL in; HEARTBEAT,
+  (MAV_CMD_DO_SET_MODE, MAV_CMD_MISSION_START, MAV_CMD_DO_SET_MISSION_CURRENT), SET_MODE, PARAM_*,
+  MISSION_* (MISSION_SET_CURRENT too), FILE_TRANSFER_PROTOCOL in; HEARTBEAT,
   telemetry, STATUSTEXT, COMMAND_ACK, PARAM_VALUE, PARAM_ERROR, MISSION_*, FTP NAK out. Replies
   are addressed to the requesting system/component; a request for the active mode is ACCEPTED
   without re-entering it (as ArduSub); other commands are UNSUPPORTED (explained once per id).
@@ -69,6 +70,13 @@ FTP_UNKNOWN_COMMAND = 7  # MAVLink FTP NAK error codes (pymavlink.mavftp.FtpErro
 FTP_FILE_NOT_FOUND = 10
 #: A step whose attitude and speed came but whose HIL_SENSOR has not within this (wall) is taken without a depth.
 SENSOR_FRAME_WAIT_S = 0.5
+
+
+def _item_number(value: float, what: str) -> int:
+    """A mission item number from a float command parameter: whole, 0..65535 (MAVLink's uint16 seq)."""
+    if not math.isfinite(value) or value != int(value) or not 0 <= value <= 0xFFFF:
+        raise CagetrackError(f"{what} {value:g} is not a mission item number")
+    return int(value)
 
 
 @dataclass
@@ -135,6 +143,7 @@ class AgentNode:
         self.steps = 0
         self.refused = 0
         self.upload: _Upload | None = None
+        self._accepted_upload: tuple[int, int, int] | None = None  # (sysid, compid, last seq) of the last upload
         self.last_hil_wall: float | None = None
         self.last_ground_wall: float | None = None
         p = core.ctx.params
@@ -461,9 +470,71 @@ class AgentNode:
         if msg.tc1 == 0:
             self.links["ground"].send(mav.MAVLink_timesync_message(time.time_ns(), msg.ts1))
 
+    def _say_events(self) -> None:
+        """Say the events a command made at once (the step would say them a step later)."""
+        for ev in self.core.ctx.events:
+            self.say(ev.text, ev.severity)
+        self.core.ctx.events.clear()
+
+    def _mission_current(self) -> None:
+        """MISSION_CURRENT to everyone: the item being flown, or the one the next entry starts at."""
+        mission = self.core.modes.mission
+        flying = self.core.mode is Mode.MISSION
+        seq = mission.index if flying else mission.next_start[0]
+        total = len(mission._active) if flying else len(mission.current_plan(self.core.ctx))
+        self.links["ground"].send(mav.MAVLink_mission_current_message(seq, total, 0, 0))
+        self.last_mission_item = seq if flying else -1  # telemetry() repeats it only when it changes
+
+    def _mission_start(self, first_item: float, last_item: float) -> None:
+        """MAV_CMD_MISSION_START: fly the mission from param1 to param2 (0, -1 or NaN: to the plan's end).
+
+        Entering MISSION if needed, restarting it if flown; ACCEPTED, or DENIED with the reason.
+        """
+        cmd = mav.MAV_CMD_MISSION_START
+        try:
+            first = 0 if math.isnan(first_item) else _item_number(first_item, "first item")
+            last = None if math.isnan(last_item) or last_item in (0, -1) else _item_number(last_item, "last item")
+            self.core.start_mission(first, last, "ground station MISSION_START")
+        except CagetrackError as exc:
+            self.core.ctx.events.clear()  # the refusal event: the ACK's STATUSTEXT carries it
+            self.ack(cmd, mav.MAV_RESULT_DENIED, f"MISSION_START refused: {exc}")
+            return
+        self._say_events()
+        self.ack(cmd, mav.MAV_RESULT_ACCEPTED)
+        self.links["ground"].send(mm.heartbeat_vehicle(self.core.mode))
+        self._mission_current()
+
+    def _set_mission_current(self, seq: float, command: int | None) -> None:
+        """MISSION_SET_CURRENT / MAV_CMD_DO_SET_MISSION_CURRENT: the mission continues at ``seq`` (flying it) or
+        its next entry starts there; MISSION_CURRENT on success, a STATUSTEXT (and FAILED) on refusal."""
+        try:
+            if command is None or seq != -1:  # the command's -1: "no change" (we keep no jump counters to reset)
+                self.core.set_mission_current(_item_number(seq, "mission item"))
+        except CagetrackError as exc:
+            self.core.ctx.events.clear()
+            text = f"current mission item refused: {exc}"
+            if command is None:
+                self.say(text, "warning")
+            else:
+                self.ack(command, mav.MAV_RESULT_FAILED, text)
+            return
+        self._say_events()
+        if command is not None:
+            self.ack(command, mav.MAV_RESULT_ACCEPTED)
+        self._mission_current()
+
+    def on_mission_set_current(self, msg: MAVLink_message) -> None:
+        self._set_mission_current(msg.seq, None)
+
     def on_command_long(self, msg: MAVLink_message) -> None:
         if msg.command == mav.MAV_CMD_DO_SET_MODE:
             self._set_mode(msg.param2, "ground station DO_SET_MODE")
+            return
+        if msg.command == mav.MAV_CMD_MISSION_START:
+            self._mission_start(msg.param1, msg.param2)
+            return
+        if msg.command == mav.MAV_CMD_DO_SET_MISSION_CURRENT:
+            self._set_mission_current(msg.param1, msg.command)
             return
         # Ground stations poll some commands (MAVProxy: GET_HOME_POSITION every 2 s): explain once, then only ACK.
         log.debug("command %d not supported", msg.command)
@@ -549,23 +620,41 @@ class AgentNode:
         self.links["ground"].send(mav.MAVLink_mission_request_int_message(
             up.sysid, up.compid, up.next_seq, mav.MAV_MISSION_TYPE_MISSION))
 
+    def _not_another_uploader(self, sysid: int, compid: int) -> None:
+        """While one station uploads, another's MISSION_COUNT or item is DENIED to it (as ArduPilot), the upload
+        going on; the uploader itself may restart its upload with a new MISSION_COUNT."""
+        up = self.upload
+        if up is not None and (sysid, compid) != (up.sysid, up.compid):
+            self._mission_ack(mav.MAV_MISSION_DENIED, sysid, compid)
+            raise CagetrackError(f"system {sysid} component {compid}: a mission upload from system {up.sysid} "
+                                 f"component {up.compid} is in progress")
+
     def on_mission_count(self, msg: MAVLink_message) -> None:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
         if getattr(msg, "mission_type", 0) != mav.MAV_MISSION_TYPE_MISSION:
             self._mission_ack(mav.MAV_MISSION_UNSUPPORTED, sysid, compid)
             return
+        self._not_another_uploader(sysid, compid)
         if not 0 < msg.count <= 64:
             self.say(f"mission of {msg.count} items refused (1..64)", "warning")
             result = mav.MAV_MISSION_NO_SPACE if msg.count else mav.MAV_MISSION_INVALID
             self._mission_ack(result, sysid, compid)
             return
         self.upload = _Upload(msg.count, [], sysid, compid)
+        self._accepted_upload = None
         self._request_item()
 
     def on_mission_item_int(self, msg: MAVLink_message) -> None:
         up = self.upload
         if up is None:
-            raise CagetrackError("MISSION_ITEM_INT without an upload in progress")
+            if self._accepted_upload == (*self._requester, msg.seq):
+                # the last item again: our ACCEPTED was lost and the station resends (PX4 acknowledges it again)
+                self._mission_ack(mav.MAV_MISSION_ACCEPTED, *self._requester)
+                return
+            # as ArduPilot: MAV_MISSION_ERROR ("not accepting mission items now") to the sender, and the reason
+            self._mission_ack(mav.MAV_MISSION_ERROR, *self._requester)
+            raise CagetrackError(f"{msg.get_type()} without an upload in progress")
+        self._not_another_uploader(*self._requester)
         if msg.seq != up.next_seq:
             log.info("mission item %d out of sequence (want %d): re-requesting", msg.seq, up.next_seq)
             self._request_item()
@@ -589,10 +678,14 @@ class AgentNode:
             self._request_item()
             return
         self.upload = None
-        self.core.modes.mission.plan = tuple(up.items)
-        when = " (applies when MISSION is next entered)" if self.core.mode is Mode.MISSION else ""
+        self._accepted_upload = (up.sysid, up.compid, up.count - 1)
+        self.core.modes.mission.load(tuple(up.items))
+        flying = self.core.mode is Mode.MISSION
+        when = " (applies when MISSION is next entered or restarted by MISSION_START)" if flying else ""
         self.say(f"mission of {len(up.items)} items accepted{when}")
         self._mission_ack(mav.MAV_MISSION_ACCEPTED, up.sysid, up.compid)
+
+    on_mission_item = on_mission_item_int  # the deprecated float form: the same fields this vehicle reads
 
     def on_mission_request_list(self, msg: MAVLink_message) -> None:
         plan = self.core.modes.mission.current_plan(self.core.ctx)
@@ -602,6 +695,7 @@ class AgentNode:
     def on_mission_request_int(self, msg: MAVLink_message) -> None:
         plan = self.core.modes.mission.current_plan(self.core.ctx)
         if not 0 <= msg.seq < len(plan):
+            self._mission_ack(mav.MAV_MISSION_INVALID_SEQUENCE, *self._requester)  # ends the download, as the spec asks
             raise CagetrackError(f"mission item {msg.seq} does not exist (0..{len(plan) - 1})")
         it = plan[msg.seq]
         self.links["ground"].send(mm.mission_item_msg(msg.get_srcSystem(), msg.get_srcComponent(), msg.seq,
@@ -610,7 +704,8 @@ class AgentNode:
     on_mission_request = on_mission_request_int  # old clients; we answer with the INT form
 
     def on_mission_clear_all(self, msg: MAVLink_message) -> None:
-        self.core.modes.mission.plan = None
+        self.core.modes.mission.load(None)
+        self._accepted_upload = None
         self.say("mission cleared: MISSION flies the thesis mission from the parameters")
         self._mission_ack(mav.MAV_MISSION_ACCEPTED, msg.get_srcSystem(), msg.get_srcComponent())
 
