@@ -78,7 +78,7 @@ class CageTarget:
         return self._predict(t_s)
 
     def mean_depth_m(self) -> float | None:
-        """The cage's mean depth fitted to the last period of setpoints (the last depth with too few); None before any."""
+        """The cage's mean depth fitted to the last period of setpoints (too few: the last); None before any."""
         if not self._history:
             return None
         return self._fitted()[0]

@@ -174,7 +174,7 @@ def plan_blind_ascent(coeffs: VehicleCoefficients, start_s: float, depth_m: floa
     zs = [depth_m]
     k = 0
     def arrives(x: np.ndarray) -> bool:
-        final = x[2] + (float(coast @ x[:2]) if coast is not None else 0.0)
+        final = float(x[2]) + (float(coast @ x[:2]) if coast is not None else 0.0)
         return final <= 0.0
     while not arrives(x) and k * dt_s < max_s - 1e-9:
         x = Ad @ x + Bd * planes

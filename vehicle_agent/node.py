@@ -68,8 +68,9 @@ log = logging.getLogger("agent")
 
 FTP_UNKNOWN_COMMAND = 7  # MAVLink FTP NAK error codes (pymavlink.mavftp.FtpError; that module pulls in more)
 FTP_FILE_NOT_FOUND = 10
-#: A step whose attitude and speed came but whose HIL_SENSOR has not within this (wall) is taken without a depth.
-SENSOR_FRAME_WAIT_S = 0.5
+#: A step whose attitude and speed came but whose HIL_SENSOR has not within this (wall) is taken without a
+#: depth (the three frames of a step are sent together; the lockstep sim bridge gives a faulty step 0.25 s).
+SENSOR_FRAME_WAIT_S = 0.2
 
 
 def _item_number(value: float, what: str) -> int:
@@ -221,10 +222,16 @@ class AgentNode:
     # --- failsafes on the wall clock ------------------------------------------------------
 
     def _say_events(self) -> None:
-        """Say the events the core has now (a failsafe acting between steps), then drop them."""
-        for ev in self.core.ctx.events:
+        """Say the events the core has now (a failsafe or a command acting between steps), then drop them.
+
+        A mode change among them is also told at once with a HEARTBEAT (as an operator's is).
+        """
+        events = self.core.ctx.events
+        for ev in events:
             self.say(ev.text, ev.severity)
-        self.core.ctx.events.clear()
+        if any(ev.kind == "mode" for ev in events):
+            self.links["ground"].send(mm.heartbeat_vehicle(self.core.mode))
+        events.clear()
 
     def vehicle_time_s(self, now: float) -> float:
         """Best estimate of the vehicle's time at wall ``now``: the last step's time plus the wall time since."""
@@ -314,9 +321,9 @@ class AgentNode:
             log.warning("refused sensor step: %s", exc)
             self.refused += 1
             return
-        if not self.lockstep:
-            # a newer step's frame: an older step's HIL_SENSOR is not coming (a late one would be too late)
-            self._take_without_sensor(mm._stamp_us(msg))
+        # a newer step's frame: an older step's HIL_SENSOR is not coming (a late one would be too late; in
+        # lockstep the sim bridge sends the next step only once it has given up on the last)
+        self._take_without_sensor(mm._stamp_us(msg))
         if sample is not None:
             self._offer(sample)
 
@@ -469,12 +476,6 @@ class AgentNode:
         """Answer a TIMESYNC request (tc1 = 0) as MAVLink's time-sync protocol asks: our clock, their ts1 back."""
         if msg.tc1 == 0:
             self.links["ground"].send(mav.MAVLink_timesync_message(time.time_ns(), msg.ts1))
-
-    def _say_events(self) -> None:
-        """Say the events a command made at once (the step would say them a step later)."""
-        for ev in self.core.ctx.events:
-            self.say(ev.text, ev.severity)
-        self.core.ctx.events.clear()
 
     def _mission_current(self) -> None:
         """MISSION_CURRENT to everyone: the item being flown, or the one the next entry starts at."""

@@ -20,8 +20,15 @@ from cagetrack.modes import Mode
 from cagetrack.vehicle import load_coefficients
 from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.core import StepResult, VehicleCore
-from vehicle_agent.failsafe import (Action, DepthLimitRule, Reading, SensorMonitor, SetpointLossRule,
-                                    plan_blind_ascent, substitute)
+from vehicle_agent.failsafe import (
+    Action,
+    DepthLimitRule,
+    Reading,
+    SensorMonitor,
+    SetpointLossRule,
+    plan_blind_ascent,
+    substitute,
+)
 from vehicle_agent.params import default_params
 from vehicle_agent.scenario_program import ScenarioProgram
 

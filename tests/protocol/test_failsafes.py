@@ -237,11 +237,12 @@ def test_ground_heartbeats_stop_and_the_vehicle_surfaces_within_the_timeout(tmp_
         assert gcs.wait_heartbeat(timeout=60) is not None
         sim.connect()
         t0 = time.monotonic() - DT_S
+        stopped = 0.0
         for k in range(1, 24):  # 3 s with heartbeats at 4 Hz
             if k % 2 == 0:
                 gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                stopped = time.monotonic()  # the last heartbeat sent
             _fly(sim, gcs, range(k, k + 1), t0, None, texts, modes)
-        stopped = time.monotonic()
         _fly(sim, gcs, range(24, 24 + int(12 / DT_S)), t0, None, texts, modes)
         gcs.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         tx, md = _drain(gcs, 2.0)
@@ -252,9 +253,9 @@ def test_ground_heartbeats_stop_and_the_vehicle_surfaces_within_the_timeout(tmp_
         gcs.close()
         stop_processes([proc])
     surface = [w for w, m in modes if m == int(Mode.SURFACE)]
-    assert surface and 5.0 <= surface[0] - stopped <= 5.0 + 1.0
+    assert surface and 5.0 - 0.05 <= surface[0] - stopped <= 5.0 + 1.0  # the vehicle says its new mode at once
     fs = [(w, t) for w, sev, t in texts if sev == mav.MAV_SEVERITY_CRITICAL and "ground heartbeat" in t]
-    assert fs and fs[0][0] - stopped <= 6.0
+    assert fs and 5.0 - 0.05 <= fs[0][0] - stopped <= 6.0
     after = [z for t, z in sim.depths if t >= (24 + 8 / DT_S) * DT_S]
     assert after[-1] < after[0] - 0.3  # rising toward the surface
     assert any("failsafe cleared" in t for _, _, t in texts)
@@ -329,3 +330,72 @@ def test_fields_updated_zero_is_no_depth_not_depth_zero():
             node.handle("hil", f)
     assert node.core.mode is Mode.SURFACE and node.bad_sensor_steps == 1
     assert _replies(hil)[mm.us(2 * DT_S)] < 0
+
+
+# --- three processes, the sim bridge's fault injection, asserted from its trace (the truth) -----------------
+
+def _scenario(path: Path, faults: str, duration_s: float, depth_m: float = 2.0) -> Path:
+    """Depth hold to the 3 m cage mean from ``depth_m``, with ``faults`` ([[faults]] entries)."""
+    path.write_text(f'[scenario]\nname = "{path.stem}"\nduration_s = {duration_s}\n'
+                    f'[vehicle]\ninitial_depth_m = {depth_m}\n[cage]\nmean_m = 3.0\namplitude_m = 0.0\n'
+                    f'[control]\nmode = "depth_hold"\n{faults}')
+    return path
+
+
+def _vehicle_log(path: Path) -> tuple[np.ndarray, list[str]]:
+    import csv
+
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    return np.array([float(r["t_s"]) for r in rows]), [r["mode"] for r in rows]
+
+
+@pytest.mark.timeout(300)
+def test_a_time_jump_leaves_the_true_depth_within_a_tenth_of_the_fault_free_run(tmp_path, systems):
+    """Lockstep, three processes: the step at 5 s is stamped 1000 s late by the sim bridge; the agent refuses
+    it and uses the next, so the true depth stays within 0.1 m of the same run without the fault."""
+    from gcs.station.demo import read_trace
+    from gcs.station.launch import start_system, transport_string
+
+    depths = {}
+    for name, faults in (("clean", ""), ("jump", '[[faults]]\nkind = "time_jump"\nat_s = 5.0\nvalue = 1000.0\n')):
+        sc = _scenario(tmp_path / f"{name}.toml", faults, 20.0)
+        system = start_system(transport_string("udp"), tmp_path / name, str(sc), gcs=False)
+        systems.append(system)
+        assert system.wait_sim(240.0) == 0, system.log_path("sim").read_text()[-3000:]
+        tr = read_trace(system.trace_path)
+        depths[name] = np.asarray(tr["depth_m"], dtype=float)
+        if name == "jump":
+            assert any("time_jump" in str(f) for f in tr["faults"])
+            log = system.log_path("agent").read_text()
+            assert log.count("refused: beyond FS_TIME_JUMP_S") == 1
+        system.close(3.0)
+    clean, jump = depths["clean"], depths["jump"]
+    assert clean.size == jump.size == 160
+    assert clean[-1] == pytest.approx(3.0, abs=0.1)  # the fault-free run reaches its target
+    assert np.max(np.abs(jump - clean)) < 0.1
+
+
+@pytest.mark.timeout(300)
+def test_a_cut_ground_link_surfaces_the_vehicle_within_the_timeout_and_it_rises(tmp_path, systems):
+    """Real time, three processes: the ground link is cut at 8 s (sim time); the vehicle's own log shows SURFACE
+    within FS_GCS_TIMEOUT (5 s) + 1 s of the cut, and the sim bridge's true depth decreases after it."""
+    from gcs.station.demo import read_trace
+    from gcs.station.launch import start_system, transport_string
+
+    sc = _scenario(tmp_path / "cut.toml", '[[faults]]\nkind = "link_cut"\nlink = "ground"\nat_s = 8.0\n', 26.0,
+                   depth_m=3.0)
+    system = start_system(transport_string("udp"), tmp_path / "run", str(sc), realtime=True)
+    systems.append(system)
+    assert system.wait_sim(240.0) == 0, system.log_path("sim").read_text()[-3000:]
+    assert system.vehicle_log_path is not None
+    time.sleep(0.5)
+    t, modes = _vehicle_log(system.vehicle_log_path)
+    surface = t[[m == "surface" for m in modes]]
+    assert surface.size, system.log_path("agent").read_text()[-3000:]
+    assert 8.0 + 5.0 - 0.5 <= surface[0] <= 8.0 + 5.0 + 1.0
+    tr = read_trace(system.trace_path)
+    ts, depth = np.asarray(tr["t_s"], dtype=float), np.asarray(tr["depth_m"], dtype=float)
+    before = depth[(ts > surface[0] - 1.0) & (ts <= surface[0])].mean()
+    assert depth[-1] < before - 0.3  # rising toward the surface
+    assert "no ground heartbeat for 5 s: surface" in system.log_path("agent").read_text()

@@ -17,9 +17,9 @@ import pytest
 from pymavlink import mavutil
 
 from cagetrack import messages as mm
+from cagetrack.modes import Mode
 from gcs.station.demo import read_trace
 from gcs.station.launch import free_port, stop_processes
-from cagetrack.modes import Mode
 from vehicle_agent.core import VehicleCore
 from vehicle_agent.node import AgentNode
 

@@ -502,7 +502,8 @@ def test_sim_bridge_process_applies_a_scenario_fault_and_a_live_one_from_the_cli
 def test_three_processes_fly_through_a_bias_step_and_a_dropout(tmp_path, systems):
     """Sim bridge, vehicle agent and ground station in lockstep: a +1 m depth bias for 5 s drives the real
     vehicle shallower (it believes it is deep), the trace's truth shows it while meas_depth_m carries the
-    bias; a 2 s HIL_SENSOR dropout later costs 16 late steps and the run completes."""
+    bias (a 1 m step is faster than FS_DRATE_MAX: the sensor failsafe surfaces it); a 2 s HIL_SENSOR dropout
+    later costs at most its own 16 steps and the run completes."""
     from gcs.station.launch import start_system, transport_string
 
     path = scenario_file(tmp_path, '[[faults]]\nkind = "sensor_bias"\nat_s = 10.0\nfor_s = 5.0\nvalue = 1.0\n'
@@ -523,5 +524,8 @@ def test_three_processes_fly_through_a_bias_step_and_a_dropout(tmp_path, systems
     assert depth[bias][-1] < before - 0.15 and np.all(np.diff(depth[bias][-20:]) < 0), (before, depth[bias])
     drop = (t >= 20.0 - 1e-9) & (t < 22.0 - 1e-9)
     late = np.asarray(tr["late"], dtype=bool)
-    assert late[drop].all() and late.sum() == drop.sum() == 16
+    # the vehicle answers a step without HIL_SENSOR too (its sensor failsafe's planes), so the dropout costs at
+    # most its own 16 steps, never the others
+    assert drop.sum() == 16 and not late[~drop].any()
     assert np.all(np.isnan(meas[drop])) and np.all(np.isfinite(depth))
+    assert "failsafe: sensors not trusted" in system.log_path("agent").read_text()

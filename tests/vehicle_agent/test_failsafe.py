@@ -14,8 +14,14 @@ from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.clock import Stamp, StampGuard
 from vehicle_agent.context import SensorSample
 from vehicle_agent.core import VehicleCore
-from vehicle_agent.failsafe import (DepthLimitRule, GroundLinkRule, SensorLinkRule, SensorMonitor,
-                                    SetpointLossRule, plan_blind_ascent)
+from vehicle_agent.failsafe import (
+    DepthLimitRule,
+    GroundLinkRule,
+    SensorLinkRule,
+    SensorMonitor,
+    SetpointLossRule,
+    plan_blind_ascent,
+)
 from vehicle_agent.params import default_params
 from vehicle_agent.step import StepRunner
 
