@@ -17,10 +17,11 @@ class Event:
         ``"handoff"``, ``"mode"``, ``"saturation"``, ...
     text : str
     severity : str
-        ``"info"``, ``"notice"`` or ``"warning"``.
+        ``"info"``, ``"notice"``, ``"warning"``, ``"error"`` or ``"critical"`` (a failsafe acting);
+        the keys of :data:`cagetrack.messages.SEVERITY`.
     """
 
     t_s: float
     kind: str
     text: str
-    severity: str = "info"  # info, notice, warning
+    severity: str = "info"  # info, notice, warning, error, critical

@@ -1,4 +1,4 @@
-"""The failsafe rules (vehicle_agent.failsafe) and the stamp guard (vehicle_agent.clock), fed times and samples."""
+"""The failsafe rules (vehicle_agent.failsafe), fed times and samples, and the step taking their actions."""
 
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ from cagetrack.errors import NonFiniteInputError
 from cagetrack.modes import Mode
 from cagetrack.vehicle import full_model, load_coefficients
 from vehicle_agent.cage_target import CageSetpoint
-from vehicle_agent.clock import Stamp, StampGuard
 from vehicle_agent.context import SensorSample
 from vehicle_agent.core import VehicleCore
 from vehicle_agent.failsafe import (
@@ -198,33 +197,6 @@ def test_blind_ascent_at_the_surface_keeps_the_planes_neutral():
     """From 0 m there is nothing to climb: the planes stay neutral."""
     plan = plan_blind_ascent(ARIES, 5.0, 0.0, 0.0, 0.0, 0.1, 0.4, 120.0)
     assert plan.up_s == 0.0 and plan.planes_at(5.0) == 0.0
-
-
-def test_stamp_guard_refuses_the_future_and_uses_the_next_good_stamp():
-    """One stamp 1000 s ahead is refused; the next correct one is new; the clock never moved."""
-    g = StampGuard(2.0, 4)
-    assert g.offer(0) is Stamp.NEW and g.offer(125_000) is Stamp.NEW
-    assert g.offer(1_000_250_000) is Stamp.REFUSED and g.first_of_episode
-    assert g.offer(250_000) is Stamp.NEW and g.last_us == 250_000
-    assert g.offer(250_000) is Stamp.REPEAT
-    assert g.offer(125_000) is Stamp.LATE
-    assert g.offer(-10_000_000) is Stamp.REFUSED  # the far past
-
-
-def test_stamp_guard_reports_once_per_episode_and_rebases_only_on_agreeing_stamps():
-    """Scattered bad stamps never re-base and are reported once; four agreeing ones re-base the time."""
-    g = StampGuard(2.0, 4)
-    g.offer(0)
-    firsts = []
-    for k in range(1, 40):
-        g.offer(k * 125_000)
-        v = g.offer(10**12 + k * 10**9)  # each far from the last: no agreement
-        assert v is Stamp.REFUSED
-        firsts.append(g.first_of_episode)
-    assert firsts.count(True) == 1
-    verdicts = [g.offer(500_000_000 + k * 125_000) for k in range(4)]
-    assert verdicts == [Stamp.REFUSED] * 3 + [Stamp.REBASED]
-    assert g.last_us == 500_375_000
 
 
 def test_runner_answers_a_nan_step_with_blind_planes_and_surface():
