@@ -144,6 +144,8 @@ class HilSample:
     pitch_rad: float
     pitch_rate_rad_s: float
     depth_rate_m_s: float
+    #: Fields that did not come (HIL_SENSOR lost, or fields_updated not flagging them): NaN here.
+    missing: tuple[str, ...] = ()
 
     @property
     def time_usec(self) -> int:
@@ -268,13 +270,17 @@ def _raw_hil(t_us: int, state: mavlink.MAVLink_message, sensor: mavlink.MAVLink_
     # atan2 of an infinite component is finite: a non-finite component makes the pitch NaN
     pitch = 2.0 * math.atan2(q2, q0) if math.isfinite(q0) and math.isfinite(q2) else math.nan
     depth = rate = math.nan
-    if sensor is not None:
-        fields = int(sensor.fields_updated)
-        if fields & HIL_SENSOR_PRESSURE_ALT:  # fields_updated = 0 is "no depth", never depth 0
-            depth = -float(sensor.pressure_alt)
-        if fields & HIL_SENSOR_YGYRO:
-            rate = float(sensor.ygyro)
-    return HilSample(t_us / 1e6, depth, pitch, rate, float(speed.z))
+    missing = []
+    fields = int(sensor.fields_updated) if sensor is not None else 0
+    if fields & HIL_SENSOR_PRESSURE_ALT:  # fields_updated = 0 is "no depth", never depth 0
+        depth = -float(sensor.pressure_alt)  # type: ignore[union-attr]
+    else:
+        missing.append("depth_m")
+    if fields & HIL_SENSOR_YGYRO:
+        rate = float(sensor.ygyro)  # type: ignore[union-attr]
+    else:
+        missing.append("pitch_rate_rad_s")
+    return HilSample(t_us / 1e6, depth, pitch, rate, float(speed.z), tuple(missing))
 
 
 def decode_hil(state: mavlink.MAVLink_message, sensor: mavlink.MAVLink_message,

@@ -317,6 +317,8 @@ class SensorMonitor:
         self._dx = np.zeros(3)
         self._u0 = 0.0
         self.fault: str | None = None  # why the sensor is untrusted
+        self._missing_since: float | None = None  # vehicle time the values began to be missing
+        self.holding = False  # this step runs on the last trusted values (some missing, not yet for long)
 
     def _step_matrices(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         key = int(round(dt_s * 1e6))
@@ -334,7 +336,19 @@ class SensorMonitor:
             self.last = None
 
     def _why_not(self, r: Reading, planes_rad: float, p: Mapping[str, float]) -> str | None:
-        """Why this step cannot be trusted, or None; keeps the frozen-depth window."""
+        """Why this step cannot be trusted, or None; keeps the frozen-depth and missing windows."""
+        missing = tuple(getattr(r, "missing", ()))
+        self.holding = bool(missing)
+        if missing:
+            # a lost frame is not a broken sensor: the step runs on the last values until they have been
+            # missing FS_SENS_TIMEOUT (vehicle time)
+            if self._missing_since is None:
+                self._missing_since = r.t_s
+            gone = r.t_s - self._missing_since
+            if gone >= p["FS_SENS_TIMEOUT"] - 1e-9 or self.last is None:
+                return f"{', '.join(missing)} missing for {gone:.2f} s"
+            return None
+        self._missing_since = None
         for name in ("depth_m", "pitch_rad", "pitch_rate_rad_s", "depth_rate_m_s"):
             value = float(getattr(r, name))
             if not math.isfinite(value):
@@ -391,6 +405,8 @@ class SensorMonitor:
                 self.trusted = False
                 return False, "lost"
             return False, None
+        if self.holding:
+            return self.trusted, None  # neither good nor bad: nothing learnt from a step without its values
         if self.trusted:
             self.last = _Trusted(r.t_s, r.depth_m, r.pitch_rad, r.pitch_rate_rad_s)
             return True, None
@@ -490,15 +506,20 @@ class SetpointLossRule:
         return None
 
 
-def substitute(r: Reading, trusted: bool, last: _Trusted | None, blind: BlindAscent | None) -> SensorSample:
+def substitute(r: Reading, trusted: bool, last: _Trusted | None, blind: BlindAscent | None,
+               holding: bool = False) -> SensorSample:
     """The sample the controllers and telemetry see for step ``r``.
 
-    A trusted step as it is; an untrusted one with the blind ascent's dead-reckoned depth (else the
+    A trusted step as it is; one with values missing (not yet for long, ``holding``) with the last
+    trusted ones in their place; an untrusted one with the blind ascent's dead-reckoned depth (else the
     last trusted one, else 0) and any unusable attitude value replaced the same way.
     """
-    if trusted:
+    if trusted and not holding:
         return SensorSample(r.t_s, r.depth_m, r.pitch_rad, r.pitch_rate_rad_s, r.depth_rate_m_s)
-    depth = blind.depth_at(r.t_s) if blind is not None else (last.depth_m if last is not None else 0.0)
+    if blind is not None and not trusted:
+        depth = blind.depth_at(r.t_s)
+    else:
+        depth = last.depth_m if last is not None else 0.0
     lo, hi = PHYSICAL_RANGE["depth_m"]
     depth = min(max(depth, lo), hi)
     def keep(name: str, fallback: float) -> float:

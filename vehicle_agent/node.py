@@ -68,8 +68,8 @@ log = logging.getLogger("agent")
 
 FTP_UNKNOWN_COMMAND = 7  # MAVLink FTP NAK error codes (pymavlink.mavftp.FtpError; that module pulls in more)
 FTP_FILE_NOT_FOUND = 10
-#: A step whose attitude and speed came but whose HIL_SENSOR has not within this (wall) is taken without a
-#: depth (the three frames of a step are sent together; the lockstep sim bridge gives a faulty step 0.25 s).
+#: Real time: a step whose attitude and speed came but whose HIL_SENSOR has not within this (wall) is taken
+#: without a depth (the three frames of a step are sent together). Lockstep waits for the sim bridge's resend.
 SENSOR_FRAME_WAIT_S = 0.2
 
 
@@ -261,11 +261,12 @@ class AgentNode:
             t_est = self.vehicle_time_s(now)
             planes = blind.planes_at(t_est) if blind is not None else 0.0
             self.links["hil"].send(mm.actuator_msg(mm.us(t_est), planes))
-        waiting = self.hil.waiting()
-        self._waiting_since = {t: self._waiting_since.get(t, now) for t in waiting}
-        overdue = [t for t, first in self._waiting_since.items() if now - first > SENSOR_FRAME_WAIT_S]
-        if overdue:
-            self._take_without_sensor(max(overdue) + 1)
+        if not self.lockstep:  # lockstep: the sim bridge resends a step whose frame was lost
+            waiting = self.hil.waiting()
+            self._waiting_since = {t: self._waiting_since.get(t, now) for t in waiting}
+            overdue = [t for t, first in self._waiting_since.items() if now - first > SENSOR_FRAME_WAIT_S]
+            if overdue:
+                self._take_without_sensor(max(overdue) + 1)
 
     def _take_without_sensor(self, before_us: int) -> None:
         for raw in self.hil.without_sensor(before_us):
@@ -321,9 +322,10 @@ class AgentNode:
             log.warning("refused sensor step: %s", exc)
             self.refused += 1
             return
-        # a newer step's frame: an older step's HIL_SENSOR is not coming (a late one would be too late; in
-        # lockstep the sim bridge sends the next step only once it has given up on the last)
-        self._take_without_sensor(mm._stamp_us(msg))
+        # a newer step's HIL_SENSOR (the frame sent last), or any frame SENSOR_FRAME_WAIT_S newer: an older
+        # step's HIL_SENSOR is not coming (a frame reordered by one on the link still is)
+        stamp = mm._stamp_us(msg)
+        self._take_without_sensor(stamp if msg.get_type() == "HIL_SENSOR" else stamp - mm.us(SENSOR_FRAME_WAIT_S))
         if sample is not None:
             self._offer(sample)
 

@@ -149,14 +149,14 @@ class StepRunner:
             self.start_blind(sample.t_s)
         elif change == "back":
             ctx.blind = None
-        core.sense(substitute(sample, trusted, self.monitor.last, ctx.blind))
+        core.sense(substitute(sample, trusted, self.monitor.last, ctx.blind, self.monitor.holding))
         ctx.sensors_trusted = trusted
         if change == "lost":
             self.apply(self._lost("sensor", str(self.monitor.fault)))
         elif change == "back":
             self.apply(Action("sensor", f"failsafe cleared: sensors trusted again after {int(p['FS_GOOD_N'])} good "
                               f"steps; the {core.mode.label} controller takes over", "notice"))
-        if trusted:
+        if trusted and not self.monitor.holding:
             assert ctx.sample is not None
             if (a := self.depth_limit.check(ctx.sample.depth_m, p)) is not None:
                 self.apply(a)

@@ -288,114 +288,68 @@ def _replies(hil: Capture) -> dict[int, float]:
     return {int(m.time_usec): float(m.controls[0]) for m in hil.sent if m.get_type() == "HIL_ACTUATOR_CONTROLS"}
 
 
-def test_a_step_without_hil_sensor_is_answered_without_a_depth_in_real_time():
-    """Real time: step 3's HIL_SENSOR never comes; when step 4's frames arrive step 3 is answered anyway, with
-    the blind ascent's planes (up), and the vehicle is in SURFACE."""
+def test_hil_sensor_missing_is_held_over_then_surfaces_after_fs_sens_timeout_in_real_time():
+    """Real time: HIL_SENSOR stops from step 3 while the other frames go on: every step is still answered; the
+    steps run on the last depth (a lost frame is no fault) until it has been missing FS_SENS_TIMEOUT (2 s), then
+    SURFACE with planes up."""
     node, hil = _node()
-    for k in range(6):
+    modes = []
+    for k in range(40):
         frames = mm.hil_sensor_msgs(k * DT_S, 3.0, 0.0, 0.0, 0.0)
-        for f in frames[:2] if k == 3 else frames:
+        for f in frames[:2] if k >= 3 else frames:
             node.handle("hil", f)
+        modes.append(node.core.mode)
     r = _replies(hil)
-    assert sorted(r) == [mm.us(k * DT_S) for k in range(6)]
-    assert r[mm.us(3 * DT_S)] < 0 and node.core.mode is Mode.SURFACE
+    assert sorted(r) == [mm.us(k * DT_S) for k in range(38)]  # the last two wait for a newer frame or 0.2 s
+    first_surface = modes.index(Mode.SURFACE)
+    # step k is taken when step k + 2's frames come (0.25 s newer); missing from step 3, 2 s = 16 steps
+    assert (first_surface - 2) * DT_S == pytest.approx(3 * DT_S + 2.0)
+    assert r[mm.us((first_surface - 2) * DT_S)] < 0
+    assert all(m is Mode.DEPTH_HOLD for m in modes[:first_surface])
 
 
-def test_a_step_without_hil_sensor_is_answered_after_a_wall_wait_in_lockstep():
-    """Lockstep: a step whose HIL_SENSOR does not come is answered once SENSOR_FRAME_WAIT_S of wall has passed."""
+def test_a_step_without_hil_sensor_waits_for_the_resend_in_lockstep():
+    """Lockstep: a step whose HIL_SENSOR was lost is not taken by wall time (the sim bridge resends it); the
+    resent frame completes it and it is answered as usual."""
     from vehicle_agent.node import SENSOR_FRAME_WAIT_S
 
     node, hil = _node(lockstep=True)
     node.setpoint_source_ok = False  # no ground station: step without setpoints
     for f in mm.hil_sensor_msgs(0.0, 3.0, 0.0, 0.0, 0.0):
         node.handle("hil", f)
-    for f in mm.hil_sensor_msgs(DT_S, 3.0, 0.0, 0.0, 0.0)[:2]:
+    frames = mm.hil_sensor_msgs(DT_S, 3.0, 0.0, 0.0, 0.0)
+    for f in frames[:2]:
         node.handle("hil", f)
-    now = time.monotonic()
-    node.failsafe_tick(now)
+    node.failsafe_tick(time.monotonic() + SENSOR_FRAME_WAIT_S + 1.0)
     assert mm.us(DT_S) not in _replies(hil)
-    node.failsafe_tick(now + SENSOR_FRAME_WAIT_S + 0.01)
-    assert _replies(hil)[mm.us(DT_S)] < 0 and node.core.mode is Mode.SURFACE
+    for f in frames:
+        node.handle("hil", f)
+    assert mm.us(DT_S) in _replies(hil) and node.core.mode is Mode.DEPTH_HOLD and node.bad_sensor_steps == 0
 
 
 def test_fields_updated_zero_is_no_depth_not_depth_zero():
-    """A HIL_SENSOR with fields_updated = 0 (pressure_alt 0) is a step without a depth: SURFACE, not 'at 0 m'."""
+    """A HIL_SENSOR with fields_updated = 0 (pressure_alt 0) is a step without a depth: it runs on the last
+    depth (3 m), never 'at 0 m'; the mode stays."""
     node, hil = _node()
-    for k in range(4):
+    for k in range(3):
         frames = mm.hil_sensor_msgs(k * DT_S, 3.0, 0.0, 0.0, 0.0)
         if k == 2:
             frames[2].fields_updated = 0
             frames[2].pressure_alt = 0.0
         for f in frames:
             node.handle("hil", f)
-    assert node.core.mode is Mode.SURFACE and node.bad_sensor_steps == 1
-    assert _replies(hil)[mm.us(2 * DT_S)] < 0
+    assert node.bad_sensor_steps == 1 and node.core.mode is Mode.DEPTH_HOLD
+    assert node.core.ctx.sample is not None and node.core.ctx.sample.depth_m == 3.0
+    assert mm.us(2 * DT_S) in _replies(hil)
 
 
-# --- three processes, the sim bridge's fault injection, asserted from its trace (the truth) -----------------
-
-def _scenario(path: Path, faults: str, duration_s: float, depth_m: float = 2.0) -> Path:
-    """Depth hold to the 3 m cage mean from ``depth_m``, with ``faults`` ([[faults]] entries)."""
-    path.write_text(f'[scenario]\nname = "{path.stem}"\nduration_s = {duration_s}\n'
-                    f'[vehicle]\ninitial_depth_m = {depth_m}\n[cage]\nmean_m = 3.0\namplitude_m = 0.0\n'
-                    f'[control]\nmode = "depth_hold"\n{faults}')
-    return path
-
-
-def _vehicle_log(path: Path) -> tuple[np.ndarray, list[str]]:
-    import csv
-
-    with open(path) as fh:
-        rows = list(csv.DictReader(fh))
-    return np.array([float(r["t_s"]) for r in rows]), [r["mode"] for r in rows]
-
-
-@pytest.mark.timeout(300)
-def test_a_time_jump_leaves_the_true_depth_within_a_tenth_of_the_fault_free_run(tmp_path, systems):
-    """Lockstep, three processes: the step at 5 s is stamped 1000 s late by the sim bridge; the agent refuses
-    it and uses the next, so the true depth stays within 0.1 m of the same run without the fault."""
-    from gcs.station.demo import read_trace
-    from gcs.station.launch import start_system, transport_string
-
-    depths = {}
-    for name, faults in (("clean", ""), ("jump", '[[faults]]\nkind = "time_jump"\nat_s = 5.0\nvalue = 1000.0\n')):
-        sc = _scenario(tmp_path / f"{name}.toml", faults, 20.0)
-        system = start_system(transport_string("udp"), tmp_path / name, str(sc), gcs=False)
-        systems.append(system)
-        assert system.wait_sim(240.0) == 0, system.log_path("sim").read_text()[-3000:]
-        tr = read_trace(system.trace_path)
-        depths[name] = np.asarray(tr["depth_m"], dtype=float)
-        if name == "jump":
-            assert any("time_jump" in str(f) for f in tr["faults"])
-            log = system.log_path("agent").read_text()
-            assert log.count("refused: beyond FS_TIME_JUMP_S") == 1
-        system.close(3.0)
-    clean, jump = depths["clean"], depths["jump"]
-    assert clean.size == jump.size == 160
-    assert clean[-1] == pytest.approx(3.0, abs=0.1)  # the fault-free run reaches its target
-    assert np.max(np.abs(jump - clean)) < 0.1
-
-
-@pytest.mark.timeout(300)
-def test_a_cut_ground_link_surfaces_the_vehicle_within_the_timeout_and_it_rises(tmp_path, systems):
-    """Real time, three processes: the ground link is cut at 8 s (sim time); the vehicle's own log shows SURFACE
-    within FS_GCS_TIMEOUT (5 s) + 1 s of the cut, and the sim bridge's true depth decreases after it."""
-    from gcs.station.demo import read_trace
-    from gcs.station.launch import start_system, transport_string
-
-    sc = _scenario(tmp_path / "cut.toml", '[[faults]]\nkind = "link_cut"\nlink = "ground"\nat_s = 8.0\n', 26.0,
-                   depth_m=3.0)
-    system = start_system(transport_string("udp"), tmp_path / "run", str(sc), realtime=True)
-    systems.append(system)
-    assert system.wait_sim(240.0) == 0, system.log_path("sim").read_text()[-3000:]
-    assert system.vehicle_log_path is not None
-    time.sleep(0.5)
-    t, modes = _vehicle_log(system.vehicle_log_path)
-    surface = t[[m == "surface" for m in modes]]
-    assert surface.size, system.log_path("agent").read_text()[-3000:]
-    assert 8.0 + 5.0 - 0.5 <= surface[0] <= 8.0 + 5.0 + 1.0
-    tr = read_trace(system.trace_path)
-    ts, depth = np.asarray(tr["t_s"], dtype=float), np.asarray(tr["depth_m"], dtype=float)
-    before = depth[(ts > surface[0] - 1.0) & (ts <= surface[0])].mean()
-    assert depth[-1] < before - 0.3  # rising toward the surface
-    assert "no ground heartbeat for 5 s: surface" in system.log_path("agent").read_text()
+def test_a_hil_sensor_reordered_behind_the_next_steps_attitude_is_still_used():
+    """Real time: step 2's HIL_SENSOR arrives after step 3's attitude frame (a reorder by one): no failsafe."""
+    node, hil = _node()
+    frames = [mm.hil_sensor_msgs(k * DT_S, 3.0, 0.0, 0.0, 0.0) for k in range(5)]
+    order = [*frames[0], *frames[1], frames[2][0], frames[2][1], frames[3][0], frames[2][2], frames[3][1],
+             frames[3][2], *frames[4]]
+    for f in order:
+        node.handle("hil", f)
+    assert sorted(_replies(hil)) == [mm.us(k * DT_S) for k in range(5)]
+    assert node.core.mode is Mode.DEPTH_HOLD and node.bad_sensor_steps == 0

@@ -176,6 +176,9 @@ def test_ground_station_stopped_mid_flight_and_started_again(tmp_path, systems):
     # machine, so the hand-off is judged within a second of 40 s
     text = re.sub(r"(?m)^duration_s = .*$", "duration_s = 110.0", (SCENARIO_DIR / "sea-trial.toml").read_text())
     sc_path = tmp_path / "sea-trial-110s.toml"
+    # the operator stops the station on purpose: the ground failsafe set to continue (its default, surface,
+    # would end the mission FS_GCS_TIMEOUT into the gap)
+    text = text.replace("[params]", "[params]\nFS_GCS_ENABLE = 0", 1)
     sc_path.write_text(re.sub(r"(?m)^handoff_s = .*$", "handoff_s = [39.9, 41.0]", text))
     sc = load_scenario(sc_path)
     link = transport_string("udp")
