@@ -45,7 +45,7 @@ FAILSAFE_SPECS: tuple[ParamSpec, ...] = (
               integer=True),
     ParamSpec("FS_DEPTH_MARGIN", "m", 0.0, 50.0, 2.0, "depth beyond DEPTH_MAX_M plus this -> SURFACE"),
     ParamSpec("FS_SENS_TIMEOUT", "s", 0.5, 30.0, 2.0,
-              "wall, real time only: no sensor step this long -> SURFACE with a blind ascent"),
+              "wall, real time: no sensor step this long -> blind SURFACE; a value missing this long is a fault"),
     ParamSpec("FS_BLIND_UP_RAD", "rad", 0.01, 0.6, 0.1, "blind ascent: planes angle up (the sign that rises)"),
     ParamSpec("FS_BLIND_MAX_S", "s", 1.0, 600.0, 120.0, "blind ascent: longest time the planes stay up"),
     ParamSpec("FS_TIME_JUMP_S", "s", 0.25, 60.0, 2.0,
