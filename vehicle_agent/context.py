@@ -9,6 +9,7 @@ import functools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 from cagetrack.errors import OutOfRangeError, require_finite
 from cagetrack.events import Event as Event  # re-exported: the traces (shared layer) keep the events
@@ -39,6 +40,9 @@ def error_space_design(coeffs: VehicleCoefficients, cage_period_s: float, poles:
     for array in (design.E, design.F, design.poles, design.K, design.Ec, design.Fc, design.Ecd, design.Fcd):
         array.flags.writeable = False
     return design
+
+if TYPE_CHECKING:
+    from vehicle_agent.failsafe import BlindAscent
 
 #: What any vehicle's sensors can read, per SensorSample field: (min, max). Far wider than ARIES
 #: flies; a reading outside is a sensor or link fault, not a state to control on.
@@ -111,6 +115,11 @@ class VehicleContext:
     planes_applied: bool = False
     manual_planes_rad: float = 0.0
     hold_depth_m: float | None = None
+    #: Whether the latest sample's sensors can be trusted (vehicle_agent.failsafe.SensorMonitor); when not,
+    #: ``sample`` carries dead-reckoned values and only SURFACE (blind) and MANUAL may run.
+    sensors_trusted: bool = True
+    #: The blind ascent SURFACE flies while the sensors are not trusted.
+    blind: BlindAscent | None = None
     events: list[Event] = field(default_factory=list)
     smc: SlidingModeController = field(init=False)
     es: ErrorSpaceController = field(init=False)
