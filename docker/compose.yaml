@@ -8,7 +8,8 @@
 #
 # Scenario variants are override files on top of this one (podman-compose 1.0.3 has no
 # profiles): compose.gcs-restart.yaml (real time; e2e.sh stops the ground station 20 s
-# mid-mission) and compose.split-networks.yaml (HIL over UDP on the vehicle network, an
+# mid-mission), compose.gcs-disconnect.yaml (real time; e2e.sh cuts the ground station's
+# network mid-mission and the vehicle's failsafe must surface) and compose.split-networks.yaml (HIL over UDP on the vehicle network, an
 # isolation probe on the ground network).
 #
 # Variables (docker/e2e.sh sets them all):
@@ -19,6 +20,7 @@
 #   CAGETRACK_SCENARIO  the mission: a bundled name or /missions/FILE.toml (sea-trial)
 #   CAGETRACK_UID/GID   who owns the results                         (0:0)
 #   CAGETRACK_MISSION_TIMEOUT  the ground station gives up after (s) (600)
+#   CAGETRACK_GCS_PEER_TIMEOUT the ground station counts the vehicle lost after (s) (10)
 #
 # Networks: `vehicle` carries the vehicle side (sim bridge and vehicle agent), `ground` the
 # ground station's side; only the Zenoh router is on both, so every frame between the ground
@@ -63,7 +65,8 @@ services:
     container_name: ${CAGETRACK_PROJECT:-cagetrack}-mission-runner
     command: ["gcs", "fly", "${CAGETRACK_SCENARIO:-sea-trial}", "--link", "zenoh:tcp/zenoh-router:7447?listen=0",
               "--out", "/results/mission", "--ready-file", "/tmp/gcs-ready",
-              "--timeout", "${CAGETRACK_MISSION_TIMEOUT:-600}"]
+              "--timeout", "${CAGETRACK_MISSION_TIMEOUT:-600}",
+              "--peer-timeout", "${CAGETRACK_GCS_PEER_TIMEOUT:-10}"]
     networks: [ground]
     depends_on:
       zenoh-router: {condition: service_healthy}

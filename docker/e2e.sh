@@ -14,6 +14,10 @@
 #                          the tracking has settled)
 #   --case split-networks  HIL over UDP on the vehicle network only; probes prove neither side
 #                          knows the other's containers, only the router
+#   --case gcs-disconnect  real time; the ground station's container is disconnected from its
+#                          network for --gap S (12) seconds mid-mission (8 s after the hand-off)
+#                          and connected again; the scenario's FS_GCS_ENABLE must surface the
+#                          vehicle on time (checked by `cagetrack gcs check-failsafe`)
 #
 #   exit 0  the mission met its criteria (and the case's own checks held)
 #   exit 1  the mission failed its criteria (or the case's checks: e.g. data lost on restart)
@@ -45,7 +49,7 @@ while [ $# -gt 0 ]; do
     --results) results="$2"; shift 2 ;;
     --timeout) timeout_s="$2"; shift 2 ;;
     --no-build) build=0; shift ;;
-    -h|--help) sed -n '2,27p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,31p' "$0"; exit 0 ;;
     *) die "unknown argument $1 (see --help)" ;;
   esac
 done
@@ -54,7 +58,11 @@ case "$case_name" in
   router) overlay=() ;;
   gcs-restart) overlay=(-f "$here/compose.gcs-restart.yaml") ;;
   split-networks) overlay=(-f "$here/compose.split-networks.yaml") ;;
-  *) die "unknown --case $case_name (router, gcs-restart, split-networks)" ;;
+  gcs-disconnect) overlay=(-f "$here/compose.gcs-disconnect.yaml")
+    # the station must outlast the cut, not count the vehicle lost and exit
+    export CAGETRACK_GCS_PEER_TIMEOUT="${CAGETRACK_GCS_PEER_TIMEOUT:-60}"
+    [ "$gap_s" = 20 ] && gap_s=12 ;;
+  *) die "unknown --case $case_name (router, gcs-restart, split-networks, gcs-disconnect)" ;;
 esac
 
 t0=$(date +%s.%N)
@@ -238,6 +246,39 @@ if [ "$started" -eq 1 ] && [ "$case_name" = gcs-restart ]; then
   fi
 fi
 
+# gcs-disconnect: 8 s after the hand-off (real time), cut the ground station's container off
+# its network for $gap_s s, then connect it again; the vehicle side never notices but by the
+# missing ground heartbeats.
+disconnect_json=null
+if [ "$started" -eq 1 ] && [ "$case_name" = gcs-disconnect ]; then
+  ev="$results/mission/events-01.jsonl"
+  net="${CAGETRACK_PROJECT}_ground"
+  while [ "$(date +%s)" -lt "$deadline" ] && ! grep -q '"text": "handoff' "$ev" 2>/dev/null; do
+    [ "$(state mission-runner Status)" = running ] || break
+    sleep 0.5
+  done
+  if grep -q '"text": "handoff' "$ev" 2>/dev/null; then
+    sleep "${CAGETRACK_DISCONNECT_AFTER_HANDOFF_S:-8}"
+    ts=$(date +%s.%N)
+    log "disconnecting the ground station (mission-runner) from $net for ${gap_s} s"
+    if "$ENGINE" network disconnect "$net" "$(cname mission-runner)" >>"$results/logs/disconnect.log" 2>&1; then
+      sleep "$gap_s"
+      log "connecting the ground station again (cut $(elapsed "$ts") s)"
+      if ! "$ENGINE" network connect "$net" "$(cname mission-runner)" >>"$results/logs/disconnect.log" 2>&1; then
+        log "could not connect the ground station again (log: $results/logs/disconnect.log)"
+        started=0
+      fi
+      disconnect_json="{\"cut_s\": $(elapsed "$ts"), \"network\": \"$net\"}"
+    else
+      log "could not disconnect the ground station (log: $results/logs/disconnect.log)"
+      started=0
+    fi
+  else
+    log "no handoff event from the ground station: cannot stage the cut"
+    started=0
+  fi
+fi
+
 timed_out=0
 if [ "$started" -eq 1 ]; then
   for s in mission-runner sim-bridge "${probes[@]}"; do
@@ -289,6 +330,20 @@ if [ "$case_name" = gcs-restart ] && [ "$pipeline_ok" -eq 1 ]; then
   if [ "$restart_check" -ne 0 ] && [ "$verdict" -eq 0 ]; then verdict=1; fi
 fi
 
+# gcs-disconnect's own checks: the failsafe on time in both recordings, and the truth.
+failsafe_check=null
+if [ "$case_name" = gcs-disconnect ] && [ "$pipeline_ok" -eq 1 ]; then
+  set +e
+  "$ENGINE" run --rm --network none --user "$CAGETRACK_UID:$CAGETRACK_GID" -v "$results:/results" \
+    -v "$CAGETRACK_MISSIONS:/missions:ro" "$IMAGE" gcs check-failsafe /results/mission \
+    --scenario "$CAGETRACK_SCENARIO" --trace /results/vehicle/sim-trace.csv \
+    --vehicle-log /results/vehicle/vehicle.csv --min-gap 3 >"$results/logs/check-failsafe.log" 2>&1
+  failsafe_check=$?
+  set -e
+  cat "$results/logs/check-failsafe.log" >&2
+  if [ "$failsafe_check" -ne 0 ] && [ "$verdict" -eq 0 ]; then verdict=1; fi
+fi
+
 cat >"$results/e2e.json" <<JSON
 {
   "engine": "$ENGINE",
@@ -301,6 +356,8 @@ cat >"$results/e2e.json" <<JSON
   "healthy_after_s": $health_s,
   "restart": $restart_json,
   "restart_check": $restart_check,
+  "disconnect": $disconnect_json,
+  "failsafe_check": $failsafe_check,
   "run_s": $run_s,
   "timed_out": $([ "$timed_out" -eq 1 ] && echo true || echo false),
   "exit_codes": {"mission-runner": $mission_rc, "sim-bridge": $sim_rc, "probes": $probe_json},
@@ -321,6 +378,7 @@ if [ -f "$results/mission/report.md" ]; then
   grep -E '^- ' "$results/mission/report.md" | sed 's/^- /  criterion: /' >&2 || true
 fi
 [ "$restart_check" = null ] || log "restart checks (cagetrack gcs check-restart): exit $restart_check"
+[ "$failsafe_check" = null ] || log "failsafe checks (cagetrack gcs check-failsafe): exit $failsafe_check"
 case "$verdict" in
   0) log "PASS: mission $label met its criteria (results: $results)" ;;
   1) log "FAIL: mission $label failed its criteria (report: $results/mission/report.md)" ;;

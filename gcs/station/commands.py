@@ -129,3 +129,31 @@ def check_restart_cmd(
     if failures:
         raise typer.Exit(1)
     console.print("[bold green]restart: both recordings readable, vehicle picked up again, tracking held[/]")
+
+
+@station_app.command("check-failsafe")
+def check_failsafe_cmd(
+    out: Path = typer.Argument(..., help="the mission runner's results folder"),
+    scenario: str = typer.Option(..., "--scenario", help="the scenario flown (sets FS_GCS_TIMEOUT)"),
+    trace: Path = typer.Option(..., "--trace", help="the sim bridge's trace CSV (vehicle side truth)"),
+    vehicle_log: Path = typer.Option(..., "--vehicle-log", help="the vehicle's own log (agent --log)"),
+    min_gap: float = typer.Option(3.0, "--min-gap", help="vehicle time the station must have missed (s)"),
+) -> None:
+    """Check what a cut ground link left: a gap in the ground's recording, the vehicle's own log in
+    SURFACE on time (FS_GCS_TIMEOUT), the ground seeing SURFACE after the link came back, and the
+    true depth rising."""
+    from cagetrack.node import setup_logging
+    from gcs.station.fly import check_failsafe
+
+    setup_logging("check-failsafe")
+    try:
+        failures = check_failsafe(out, scenario, trace, vehicle_log, min_gap)
+    except CagetrackError as exc:
+        fail(str(exc))
+        return
+    for f in failures:
+        err_console.print(f"[bold red]{f}[/]")
+    if failures:
+        raise typer.Exit(1)
+    console.print("[bold green]ground link cut: failsafe surfaced on time, both recordings show it, "
+                  "the vehicle rose[/]")

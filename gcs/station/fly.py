@@ -36,6 +36,7 @@ import numpy as np
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
 from cagetrack.metrics import TextEvent, TrackingMetrics, at_planes_limit, handoff_time_s, tracking_metrics
+from cagetrack.modes import Mode
 from cagetrack.node import StopFlag
 from cagetrack.recording import read_tlogs
 from cagetrack.scenario import Scenario, load_scenario
@@ -294,4 +295,65 @@ def check_restart(out_dir: Path, scenario_name: str, trace_csv: Path | None = No
             if not peak < SETTLE_BAND_M:
                 failures.append(f"tracking lost while the ground station was away: peak |e| {peak:.4f} m "
                                 f"between {end:.3f} and {start:.3f} s (want < {SETTLE_BAND_M} m)")
+    return failures
+
+
+def check_failsafe(out_dir: Path, scenario_name: str, trace_csv: Path, vehicle_log: Path,
+                   min_gap_s: float = 3.0, slack_s: float = 1.0) -> list[str]:
+    """What a ground-link cut must leave behind when FS_GCS_ENABLE surfaces; the failures found.
+
+    - the ground station's recording has a gap of at least ``min_gap_s`` of vehicle time (the
+      cut) and, after it, the vehicle in SURFACE (its heartbeats: the station saw the failsafe
+      once the link came back);
+    - the vehicle's own log shows SURFACE entered after the cut, within FS_GCS_TIMEOUT +
+      ``slack_s`` of the last vehicle step the ground recorded (the vehicle's last ground
+      heartbeat was at most one heartbeat period, 1 s, before it: no earlier than
+      FS_GCS_TIMEOUT - 1 s - ``slack_s``);
+    - the sim bridge's truth: the vehicle rises from then on (true depth 10 s later is
+      shallower by at least 0.5 m, or the vehicle is within 0.5 m of the surface).
+    """
+    from cagetrack.recording import read_csv_log
+    from gcs.station.demo import read_trace
+
+    sc = load_scenario(scenario_name)
+    timeout = sc.params.get("FS_GCS_TIMEOUT")
+    if timeout is None:
+        raise CagetrackError(f"{scenario_name}: the scenario must set FS_GCS_TIMEOUT in [params] to be checked")
+    files = recordings(out_dir)
+    if not files:
+        return [f"no .tlog recording in {out_dir}"]
+    ground = read_tlogs(files).vehicle(mm.VEHICLE_SYSID)
+    stamps = ground.t_s[ground.received["depth_m"]]
+    gaps = np.nonzero(np.diff(stamps) >= min_gap_s)[0]
+    if gaps.size == 0:
+        return [f"the ground station's recording has no gap of {min_gap_s:g} s or more: the link was never cut"]
+    t_cut, t_back = float(stamps[gaps[0]]), float(stamps[gaps[0] + 1])
+    log.info("ground recording: vehicle steps up to %.3f s, then from %.3f s (the cut)", t_cut, t_back)
+    failures = []
+    after = ground.received["mode"] & (ground.t_s >= t_back)
+    if not np.any(ground.mode[after] == Mode.SURFACE.label):
+        seen = sorted(set(ground.mode[after].tolist()))
+        failures.append(f"after the link came back ({t_back:.3f} s) the ground station never saw the vehicle "
+                        f"in surface (modes seen: {seen or 'none'})")
+    onboard = read_csv_log(vehicle_log)
+    in_surface = (onboard.mode == Mode.SURFACE.label) & (onboard.t_s > t_cut)
+    if not in_surface.any():
+        return failures + [f"the vehicle's own log never shows surface after the cut at {t_cut:.3f} s"]
+    t_fs = float(onboard.t_s[np.argmax(in_surface)])
+    delay = t_fs - t_cut
+    log.info("vehicle log: surface entered at %.3f s, %.3f s after the last step the ground recorded "
+             "(FS_GCS_TIMEOUT %g s)", t_fs, delay, timeout)
+    if not timeout - 1.0 - slack_s <= delay <= timeout + slack_s:
+        failures.append(f"surface entered {delay:.3f} s after the cut: want FS_GCS_TIMEOUT {timeout:g} s "
+                        f"(-1 s heartbeat period) within {slack_s:g} s")
+    truth = read_trace(trace_csv)
+    t, depth = truth["t_s"], truth["depth_m"]
+    k0 = int(np.searchsorted(t, t_fs))
+    k1 = int(np.searchsorted(t, t_fs + 10.0))
+    if k1 >= t.size:
+        return failures + [f"the sim bridge's trace ends at {t[-1]:.3f} s, before surface + 10 s"]
+    d0, d1 = float(depth[k0]), float(depth[k1])
+    log.info("truth: depth %.3f m at surface entry, %.3f m 10 s later", d0, d1)
+    if not (d1 < d0 - 0.5 or d1 < 0.5):
+        failures.append(f"the vehicle did not rise: true depth {d0:.3f} m at surface entry, {d1:.3f} m 10 s later")
     return failures
