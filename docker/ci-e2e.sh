@@ -58,7 +58,7 @@ runs=(
   "split-networks|0|--no-build --case split-networks --scenario sea-trial --timeout 300"
   "gcs-disconnect|0|--no-build --case gcs-disconnect --scenario $here/scenarios/ground-loss.toml --timeout 300"
 )
-[ "$quick" -eq 1 ] || runs+=("gcs-restart|0|--no-build --case gcs-restart --scenario sea-trial --timeout 420")
+[ "$quick" -eq 1 ] || runs+=("gcs-restart|0|--no-build --case gcs-restart --scenario $here/scenarios/gcs-restart.toml --timeout 420")
 
 fail=0
 json_runs=""
