@@ -145,11 +145,11 @@ def check_failsafe_cmd(
     SURFACE on time (FS_GCS_TIMEOUT), the ground seeing SURFACE after the link came back, and the
     true depth rising."""
     from cagetrack.node import setup_logging
-    from gcs.station.fly import check_failsafe
+    from gcs.station.fly import check_failsafe, recordings
 
     setup_logging("check-failsafe")
     try:
-        failures = check_failsafe(out, scenario, trace, vehicle_log, min_gap)
+        failures = check_failsafe(recordings(out), scenario, trace, vehicle_log, min_gap)
     except CagetrackError as exc:
         fail(str(exc))
         return

@@ -298,9 +298,11 @@ def check_restart(out_dir: Path, scenario_name: str, trace_csv: Path | None = No
     return failures
 
 
-def check_failsafe(out_dir: Path, scenario_name: str, trace_csv: Path, vehicle_log: Path,
+def check_failsafe(tlogs: list[Path], scenario_name: str, trace_csv: Path, vehicle_log: Path,
                    min_gap_s: float = 3.0, slack_s: float = 1.0) -> list[str]:
     """What a ground-link cut must leave behind when FS_GCS_ENABLE surfaces; the failures found.
+
+    ``tlogs``: the ground station's recordings (oldest first).
 
     - the ground station's recording has a gap of at least ``min_gap_s`` of vehicle time (the
       cut) and, after it, the vehicle in SURFACE (its heartbeats: the station saw the failsafe
@@ -319,10 +321,9 @@ def check_failsafe(out_dir: Path, scenario_name: str, trace_csv: Path, vehicle_l
     timeout = sc.params.get("FS_GCS_TIMEOUT")
     if timeout is None:
         raise CagetrackError(f"{scenario_name}: the scenario must set FS_GCS_TIMEOUT in [params] to be checked")
-    files = recordings(out_dir)
-    if not files:
-        return [f"no .tlog recording in {out_dir}"]
-    ground = read_tlogs(files).vehicle(mm.VEHICLE_SYSID)
+    if not tlogs:
+        return ["no .tlog recording of the ground station"]
+    ground = read_tlogs(tlogs).vehicle(mm.VEHICLE_SYSID)
     stamps = ground.t_s[ground.received["depth_m"]]
     gaps = np.nonzero(np.diff(stamps) >= min_gap_s)[0]
     if gaps.size == 0:

@@ -262,6 +262,84 @@ def test_ground_heartbeats_stop_and_the_vehicle_surfaces_within_the_timeout(tmp_
     assert modes[-1][1] == int(Mode.SURFACE)  # cleared, but the mode stays: the operator re-commands
 
 
+def _scenario(path: Path, faults: str, duration_s: float, depth_m: float = 2.0) -> Path:
+    """Depth hold to the 3 m cage mean from ``depth_m``, with ``faults`` ([[faults]] entries)."""
+    path.write_text(f'[scenario]\nname = "{path.stem}"\nduration_s = {duration_s}\n'
+                    f'[vehicle]\ninitial_depth_m = {depth_m}\n[cage]\nmean_m = 3.0\namplitude_m = 0.0\n'
+                    f'[control]\nmode = "depth_hold"\n{faults}')
+    return path
+
+
+def _vehicle_log(path: Path) -> tuple[np.ndarray, list[str]]:
+    import csv
+
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    return np.array([float(r["t_s"]) for r in rows]), [r["mode"] for r in rows]
+
+
+@pytest.mark.timeout(300)
+def test_a_time_jump_leaves_the_true_depth_within_a_tenth_of_the_fault_free_run(tmp_path, systems):
+    """Lockstep, three processes: the step at 5 s is stamped 1000 s late by the sim bridge; the agent refuses
+    it and uses the next, so the true depth stays within 0.1 m of the same run without the fault."""
+    from gcs.station.demo import read_trace
+    from gcs.station.launch import start_system, transport_string
+
+    depths = {}
+    for name, faults in (("clean", ""), ("jump", '[[faults]]\nkind = "time_jump"\nat_s = 5.0\nvalue = 1000.0\n')):
+        sc = _scenario(tmp_path / f"{name}.toml", faults, 20.0)
+        system = start_system(transport_string("udp"), tmp_path / name, str(sc), gcs=False)
+        systems.append(system)
+        assert system.wait_sim(240.0) == 0, system.log_path("sim").read_text()[-3000:]
+        tr = read_trace(system.trace_path)
+        depths[name] = np.asarray(tr["depth_m"], dtype=float)
+        if name == "jump":
+            assert any("time_jump" in str(f) for f in tr["faults"])
+            log = system.log_path("agent").read_text()
+            assert log.count("refused: beyond FS_TIME_JUMP_S") == 1
+        system.close(3.0)
+    clean, jump = depths["clean"], depths["jump"]
+    assert clean.size == jump.size == 160
+    assert clean[-1] == pytest.approx(3.0, abs=0.1)  # the fault-free run reaches its target
+    assert np.max(np.abs(jump - clean)) < 0.1
+
+
+@pytest.mark.timeout(300)
+def test_a_cut_ground_link_surfaces_the_vehicle_within_the_timeout_and_it_rises(tmp_path, systems):
+    """Real time, three processes: the ground link is cut from 8 to 16 s (sim time); the vehicle's own log shows
+    SURFACE within FS_GCS_TIMEOUT (5 s) + 1 s of the cut, the sim bridge's true depth decreases after it, and
+    ``gcs check-failsafe``'s rules hold on the ground's .tlog (SURFACE seen once the link is back)."""
+    from gcs.station.demo import read_trace
+    from gcs.station.launch import start_system, transport_string
+
+    sc = _scenario(tmp_path / "cut.toml", '[params]\nFS_GCS_TIMEOUT = 5.0\n'
+                   '[[faults]]\nkind = "link_cut"\nlink = "ground"\nat_s = 8.0\nfor_s = 8.0\n', 26.0, depth_m=3.0)
+    system = start_system(transport_string("udp"), tmp_path / "run", str(sc), realtime=True)
+    systems.append(system)
+    assert system.wait_sim(240.0) == 0, system.log_path("sim").read_text()[-3000:]
+    assert system.vehicle_log_path is not None
+    time.sleep(0.5)
+    t, modes = _vehicle_log(system.vehicle_log_path)
+    surface = t[[m == "surface" for m in modes]]
+    assert surface.size, system.log_path("agent").read_text()[-3000:]
+    # the ground's last heartbeat came up to one period (1 s) before the cut
+    assert 8.0 + 5.0 - 1.0 - 0.25 <= surface[0] <= 8.0 + 5.0 + 1.0
+    tr = read_trace(system.trace_path)
+    ts, depth = np.asarray(tr["t_s"], dtype=float), np.asarray(tr["depth_m"], dtype=float)
+    before = depth[(ts > surface[0] - 1.0) & (ts <= surface[0])].mean()
+    assert depth[-1] < before - 0.3  # rising toward the surface
+    assert "no ground heartbeat for 5 s: surface" in system.log_path("agent").read_text()
+    system.close(3.0)
+    from gcs.station.fly import check_failsafe
+
+    assert check_failsafe([system.tlog_path], str(sc), system.trace_path, system.vehicle_log_path) == []
+    # the check can fail: the same run judged against a 15 s timeout is 10 s early
+    late = tmp_path / "late.toml"
+    late.write_text(sc.read_text().replace("FS_GCS_TIMEOUT = 5.0", "FS_GCS_TIMEOUT = 15.0"))
+    failures = check_failsafe([system.tlog_path], str(late), system.trace_path, system.vehicle_log_path)
+    assert len(failures) == 1 and "surface entered" in failures[0]
+
+
 class Capture:
     """A link that keeps what the node sends."""
 
