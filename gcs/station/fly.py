@@ -148,7 +148,7 @@ def fly(transport: str, scenario: Scenario, out_dir: Path, sysid: int = mm.VEHIC
     """
     from cagetrack.link import Inbox, open_links
     from gcs.recordings.tlog import TlogWriter
-    from gcs.station.node import GcsNode
+    from gcs.station.node import LINK_PRIORITY, GcsNode
 
     out_dir.mkdir(parents=True, exist_ok=True)
     n = next_recording(out_dir)
@@ -157,7 +157,7 @@ def fly(transport: str, scenario: Scenario, out_dir: Path, sysid: int = mm.VEHIC
     last_t_s = (scenario.steps - 1) * scenario.dt_s
     stop = StopFlag()
     stop.install()
-    inbox = Inbox()
+    inbox = Inbox(LINK_PRIORITY)
     ids = (mm.GCS_SYSID, mm.GCS_COMPID)
     # the recorder's writer: flushed and fsynced every 0.25 s (a killed station keeps its
     # record up to then, which the restart check relies on), never over an existing file

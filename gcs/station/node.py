@@ -45,6 +45,12 @@ from gcs.station.relay import CageRelay
 mav = mm.mav
 log = logging.getLogger("gcs")
 
+#: Link priority of the ground station's inbox: the vehicle's frames before the cage readings it
+#: relays. In lockstep the vehicle steps only when a relayed setpoint comes, so relaying after its
+#: telemetry is taken keeps the telemetry queue one step long; relaying first let a lockstep run
+#: outpace a busy station until the bounded queue dropped telemetry.
+LINK_PRIORITY = ("ground", "cage")
+
 
 class GcsNode:
     """The ground station's loop (see the module docstring)."""
@@ -283,7 +289,7 @@ def serve(transport: str, sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, st
 
     stop = StopFlag()
     stop.install()
-    inbox = Inbox(("cage", "ground"))  # the cage readings (the vehicle's setpoints) first
+    inbox = Inbox(LINK_PRIORITY)
     ids = (mm.GCS_SYSID, mm.GCS_COMPID)
     links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides)
     writer = None

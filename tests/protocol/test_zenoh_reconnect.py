@@ -13,7 +13,7 @@ import pytest
 from pymavlink import mavutil
 
 from cagetrack.app.simulate import run_scenario
-from cagetrack.scenario import load_scenario
+from cagetrack.scenario import SCENARIO_DIR, load_scenario
 from gcs.station.demo import read_trace
 from gcs.station.launch import free_port, start_system, stop_processes
 
@@ -55,7 +55,12 @@ def test_traffic_resumes_after_router_restart(tmp_path, systems):
     router_log = tmp_path / "router.log"
     router = start_router(port, router_log)
     try:
-        system = start_system(f"zenoh:tcp/127.0.0.1:{port}?listen=0", tmp_path, "sea-trial")
+        # the transport is on trial, not the failsafe: a vehicle set to fly on without its ground station
+        # (zenoh's reconnect back-off can keep the station away longer than FS_GCS_TIMEOUT)
+        scenario = tmp_path / "sea-trial-ride-through.toml"
+        scenario.write_text((SCENARIO_DIR / "sea-trial.toml").read_text().replace(
+            "[params]", "[params]\nFS_GCS_ENABLE = 0\nFS_SP_PREDICT_S = 600.0", 1))
+        system = start_system(f"zenoh:tcp/127.0.0.1:{port}?listen=0", tmp_path, str(scenario))
         systems.append(system)
         # a condition with a guard: raises (naming the logs) on a hang or if the station exits first
         system.wait_event(lambda e: e["event"] == "statustext" and "handoff" in e["text"], 300,
