@@ -340,6 +340,59 @@ def test_a_cut_ground_link_surfaces_the_vehicle_within_the_timeout_and_it_rises(
     assert len(failures) == 1 and "surface entered" in failures[0]
 
 
+@pytest.mark.timeout(300)
+def test_a_frozen_depth_sensor_surfaces_within_fs_frozen_s_on_the_truth(tmp_path, systems):
+    """Lockstep, three processes: the depth sensor freezes at 4 s while the vehicle dives from 2 m to 3 m; SURFACE
+    comes FS_FROZEN_S (2 s) later, within a step, every step is answered, and the blind ascent turns the true
+    depth round: deepest within 0.5 m of where it was caught, rising at the end."""
+    from gcs.station.demo import read_trace
+    from gcs.station.launch import start_system, transport_string
+
+    sc = _scenario(tmp_path / "frozen.toml", '[[faults]]\nkind = "sensor_frozen"\nat_s = 4.0\n', 20.0)
+    system = start_system(transport_string("udp"), tmp_path / "run", str(sc), gcs=False)
+    systems.append(system)
+    assert system.wait_sim(240.0) == 0, system.log_path("sim").read_text()[-3000:]
+    system.close(3.0)
+    t, modes = _vehicle_log(system.vehicle_log_path)
+    surface = t[[m == "surface" for m in modes]]
+    assert surface.size, system.log_path("agent").read_text()[-3000:]
+    assert 4.0 + 2.0 - 0.125 <= surface[0] <= 4.0 + 2.0 + 0.25
+    tr = read_trace(system.trace_path)
+    ts, depth = np.asarray(tr["t_s"], dtype=float), np.asarray(tr["depth_m"], dtype=float)
+    assert not np.any(np.asarray(tr["late"], dtype=bool))  # the planes were never left unattended
+    # blind from the frozen value on, the ascent is planned from the last trusted state (at the freeze) while the
+    # vehicle was still diving: it checks the dive within half a metre and is rising at the end, slowly
+    # (about 0.05 m/s here; see docs/safety.md)
+    k0 = int(np.searchsorted(ts, surface[0]))
+    after = depth[k0:]
+    assert after.max() < depth[k0] + 0.5
+    assert depth[-1] < after.max() - 0.25
+    assert np.all(np.diff(depth[-40:]) < 0)  # still rising over the last 5 s
+
+
+@pytest.mark.timeout(300)
+def test_nan_depth_never_leaves_the_planes_unattended_on_the_truth(tmp_path, systems):
+    """Lockstep, three processes: the depth reads NaN from 5 to 6 s; every step is answered (no step held over by
+    the sim bridge), SURFACE comes at the first NaN step and the true depth rises from there."""
+    from gcs.station.demo import read_trace
+    from gcs.station.launch import start_system, transport_string
+
+    sc = _scenario(tmp_path / "nan.toml", '[[faults]]\nkind = "sensor_nan"\nat_s = 5.0\nfor_s = 1.0\n', 20.0,
+                   depth_m=3.0)
+    system = start_system(transport_string("udp"), tmp_path / "run", str(sc), gcs=False)
+    systems.append(system)
+    assert system.wait_sim(240.0) == 0, system.log_path("sim").read_text()[-3000:]
+    system.close(3.0)
+    tr = read_trace(system.trace_path)
+    ts, depth = np.asarray(tr["t_s"], dtype=float), np.asarray(tr["depth_m"], dtype=float)
+    assert np.isnan(np.asarray(tr["meas_depth_m"], dtype=float)[(ts >= 5.0) & (ts < 6.0)]).all()
+    assert not np.any(np.asarray(tr["late"], dtype=bool))
+    t, modes = _vehicle_log(system.vehicle_log_path)
+    surface = t[[m == "surface" for m in modes]]
+    assert surface.size and surface[0] == pytest.approx(5.0, abs=1e-6)
+    k0 = int(np.searchsorted(ts, 5.0))
+    assert depth[-1] < depth[k0] - 0.3
+
 class Capture:
     """A link that keeps what the node sends."""
 
