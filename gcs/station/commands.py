@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import typer
@@ -117,12 +118,19 @@ def check_restart_cmd(
 ) -> None:
     """Check what a ground-station restart left: two readable recordings around a gap, the
     vehicle picked up again, and (with --trace) the vehicle tracking on through the gap."""
-    from cagetrack.node import setup_logging
     from gcs.station.fly import check_restart
 
-    setup_logging("check-restart")
+    _report_check("check-restart", lambda: check_restart(out, scenario, trace, min_gap),
+                  "restart: both recordings readable, vehicle picked up again, tracking held")
+
+
+def _report_check(name: str, check: Callable[[], list[str]], passed: str) -> None:
+    """Run a post-mission check: each failure in red and exit 1, else ``passed``; bad input exits 2."""
+    from cagetrack.node import setup_logging
+
+    setup_logging(name)
     try:
-        failures = check_restart(out, scenario, trace, min_gap)
+        failures = check()
     except CagetrackError as exc:
         fail(str(exc))
         return
@@ -130,7 +138,7 @@ def check_restart_cmd(
         err_console.print(f"[bold red]{f}[/]")
     if failures:
         raise typer.Exit(1)
-    console.print("[bold green]restart: both recordings readable, vehicle picked up again, tracking held[/]")
+    console.print(f"[bold green]{passed}[/]")
 
 
 @station_app.command("check-failsafe")
@@ -144,18 +152,7 @@ def check_failsafe_cmd(
     """Check what a cut ground link left: a gap in the ground's recording, the vehicle's own log in
     SURFACE on time (FS_GCS_TIMEOUT), the ground seeing SURFACE after the link came back, and the
     true depth rising."""
-    from cagetrack.node import setup_logging
     from gcs.station.fly import check_failsafe, recordings
 
-    setup_logging("check-failsafe")
-    try:
-        failures = check_failsafe(recordings(out), scenario, trace, vehicle_log, min_gap)
-    except CagetrackError as exc:
-        fail(str(exc))
-        return
-    for f in failures:
-        err_console.print(f"[bold red]{f}[/]")
-    if failures:
-        raise typer.Exit(1)
-    console.print("[bold green]ground link cut: failsafe surfaced on time, both recordings show it, "
-                  "the vehicle rose[/]")
+    _report_check("check-failsafe", lambda: check_failsafe(recordings(out), scenario, trace, vehicle_log, min_gap),
+                  "ground link cut: failsafe surfaced on time, both recordings show it, the vehicle rose")

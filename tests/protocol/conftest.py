@@ -20,6 +20,19 @@ def recv(m, types, timeout_s=5.0, cond=lambda msg: True):
     return None
 
 
+class Capture:
+    """A link that keeps what the node sends."""
+
+    def __init__(self) -> None:
+        self.sent: list = []
+
+    def send(self, msg) -> None:
+        self.sent.append(msg)
+
+    def send_all(self, msgs) -> None:
+        self.sent.extend(msgs)
+
+
 @pytest.fixture
 def mavutil_ground(tmp_path, systems):
     """Agent + sim bridge in real time; the agent's ground link points at a mavutil udpin: (conn, system)."""

@@ -19,6 +19,7 @@ from cagetrack import messages as mm
 from cagetrack.modes import Mode
 from cagetrack.vehicle import design_model, load_coefficients
 from gcs.station.launch import free_port, stop_processes
+from tests.protocol.conftest import Capture
 
 DT_S = 0.125
 mav = mm.mav
@@ -392,19 +393,6 @@ def test_nan_depth_never_leaves_the_planes_unattended_on_the_truth(tmp_path, sys
     assert surface.size and surface[0] == pytest.approx(5.0, abs=1e-6)
     k0 = int(np.searchsorted(ts, 5.0))
     assert depth[-1] < depth[k0] - 0.3
-
-class Capture:
-    """A link that keeps what the node sends."""
-
-    def __init__(self) -> None:
-        self.sent: list = []
-
-    def send(self, msg) -> None:
-        self.sent.append(msg)
-
-    def send_all(self, msgs) -> None:
-        self.sent.extend(msgs)
-
 
 def _node(lockstep: bool = False):
     from vehicle_agent.core import VehicleCore

@@ -20,6 +20,7 @@ from cagetrack import messages as mm
 from cagetrack.modes import Mode
 from gcs.station.demo import read_trace
 from gcs.station.launch import free_port, stop_processes
+from tests.protocol.conftest import Capture
 from vehicle_agent.core import VehicleCore
 from vehicle_agent.node import AgentNode
 
@@ -51,19 +52,6 @@ def step_frames(k: int, bad: tuple[str, float] | None = None) -> list:
 BAD = [("depth", math.nan), ("depth", math.inf), ("depth", -math.inf), ("pitch_rate", math.nan),
        ("pitch", math.nan), ("depth_rate", math.inf)]
 BAD_IDS = [f"{f}={v}" for f, v in BAD]
-
-
-class Capture:
-    """A link that keeps what the node sends."""
-
-    def __init__(self) -> None:
-        self.sent: list = []
-
-    def send(self, msg) -> None:
-        self.sent.append(msg)
-
-    def send_all(self, msgs) -> None:
-        self.sent.extend(msgs)
 
 
 @pytest.mark.parametrize("bad", BAD, ids=BAD_IDS)
