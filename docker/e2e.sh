@@ -218,18 +218,24 @@ health_s="${health_s%, }}"
 [ "$health_s" = "}" ] && health_s="{}"
 for p in "${probes[@]}"; do start_svc "$p"; done
 
+# Wait (within the deadline, while the ground station runs) for the ground station's handoff
+# event; true once it came.
+wait_handoff() {
+  local ev="$results/mission/events-01.jsonl"
+  while [ "$(date +%s)" -lt "$deadline" ] && ! grep -q '"text": "handoff' "$ev" 2>/dev/null; do
+    [ "$(state mission-runner Status)" = running ] || break
+    sleep 0.5
+  done
+  grep -q '"text": "handoff' "$ev" 2>/dev/null
+}
+
 # gcs-restart: once the vehicle has handed off to cage tracking and settled (the handoff
 # event + --settle S of wall time; real time, so wall = mission time), stop the ground
 # station's container for $gap_s s, then start the same container again.
 restart_json=null
 if [ "$started" -eq 1 ] && [ "$case_name" = gcs-restart ]; then
   settle_wait="${CAGETRACK_RESTART_AFTER_HANDOFF_S:-32}"
-  ev="$results/mission/events-01.jsonl"
-  while [ "$(date +%s)" -lt "$deadline" ] && ! grep -q '"text": "handoff' "$ev" 2>/dev/null; do
-    [ "$(state mission-runner Status)" = running ] || break
-    sleep 0.5
-  done
-  if grep -q '"text": "handoff' "$ev" 2>/dev/null; then
+  if wait_handoff; then
     sleep "$settle_wait"
     ts=$(date +%s.%N)
     log "stopping the ground station (mission-runner) for ${gap_s} s"
@@ -251,13 +257,8 @@ fi
 # missing ground heartbeats.
 disconnect_json=null
 if [ "$started" -eq 1 ] && [ "$case_name" = gcs-disconnect ]; then
-  ev="$results/mission/events-01.jsonl"
   net="${CAGETRACK_PROJECT}_ground"
-  while [ "$(date +%s)" -lt "$deadline" ] && ! grep -q '"text": "handoff' "$ev" 2>/dev/null; do
-    [ "$(state mission-runner Status)" = running ] || break
-    sleep 0.5
-  done
-  if grep -q '"text": "handoff' "$ev" 2>/dev/null; then
+  if wait_handoff; then
     sleep "${CAGETRACK_DISCONNECT_AFTER_HANDOFF_S:-8}"
     ts=$(date +%s.%N)
     log "disconnecting the ground station (mission-runner) from $net for ${gap_s} s"
