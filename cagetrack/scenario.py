@@ -60,7 +60,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from cagetrack.cage import CageMotion
+from cagetrack.cage import CageModel, CageMotion, JonswapCage
 from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError
 from cagetrack.faults import CHANNELS, FAULT_KINDS, FAULT_LINKS, LINK_KINDS, NEEDS_VALUE, Fault
 from cagetrack.modes import Mode
@@ -191,6 +191,19 @@ def _cage_default(name: str) -> float:
     return default
 
 
+def _jonswap_default(name: str) -> Any:
+    """JonswapCage's own default."""
+    return {f.name: f.default for f in dataclasses.fields(JonswapCage)}[name]
+
+
+CAGE_MODELS = ("sine", "jonswap")
+#: The [cage] keys only one model takes.
+CAGE_MODEL_KEYS = {"sine": ("amplitude_m", "period_s", "phase_rad", "period_drift_s_per_min"),
+                   "jonswap": ("hs_m", "tp_s", "gamma", "seed", "harmonics")}
+#: The shortest period a drifting sine cage may reach during the run.
+MIN_DRIFTED_PERIOD_S = 1.0
+
+
 _DT_REASON = (f"the vehicle's controllers are discretised at {CONTROL_DT_S:g} s and the HIL link runs at 8 Hz; "
               "another step would fly an internal model of the wrong cage period")
 
@@ -211,11 +224,28 @@ SCHEMA: dict[str, Table] = {
                               "planes lag (Appendix C): applied += tau (command - applied) per step; none: no lag",
                               minimum=0.0, maximum=1.0, above=True),
     }),
-    "cage": Table("the cage's heave: mean + amplitude sin(2 pi t / period + phase) (cagetrack.cage.CageMotion)", {
+    "cage": Table("the cage's heave, the truth the sim flies (cagetrack.cage; docs/at-sea.md): model \"sine\" is "
+                  "mean + amplitude sin(phi(t) + phase), phi = 2 pi int dt / T(t), T(t) = period + drift t / 60; "
+                  "model \"jonswap\" is mean + a sum of harmonics drawn from a JONSWAP spectrum", {
+        "model": Key("str", "sine", "-", "the heave model", choices=CAGE_MODELS),
         "mean_m": Key("float", _cage_default("mean_m"), "m", "mean cage depth (down positive)"),
-        "amplitude_m": Key("float", _cage_default("amplitude_m"), "m", "heave amplitude", minimum=0.0),
-        "period_s": Key("float", _cage_default("period_s"), "s", "heave period", minimum=0.0, above=True),
-        "phase_rad": Key("float", _cage_default("phase_rad"), "rad", "heave phase at t = 0"),
+        "amplitude_m": Key("float", _cage_default("amplitude_m"), "m", "sine: heave amplitude", minimum=0.0),
+        "period_s": Key("float", _cage_default("period_s"), "s", "sine: heave period (at t = 0)",
+                        minimum=0.0, above=True),
+        "phase_rad": Key("float", _cage_default("phase_rad"), "rad", "sine: heave phase at t = 0"),
+        "period_drift_s_per_min": Key("float", _cage_default("period_drift_s_per_min"), "s/min",
+                                      "sine: the period changes linearly at this rate (depth stays continuous); "
+                                      "it must stay >= 1 s over the run", minimum=-60.0, maximum=60.0),
+        "hs_m": Key("float", None, "m", "jonswap (required): significant wave height, 4 x the heave's standard "
+                    "deviation", minimum=0.0, maximum=20.0, default_text="required (jonswap)"),
+        "tp_s": Key("float", None, "s", "jonswap (required): the spectrum's peak period", minimum=2.0, maximum=60.0,
+                    default_text="required (jonswap)"),
+        "gamma": Key("float", _jonswap_default("gamma"), "-", "jonswap: peak enhancement factor (DNV: 1 to 7)",
+                     minimum=1.0, maximum=7.0),
+        "seed": Key("int", _jonswap_default("seed"), "-", "jonswap: seeds the harmonics' phases (the same seed, "
+                    "the same sea)", minimum=0),
+        "harmonics": Key("int", _jonswap_default("harmonics"), "-", "jonswap: number of harmonics summed",
+                         minimum=16, maximum=2000),
     }),
     "control": Table("what the vehicle flies (vehicle_agent.scenario_program)", {
         "mode": Key("str", "mission", "-", "the mode flown from t = 0", choices=tuple(MODES)),
@@ -283,7 +313,7 @@ class Scenario:
     truth: str = "aries"
     design: str = "aries"
     initial_depth_m: float = 0.0
-    cage: CageMotion = field(default_factory=CageMotion)
+    cage: CageModel = field(default_factory=CageMotion)
     mode: Mode = Mode.MISSION
     follow_cage: bool = False
     depth_schedule: list[tuple[float, float]] = field(default_factory=list)
@@ -575,9 +605,41 @@ def _cross_rules(values: dict[str, dict[str, Any]]) -> list[CagetrackError]:
     elif repeat is not None and repeat <= schedule[-1][0]:
         problems.append(CagetrackError(f"control.depth_schedule_repeat_s ({repeat:g} s) must be after the "
                                        f"schedule's last time ({schedule[-1][0]:g} s)"))
+    problems += _cage_rules(values.get("cage", {}), values.get("scenario", {}).get(
+        "duration_s", SCHEMA["scenario"].keys["duration_s"].default))
     for i, entry in enumerate(values.get("faults", {}).get("entries", [])):
         problems += _fault_rules(f"faults[{i}]", entry)
     return problems
+
+
+def _cage_rules(cage: dict[str, Any], duration_s: float) -> list[CagetrackError]:
+    """The [cage] keys belong to its model; a jonswap sea needs hs_m and tp_s; a shortening drift keeps the
+    period >= :data:`MIN_DRIFTED_PERIOD_S` over the run."""
+    model = cage.get("model", "sine")
+    problems = []
+    for other, keys in CAGE_MODEL_KEYS.items():
+        if other != model:
+            problems += [CagetrackError(f'cage.{k} belongs to cage.model = "{other}", not "{model}"')
+                         for k in keys if k in cage]
+    if model == "jonswap":
+        problems += [CagetrackError(f'cage.model = "jonswap" needs cage.{k}') for k in ("hs_m", "tp_s")
+                     if k not in cage]
+    drift = cage.get("period_drift_s_per_min", 0.0)
+    period = cage.get("period_s", _cage_default("period_s"))
+    end_period = period + drift * duration_s / 60.0
+    if model == "sine" and drift < 0 and end_period < MIN_DRIFTED_PERIOD_S:
+        problems.append(OutOfRangeError(f"cage.period_drift_s_per_min = {drift:g} s/min takes the period from "
+                                        f"{period:g} s to {end_period:g} s in {duration_s:g} s; it must stay "
+                                        f">= {MIN_DRIFTED_PERIOD_S:g} s"))
+    return problems
+
+
+def _cage(cage: dict[str, Any]) -> CageModel:
+    """The cage model of an accepted [cage] table."""
+    keys = {k: v for k, v in cage.items() if k != "model"}
+    if cage.get("model", "sine") == "jonswap":
+        return JonswapCage(**keys)
+    return CageMotion(**keys)
 
 
 def _fault_rules(where: str, entry: dict[str, Any]) -> list[CagetrackError]:
@@ -686,7 +748,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     sensors = values.get("sensors", {})
     lag, repeat = get("vehicle", "planes_lag_tau"), get("control", "depth_schedule_repeat_s")
     try:
-        cage = CageMotion(**values.get("cage", {}))
+        cage = _cage(values.get("cage", {}))
     except CagetrackError as exc:  # the schema's ranges should have caught it already
         raise _refuse(path, [exc]) from exc
     return Scenario(

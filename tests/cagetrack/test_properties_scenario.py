@@ -12,8 +12,9 @@ import pytest
 from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
+from cagetrack.cage import JonswapCage
 from cagetrack.errors import CagetrackError
-from cagetrack.scenario import MODES, SCHEMA, Key, load_scenario
+from cagetrack.scenario import CAGE_MODEL_KEYS, MODES, SCHEMA, Key, load_scenario
 from tests.toml_text import toml
 
 FAST = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow,
@@ -84,7 +85,21 @@ def valid_table(name: str) -> st.SearchStrategy[dict[str, Any]]:
 
 
 def keep_rules(doc: dict[str, Any]) -> dict[str, Any]:
-    """``doc`` made to keep the rules between keys (schedule needs depth_hold, no follow_cage, repeat after it)."""
+    """``doc`` made to keep the rules between keys (schedule needs depth_hold, no follow_cage, repeat after it;
+    the [cage] keys of its model only, a jonswap sea with Hs and Tp, a drift that keeps the period >= 1 s)."""
+    cage = doc.get("cage")
+    if cage is not None:
+        model = cage.get("model", "sine")
+        for other, keys in CAGE_MODEL_KEYS.items():
+            for k in keys if other != model else ():
+                cage.pop(k, None)
+        if model == "jonswap":
+            cage.setdefault("hs_m", 0.5)
+            cage.setdefault("tp_s", 12.0)
+        duration = doc.get("scenario", {}).get("duration_s", 150.0)
+        period, drift = cage.get("period_s", 20.0), cage.get("period_drift_s_per_min", 0.0)
+        if drift < 0 and period + drift * duration / 60.0 < 1.0:
+            cage.pop("period_drift_s_per_min", None)
     ctl = doc.get("control")
     if ctl is None:
         return doc
@@ -162,6 +177,11 @@ FIELDS = {
 def shown(sc: Any, table: str, key: str) -> Any:
     """The value the Scenario holds for ``table.key``."""
     if table == "cage":
+        model = "jonswap" if isinstance(sc.cage, JonswapCage) else "sine"
+        if key == "model":
+            return model
+        if any(key in keys for other, keys in CAGE_MODEL_KEYS.items() if other != model):
+            return SCHEMA["cage"].keys[key].default  # the other model's key: not flown
         return getattr(sc.cage, key)
     if table == "params":
         return sc.params[key]

@@ -231,8 +231,15 @@ def test_schema_defaults_are_the_scenario_defaults():
     for (table, key), name in mapping.items():
         assert SCHEMA[table].keys[key].default == default(name), f"{table}.{key}"
     assert Mode[SCHEMA["control"].keys["mode"].default.upper()] is default("mode")
-    cage = CageMotion()
-    assert {k: s.default for k, s in SCHEMA["cage"].keys.items()} == dataclasses.asdict(cage)
+    from cagetrack.cage import JonswapCage
+    from cagetrack.scenario import CAGE_MODEL_KEYS
+
+    cage = SCHEMA["cage"].keys
+    sine = {k for k in cage if k not in CAGE_MODEL_KEYS["jonswap"] and k != "model"}
+    assert {k: cage[k].default for k in sine} == dataclasses.asdict(CageMotion())
+    jonswap = {f.name: f.default for f in dataclasses.fields(JonswapCage)}
+    assert {k: cage[k].default for k in CAGE_MODEL_KEYS["jonswap"] if cage[k].default is not None} == {
+        k: v for k, v in jonswap.items() if k in ("gamma", "seed", "harmonics")}
 
 
 def test_sensor_keys_are_the_simulators_channels():
@@ -337,3 +344,43 @@ def test_faults_as_a_plain_table_is_refused(tmp_path):
 def test_the_second_bad_entry_is_named_by_its_index(tmp_path):
     """Problems in a later entry name that entry's index."""
     assert "faults[1].kind" in refused(tmp_path, '[[faults]]\nkind = "sensor_nan"\n[[faults]]\nkind = "x"\n')
+
+
+def test_cage_models_load(tmp_path):
+    """[cage] model = "sine" (the default, with a drift) and "jonswap" load into the cage models the sim flies."""
+    from cagetrack.cage import JonswapCage
+
+    assert loads(tmp_path, "[cage]\nperiod_drift_s_per_min = 0.5\n").cage == CageMotion(3.0, 0.5, 20.0, 0.0, 0.5)
+    sc = loads(tmp_path, '[cage]\nmodel = "jonswap"\nmean_m = 4.0\nhs_m = 0.5\ntp_s = 12\nseed = 3\n')
+    assert sc.cage == JonswapCage(4.0, 0.5, 12.0, 3.3, 3, 200)
+
+
+@pytest.mark.parametrize("text, reason", [
+    ('[cage]\nmodel = "jonswp"\n', 'cage.model = "jonswp" is not one of sine, jonswap; did you mean "jonswap"?'),
+    ('[cage]\nmodel = "jonswap"\nhs_m = 0.5\n', 'cage.model = "jonswap" needs cage.tp_s'),
+    ('[cage]\nmodel = "jonswap"\nhs_m = 0.5\ntp_s = 12.0\nperiod_s = 12.0\n',
+     'cage.period_s belongs to cage.model = "sine", not "jonswap"'),
+    ('[cage]\nhs_m = 0.5\n', 'cage.hs_m belongs to cage.model = "jonswap", not "sine"'),
+    ('[cage]\nmodel = "jonswap"\nhs_m = 0.5\ntp_s = 12.0\ngamma = 0.5\n', "cage.gamma = 0.5 must be in [1, 7]"),
+    ('[cage]\nmodel = "jonswap"\nhs_m = 0.5\ntp_s = 1.0\n', "cage.tp_s = 1 s must be in [2, 60] s"),
+    ('[cage]\nmodel = "jonswap"\nhs_m = "0.5"\ntp_s = 12.0\n', 'cage.hs_m = "0.5" must be a number, not a string'),
+    ('[cage]\nmodel = "jonswap"\nhs_m = 0.5\ntp_s = 12.0\nseed = 1.5\n', "cage.seed = 1.5 must be an integer"),
+    ("[scenario]\nduration_s = 150\n[cage]\nperiod_s = 10.0\nperiod_drift_s_per_min = -4.0\n",
+     "takes the period from 10 s to 0 s in 150 s; it must stay >= 1 s"),
+])
+def test_cage_model_keys_refused_with_the_reason(tmp_path, text, reason):
+    """A wrong model, a key of the other model, a missing Hs/Tp, a bad kind or range, a drift to no period: refused."""
+    assert reason in refused(tmp_path, text)
+
+
+def test_trace_cage_column_is_the_models_true_depth(tmp_path):
+    """The in-process trace's cage_m is the true cage depth of a jonswap and a drifting sine cage, step by step."""
+    import numpy as np
+
+    from cagetrack.app.simulate import run_scenario
+
+    for cage in ('model = "jonswap"\nhs_m = 0.6\ntp_s = 12\nseed = 9', "period_s = 12\nperiod_drift_s_per_min = 3"):
+        sc = loads(tmp_path, f'[scenario]\nduration_s = 20\n[control]\nmode = "cage_tracking"\n[cage]\n{cage}\n')
+        tr = run_scenario(sc)
+        np.testing.assert_array_equal(tr.cage_m, [sc.cage.depth_m(t) for t in tr.t_s])
+        np.testing.assert_array_equal(tr.error_m, tr.depth_m - tr.cage_m)
