@@ -94,7 +94,8 @@ def jonswap_spectrum(omega_rad_s: np.ndarray, hs_m: float, tp_s: float, gamma: f
     wp = 2.0 * np.pi / tp_s
     sigma = np.where(w <= wp, 0.07, 0.09)
     pm = 5.0 / 16.0 * hs_m**2 * wp**4 * w**-5.0 * np.exp(-1.25 * (wp / w) ** 4)
-    return (1.0 - 0.287 * np.log(gamma)) * pm * gamma ** np.exp(-((w - wp) ** 2) / (2.0 * sigma**2 * wp**2))
+    peak = gamma ** np.exp(-((w - wp) ** 2) / (2.0 * sigma**2 * wp**2))
+    return np.asarray((1.0 - 0.287 * math.log(gamma)) * pm * peak, dtype=float)
 
 
 @dataclass(frozen=True)
