@@ -21,6 +21,7 @@ Example (``scenarios/sea-trial.toml``)::
     design = "aries"           # controller design coefficients
     initial_depth_m = 0.0
     planes_lag_tau = 0.5       # optional planes actuator lag (Appendix C); default none
+    heave_force_bias_N = 0.0   # truth: net vertical force, positive down (heavy)
     [cage]
     mean_m = 3.0
     amplitude_m = 0.5
@@ -223,6 +224,11 @@ SCHEMA: dict[str, Table] = {
         "planes_lag_tau": Key("float", None, "-",
                               "planes lag (Appendix C): applied += tau (command - applied) per step; none: no lag",
                               minimum=0.0, maximum=1.0, above=True),
+        "heave_force_bias_N": Key("float", 0.0, "N", "steady net vertical force on the truth plant, positive down "
+                                  "(heavy), e.g. a buoyancy error (sim_bridge.plant.LinearPlant)",
+                                  minimum=-5000.0, maximum=5000.0),
+        "pitch_moment_bias_Nm": Key("float", 0.0, "N m", "steady pitch moment on the truth plant, positive nose up",
+                                    minimum=-5000.0, maximum=5000.0),
     }),
     "cage": Table("the cage's heave, the truth the sim flies (cagetrack.cage; docs/at-sea.md): model \"sine\" is "
                   "mean + amplitude sin(phi(t) + phase), phi = 2 pi int dt / T(t), T(t) = period + drift t / 60; "
@@ -319,6 +325,8 @@ class Scenario:
     depth_schedule: list[tuple[float, float]] = field(default_factory=list)
     depth_schedule_repeat_s: float | None = None
     planes_lag_tau: float | None = None
+    heave_force_bias_N: float = 0.0
+    pitch_moment_bias_Nm: float = 0.0
     planes_dither_rad: float = 0.0
     planes_dither_hold_s: float = 1.0
     params: dict[str, float] = field(default_factory=dict)
@@ -765,6 +773,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         depth_schedule=list(get("control", "depth_schedule")),
         depth_schedule_repeat_s=None if repeat is None else float(repeat),
         planes_lag_tau=None if lag is None else float(lag),
+        heave_force_bias_N=float(get("vehicle", "heave_force_bias_N")),
+        pitch_moment_bias_Nm=float(get("vehicle", "pitch_moment_bias_Nm")),
         planes_dither_rad=float(get("control", "planes_dither_rad")),
         planes_dither_hold_s=float(get("control", "planes_dither_hold_s")),
         params=dict(values.get("params", {})),

@@ -78,7 +78,8 @@ class SimNode:
         self.peer_timeout_s = peer_timeout_s
         # the planes actuator (and its lag, if the scenario has one) is the plant's
         self.plant = LinearPlant(load_coefficients(scenario.truth), scenario.dt_s, scenario.initial_depth_m,
-                                 scenario.planes_lag_tau)
+                                 scenario.planes_lag_tau, scenario.heave_force_bias_N,
+                                 scenario.pitch_moment_bias_Nm)
         self.sensors = SensorModel(scenario.noise, scenario.seed)
         self.trace = TraceBuilder(unknown=VEHICLE_COLUMNS)  # the vehicle's internals are the agent's
         self.late_steps = 0

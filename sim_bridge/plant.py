@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from cagetrack.errors import OutOfRangeError, require_finite
-from cagetrack.vehicle import VehicleCoefficients, full_model
+from cagetrack.vehicle import LinearModel, VehicleCoefficients, full_model, mass_matrices
 
 
 class LinearPlant:
@@ -23,11 +23,24 @@ class LinearPlant:
         If given, the planes actuator lags the command as Appendix C models it:
         ``applied(k) = (1 - tau) applied(k-1) + tau command(k-1)`` (tau = 0.5 in the
         thesis). None (default): the command is applied at once, held over the step.
+    heave_force_bias_N : float
+        A steady net vertical force on the vehicle, positive down (heavy: weight above
+        buoyancy), e.g. a trim error. It enters eq 36 as a force on the heave equation,
+        ``M xdot = A x + B delta + (F, Mb, 0, 0)``: the heave row's right-hand side gains
+        ``F`` beside ``Zw w + (m U + Zq) q + Zdpl delta``, the pitch row ``Mb``. So the
+        continuous input matrix of the biases is ``M^-1 [e1 e2]`` (the same ``M^-1`` that
+        makes ``Bs`` of eq 52 from ``B``): a newton gives ``(M^-1)[0, 0]`` m/s^2 of heave
+        acceleration and, through the added-mass coupling ``Mw_dot``, ``(M^-1)[1, 0]``
+        rad/s^2 of pitch acceleration. Discretised exactly (ZOH, constant over the step).
+    pitch_moment_bias_Nm : float
+        A steady pitch moment, positive nose up (the sense of theta), e.g. a trim moment.
     """
 
     def __init__(self, coeffs: VehicleCoefficients, dt_s: float = 0.125, depth_m: float = 0.0,
-                 planes_lag_tau: float | None = None) -> None:
-        require_finite(dt_s=dt_s, depth_m=depth_m)
+                 planes_lag_tau: float | None = None, heave_force_bias_N: float = 0.0,
+                 pitch_moment_bias_Nm: float = 0.0) -> None:
+        require_finite(dt_s=dt_s, depth_m=depth_m, heave_force_bias_N=heave_force_bias_N,
+                       pitch_moment_bias_Nm=pitch_moment_bias_Nm)
         if planes_lag_tau is not None:
             require_finite(planes_lag_tau=planes_lag_tau)
             if not 0.0 < planes_lag_tau <= 1.0:
@@ -39,6 +52,9 @@ class LinearPlant:
         self.model = full_model(coeffs)
         self.Ad, self.Bd = self.model.discretize(dt_s)
         self._Bd = self.Bd.ravel()
+        self.heave_force_bias_N = heave_force_bias_N
+        self.pitch_moment_bias_Nm = pitch_moment_bias_Nm
+        self._bias_step = bias_step(coeffs, dt_s, heave_force_bias_N, pitch_moment_bias_Nm)
         self.x = np.array([0.0, 0.0, 0.0, depth_m])
         self.t_s = 0.0
         self.steps = 0
@@ -67,5 +83,30 @@ class LinearPlant:
             self.x = self.Ad @ self.x + self._Bd * self.applied_planes_rad
             tau = self.planes_lag_tau
             self.applied_planes_rad = (1.0 - tau) * self.applied_planes_rad + tau * planes_rad
+        if self._bias_step is not None:  # added only when set: the unbiased plant stays bit for bit as it was
+            self.x = self.x + self._bias_step
         self.steps += 1
         self.t_s = self.steps * self.dt_s
+
+
+def bias_input_matrix(coeffs: VehicleCoefficients) -> np.ndarray:
+    """``M^-1 [e1 e2]``: the state derivative per newton of heave force and per N m of pitch moment.
+
+    Returns
+    -------
+    ndarray, shape (4, 2)
+        Columns: heave force (N, positive down), pitch moment (N m, positive nose up).
+    """
+    M, _, _ = mass_matrices(coeffs)
+    return np.asarray(np.linalg.solve(M, np.eye(4)[:, :2]))
+
+
+def bias_step(coeffs: VehicleCoefficients, dt_s: float, heave_force_bias_N: float,
+              pitch_moment_bias_Nm: float) -> np.ndarray | None:
+    """The state increment per step of constant biases (ZOH), shape (4,); None without a bias."""
+    if heave_force_bias_N == 0.0 and pitch_moment_bias_Nm == 0.0:
+        return None
+    full = full_model(coeffs)
+    forcing = bias_input_matrix(coeffs) @ np.array([heave_force_bias_N, pitch_moment_bias_Nm])
+    _, Bd = LinearModel(A=full.A, B=forcing.reshape(4, 1), C=full.C, states=full.states).discretize(dt_s)
+    return np.asarray(Bd).ravel()

@@ -42,7 +42,8 @@ class Trace(trace.Trace):
 def run_scenario(scenario: Scenario | str | Path) -> Trace:
     """Run a scenario in process and return its trace."""
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-    plant = LinearPlant(load_coefficients(sc.truth), sc.dt_s, sc.initial_depth_m, sc.planes_lag_tau)
+    plant = LinearPlant(load_coefficients(sc.truth), sc.dt_s, sc.initial_depth_m, sc.planes_lag_tau,
+                        sc.heave_force_bias_N, sc.pitch_moment_bias_Nm)
     sensors = SensorModel(sc.noise, sc.seed)
     vehicle = StepRunner.for_scenario(sc, start_reason=f"scenario {sc.name} start")
     n = sc.steps

@@ -163,6 +163,8 @@ FIELDS = {
     ("vehicle", "truth"): lambda sc: sc.truth, ("vehicle", "design"): lambda sc: sc.design,
     ("vehicle", "initial_depth_m"): lambda sc: sc.initial_depth_m,
     ("vehicle", "planes_lag_tau"): lambda sc: sc.planes_lag_tau,
+    ("vehicle", "heave_force_bias_N"): lambda sc: sc.heave_force_bias_N,
+    ("vehicle", "pitch_moment_bias_Nm"): lambda sc: sc.pitch_moment_bias_Nm,
     ("control", "mode"): lambda sc: next(k for k, m in MODES.items() if m is sc.mode),
     ("control", "follow_cage"): lambda sc: sc.follow_cage,
     ("control", "depth_schedule"): lambda sc: [list(s) for s in sc.depth_schedule],

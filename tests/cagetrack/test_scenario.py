@@ -223,6 +223,8 @@ def test_schema_defaults_are_the_scenario_defaults():
     mapping = {("scenario", "title"): "title", ("scenario", "duration_s"): "duration_s", ("scenario", "dt_s"): "dt_s",
                ("vehicle", "truth"): "truth", ("vehicle", "design"): "design",
                ("vehicle", "initial_depth_m"): "initial_depth_m", ("vehicle", "planes_lag_tau"): "planes_lag_tau",
+               ("vehicle", "heave_force_bias_N"): "heave_force_bias_N",
+               ("vehicle", "pitch_moment_bias_Nm"): "pitch_moment_bias_Nm",
                ("control", "follow_cage"): "follow_cage", ("control", "depth_schedule"): "depth_schedule",
                ("control", "depth_schedule_repeat_s"): "depth_schedule_repeat_s",
                ("control", "planes_dither_rad"): "planes_dither_rad",
