@@ -281,6 +281,14 @@ SCHEMA: dict[str, Table] = {
         "pitch_rate_rad_s": Key("float", 0.0, "rad/s", "pitch-rate noise", minimum=0.0),
         "seed": Key("int", 0, "-", "noise seed (runs repeat); also seeds the test signal", minimum=0),
     }),
+    "link": Table("the cage-setpoint path's truth impairment (cagetrack.setpoint_link; docs/at-sea.md): every cage "
+                  "reading, in process and from the sim bridge's cage link, is delayed and may be lost", {
+        "setpoint_latency_s": Key("float", 0.0, "s", "delay from the cage's measurement to its reading leaving for "
+                                  "the vehicle (sim time; released at the next step at or after it)",
+                                  minimum=0.0, maximum=10.0),
+        "setpoint_loss": Key("float", 0.0, "-", "probability that a cage reading is lost", minimum=0.0, maximum=1.0),
+        "seed": Key("int", 0, "-", "seeds the loss draws (runs repeat)", minimum=0),
+    }),
     "thesis": Table("what the thesis reports, for the reproduction report", {
         "figure": Key("str", "", "-", "the thesis figure or table reproduced"),
         "reports": Key("str", "", "-", "what the thesis says it shows"),
@@ -337,6 +345,9 @@ class Scenario:
     thesis_reports: str = ""
     expect: dict[str, Any] = field(default_factory=dict)
     faults: tuple[Fault, ...] = ()
+    setpoint_latency_s: float = 0.0
+    setpoint_loss: float = 0.0
+    link_seed: int = 0
 
     @property
     def steps(self) -> int:
@@ -785,6 +796,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         thesis_reports=get("thesis", "reports"),
         expect=dict(values.get("expect", {})),
         faults=_faults(values),
+        setpoint_latency_s=float(get("link", "setpoint_latency_s")),
+        setpoint_loss=float(get("link", "setpoint_loss")),
+        link_seed=get("link", "seed"),
     )
 
 

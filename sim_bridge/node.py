@@ -37,6 +37,8 @@ import logging
 import time
 from pathlib import Path
 
+from pymavlink.dialects.v20.common import MAVLink_message
+
 from cagetrack import messages as mm
 from cagetrack.errors import CagetrackError
 from cagetrack.faults import Fault, InjectRefused, decode_inject
@@ -45,6 +47,7 @@ from cagetrack.link import Inbox, Link
 from cagetrack.node import Every, StopFlag
 from cagetrack.ratelimit import BadFrameMonitor
 from cagetrack.scenario import Scenario
+from cagetrack.setpoint_link import SetpointDelay
 from cagetrack.trace import VEHICLE_COLUMNS, TraceBuilder
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.faults import SensorFaults, StepPlan
@@ -103,13 +106,17 @@ class SimNode:
         self._applied_seq = 0
         self._active_labels: tuple[str, ...] = ()
         self._last_command: tuple[tuple, int] | None = None  # (sender and params, result) of the last command
+        # [link]: the cage readings' latency and loss, in sim time (cagetrack.setpoint_link)
+        self.cage_path: SetpointDelay[MAVLink_message] = SetpointDelay(
+            scenario.setpoint_latency_s, scenario.setpoint_loss, scenario.link_seed)
+        self._cage_out: list[MAVLink_message] = []
         self.bad_frames = BadFrameMonitor(links, inbox)  # counted by the links, logged at most 1/s per kind
 
     def _send_step(self, t_s: float, plan: StepPlan) -> float:
         self.links["hil"].send_all(plan.frames(t_s))
         sent = time.monotonic()
-        cage = self.sc.cage
-        self.links["cage"].send(mm.cage_sensor_msg(t_s, cage.depth_m(t_s), cage.rate_m_s(t_s)))
+        for msg in self._cage_out:  # this step's cage readings, through the [link] latency and loss
+            self.links["cage"].send(msg)
         return sent
 
     def _pump(self, timeout_s: float) -> None:
@@ -222,6 +229,9 @@ class SimNode:
                 del self._stamp_step[old]
             self._log_faults(plan)
             faulted = self._faulted(plan)
+            cage_truth = sc.cage
+            self.cage_path.offer(t, mm.cage_sensor_msg(t, cage_truth.depth_m(t), cage_truth.rate_m_s(t)))
+            self._cage_out = self.cage_path.due(t)
             wall_sent = time.time()
             sent_wall = self._send_step(t, plan)
             late = False

@@ -1,8 +1,10 @@
 """In-process simulation: the plant and the vehicle agent's core in one loop.
 
 The loop is the lockstep protocol without the sockets: at each step the sim measures the
-plant, the cage sensor's reading is relayed as the setpoint stamped for that step, the
-agent answers a planes command, and the plant advances one step with it held.
+plant, the cage sensor's reading is relayed as the setpoint stamped for that step (through
+the scenario's [link] latency and loss, :class:`cagetrack.setpoint_link.SetpointDelay`, as
+the sim bridge's cage link does), the agent answers a planes command, and the plant
+advances one step with it held.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 from cagetrack import trace
 from cagetrack.events import Event
 from cagetrack.scenario import Scenario, load_scenario
+from cagetrack.setpoint_link import SetpointDelay
 from cagetrack.trace import TRACE_COLUMNS as TRACE_COLUMNS  # the one column list, re-exported
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.plant import LinearPlant
@@ -45,6 +48,7 @@ def run_scenario(scenario: Scenario | str | Path) -> Trace:
     plant = LinearPlant(load_coefficients(sc.truth), sc.dt_s, sc.initial_depth_m, sc.planes_lag_tau,
                         sc.heave_force_bias_N, sc.pitch_moment_bias_Nm)
     sensors = SensorModel(sc.noise, sc.seed)
+    setpoints: SetpointDelay[CageSetpoint] = SetpointDelay(sc.setpoint_latency_s, sc.setpoint_loss, sc.link_seed)
     vehicle = StepRunner.for_scenario(sc, start_reason=f"scenario {sc.name} start")
     n = sc.steps
     cols = trace.allocate_columns(n, UNKNOWN)
@@ -55,8 +59,10 @@ def run_scenario(scenario: Scenario | str | Path) -> Trace:
         t = k * sc.dt_s
         r = sensors.read(plant)
         cage_m = sc.cage.depth_m(t)
+        setpoints.offer(t, CageSetpoint(cage_m, sc.cage.rate_m_s(t), t))
+        due = setpoints.due(t)  # one a step at most ([link] latency is constant): the newest
         stepped = vehicle.step(SensorSample(t, r.depth_m, r.pitch_rad, r.pitch_rate_rad_s, r.depth_rate_m_s),
-                               CageSetpoint(cage_m, sc.cage.rate_m_s(t), t))
+                               due[-1] if due else None)
         res = stepped.result
         events.extend(res.events)
         out = res.output

@@ -172,6 +172,8 @@ FIELDS = {
     ("control", "planes_dither_rad"): lambda sc: sc.planes_dither_rad,
     ("control", "planes_dither_hold_s"): lambda sc: sc.planes_dither_hold_s,
     ("sensors", "seed"): lambda sc: sc.seed,
+    ("link", "setpoint_latency_s"): lambda sc: sc.setpoint_latency_s,
+    ("link", "setpoint_loss"): lambda sc: sc.setpoint_loss, ("link", "seed"): lambda sc: sc.link_seed,
     ("thesis", "figure"): lambda sc: sc.thesis_figure, ("thesis", "reports"): lambda sc: sc.thesis_reports,
 }
 

@@ -74,7 +74,7 @@ def test_unknown_table_is_refused_naming_the_nearest_table(tmp_path):
     """A misspelt table header is refused with the table it resembles and the list of tables."""
     message = refused(tmp_path, '[sceanrio]\nname = "x"\n')
     assert "unknown table [sceanrio]; did you mean [scenario]?" in message
-    assert "tables: scenario, vehicle, cage, control, params, sensors, thesis, expect" in message
+    assert "tables: scenario, vehicle, cage, control, params, sensors, link, thesis, expect" in message
 
 
 def test_key_outside_any_table_is_refused_naming_its_table(tmp_path):
@@ -229,6 +229,8 @@ def test_schema_defaults_are_the_scenario_defaults():
                ("control", "depth_schedule_repeat_s"): "depth_schedule_repeat_s",
                ("control", "planes_dither_rad"): "planes_dither_rad",
                ("control", "planes_dither_hold_s"): "planes_dither_hold_s", ("sensors", "seed"): "seed",
+               ("link", "setpoint_latency_s"): "setpoint_latency_s", ("link", "setpoint_loss"): "setpoint_loss",
+               ("link", "seed"): "link_seed",
                ("thesis", "figure"): "thesis_figure", ("thesis", "reports"): "thesis_reports"}
     for (table, key), name in mapping.items():
         assert SCHEMA[table].keys[key].default == default(name), f"{table}.{key}"
