@@ -29,3 +29,15 @@ def test_loss_drops_the_stated_share_of_cage_readings(tmp_path):
     got = set(run.cage_ms)
     assert got <= {round(k * DT_S * 1000) for k in range(n)}
     assert abs((n - len(got)) / n - 0.4) <= 4 * math.sqrt(0.4 * 0.6 / n)
+
+
+def test_sim_bridge_trace_cage_is_the_true_jonswap_cage(tmp_path):
+    """From the sim bridge, a jonswap cage's trace cage_m is its true depth at every step, and the readings the
+    ground gets (no latency) carry every step's stamp."""
+    run = fly(tmp_path, '[cage]\nmodel = "jonswap"\nhs_m = 0.6\ntp_s = 12.0\nseed = 5\n', duration_s=3.0)
+    assert run.code == 0
+    n = int(round(3.0 / DT_S))
+    sc = run.node.sc
+    np.testing.assert_array_equal(run.truth("cage_m"), [sc.cage.depth_m(k * DT_S) for k in range(n)])
+    assert np.ptp(run.truth("cage_m")) > 0.01  # it moves
+    assert sorted(set(run.cage_ms)) == [round(k * DT_S * 1000) for k in range(n)]
