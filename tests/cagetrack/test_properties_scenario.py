@@ -12,8 +12,9 @@ import pytest
 from hypothesis import HealthCheck, event, example, given, settings
 from hypothesis import strategies as st
 
+from cagetrack.cage import JonswapCage
 from cagetrack.errors import CagetrackError
-from cagetrack.scenario import MODES, SCHEMA, Key, load_scenario
+from cagetrack.scenario import CAGE_MODEL_KEYS, MODES, SCHEMA, Key, load_scenario
 from tests.toml_text import toml
 
 FAST = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow,
@@ -84,7 +85,21 @@ def valid_table(name: str) -> st.SearchStrategy[dict[str, Any]]:
 
 
 def keep_rules(doc: dict[str, Any]) -> dict[str, Any]:
-    """``doc`` made to keep the rules between keys (schedule needs depth_hold, no follow_cage, repeat after it)."""
+    """``doc`` made to keep the rules between keys (schedule needs depth_hold, no follow_cage, repeat after it;
+    the [cage] keys of its model only, a jonswap sea with Hs and Tp, a drift that keeps the period >= 1 s)."""
+    cage = doc.get("cage")
+    if cage is not None:
+        model = cage.get("model", "sine")
+        for other, keys in CAGE_MODEL_KEYS.items():
+            for k in keys if other != model else ():
+                cage.pop(k, None)
+        if model == "jonswap":
+            cage.setdefault("hs_m", 0.5)
+            cage.setdefault("tp_s", 12.0)
+        duration = doc.get("scenario", {}).get("duration_s", 150.0)
+        period, drift = cage.get("period_s", 20.0), cage.get("period_drift_s_per_min", 0.0)
+        if drift < 0 and period + drift * duration / 60.0 < 1.0:
+            cage.pop("period_drift_s_per_min", None)
     ctl = doc.get("control")
     if ctl is None:
         return doc
@@ -148,6 +163,8 @@ FIELDS = {
     ("vehicle", "truth"): lambda sc: sc.truth, ("vehicle", "design"): lambda sc: sc.design,
     ("vehicle", "initial_depth_m"): lambda sc: sc.initial_depth_m,
     ("vehicle", "planes_lag_tau"): lambda sc: sc.planes_lag_tau,
+    ("vehicle", "heave_force_bias_N"): lambda sc: sc.heave_force_bias_N,
+    ("vehicle", "pitch_moment_bias_Nm"): lambda sc: sc.pitch_moment_bias_Nm,
     ("control", "mode"): lambda sc: next(k for k, m in MODES.items() if m is sc.mode),
     ("control", "follow_cage"): lambda sc: sc.follow_cage,
     ("control", "depth_schedule"): lambda sc: [list(s) for s in sc.depth_schedule],
@@ -155,6 +172,8 @@ FIELDS = {
     ("control", "planes_dither_rad"): lambda sc: sc.planes_dither_rad,
     ("control", "planes_dither_hold_s"): lambda sc: sc.planes_dither_hold_s,
     ("sensors", "seed"): lambda sc: sc.seed,
+    ("link", "setpoint_latency_s"): lambda sc: sc.setpoint_latency_s,
+    ("link", "setpoint_loss"): lambda sc: sc.setpoint_loss, ("link", "seed"): lambda sc: sc.link_seed,
     ("thesis", "figure"): lambda sc: sc.thesis_figure, ("thesis", "reports"): lambda sc: sc.thesis_reports,
 }
 
@@ -162,6 +181,11 @@ FIELDS = {
 def shown(sc: Any, table: str, key: str) -> Any:
     """The value the Scenario holds for ``table.key``."""
     if table == "cage":
+        model = "jonswap" if isinstance(sc.cage, JonswapCage) else "sine"
+        if key == "model":
+            return model
+        if any(key in keys for other, keys in CAGE_MODEL_KEYS.items() if other != model):
+            return SCHEMA["cage"].keys[key].default  # the other model's key: not flown
         return getattr(sc.cage, key)
     if table == "params":
         return sc.params[key]
