@@ -23,7 +23,6 @@ from enum import IntEnum
 from typing import Protocol
 
 import numpy as np
-from scipy.linalg import expm
 
 from cagetrack.modes import Mode
 from cagetrack.vehicle import VehicleCoefficients, design_model
@@ -85,8 +84,8 @@ def _usable(name: str, value: float) -> bool:
 
 # --- the blind ascent --------------------------------------------------------------------------
 
-def _ascent_gains(coeffs: VehicleCoefficients) -> tuple[np.ndarray, np.ndarray, float, np.ndarray | None]:
-    """Design model pieces: A (3, 3), B (3,), steady depth rate per rad of planes, coast gain (2,) or None.
+def _ascent_gains(coeffs: VehicleCoefficients) -> tuple[float, np.ndarray | None]:
+    """Design model pieces: steady depth rate per rad of planes, and the coast gain (2,) or None.
 
     The coast gain g gives the depth still to come with planes neutral from (q, theta):
     z_final - z = g @ (q, theta); None when the attitude dynamics are not stable (no final depth).
@@ -96,16 +95,13 @@ def _ascent_gains(coeffs: VehicleCoefficients) -> tuple[np.ndarray, np.ndarray, 
     A2, B2, c = A[:2, :2], B[:2], A[2, :2]  # attitude (q, theta) and zdot = c @ (q, theta)
     rate_per_rad = float(-c @ np.linalg.solve(A2, B2))
     coast = -c @ np.linalg.inv(A2) if np.all(np.linalg.eigvals(A2).real < 0) else None
-    return A, B, rate_per_rad, coast
+    return rate_per_rad, coast
 
 
-def _discrete(A: np.ndarray, B: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order hold of (A, B) over ``dt_s``: Ad (n, n), Bd (n,)."""
-    n = A.shape[0]
-    M = np.zeros((n + 1, n + 1))
-    M[:n, :n], M[:n, n] = A * dt_s, B * dt_s
-    E = expm(M)
-    return E[:n, :n], E[:n, n]
+def _discrete(coeffs: VehicleCoefficients, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The design model's zero-order hold over ``dt_s`` (:meth:`LinearModel.discretize`): Ad (3, 3), Bd (3,)."""
+    Ad, Bd = design_model(coeffs).discretize(dt_s)
+    return Ad, Bd.ravel()
 
 
 @dataclass(frozen=True)
@@ -167,9 +163,9 @@ def plan_blind_ascent(coeffs: VehicleCoefficients, start_s: float, depth_m: floa
     max_s : float
         The longest the planes stay up (FS_BLIND_MAX_S).
     """
-    A, B, rate_per_rad, coast = _ascent_gains(coeffs)
+    rate_per_rad, coast = _ascent_gains(coeffs)
     planes = -math.copysign(min(abs(up_rad), limit_rad), rate_per_rad)  # rising is a negative depth rate
-    Ad, Bd = _discrete(A, B, dt_s)
+    Ad, Bd = _discrete(coeffs, dt_s)
     x = np.array([pitch_rate_rad_s, pitch_rad, depth_m])
     zs = [depth_m]
     k = 0
@@ -305,7 +301,6 @@ class SensorMonitor:
 
     def __init__(self, coeffs: VehicleCoefficients) -> None:
         self.coeffs = coeffs
-        self._A, self._B, _, _ = _ascent_gains(coeffs)
         self._disc: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self.trusted = True
         self.good = 0
@@ -325,15 +320,14 @@ class SensorMonitor:
         if key not in self._disc:
             if len(self._disc) > 64:
                 self._disc.clear()
-            self._disc[key] = _discrete(self._A, self._B, dt_s)
+            self._disc[key] = _discrete(self.coeffs, dt_s)
         return self._disc[key]
 
     def reset_time(self) -> None:
         """The vehicle's time was re-based: time windows start again."""
         self._prev_t_s = None
         self._same = None
-        if self.last is not None:
-            self.last = None
+        self.last = None
 
     def _why_not(self, r: Reading, planes_rad: float, p: Mapping[str, float]) -> str | None:
         """Why this step cannot be trusted, or None; keeps the frozen-depth and missing windows."""
