@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Protocol
@@ -458,8 +458,8 @@ class SetpointLossRule:
         self.stage = 0  # 0 armed, 1 holding at the mean, 2 surfaced
         self._hold_mode: Mode | None = None
 
-    def check(self, tracking: bool, mode: Mode, age_s: float | None, mean_m: float | None, stale_s: float,
-              p: Mapping[str, float]) -> Action | None:
+    def check(self, tracking: bool, mode: Mode, age_s: float | None, mean_m: Callable[[], float | None],
+              stale_s: float, p: Mapping[str, float]) -> Action | None:
         """The rule at one step.
 
         Parameters
@@ -470,8 +470,9 @@ class SetpointLossRule:
             The active mode.
         age_s : float or None
             Age of the newest setpoint (None: none yet).
-        mean_m : float or None
-            The cage's mean depth, fitted to the recent setpoints.
+        mean_m : callable
+            The cage's mean depth, fitted to the recent setpoints (or None); called only when the rule
+            fires (the fit is a least-squares solve, not work for every step).
         stale_s : float
             SP_STALE_S: a setpoint younger than this is fresh.
         """
@@ -487,12 +488,13 @@ class SetpointLossRule:
             return None
         if self.stage == 0 and tracking and age_s > predict:
             self.stage = 1
-            if hold <= 0 or mean_m is None:
+            mean = mean_m() if hold > 0 else None
+            if mean is None:
                 self.stage = 2
                 return Action("setpoint", f"failsafe: no cage setpoint for {predict:g} s: SURFACE",
                               "critical", Mode.SURFACE)
             return Action("setpoint", f"failsafe: no cage setpoint for {predict:g} s: DEPTH_HOLD at the "
-                          f"cage's mean depth {mean_m:.2f} m", "critical", Mode.DEPTH_HOLD, mean_m)
+                          f"cage's mean depth {mean:.2f} m", "critical", Mode.DEPTH_HOLD, mean)
         if self.stage == 1 and age_s > predict + hold:
             self.stage = 2
             return Action("setpoint", f"failsafe: no cage setpoint for {predict + hold:g} s: SURFACE",

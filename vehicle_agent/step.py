@@ -167,9 +167,10 @@ class StepRunner:
         tracking = mode is Mode.CAGE_TRACKING or (mode is Mode.MISSION and core.modes.mission.tracking)
         latest = ctx.cage.latest
         age = ctx.t_s - latest.stamp_s if latest is not None else None
-        mean = ctx.cage.mean_depth_m()
-        if mean is not None:
-            mean = min(max(mean, ctx.params["DEPTH_MIN_M"]), ctx.params["DEPTH_MAX_M"])
+        def mean() -> float | None:  # the cage's mean, within the depth limits; fitted only when the rule fires
+            m = ctx.cage.mean_depth_m()
+            return None if m is None else min(max(m, ctx.params["DEPTH_MIN_M"]), ctx.params["DEPTH_MAX_M"])
+
         if (a := self.setpoint_loss.check(tracking, mode, age, mean, ctx.params["SP_STALE_S"], ctx.params)) is not None:
             self.apply(a)
 

@@ -161,13 +161,13 @@ def test_setpoint_loss_predicts_then_holds_the_mean_then_surfaces_and_clears_wit
     for k in range(int(100 / DT)):
         age = k * DT
         mode = Mode.CAGE_TRACKING if not acts else acts[-1][1].mode
-        if (a := r.check(mode is Mode.CAGE_TRACKING, mode, age, 3.1, 1.0, P)) is not None:
+        if (a := r.check(mode is Mode.CAGE_TRACKING, mode, age, lambda: 3.1, 1.0, P)) is not None:
             acts.append((age, a))
     assert [(round(t, 3), a.mode, a.hold_depth_m) for t, a in acts] == [
         (20.125, Mode.DEPTH_HOLD, 3.1), (80.125, Mode.SURFACE, None)]
-    c = r.check(False, Mode.SURFACE, 0.5, 3.1, 1.0, P)
+    c = r.check(False, Mode.SURFACE, 0.5, lambda: 3.1, 1.0, P)
     assert c is not None and c.mode is None and "unchanged" in c.text
-    assert r.check(False, Mode.DEPTH_HOLD, 30.0, 3.1, 1.0, P) is None  # not tracking: nothing to lose
+    assert r.check(False, Mode.DEPTH_HOLD, 30.0, lambda: 3.1, 1.0, P) is None  # not tracking: nothing to lose
 
 
 def _climb(start_depth_m: float, plan, truth=ARIES, seconds=200.0):
