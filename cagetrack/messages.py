@@ -187,7 +187,7 @@ def hil_sensor_msgs(t_s: float, depth_m: float, pitch_rad: float, pitch_rate_rad
 HIL_STEP_MESSAGES = ("HIL_STATE_QUATERNION", "VISION_SPEED_ESTIMATE", "HIL_SENSOR")
 
 
-def _stamp_us(msg: mavlink.MAVLink_message) -> int:
+def stamp_us(msg: mavlink.MAVLink_message) -> int:
     """A HIL step frame's ``time_usec`` (VISION_SPEED_ESTIMATE calls it ``usec``)."""
     return int(msg.usec if msg.get_type() == "VISION_SPEED_ESTIMATE" else msg.time_usec)
 
@@ -231,7 +231,7 @@ class HilAssembler:
         kind = msg.get_type()
         if kind not in self._books:
             raise CagetrackError(f"{kind} is not a sensor-step frame ({', '.join(HIL_STEP_MESSAGES)})")
-        t = _stamp_us(msg)
+        t = stamp_us(msg)
         book = self._books[kind]
         book.pop(t, None)  # a resend moves to the back: eviction is by arrival
         book[t] = msg

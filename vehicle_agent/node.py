@@ -267,9 +267,7 @@ class AgentNode:
         lines = [line for _link, line in self.bad_frames.poll(now)]
         lines += [f"{kind}: {n} more since" for kind, n in self.limiter.due(now)]  # a burst over: its count
         for line in lines:  # each already limited to one a second per kind
-            log.warning("%s", line)
-            self._text_id = self._text_id % 255 + 1
-            self.links["ground"].send_all(mm.statustext_msgs(line[:150], "warning", self._text_id))
+            self.say(line[:150], "warning")
         if self._status.due(now):
             self.links["ground"].send(self.sys_status())
 
@@ -330,7 +328,6 @@ class AgentNode:
     def failsafe_tick(self, now: float) -> None:
         """Ground link and sensor link rules, steps whose HIL_SENSOR never came, the blind ascent's own sends."""
         p = self.core.ctx.params
-        self.clock.set_rule(p["FS_TIME_JUMP_S"], int(p["FS_TIME_REBASE_N"]))
         a = self.ground_rule.tick(now, p)
         if a is not None:
             self.runner.apply(a)
@@ -408,7 +405,7 @@ class AgentNode:
             return
         # a newer step's HIL_SENSOR (the frame sent last), or any frame SENSOR_FRAME_WAIT_S newer: an older
         # step's HIL_SENSOR is not coming (a frame reordered by one on the link still is)
-        stamp = mm._stamp_us(msg)
+        stamp = mm.stamp_us(msg)
         self._take_without_sensor(stamp if msg.get_type() == "HIL_SENSOR" else stamp - mm.us(SENSOR_FRAME_WAIT_S))
         if sample is not None:
             self._offer(sample)
@@ -699,6 +696,9 @@ class AgentNode:
             before = self.limiter.allow("param_set_log", time.monotonic())
             if before is not None:
                 log.info("parameter %s = %g%s", name, self.core.ctx.params[name], more_since(before))
+            if name in ("FS_TIME_JUMP_S", "FS_TIME_REBASE_N"):  # the stamp guard's rule (not re-read per tick)
+                p = self.core.ctx.params
+                self.clock.set_rule(p["FS_TIME_JUMP_S"], int(p["FS_TIME_REBASE_N"]))
         self._param_value(name)
 
     # --- missions ----------------------------------------------------------------------

@@ -266,7 +266,7 @@ def test_hil_assembler_on_any_frames_gives_finite_samples_or_domain_errors(frame
             continue
         if sample is not None:
             assert m.get_type() in mm.HIL_STEP_MESSAGES
-            assert sample.time_usec == mm._stamp_us(m)
+            assert sample.time_usec == mm.stamp_us(m)
             assert all(math.isfinite(v) for v in (sample.t_s, sample.depth_m, sample.pitch_rad,
                                                    sample.pitch_rate_rad_s, sample.depth_rate_m_s))
         assert all(len(book) <= 4 for book in asm._books.values())
