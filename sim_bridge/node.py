@@ -45,7 +45,7 @@ from cagetrack.faults import Fault, InjectRefused, decode_inject
 from cagetrack.impair import Impairment
 from cagetrack.link import Inbox, Link
 from cagetrack.node import Every, StopFlag
-from cagetrack.ratelimit import BadFrameMonitor
+from cagetrack.ratelimit import BadFrameMonitor, KindLimiter, more_since
 from cagetrack.scenario import Scenario
 from cagetrack.setpoint_link import SetpointDelay
 from cagetrack.trace import VEHICLE_COLUMNS, TraceBuilder
@@ -70,6 +70,10 @@ class SimNode:
         Plant truth, initial depth, cage motion, sensor noise, duration.
     lockstep : bool
     """
+
+    #: An actuator reply stamped beyond the step flown plus this is refused (64 steps: room for a vehicle in
+    #: failsafe stamping its unprompted planes with its own estimate of the time).
+    REPLY_AHEAD_S = 8.0
 
     def __init__(self, links: dict[str, Link], inbox: Inbox, scenario: Scenario, lockstep: bool = True,
                  resend_s: float = 0.25, peer_timeout_s: float = 15.0) -> None:
@@ -111,6 +115,7 @@ class SimNode:
             scenario.setpoint_latency_s, scenario.setpoint_loss, scenario.link_seed)
         self._cage_out: list[MAVLink_message] = []
         self.bad_frames = BadFrameMonitor(links, inbox)  # counted by the links, logged at most 1/s per kind
+        self._refusals = KindLimiter(1.0, burst=5)  # refused actuator replies: the network chooses how many
 
     def _send_step(self, t_s: float, plan: StepPlan) -> float:
         self.links["hil"].send_all(plan.frames(t_s))
@@ -128,18 +133,22 @@ class SimNode:
             if r.link == "hil" and kind == "HIL_ACTUATOR_CONTROLS":
                 try:
                     t_us, planes = mm.decode_actuator(m)
-                except ValueError as exc:
-                    log.warning("refused actuator reply: %s", exc)
-                else:
                     step_us = self._stamp_step.get(t_us, t_us)
+                    if step_us > mm.us(self.t_s + self.REPLY_AHEAD_S):
+                        # no step of the future was sent: kept, it would be the "newest command" for good
+                        # (and a book the network could grow)
+                        raise CagetrackError(f"stamped t = {step_us / 1e6:.3f} s, ahead of the step flown "
+                                             f"(t = {self.t_s:.3f} s)")
+                except ValueError as exc:
+                    if (before := self._refusals.allow("actuator", time.monotonic())) is not None:
+                        log.warning("refused actuator reply: %s%s", exc, more_since(before))
+                else:
                     self._seq += 1
                     self.replies.setdefault(step_us, (planes, r.t_wall, self._seq))
                     if self._latest is None or step_us >= self._latest[0]:
                         self._latest = (step_us, planes, self._seq)
             elif r.link == "control" and kind == "COMMAND_LONG":
                 self._command(r.link, m)
-            elif mm.is_bad(m):
-                log.warning("%s link: dropped bad frame: %s", r.link, getattr(m, "reason", kind))
             r = self.inbox.get(0.0)
         for imp in self.impairments.values():
             imp.poll()

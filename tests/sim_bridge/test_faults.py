@@ -8,6 +8,7 @@ compared with the sim bridge's truth (the trace's true depth), never with the fa
 
 from __future__ import annotations
 
+import logging
 import math
 import subprocess
 import sys
@@ -66,7 +67,8 @@ def _values(m) -> tuple[int, dict]:
 class FakeVehicle:
     """Binds the HIL port and answers each HIL_SENSOR with :func:`planes_for` its stamp (optionally gated)."""
 
-    def __init__(self, port: int, hold_at_us: int | None = None, failsafe_planes: float | None = None) -> None:
+    def __init__(self, port: int, hold_at_us: int | None = None, failsafe_planes: float | None = None,
+                 hostile_future_planes: float | None = None) -> None:
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=1)
         self.got = Received()
         self.hold_at_us = hold_at_us  # the reply to this stamp waits for `release`
@@ -76,6 +78,8 @@ class FakeVehicle:
         # like a vehicle in failsafe: planes sent unprompted, stamped with the last sensor step it had,
         # once the attitude runs two steps ahead of the sensor
         self.failsafe_planes = failsafe_planes
+        # beside each reply, one stamped 1000 s ahead (as a stranger on the port might send)
+        self.hostile_future_planes = hostile_future_planes
         self.last_sensor_us = 0
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -96,6 +100,8 @@ class FakeVehicle:
                     self.held.set()
                     self.release.wait(20)
                 self.conn.mav.send(mm.actuator_msg(t, planes_for(t)))
+                if self.hostile_future_planes is not None:
+                    self.conn.mav.send(mm.actuator_msg(t + 1_000_000_000, self.hostile_future_planes))
 
     def close(self) -> None:
         self.stop.set()
@@ -146,11 +152,12 @@ class Run:
 
 def fly(tmp_path: Path, faults: str, duration_s: float = 3.0, during=None, hold_at_s: float | None = None,
         resend_s: float = 0.3, lockstep: bool = True, failsafe_planes: float | None = None,
-        control: str | None = None) -> Run:
+        control: str | None = None, hostile_future_planes: float | None = None) -> Run:
     """Fly the scenario in lockstep against the fakes; ``during(base_port)`` runs once the fake vehicle holds."""
     sc = load_scenario(scenario_file(tmp_path, faults, duration_s))
     base = free_port(13)
-    veh = FakeVehicle(base + 10, None if hold_at_s is None else mm.us(hold_at_s), failsafe_planes)
+    veh = FakeVehicle(base + 10, None if hold_at_s is None else mm.us(hold_at_s), failsafe_planes,
+                      hostile_future_planes)
     gnd = FakeGround(base + 1)
     inbox = Inbox()
     links = open_links("sim", f"udp:127.0.0.1:{base}", inbox,
@@ -289,6 +296,21 @@ def test_planes_sent_unprompted_while_the_sensor_is_silent_are_applied(tmp_path,
     if lockstep:
         assert np.allclose(planes[9:16], -0.3, atol=1e-6)
         assert np.allclose(planes[16:], [planes_for(mm.us(k * DT_S)) for k in range(16, len(planes))], atol=1e-6)
+
+
+def test_actuator_replies_stamped_in_the_future_are_refused_never_applied_nor_kept(tmp_path, caplog):
+    """Replies stamped 1000 s ahead of the step flown are refused: the dropout still applies the vehicle's
+    unprompted planes, the replies book stays small, and the refusals are logged at most a burst a second."""
+    with caplog.at_level(logging.WARNING, logger="sim"):
+        run = fly(tmp_path, '[[faults]]\nkind = "sensor_dropout"\nat_s = 1.0\nfor_s = 1.0\n', failsafe_planes=-0.3,
+                  hostile_future_planes=0.4)
+    assert run.code == 0
+    planes = run.truth("planes_rad")
+    assert np.allclose(planes[10:16], -0.3, atol=1e-6), planes
+    assert not np.any(np.isclose(planes, 0.4, atol=1e-6))
+    assert len(run.node.replies) <= 2
+    refused = [r for r in caplog.records if "refused actuator reply" in r.getMessage()]
+    assert 1 <= len(refused) <= 5 * (1 + int(run.wall_s) + 1)  # 24 hostile replies, a burst of 5 then 1/s
 
 
 def test_time_jump_shifts_the_one_steps_stamp_and_its_reply_is_applied(tmp_path):
