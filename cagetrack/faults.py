@@ -27,6 +27,8 @@ CHANNEL_FRAME = {"depth_m": "HIL_SENSOR", "pitch_rate_rad_s": "HIL_SENSOR", "pit
 FAULT_LINKS = ("hil", "cage", "ground")
 #: Kinds whose ``value`` is required (the others take none).
 NEEDS_VALUE = ("sensor_stuck", "sensor_bias", "time_jump", "link_latency", "link_loss")
+#: The longest link latency a fault may declare (s): the held datagrams are memory, rate x latency.
+MAX_LATENCY_S = 60.0
 #: A reorder holds a datagram for the next one, at most this long (schedule clock, s) when none comes.
 REORDER_HOLD_S = 0.5
 
@@ -157,6 +159,8 @@ def decode_inject(unit: int, failure_type: int, instance: int, value: float, now
             v = _need_finite(value, "latency (param4, s)")
             if v < 0:
                 raise InjectRefused(f"latency {v:g} s must be >= 0", mavlink.MAV_RESULT_DENIED)
+            if v > MAX_LATENCY_S:
+                raise InjectRefused(f"latency {v:g} s must be <= {MAX_LATENCY_S:g} s", mavlink.MAV_RESULT_DENIED)
         elif kind == "link_loss":
             v = 0.5 if math.isnan(value) or value == 0 else value
             if not 0.0 <= v <= 1.0:

@@ -63,7 +63,7 @@ import numpy as np
 
 from cagetrack.cage import CageModel, CageMotion, JonswapCage
 from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError
-from cagetrack.faults import CHANNELS, FAULT_KINDS, FAULT_LINKS, LINK_KINDS, NEEDS_VALUE, Fault
+from cagetrack.faults import CHANNELS, FAULT_KINDS, FAULT_LINKS, LINK_KINDS, MAX_LATENCY_S, NEEDS_VALUE, Fault
 from cagetrack.modes import Mode
 from cagetrack.params import MAX_NAME_LEN, valid_param_name
 
@@ -309,7 +309,7 @@ SCHEMA: dict[str, Table] = {
             "channel": Key("str", "depth_m", "-", "sensor faults: the channel (sensor_dropout: the frame carrying it)",
                            choices=CHANNELS),
             "value": Key("float", None, "SI", "sensor_stuck: the value; sensor_bias: the step; time_jump: s; "
-                         "link_latency: s (>= 0); link_loss: share in [0, 1]; the other kinds take none"),
+                         "link_latency: s in [0, 60]; link_loss: share in [0, 1]; the other kinds take none"),
             "link": Key("str", None, "-", "link faults (required): the link, both directions at its end",
                         choices=FAULT_LINKS),
         }, array=True),
@@ -674,6 +674,9 @@ def _fault_rules(where: str, entry: dict[str, Any]) -> list[CagetrackError]:
         problems.append(CagetrackError(f"{where}: {kind} takes no value (given {_toml(value)})"))
     if kind == "link_latency" and value is not None and value < 0:
         problems.append(OutOfRangeError(f"{where}.value = {value:g} s: a latency must be >= 0 s"))
+    if kind == "link_latency" and value is not None and value > MAX_LATENCY_S:
+        problems.append(OutOfRangeError(f"{where}.value = {value:g} s: a latency must be <= {MAX_LATENCY_S:g} s "
+                                        "(the datagrams held are memory)"))
     if kind == "link_loss" and value is not None and not 0.0 <= value <= 1.0:
         problems.append(OutOfRangeError(f"{where}.value = {value:g}: a loss share must be in [0, 1]"))
     if kind in LINK_KINDS:

@@ -332,6 +332,7 @@ def test_faults_load_as_declared(tmp_path):
     ('kind = "time_jump"\nvalue = 5.0\nchannel = "pitch_rad"', "time_jump shifts the whole step"),
     ('kind = "link_loss"\nlink = "hil"\nvalue = 1.5', "faults[0].value = 1.5: a loss share must be in [0, 1]"),
     ('kind = "link_latency"\nlink = "hil"\nvalue = -0.1', "a latency must be >= 0 s"),
+    ('kind = "link_latency"\nlink = "hil"\nvalue = 1e9', "a latency must be <= 60 s"),
 ])
 def test_bad_fault_entries_are_refused_with_the_reason(tmp_path, entry, message):
     """A [[faults]] entry with an unknown kind or key, a wrong type, a bad range or a missing or misplaced
