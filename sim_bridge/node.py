@@ -74,6 +74,8 @@ class SimNode:
     #: An actuator reply stamped beyond the step flown plus this is refused (64 steps: room for a vehicle in
     #: failsafe stamping its unprompted planes with its own estimate of the time).
     REPLY_AHEAD_S = 8.0
+    #: Live faults at once (INJECT_FAILURE); beyond, a new one is DENIED until some are cleared.
+    MAX_LIVE_FAULTS = 32
 
     def __init__(self, links: dict[str, Link], inbox: Inbox, scenario: Scenario, lockstep: bool = True,
                  resend_s: float = 0.25, peer_timeout_s: float = 15.0) -> None:
@@ -175,16 +177,25 @@ class SimNode:
                 inj = decode_inject(int(m.param1), int(m.param2), int(m.param3), float(m.param4),
                                     self.t_s + self.sc.dt_s)  # from the next step: this one is sent
             except InjectRefused as exc:
-                log.warning("INJECT_FAILURE refused: %s", exc)
+                self._refuse_inject(exc)
                 result = exc.result
             except (ValueError, OverflowError) as exc:  # a NaN unit or type
-                log.warning("INJECT_FAILURE refused: %s", exc)
+                self._refuse_inject(exc)
                 result = mav.MAV_RESULT_DENIED
             else:
-                self._inject(inj.fault, inj.clear_channel, inj.clear_link)
+                if inj.fault is not None and len(self.live_faults) >= self.MAX_LIVE_FAULTS:
+                    # every live fault is looked at every step: a flood of them would be CPU and memory
+                    self._refuse_inject(ValueError(f"{len(self.live_faults)} live faults already: clear some"))
+                    result = mav.MAV_RESULT_DENIED
+                else:
+                    self._inject(inj.fault, inj.clear_channel, inj.clear_link)
         self._last_command = (ident, result)
         self.links[link].send(mav.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(),
                                                               m.get_srcComponent()))
+
+    def _refuse_inject(self, exc: Exception) -> None:
+        if (before := self._refusals.allow("inject", time.monotonic())) is not None:
+            log.warning("INJECT_FAILURE refused: %s%s", exc, more_since(before))
 
     def _inject(self, fault: Fault | None, clear_channel: str | None, clear_link: str | None) -> None:
         self.injections += 1

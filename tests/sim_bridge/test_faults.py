@@ -426,6 +426,31 @@ def test_live_inject_failure_is_acknowledged_and_applied_from_the_next_step(tmp_
     assert run.node.injections == 1
 
 
+def test_a_flood_of_live_injections_is_capped_and_the_rest_denied(tmp_path):
+    """MAX_LIVE_FAULTS + 2 valid INJECT_FAILUREs: the first MAX_LIVE_FAULTS are ACCEPTED, the rest DENIED
+    (each live fault costs every step a look), and the run flies to its end."""
+    results: list[str] = []
+
+    def during(base: int) -> None:
+        # one sender for them all (a bound socket answers one live peer at a time)
+        conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{base + 12}", source_system=255, source_component=190)
+        try:
+            for i in range(SimNode.MAX_LIVE_FAULTS + 2):
+                conn.mav.command_long_send(1, mm.SIM_COMPID, mm.mav.MAV_CMD_INJECT_FAILURE, 0,
+                                           mm.mav.FAILURE_UNIT_SENSOR_BARO, mm.mav.FAILURE_TYPE_WRONG, 0,
+                                           0.001 * (i + 1), 0, 0, 0)
+                ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
+                results.append("none" if ack is None else {mm.mav.MAV_RESULT_ACCEPTED: "ACCEPTED",
+                                                            mm.mav.MAV_RESULT_DENIED: "DENIED"}.get(ack.result, "?"))
+        finally:
+            conn.close()
+
+    run = fly(tmp_path, "", during=during, hold_at_s=1.0)
+    assert run.code == 0
+    assert results == ["ACCEPTED"] * SimNode.MAX_LIVE_FAULTS + ["DENIED"] * 2, results
+    assert len(run.node.live_faults) == SimNode.MAX_LIVE_FAULTS
+
+
 def test_live_inject_failure_over_zenoh(tmp_path):
     """The control link over Zenoh (keys ctl2sim / sim2ctl): INJECT_FAILURE (VIO, STUCK) is ACCEPTED and
     the depth rate received is frozen from the next step."""
