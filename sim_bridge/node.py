@@ -117,7 +117,9 @@ class SimNode:
             scenario.setpoint_latency_s, scenario.setpoint_loss, scenario.link_seed)
         self._cage_out: list[MAVLink_message] = []
         self.bad_frames = BadFrameMonitor(links, inbox)  # counted by the links, logged at most 1/s per kind
-        self._refusals = KindLimiter(1.0, burst=5)  # refused actuator replies: the network chooses how many
+        # refused actuator replies and injections: each of a misbehaving vehicle's few is logged (a burst of 20),
+        # a flood is one line a second with the count
+        self._refusals = KindLimiter(1.0, burst=20)
 
     def _send_step(self, t_s: float, plan: StepPlan) -> float:
         self.links["hil"].send_all(plan.frames(t_s))

@@ -310,7 +310,7 @@ def _is_utf8(b: bytes) -> bool:
 
 def valid_fault() -> st.SearchStrategy[dict[str, Any]]:
     """One [[faults]] entry the schema and its rules allow: the kind, the keys it takes, values in range."""
-    from cagetrack.faults import CHANNELS, FAULT_KINDS, FAULT_LINKS, LINK_KINDS, NEEDS_VALUE
+    from cagetrack.faults import CHANNELS, FAULT_KINDS, FAULT_LINKS, LINK_KINDS, MAX_LATENCY_S, NEEDS_VALUE
 
     def entry(kind: str) -> st.SearchStrategy[dict[str, Any]]:
         parts: dict[str, st.SearchStrategy[Any]] = {"kind": st.just(kind)}
@@ -320,7 +320,7 @@ def valid_fault() -> st.SearchStrategy[dict[str, Any]]:
         elif kind != "time_jump":
             optional["channel"] = st.sampled_from(CHANNELS)
         if kind in NEEDS_VALUE:
-            parts["value"] = st.floats(0, 1) if kind == "link_loss" else st.floats(0, 1e3) \
+            parts["value"] = st.floats(0, 1) if kind == "link_loss" else st.floats(0, MAX_LATENCY_S) \
                 if kind == "link_latency" else st.floats(-1e3, 1e3)
         return st.fixed_dictionaries(parts, optional=optional)
 

@@ -300,7 +300,7 @@ def test_planes_sent_unprompted_while_the_sensor_is_silent_are_applied(tmp_path,
 
 def test_actuator_replies_stamped_in_the_future_are_refused_never_applied_nor_kept(tmp_path, caplog):
     """Replies stamped 1000 s ahead of the step flown are refused: the dropout still applies the vehicle's
-    unprompted planes, the replies book stays small, and the refusals are logged at most a burst a second."""
+    unprompted planes, the replies book stays small, and the refusals are logged a burst, then one a second."""
     with caplog.at_level(logging.WARNING, logger="sim"):
         run = fly(tmp_path, '[[faults]]\nkind = "sensor_dropout"\nat_s = 1.0\nfor_s = 1.0\n', failsafe_planes=-0.3,
                   hostile_future_planes=0.4)
@@ -310,7 +310,7 @@ def test_actuator_replies_stamped_in_the_future_are_refused_never_applied_nor_ke
     assert not np.any(np.isclose(planes, 0.4, atol=1e-6))
     assert len(run.node.replies) <= 2
     refused = [r for r in caplog.records if "refused actuator reply" in r.getMessage()]
-    assert 1 <= len(refused) <= 5 * (1 + int(run.wall_s) + 1)  # 24 hostile replies, a burst of 5 then 1/s
+    assert 1 <= len(refused) <= run.node._refusals.burst + int(run.wall_s) + 1  # a burst, then one a second
 
 
 def test_time_jump_shifts_the_one_steps_stamp_and_its_reply_is_applied(tmp_path):
