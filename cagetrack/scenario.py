@@ -71,6 +71,9 @@ from cagetrack.params import MAX_NAME_LEN, valid_param_name
 # a scenario's relative coefficient references resolve beside its file; wheels install unzipped.
 SCENARIO_DIR = Path(str(files("cagetrack") / "data" / "scenarios"))
 MODES = {"mission": Mode.MISSION, "cage_tracking": Mode.CAGE_TRACKING, "depth_hold": Mode.DEPTH_HOLD}
+#: The controllers a scenario may fly (vehicle_agent.params.CONTROLLER_PRESETS): the product's, or the thesis's
+#: exact controller (every at-sea capability, anti-windup and bumpless handover off).
+CONTROLLERS = ("product", "thesis")
 
 
 #: The step every controller is discretised for (vehicle_agent.context designs at 0.125 s)
@@ -255,6 +258,10 @@ SCHEMA: dict[str, Table] = {
     }),
     "control": Table("what the vehicle flies (vehicle_agent.scenario_program)", {
         "mode": Key("str", "mission", "-", "the mode flown from t = 0", choices=tuple(MODES)),
+        "controller": Key("str", "product", "-", "the vehicle's controller: the product's (estimator, bias "
+                          "rejection, cage identification, latency compensation; docs/at-sea.md) or the thesis's "
+                          "exact one (all of them, anti-windup and bumpless handover off); [params] apply on top",
+                          choices=CONTROLLERS),
         "follow_cage": Key("bool", False, "-", "the hold target follows the cage depth (Figure 3)"),
         "depth_schedule": Key("schedule", [], "s, m",
                               "depth_hold only: hold targets [t_s, depth_m], times increasing from 0"),
@@ -329,6 +336,7 @@ class Scenario:
     initial_depth_m: float = 0.0
     cage: CageModel = field(default_factory=CageMotion)
     mode: Mode = Mode.MISSION
+    controller: str = "product"
     follow_cage: bool = False
     depth_schedule: list[tuple[float, float]] = field(default_factory=list)
     depth_schedule_repeat_s: float | None = None
@@ -783,6 +791,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         initial_depth_m=float(get("vehicle", "initial_depth_m")),
         cage=cage,
         mode=MODES[get("control", "mode")],
+        controller=get("control", "controller"),
         follow_cage=get("control", "follow_cage"),
         depth_schedule=list(get("control", "depth_schedule")),
         depth_schedule_repeat_s=None if repeat is None else float(repeat),

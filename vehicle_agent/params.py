@@ -54,6 +54,29 @@ FAILSAFE_SPECS: tuple[ParamSpec, ...] = (
               "refused stamps in a row that agree on a new timeline re-base the vehicle's time", integer=True),
 )
 
+#: The mode-2 tracking laws (TRK_LAW's choices, in order).
+TRACKING_LAWS = ("thesis", "product")
+
+#: The at-sea capabilities (issue 13; docs/at-sea.md): each one a parameter, all on in the product defaults,
+#: all off in the thesis's controller (:data:`CONTROLLER_PRESETS`).
+AT_SEA_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("TRK_LAW", "enum", 0, 1, 1, "cage-tracking law: the thesis's error-space tracker on the measured "
+              "depth, or the product's (estimates, cage feedforward, internal model of the identified cage)",
+              integer=True, choices=TRACKING_LAWS),
+    ParamSpec("EST_ENABLE", "bool", 0, 1, 1, "Kalman state estimator: the controllers use its estimates "
+              "(heave rate estimated, not measured)", integer=True),
+    ParamSpec("EST_BIAS", "bool", 0, 1, 1, "estimate the buoyancy/trim bias and cancel it (no depth offset)",
+              integer=True),
+    ParamSpec("CAGE_ID", "bool", 0, 1, 1, "identify the cage's period online (8 to 60 s) and follow it "
+              "(else CAGE_PERIOD_S)", integer=True),
+    ParamSpec("CAGE_NFREQ", "-", 1, 4, 3, "frequencies of the cage's internal model (the identified spectrum's "
+              "strongest peaks)", integer=True),
+    ParamSpec("LAT_COMP", "bool", 0, 1, 1, "predict the cage from time-stamped setpoints to the instant the "
+              "planes act (else the newest setpoint, as the thesis)", integer=True),
+    ParamSpec("HANDOFF_PHASE", "bool", 0, 1, 1, "start cage tracking from the cage's estimated phase "
+              "(else the compensator from zero)", integer=True),
+)
+
 SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("ES_POLE_SET", "enum", 0, 2, 0, "error-space pole set: tracking, damped or custom",
               integer=True, choices=POLE_SET_NAMES),
@@ -77,6 +100,7 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("SP_STALE_S", "s", 0.2, 30.0, 1.0, "cage setpoint older than this is stale (predicted)"),
     *_custom_pole_specs(),
     *FAILSAFE_SPECS,
+    *AT_SEA_SPECS,
 )
 
 # --- rules between parameters (checked on PARAM_SET, on a scenario's [params], on a file load) ---
@@ -106,8 +130,13 @@ SMC_PARAMS = frozenset({"SMC_GAIN", "SMC_ETA", "SMC_PHI", "PLANES_LIM_RAD"})
 #: The cage target's settings (no controller is rebuilt for them).
 CAGE_PARAMS = frozenset({"CAGE_PERIOD_S", "SP_STALE_S"})
 
-#: The thesis's experiment: both improvements off.
-THESIS_OVERRIDES = {"ES_ANTIWINDUP": 0, "ES_BUMPLESS": 0}
+#: The thesis's experiment: both improvements off, and every at-sea capability off (the thesis's exact controller).
+THESIS_OVERRIDES: dict[str, float] = {"ES_ANTIWINDUP": 0, "ES_BUMPLESS": 0, "TRK_LAW": 0,
+                                      **{s.name: 0 for s in AT_SEA_SPECS if s.name not in ("TRK_LAW", "CAGE_NFREQ")}}
+
+#: What a scenario's ``[control] controller`` selects (its ``[params]`` then apply on top): the product's
+#: defaults, or the thesis's exact controller.
+CONTROLLER_PRESETS: dict[str, dict[str, float]] = {"product": {}, "thesis": THESIS_OVERRIDES}
 
 
 def default_params(**overrides: float) -> ParamStore:

@@ -29,7 +29,7 @@ from vehicle_agent.failsafe import (
     plan_blind_ascent,
     substitute,
 )
-from vehicle_agent.params import default_params
+from vehicle_agent.params import CONTROLLER_PRESETS, default_params
 from vehicle_agent.scenario_program import ScenarioProgram
 
 if TYPE_CHECKING:
@@ -37,8 +37,10 @@ if TYPE_CHECKING:
 
 
 def core_for(scenario: Scenario) -> VehicleCore:
-    """The vehicle core configured as ``scenario`` asks (design coefficients, parameters)."""
-    return VehicleCore(load_coefficients(scenario.design), default_params(**scenario.params))
+    """The vehicle core configured as ``scenario`` asks (design coefficients, its controller's preset, then its
+    parameters)."""
+    params = {**CONTROLLER_PRESETS[scenario.controller], **scenario.params}
+    return VehicleCore(load_coefficients(scenario.design), default_params(**params))
 
 
 @dataclass

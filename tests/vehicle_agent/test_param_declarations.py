@@ -68,8 +68,10 @@ def test_pole_set_parameter_selects_by_index():
 
 
 def test_thesis_overrides_turn_both_improvements_off():
-    """The thesis flew neither anti-windup nor bumpless handover; the product default has both on."""
-    assert THESIS_OVERRIDES == {"ES_ANTIWINDUP": 0, "ES_BUMPLESS": 0}
+    """The thesis flew neither anti-windup nor bumpless handover nor any at-sea capability; the product has all on."""
+    switches = ("ES_ANTIWINDUP", "ES_BUMPLESS", "TRK_LAW", "EST_ENABLE", "EST_BIAS", "CAGE_ID", "LAT_COMP",
+                "HANDOFF_PHASE")
+    assert set(THESIS_OVERRIDES) == set(switches)
     product, thesis = default_params(), default_params(**THESIS_OVERRIDES)
-    assert (product["ES_ANTIWINDUP"], product["ES_BUMPLESS"]) == (1, 1)
-    assert (thesis["ES_ANTIWINDUP"], thesis["ES_BUMPLESS"]) == (0, 0)
+    assert all(product[name] == 1 for name in switches)
+    assert all(thesis[name] == 0 for name in switches)
