@@ -74,24 +74,27 @@ def default_duration_s(period_s: float) -> float:
 
 
 def envelope_scenario(amplitude_m: float, period_s: float, params: Mapping[str, float] | None = None,
-                      duration_s: float | None = None, coeffs: str = "aries") -> Scenario:
+                      duration_s: float | None = None, coeffs: str = "aries", controller: str = "thesis") -> Scenario:
     """The run that judges one (amplitude, period): cage tracking from the mean, at rest.
 
     The design period CAGE_PERIOD_S is set to the cage's period; ``params`` may override
-    anything else (e.g. the options). Returns a :class:`Scenario` for :func:`run_scenario`.
+    anything else (e.g. the options). ``controller`` is the scenario's ``[control] controller``:
+    the thesis's error-space tracker (its curves: the options in ``params``) or the product's.
+    Returns a :class:`Scenario` for :func:`run_scenario`.
     """
     require_finite(amplitude_m=amplitude_m, period_s=period_s)
     if amplitude_m < 0 or period_s <= 0:
         raise OutOfRangeError("amplitude must be non-negative and the period positive")
     if amplitude_m > ENVELOPE_MEAN_M - 1.0:
         raise OutOfRangeError(f"amplitude {amplitude_m:g} m too large for the {ENVELOPE_MEAN_M:g} m mean")
-    p = {**THESIS_PARAMS, "DEPTH_MAX_M": 200.0, **(params or {}), "CAGE_PERIOD_S": float(period_s)}
+    base = THESIS_PARAMS if controller == "thesis" else {}
+    p = {**base, "DEPTH_MAX_M": 200.0, **(params or {}), "CAGE_PERIOD_S": float(period_s)}
     return Scenario(
         name=f"envelope-A{amplitude_m:.3f}-T{period_s:g}", path=None,
         duration_s=duration_s if duration_s is not None else default_duration_s(period_s),
         truth=coeffs, design=coeffs, initial_depth_m=ENVELOPE_MEAN_M,
         cage=CageMotion(ENVELOPE_MEAN_M, float(amplitude_m), float(period_s)),
-        mode=Mode.CAGE_TRACKING, params=p,
+        mode=Mode.CAGE_TRACKING, controller=controller, params=p,
     )
 
 
@@ -103,7 +106,7 @@ def final_rms_m(trace: Trace, window_s: float) -> float:
 
 def tracks(amplitude_m: float, period_s: float, params: Mapping[str, float] | None = None,
            criterion: str = "zero", tol_m: float = SETTLE_BAND_M, duration_s: float | None = None,
-           coeffs: str = "aries") -> bool:
+           coeffs: str = "aries", controller: str = "thesis") -> bool:
     """Whether the design for ``period_s`` tracks a cage of that period and ``amplitude_m``.
 
     True when the RMS error over :func:`settle_window_s` at the end of the run is under
@@ -111,7 +114,7 @@ def tracks(amplitude_m: float, period_s: float, params: Mapping[str, float] | No
     """
     if criterion not in CRITERIA:
         raise OutOfRangeError(f"criterion {criterion!r} not one of {', '.join(CRITERIA)}")
-    sc = envelope_scenario(amplitude_m, period_s, params, duration_s, coeffs)
+    sc = envelope_scenario(amplitude_m, period_s, params, duration_s, coeffs, controller)
     trace = run_scenario(sc)
     window = settle_window_s(period_s)
     if criterion == "zero":
@@ -123,7 +126,8 @@ def tracks(amplitude_m: float, period_s: float, params: Mapping[str, float] | No
 
 def max_tracked_amplitude_m(period_s: float, params: Mapping[str, float] | None = None,
                             criterion: str = "zero", hi_m: float | None = None, rel_tol: float = 0.005,
-                            duration_s: float | None = None, coeffs: str = "aries") -> float:
+                            duration_s: float | None = None, coeffs: str = "aries",
+                            controller: str = "thesis") -> float:
     """Largest amplitude (m) tracked at ``period_s``, by bisection.
 
     Assumes "tracks" is monotone in the amplitude (checked at the bracket's ends only).
@@ -134,7 +138,7 @@ def max_tracked_amplitude_m(period_s: float, params: Mapping[str, float] | None 
     bound = authority_bound_m(period_s, coeffs)
     hi = 1.35 * bound if hi_m is None else float(hi_m)
     def ok(a: float) -> bool:
-        return tracks(a, period_s, params, criterion, duration_s=duration_s, coeffs=coeffs)
+        return tracks(a, period_s, params, criterion, duration_s=duration_s, coeffs=coeffs, controller=controller)
     if ok(hi):
         return hi
     lo = 0.0
@@ -162,9 +166,11 @@ class EnvelopePoint:
 
 
 def envelope(periods_s: Iterable[float], params: Mapping[str, float] | None = None,
-             criterion: str = "zero", rel_tol: float = 0.005, coeffs: str = "aries") -> list[EnvelopePoint]:
+             criterion: str = "zero", rel_tol: float = 0.005, coeffs: str = "aries",
+             controller: str = "thesis") -> list[EnvelopePoint]:
     """Bound and simulated amplitude (by ``criterion``) for each period in ``periods_s``."""
     return [EnvelopePoint(float(T), authority_bound_m(T, coeffs),
-                          max_tracked_amplitude_m(T, params, criterion, rel_tol=rel_tol, coeffs=coeffs))
+                          max_tracked_amplitude_m(T, params, criterion, rel_tol=rel_tol, coeffs=coeffs,
+                                                  controller=controller))
             for T in periods_s]
 
