@@ -17,13 +17,16 @@ from __future__ import annotations
 import argparse
 import platform
 import statistics
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
 from cagetrack.cage import JonswapCage
-from cagetrack.oracle import R_PLANES_LADDER, fly_oracle, heave_std_m
+from cagetrack.oracle import R_PLANES_LADDER, fly_constrained, fly_oracle, heave_std_m
 from cagetrack.scenario import Scenario
+from cagetrack.vehicle import load_coefficients, save_coefficients
 
 MEAN_M = 3.0
 
@@ -43,10 +46,15 @@ def main() -> None:
     ap.add_argument("--hs", type=float, nargs="+", default=[0.3, 0.5], help="significant wave heights (m)")
     ap.add_argument("--duration", type=float, default=180.0, help="mission length (s)")
     ap.add_argument("--window", type=float, default=60.0, help="judged final window (s)")
+    ap.add_argument("--r-planes", type=float, default=None, help="fly this one planes weight (default: the ladder)")
+    ap.add_argument("--mpc", type=int, default=1,
+                    help="seeds per sea state for the constrained (QP) check, 3 s preview, 5 s horizon; 0: none")
     a = ap.parse_args()
     print(f"python {platform.python_version()} on {platform.machine()}, numpy {np.__version__}")
-    print(f"oracle: clipped preview LQ, planes weight picked per mission from {len(R_PLANES_LADDER)} "
-          f"({R_PLANES_LADDER[0]:g}..{R_PLANES_LADDER[-1]:g} per rad^2, depth 1 per m^2); "
+    weight = (f"planes weight {a.r_planes:g} per rad^2" if a.r_planes is not None else
+              f"planes weight picked per mission from {len(R_PLANES_LADDER)} "
+              f"({R_PLANES_LADDER[0]:g}..{R_PLANES_LADDER[-1]:g} per rad^2)")
+    print(f"oracle: clipped preview LQ, {weight}, depth 1 per m^2; "
           f"RMS over the last {a.window:g} s as % of the cage's heave std; min / median / max over "
           f"seeds 1..{a.seeds}")
     header = f"{'Tp s':>5} {'Hs m':>5} {'std cm':>6} | " + " | ".join(f"{f'preview {p:g} s':^17}" for p in a.previews)
@@ -62,15 +70,49 @@ def main() -> None:
                 for seed in range(1, a.seeds + 1):
                     sc = mission(tp, hs, seed, a.duration)
                     t0 = time.perf_counter()
-                    run = fly_oracle(sc, p, window_s=a.window)
+                    run = fly_oracle(sc, p, r_planes=a.r_planes, window_s=a.window)
                     ms.append((time.perf_counter() - t0) * 1e3)
                     std = heave_std_m(run, a.window)
                     stds.append(std)
                     pct.append(100.0 * run.rms_m(a.window) / std)
                 cells.append(f"{min(pct):5.1f} {statistics.median(pct):5.1f} {max(pct):5.1f}")
             print(f"{tp:5g} {hs:5g} {100 * statistics.median(stds):6.1f} | " + " | ".join(f"{c:^17}" for c in cells))
-    print(f"median {statistics.median(ms):.1f} ms per oracle mission ({a.duration:g} s, {len(R_PLANES_LADDER)} "
-          f"weights flown; gains cached; {len(ms)} missions)")
+    flown = 1 if a.r_planes is not None else len(R_PLANES_LADDER)
+    print(f"median {statistics.median(ms):.1f} ms per oracle mission ({a.duration:g} s, {flown} "
+          f"weight(s) flown; gains cached; {len(ms)} missions)")
+    fresh = []
+    for k in range(3):  # a Monte Carlo draws a new truth per mission: nothing cached
+        sc = mission(15.0, 0.5, 1, a.duration)
+        sc.truth = str(_perturbed_truth(k))
+        t0 = time.perf_counter()
+        fly_oracle(sc, 3.0, r_planes=a.r_planes, window_s=a.window)
+        fresh.append((time.perf_counter() - t0) * 1e3)
+    print(f"median {statistics.median(fresh):.1f} ms per oracle mission on a new truth (gains designed)")
+    if a.mpc:
+        print(f"constrained check (box-constrained QP each step, scipy lsq_linear BVLS), 3 s preview, 5 s horizon, "
+              f"seeds 1..{a.mpc}: % of heave std, clipped LQ vs QP at the weight the ladder picked")
+        for tp in a.tp:
+            for hs in a.hs:
+                for seed in range(1, a.mpc + 1):
+                    sc = mission(tp, hs, seed, a.duration)
+                    lq = fly_oracle(sc, 3.0, r_planes=a.r_planes, window_s=a.window)
+                    std = heave_std_m(lq, a.window)
+                    t0 = time.perf_counter()
+                    qp = fly_constrained(sc, 3.0, horizon_s=5.0, r_planes=lq.r_planes)
+                    s_qp = time.perf_counter() - t0
+                    print(f"  Tp {tp:g} s Hs {hs:g} m seed {seed}: r {lq.r_planes:.3g}: clipped "
+                          f"{100 * lq.rms_m(a.window) / std:.2f} %, QP {100 * qp.rms_m(a.window) / std:.2f} % "
+                          f"({s_qp:.1f} s)")
+
+
+def _perturbed_truth(k: int) -> Path:
+    """A truth file 5 % + k off ARIES in every damping term (a fresh design for the oracle)."""
+    c = load_coefficients("aries")
+    f = 1.05 + 0.01 * k
+    c = c.replace(name=f"aries-x{f:g}", Zw=c.Zw * f, Mq=c.Mq * f, Zq=c.Zq * f, Mw=c.Mw * f)
+    path = Path(tempfile.gettempdir()) / f"bench-oracle-truth-{k}.toml"
+    save_coefficients(c, path)
+    return path
 
 
 if __name__ == "__main__":

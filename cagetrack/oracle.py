@@ -31,6 +31,7 @@ the best run over the judged window is kept (an oracle may choose with hindsight
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 
 import control as ct
@@ -121,8 +122,9 @@ class TruthModel:
         return x_eq, float(sol[-1])
 
 
+@functools.lru_cache(maxsize=256)
 def truth_model(coeffs: VehicleCoefficients, dt_s: float, planes_lag_tau: float | None = None) -> TruthModel:
-    """The ZOH discretisation of eq 51/52 (python-control ``c2d``), with the lag and the bias inputs.
+    """The ZOH discretisation of eq 51/52 (python-control ``c2d``), with the lag and the bias inputs (cached).
 
     Parameters
     ----------
@@ -147,14 +149,22 @@ def truth_model(coeffs: VehicleCoefficients, dt_s: float, planes_lag_tau: float 
     forcing = np.linalg.solve(M, np.eye(4)[:, :2])
     _, bias_Bd = LinearModel(A=full.A, B=forcing, C=full.C, states=full.states).discretize(dt_s)
     if planes_lag_tau is None:
-        return TruthModel(A=Ad, B=Bd.ravel(), bias_B=np.asarray(bias_Bd), planes_lag_tau=None)
+        return _read_only(TruthModel(A=Ad, B=Bd.ravel(), bias_B=np.asarray(bias_Bd), planes_lag_tau=None))
     A = np.zeros((5, 5))
     A[:4, :4] = Ad
     A[:4, 4] = Bd.ravel()
     A[4, 4] = 1.0 - planes_lag_tau
     B = np.zeros(5)
     B[4] = planes_lag_tau
-    return TruthModel(A=A, B=B, bias_B=np.vstack([bias_Bd, np.zeros((1, 2))]), planes_lag_tau=planes_lag_tau)
+    return _read_only(TruthModel(A=A, B=B, bias_B=np.vstack([bias_Bd, np.zeros((1, 2))]),
+                                 planes_lag_tau=planes_lag_tau))
+
+
+def _read_only(model: TruthModel) -> TruthModel:
+    """``model`` with its arrays frozen (it is cached and shared)."""
+    for arr in (model.A, model.B, model.bias_B):
+        arr.setflags(write=False)
+    return model
 
 
 @dataclass(frozen=True)
@@ -413,6 +423,88 @@ def _fly(scenario: Scenario, gains: PreviewGains, approach: PreviewGains, t: np.
                      r_planes=gains.r_planes)
 
 
+def fly_constrained(scenario: Scenario, preview_s: float = DEFAULT_PREVIEW_S, *, horizon_s: float = 5.0,
+                    q_depth: float = DEFAULT_Q_DEPTH, r_planes: float = 1e-3) -> OracleRun:
+    """Fly ``scenario`` with receding-horizon constrained LQ (a box-constrained QP each step): the check on the clip.
+
+    Each step minimises the preview LQ's cost over ``horizon_s`` (the cage known
+    ``preview_s`` ahead, held after), with the unconstrained law's cost-to-go ``P`` as the
+    terminal cost, subject to ``|u| <= planes limit`` at every step of the horizon; the
+    first move is applied. The QP is solved exactly as bounded least squares
+    (``scipy.optimize.lsq_linear``, BVLS). Slow (one QP a step): for a few missions, to
+    show how far the clipped law of :func:`fly_oracle` is from the constrained optimum.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    preview_s : float
+        Seconds of cage known ahead, in [0, horizon_s].
+    horizon_s : float
+        The optimisation horizon (s), > 0.
+    q_depth, r_planes : float
+        The weights, as for :func:`preview_lq_gains`.
+
+    Returns
+    -------
+    OracleRun
+    """
+    from scipy.optimize import lsq_linear  # only this check needs it
+
+    require_finite(preview_s=preview_s, horizon_s=horizon_s)
+    if not 0.0 <= preview_s <= horizon_s <= MAX_PREVIEW_S or horizon_s <= 0:
+        raise OutOfRangeError(f"need 0 <= preview_s <= horizon_s <= {MAX_PREVIEW_S:g} s, horizon_s > 0")
+    dt = scenario.dt_s
+    np_ = int(round(preview_s / dt))
+    n_h = max(1, int(round(horizon_s / dt)))
+    gains = preview_lq_gains(load_coefficients(scenario.truth), dt, 0, q_depth, r_planes, scenario.planes_lag_tau)
+    model = gains.model
+    n = model.n
+    A, B = model.A, model.B
+    _, P, _ = ct.dlqr(A, B.reshape(-1, 1), np.diag(np.eye(n)[3] * q_depth), np.array([[r_planes]]))
+    w, V = np.linalg.eigh((np.asarray(P) + np.asarray(P).T) / 2)
+    L_t = (V * np.sqrt(np.clip(w, 0.0, None))).T  # e' P e = |L_t e|^2
+    # prediction: x_{k+i} = A^i x_k + sum_{j<i} A^(i-1-j) B u_{k+j}, i = 1..N (deviations from x_eq, u_eq)
+    powers = [np.eye(n)]
+    for _ in range(n_h):
+        powers.append(A @ powers[-1])
+    Phi = np.array([powers[i] for i in range(1, n_h + 1)])  # (N, n, n)
+    Gam = np.zeros((n_h, n, n_h))
+    for i in range(1, n_h + 1):
+        for j in range(i):
+            Gam[i - 1, :, j] = powers[i - 1 - j] @ B
+    sq, sr = math.sqrt(q_depth), math.sqrt(r_planes)
+    # rows: sqrt(q) (z_{k+i} - r_{k+i}), i < N; sqrt(r) u_{k+j}; L_t (x_{k+N} - r_{k+N} e_z)
+    M_mat = np.vstack([sq * Gam[:-1, 3, :], sr * np.eye(n_h), L_t @ Gam[-1]])
+    limit = scenario.planes_limit_rad
+    n_steps = scenario.steps
+    t = np.arange(n_steps + n_h + 1) * dt
+    cage = np.array([scenario.cage.depth_m(float(tk)) for tk in t])
+    bias = model.bias_step(scenario.heave_force_bias_N, scenario.pitch_moment_bias_Nm)
+    step_bias = bias if np.any(bias) else None
+    x_eq, u_eq = model.equilibrium(bias)
+    bounds = (np.full(n_h, -limit - u_eq), np.full(n_h, limit - u_eq))
+    e_z = np.eye(n)[3]
+    x = model.initial_state(scenario.initial_depth_m)
+    depth = np.empty(n_steps)
+    planes = np.empty(n_steps)
+    warm = np.zeros(n_h)
+    for k in range(n_steps):
+        depth[k] = x[3]
+        ref = cage[k + np.minimum(np.arange(1, n_h + 1), np_)]  # known np_ ahead, held after
+        dx = x - x_eq
+        free = Phi @ dx  # (N, n): the unforced prediction
+        rhs = np.concatenate([-sq * (free[:-1, 3] - ref[:-1]), np.zeros(n_h), -L_t @ (free[-1] - ref[-1] * e_z)])
+        sol = lsq_linear(M_mat, rhs, bounds=bounds, method="bvls")
+        warm = sol.x
+        u = float(np.clip(warm[0] + u_eq, -limit, limit))
+        planes[k] = u
+        x = model.step(x, u, step_bias)
+    cage_now = cage[:n_steps]
+    return OracleRun(t_s=t[:n_steps], depth_m=depth, cage_m=cage_now, planes_rad=planes, error_m=depth - cage_now,
+                     preview_s=np_ * dt, saturated=np.abs(planes) >= limit - 1e-12, planes_limit_rad=limit,
+                     r_planes=r_planes)
+
+
 def heave_std_m(run: OracleRun, window_s: float) -> float:
     """The cage's heave standard deviation over the last ``window_s`` of ``run`` (the staying-still yardstick)."""
     last = run.t_s >= run.t_s[-1] - window_s + 1e-9
@@ -420,5 +512,5 @@ def heave_std_m(run: OracleRun, window_s: float) -> float:
 
 
 __all__ = ["APPROACH_BAND_M", "APPROACH_R_PLANES", "DEFAULT_PREVIEW_S", "DEFAULT_Q_DEPTH", "DEFAULT_WINDOW_S",
-           "MAX_PREVIEW_S", "R_PLANES_LADDER", "OracleRun", "PreviewGains", "TruthModel", "fly_oracle", "heave_std_m",
-           "preview_lq_gains", "truth_model"]
+           "MAX_PREVIEW_S", "R_PLANES_LADDER", "OracleRun", "PreviewGains", "TruthModel", "fly_constrained",
+           "fly_oracle", "heave_std_m", "preview_lq_gains", "truth_model"]

@@ -11,7 +11,7 @@ import pytest
 from cagetrack.app.envelope import authority_bound_m
 from cagetrack.cage import CageMotion, JonswapCage
 from cagetrack.errors import NonFiniteInputError, OutOfRangeError
-from cagetrack.oracle import MAX_PREVIEW_S, OracleRun, fly_oracle, preview_lq_gains, truth_model
+from cagetrack.oracle import MAX_PREVIEW_S, OracleRun, fly_constrained, fly_oracle, preview_lq_gains, truth_model
 from cagetrack.scenario import Scenario
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.plant import LinearPlant
@@ -170,3 +170,22 @@ def test_fly_oracle_refuses_bad_inputs(kwargs: dict[str, float], exc: type[Excep
     """A negative or non-finite preview, weight or window is refused before flying."""
     with pytest.raises(exc):
         fly_oracle(sine_mission(duration_s=10.0), **kwargs)
+
+
+def test_the_constrained_check_equals_the_preview_lq_where_nothing_saturates() -> None:
+    """Unsaturated, the box-constrained QP (horizon >= preview, terminal P) gives the preview LQ's planes."""
+    sc = sine_mission(amplitude_m=0.1, duration_s=30.0)
+    lq = fly_oracle(sc, 3.0, r_planes=1e-2)
+    qp = fly_constrained(sc, 3.0, horizon_s=4.0, r_planes=1e-2)
+    assert not lq.saturated.any()
+    assert np.max(np.abs(qp.planes_rad - lq.planes_rad)) < 1e-8
+    assert replayed_rms_m(sc, qp, 10.0) < 5e-3  # 5 % of the amplitude, 30 s from rest
+
+
+def test_the_constrained_check_keeps_the_planes_within_their_limit() -> None:
+    """Beyond the authority the QP's planes stay within the limit and it cannot track either."""
+    bound = authority_bound_m(12.0, planes_limit_rad=0.4)
+    sc = sine_mission(amplitude_m=2.0 * bound, period_s=12.0, duration_s=60.0)
+    qp = fly_constrained(sc, 3.0, horizon_s=4.0, r_planes=1e-2)
+    assert np.max(np.abs(qp.planes_rad)) <= 0.4 + 1e-12
+    assert replayed_rms_m(sc, qp, 24.0) > 0.95 * (2.0 - 4.0 / math.pi) * bound / math.sqrt(2.0)
