@@ -189,3 +189,18 @@ def test_the_constrained_check_keeps_the_planes_within_their_limit() -> None:
     qp = fly_constrained(sc, 3.0, horizon_s=4.0, r_planes=1e-2)
     assert np.max(np.abs(qp.planes_rad)) <= 0.4 + 1e-12
     assert replayed_rms_m(sc, qp, 24.0) > 0.95 * (2.0 - 4.0 / math.pi) * bound / math.sqrt(2.0)
+
+
+def test_the_oracle_trace_is_what_sim_bridges_plant_flies() -> None:
+    """The oracle's depth and error are the sim bridge's plant flown with its planes (lag, biases, JONSWAP)."""
+    sc = Scenario(name="oracle-replay", path=None, duration_s=60.0, initial_depth_m=1.0,
+                  cage=JonswapCage(3.0, 0.5, 15.0, seed=2), planes_lag_tau=0.5, heave_force_bias_N=-20.0,
+                  pitch_moment_bias_Nm=3.0)
+    run = fly_oracle(sc, 2.0)
+    plant = LinearPlant(ARIES, sc.dt_s, sc.initial_depth_m, sc.planes_lag_tau, sc.heave_force_bias_N,
+                        sc.pitch_moment_bias_Nm)
+    for k in range(sc.steps):
+        assert abs(run.depth_m[k] - plant.depth_m) < 1e-9
+        assert abs(run.error_m[k] - (plant.depth_m - sc.cage.depth_m(k * sc.dt_s))) < 1e-9
+        plant.step(float(run.planes_rad[k]))
+    assert np.max(np.abs(run.planes_rad)) <= sc.planes_limit_rad
