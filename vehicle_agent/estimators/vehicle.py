@@ -18,7 +18,7 @@ seconds to settle from the depth sensor's noise.
 
 The filter is the time-varying one (covariance propagated every step), so its covariance is
 the error covariance whatever the sequence of updates; once the covariance stops changing
-(predict followed by update, to a relative 1e-9) it freezes at that steady state and each
+(predict followed by update, to a relative 1e-7 over 16 steps) it freezes at that steady state and each
 step costs only the state arithmetic, until a predict without an update or a reset.
 
 Use per control step::
@@ -50,7 +50,7 @@ PITCH_RATE_SD_RAD_S = 0.02
 MEASURED = (3, 2, 1)
 
 #: Relative change of the covariance under which the filter is taken as converged.
-STEADY_RTOL = 1e-9
+STEADY_RTOL = 1e-7
 
 #: Predict-update cycles between two convergence checks (a check costs about a step).
 CHECK_EVERY = 16
@@ -126,9 +126,11 @@ def _inverse_3x3(S: np.ndarray) -> np.ndarray:
     det = a * A + b * B + c * C
     if not det > 0.0:  # S = C P C^T + R with R positive definite: positive unless P is broken
         raise CagetrackError(f"innovation covariance not positive definite (det {det!r})")
-    return np.array([[A, c * h - b * i, b * f - c * e],
-                     [B, a * i - c * g, c * d - a * f],
-                     [C, b * g - a * h, a * e - b * d]]) / det
+    inverse = np.array([[A, c * h - b * i, b * f - c * e],
+                        [B, a * i - c * g, c * d - a * f],
+                        [C, b * g - a * h, a * e - b * d]])
+    inverse /= det
+    return inverse
 
 
 class VehicleEstimator:
@@ -150,7 +152,11 @@ class VehicleEstimator:
         order 10 N or N m at the planes' and heave's usual excursions). Non-negative.
     heave_force_walk_N_rt_s, pitch_moment_walk_Nm_rt_s : float
         Random-walk intensity of the bias states (N per square-root second, N m per
-        square-root second): how fast the filter lets the trim drift. Non-negative.
+        square-root second): how fast the filter lets the trim drift. Non-negative. The
+        default 0.2 settles the heave-force estimate to about 1.8 N sd on Appendix A noise
+        (0.5 gives 2.8 N at little gain in depth), and the filter then follows a change of
+        trim with a time constant of about a minute; a large initial variance makes the
+        first convergence fast (tens of seconds).
     heave_sd0_m_s : float
         Standard deviation of the heave velocity at :meth:`reset` (not measured). Positive.
     heave_force_sd0_N, pitch_moment_sd0_Nm : float
@@ -169,7 +175,7 @@ class VehicleEstimator:
                  depth_sd_m: float = DEPTH_SD_M, pitch_sd_rad: float = PITCH_SD_RAD,
                  pitch_rate_sd_rad_s: float = PITCH_RATE_SD_RAD_S,
                  heave_force_sd_N: float = 10.0, pitch_moment_sd_Nm: float = 10.0,
-                 heave_force_walk_N_rt_s: float = 0.5, pitch_moment_walk_Nm_rt_s: float = 0.5,
+                 heave_force_walk_N_rt_s: float = 0.2, pitch_moment_walk_Nm_rt_s: float = 0.2,
                  heave_sd0_m_s: float = 0.1, heave_force_sd0_N: float = 50.0,
                  pitch_moment_sd0_Nm: float = 20.0) -> None:
         require_finite(dt_s=dt_s, depth_sd_m=depth_sd_m, pitch_sd_rad=pitch_sd_rad,
