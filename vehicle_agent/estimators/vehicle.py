@@ -162,6 +162,11 @@ class VehicleEstimator:
     heave_force_sd0_N, pitch_moment_sd0_Nm : float
         Standard deviations of the biases at :meth:`reset` (the trial's 0.25 m offset was
         24.5 N). Positive.
+    planes_lag_tau : float or None
+        The planes actuator's first-order lag per step, in (0, 1] (Appendix C's 0.5), if the
+        vehicle's actuator has one: :meth:`predict` then takes the command and tracks the
+        applied position (a known function of the commands, so no extra state). None
+        (default): the planes act as commanded.
 
     Attributes
     ----------
@@ -169,6 +174,9 @@ class VehicleEstimator:
         Whether :meth:`reset` has given the filter a first sample.
     n : int
         Number of states, 6 with the biases, else 4.
+    applied_planes_rad : float
+        The planes' position the next step flies on (with a lag; the actuator's state, kept
+        across :meth:`reset`).
     """
 
     def __init__(self, coeffs: VehicleCoefficients, dt_s: float = 0.125, *, bias: bool = True,
@@ -177,7 +185,7 @@ class VehicleEstimator:
                  heave_force_sd_N: float = 10.0, pitch_moment_sd_Nm: float = 10.0,
                  heave_force_walk_N_rt_s: float = 0.2, pitch_moment_walk_Nm_rt_s: float = 0.2,
                  heave_sd0_m_s: float = 0.1, heave_force_sd0_N: float = 50.0,
-                 pitch_moment_sd0_Nm: float = 20.0) -> None:
+                 pitch_moment_sd0_Nm: float = 20.0, planes_lag_tau: float | None = None) -> None:
         require_finite(dt_s=dt_s, depth_sd_m=depth_sd_m, pitch_sd_rad=pitch_sd_rad,
                        pitch_rate_sd_rad_s=pitch_rate_sd_rad_s, heave_force_sd_N=heave_force_sd_N,
                        pitch_moment_sd_Nm=pitch_moment_sd_Nm, heave_force_walk_N_rt_s=heave_force_walk_N_rt_s,
@@ -185,6 +193,12 @@ class VehicleEstimator:
                        heave_force_sd0_N=heave_force_sd0_N, pitch_moment_sd0_Nm=pitch_moment_sd0_Nm)
         if dt_s <= 0:
             raise OutOfRangeError(f"dt_s must be positive, got {dt_s}")
+        if planes_lag_tau is not None:
+            require_finite(planes_lag_tau=planes_lag_tau)
+            if not 0.0 < planes_lag_tau <= 1.0:
+                raise OutOfRangeError(f"planes_lag_tau must be in (0, 1], got {planes_lag_tau}")
+        self.planes_lag_tau = planes_lag_tau
+        self.applied_planes_rad = 0.0
         for name, value in (("depth_sd_m", depth_sd_m), ("pitch_sd_rad", pitch_sd_rad),
                             ("pitch_rate_sd_rad_s", pitch_rate_sd_rad_s), ("heave_sd0_m_s", heave_sd0_m_s),
                             ("heave_force_sd0_N", heave_force_sd0_N), ("pitch_moment_sd0_Nm", pitch_moment_sd0_Nm)):
@@ -274,13 +288,21 @@ class VehicleEstimator:
     def predict(self, planes_rad: float) -> None:
         """Time update over one step with ``planes_rad`` held (the planes actually applied).
 
+        With ``planes_lag_tau`` it is the planes *command* given for the step, and the step
+        flies on the actuator's lagged position (the sim bridge's Appendix C lag).
         May be called without a following :meth:`update` (sensors not trusted): the
         covariance then grows.
         """
         require_finite(planes_rad=planes_rad)
         self._require_initialised()
+        tau = self.planes_lag_tau
+        if tau is None:
+            applied = planes_rad
+        else:  # this step flies on the position reached so far; the new command starts to move it
+            applied = self.applied_planes_rad
+            self.applied_planes_rad = (1.0 - tau) * applied + tau * planes_rad
         x = self._Ad @ self._x
-        x += self._Bd * planes_rad
+        x += self._Bd * applied
         self._x = x
         if self._K is None:
             self._P = self._Ad @ self._P @ self._AdT + self._Q

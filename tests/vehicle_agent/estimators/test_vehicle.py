@@ -31,12 +31,13 @@ def _planes(t_s: float) -> float:
 
 
 def _fly(truth: VehicleCoefficients, design: VehicleCoefficients, duration_s: float, *, seed: int = 1,
-         heave_force_bias_N: float = 0.0, pitch_moment_bias_Nm: float = 0.0, planes=_planes):
+         heave_force_bias_N: float = 0.0, pitch_moment_bias_Nm: float = 0.0, planes=_planes,
+         truth_lag: float | None = None, design_lag: float | None = None):
     """Fly the truth plant with Appendix A sensors and the filter beside it; truth, estimates, biases per step."""
     plant = LinearPlant(truth, DT, depth_m=5.0, heave_force_bias_N=heave_force_bias_N,
-                        pitch_moment_bias_Nm=pitch_moment_bias_Nm)
+                        pitch_moment_bias_Nm=pitch_moment_bias_Nm, planes_lag_tau=truth_lag)
     sensors = SensorModel(SENSED, seed=seed)
-    est = VehicleEstimator(design, DT)
+    est = VehicleEstimator(design, DT, planes_lag_tau=design_lag)
     r = sensors.read(plant)
     est.reset(r.depth_m, r.pitch_rad, r.pitch_rate_rad_s)
     truth_x, est_x, est_b = [], [], []
@@ -175,6 +176,16 @@ def test_design_coefficient_20_percent_off_stays_bounded(name: str, factor: floa
         assert np.mean(bias[later, 1]) == pytest.approx(missing_Nm, abs=1.0)
 
 
+def test_a_known_planes_lag_is_flown_as_the_truth_flies_it():
+    """With the truth's Appendix C lag (tau 0.5) declared, the heave and depth errors are as small as without a lag."""
+    settled = slice(round(20.0 / DT), None)
+    truth, est, _, _ = _fly(ARIES, ARIES, 90.0, truth_lag=0.5, design_lag=0.5)
+    plain_truth, plain_est, _, _ = _fly(ARIES, ARIES, 90.0)
+    for state in (0, 3):
+        lagged = _rms(est[settled, state] - truth[settled, state])
+        assert lagged < 1.2 * _rms(plain_est[settled, state] - plain_truth[settled, state])
+
+
 def test_steady_covariance_is_the_riccati_solution():
     """Once frozen, the predicted covariance is python-control's steady Kalman filter (dlqe) on the truth's matrices."""
     est = VehicleEstimator(ARIES, DT, **PROCESS)  # type: ignore[arg-type]
@@ -264,11 +275,12 @@ def test_bad_step_is_refused(dt_s: float):
         VehicleEstimator(ARIES, dt_s)
 
 
-@pytest.mark.parametrize("kwargs", [{"depth_sd_m": -0.01}, {"depth_sd_m": 0.0}, {"pitch_rate_sd_rad_s": -1.0},
+@pytest.mark.parametrize("kwargs", [{"planes_lag_tau": 0.0}, {"planes_lag_tau": 1.5}, {"depth_sd_m": -0.01},
+                                    {"depth_sd_m": 0.0}, {"pitch_rate_sd_rad_s": -1.0},
                                     {"heave_force_sd_N": -1.0}, {"pitch_moment_walk_Nm_rt_s": -0.1},
                                     {"heave_force_sd0_N": 0.0}])
 def test_bad_noise_size_is_refused(kwargs: dict[str, float]):
-    """A negative standard deviation (or a zero one where a variance must be positive) is refused."""
+    """A negative noise sd (or a zero one where a variance must be positive) or a lag outside (0, 1] is refused."""
     with pytest.raises(OutOfRangeError):
         VehicleEstimator(ARIES, DT, **kwargs)  # type: ignore[arg-type]
 
