@@ -12,14 +12,17 @@ Observability: the augmented pair (6 states, depth, pitch and pitch rate measure
 rank 6 for the ARIES coefficients (:func:`observability_rank` checks any coefficients).
 Both biases are observable together: at steady state the pitch and the depth rate pin the
 heave velocity (``w = zdot + U theta``), and the heave and pitch rows of eq 36 then give ``F``
-and ``Mb`` separately. The weakest direction is the biases (a newton moves the heave
-acceleration by only ``(M^-1)[0, 0]``, about 2.6e-3 m/s^2), so their estimates take tens of
-seconds to settle from the depth sensor's noise.
+and ``Mb`` separately. The weakest direction is the heave force together with the heave: a
+newton moves the heave acceleration by only ``(M^-1)[0, 0]``, about 2.6e-3 m/s^2, and a steady
+newton is only 1/|Zw| = 1.3 mm/s of heave, so on Appendix A noise the heave-force estimate
+settles to about 1.8 N sd (the pitch moment to 0.9 N m) and the heave error follows the
+heave-force error (correlation 0.97 over a run).
 
 The filter is the time-varying one (covariance propagated every step), so its covariance is
 the error covariance whatever the sequence of updates; once the covariance stops changing
-(predict followed by update, to a relative 1e-7 over 16 steps) it freezes at that steady state and each
-step costs only the state arithmetic, until a predict without an update or a reset.
+(predict followed by update, diagonal to a relative 1e-7 over 16 steps; about 430 s with the
+defaults) it freezes at that steady state (python-control's ``dlqe`` solution) and each step
+costs only the state arithmetic, until a predict without an update or a reset.
 
 Use per control step::
 
@@ -247,6 +250,11 @@ class VehicleEstimator:
     def bias_hat(self) -> np.ndarray:
         """Estimated (heave force N positive down, pitch moment N m nose up), shape (2,); zeros without biases."""
         return self._x[4:6].copy() if self.bias else self._zero_bias.copy()
+
+    @property
+    def depth_rate_m_s(self) -> float:
+        """Estimated depth rate ``w - U theta`` (m/s, positive down), eq 35 linearised."""
+        return float(self._x[0] - self.coeffs.U * self._x[2])
 
     @property
     def covariance(self) -> np.ndarray:

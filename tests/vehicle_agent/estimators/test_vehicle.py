@@ -122,6 +122,26 @@ def test_heave_rate_is_estimated_from_depth_and_pitch():
     assert _rms(np.concatenate(errors)) < 0.3 * _rms(np.concatenate(heaves))
 
 
+def test_depth_rate_estimate_follows_the_truth_plants():
+    """The estimated depth rate w - U theta is within 1 cm/s RMS of the truth's (10 cm/s RMS) on an excited run."""
+    plant = LinearPlant(ARIES, DT, depth_m=5.0)
+    sensors = SensorModel(SENSED, seed=3)
+    est = VehicleEstimator(ARIES, DT)
+    r = sensors.read(plant)
+    est.reset(r.depth_m, r.pitch_rad, r.pitch_rate_rad_s)
+    errors, rates = [], []
+    for k in range(round(90.0 / DT)):
+        plant.step(_planes(k * DT))
+        est.predict(_planes(k * DT))
+        r = sensors.read(plant)
+        est.update(r.depth_m, r.pitch_rad, r.pitch_rate_rad_s)
+        if k * DT >= 20.0:
+            errors.append(est.depth_rate_m_s - plant.depth_rate_m_s)
+            rates.append(plant.depth_rate_m_s)
+    assert _rms(np.array(errors)) < 0.01  # 7 seeds: 3.2 to 4.3 mm/s
+    assert _rms(np.array(rates)) > 0.05  # the run moves the vehicle
+
+
 def test_estimated_depth_is_well_below_the_sensor_noise():
     """The estimated depth's error RMS is under 40 % of the depth sensor's noise sd."""
     truth, est, _, _ = _fly(ARIES, ARIES, 90.0, heave_force_bias_N=F_TRIAL_N, pitch_moment_bias_Nm=MB_NM)
