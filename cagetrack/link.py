@@ -19,6 +19,10 @@ Connection strings
     listening peer routes between its clients (sim bridge <-> vehicle included). Multicast
     scouting is off: only the explicit endpoints are used. For multi-host use, start a Zenoh router
     (``docs/zenoh-router.json5``) and give every process ``zenoh:tcp/ROUTER:7447``.
+    TLS endpoints (``zenoh:tls/ROUTER:7447``) need the process's certificates, named by the
+    environment variable ``CAGETRACK_ZENOH_CERTS`` (:mod:`cagetrack.certs`): the session then
+    presents its role's certificate (mutual authentication), which the router's access
+    control matches (``docs/zenoh-router-tls.json5``, ``docs/security-zenoh.md``).
 
 Frames travel as the bytes of one or more whole MAVLink frames per datagram or per Zenoh
 sample. Zenoh key expressions are per vehicle system id (:func:`key`)::
@@ -43,6 +47,7 @@ first MAVLink start byte are skipped in one ``bytes.find``, not byte by byte in 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import socket
@@ -66,6 +71,8 @@ DIRECTIONS = ("sim2veh", "veh2sim", "veh2gcs", "gcs2veh", "cage2gcs", "unused", 
 UDP_OFFSETS = {"ground": 0, "cage": 1, "hil": 10, "control": 12}
 DEFAULT_UDP = "udp:127.0.0.1:14550"
 DEFAULT_ZENOH = "zenoh:tcp/127.0.0.1:7447"
+#: Per node: the role whose certificate its Zenoh session presents (the router's ACL subject).
+NODE_ROLES = {"sim": "sim", "sim-control": "sim", "agent": "vehicle", "gcs": "gcs", "injector": "injector"}
 
 
 def key(sysid: int, direction: str) -> str:
@@ -404,12 +411,36 @@ class UdpLink(Link):
         self.sock.close()
 
 
+def zenoh_tls(conf: Any, role: str, endpoints: Sequence[str]) -> bool:
+    """Put ``role``'s TLS settings (from ``CAGETRACK_ZENOH_CERTS``) into a zenoh config.
+
+    Returns whether TLS was configured.
+
+    Raises
+    ------
+    CagetrackError
+        A ``tls/`` or ``quic/`` endpoint without certificates, or certificates not found.
+    """
+    from cagetrack.certs import CERTS_ENV, certs_from_env
+
+    settings = certs_from_env(role) if role else None
+    if settings is None:
+        secure = [e for e in endpoints if e.startswith(("tls/", "quic/"))]
+        if secure:
+            raise CagetrackError(f"{secure[0]} needs certificates: set {CERTS_ENV} to this process's folder "
+                                 f"(made by: cagetrack certs DIR)")
+        return False
+    for k, v in settings.items():
+        conf.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
+    return True
+
+
 class ZenohSession:
     """One Zenoh peer session per process, shared by its links."""
 
-    _cache: dict[tuple[tuple[str, ...], bool], ZenohSession] = {}
+    _cache: dict[tuple[tuple[str, ...], bool, str], ZenohSession] = {}
 
-    def __init__(self, endpoints: tuple[str, ...], listen: bool) -> None:
+    def __init__(self, endpoints: tuple[str, ...], listen: bool, role: str = "") -> None:
         import zenoh
 
         conf = zenoh.Config()
@@ -422,6 +453,7 @@ class ZenohSession:
             conf.insert_json5("mode", '"client"')
             conf.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
         conf.insert_json5("scouting/multicast/enabled", "false")
+        zenoh_tls(conf, role, endpoints)
         try:
             self.session = zenoh.open(conf)
         except Exception as exc:
@@ -429,11 +461,11 @@ class ZenohSession:
         self.users = 0
 
     @classmethod
-    def get(cls, endpoints: tuple[str, ...], listen: bool) -> ZenohSession:
-        """The process's session for these endpoints (opened on first use)."""
-        k = (endpoints, listen)
+    def get(cls, endpoints: tuple[str, ...], listen: bool, role: str = "") -> ZenohSession:
+        """The process's session for these endpoints and certificate role (opened on first use)."""
+        k = (endpoints, listen, role)
         if k not in cls._cache:
-            cls._cache[k] = ZenohSession(endpoints, listen)
+            cls._cache[k] = ZenohSession(endpoints, listen, role)
         s = cls._cache[k]
         s.users += 1
         return s
@@ -455,9 +487,9 @@ class ZenohLink(Link):
     """Publishes frames on ``pub_key``, receives from ``sub_key``."""
 
     def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int, endpoints: tuple[str, ...],
-                 listen: bool, pub_key: str, sub_key: str) -> None:
+                 listen: bool, pub_key: str, sub_key: str, role: str = "") -> None:
         super().__init__(name, inbox, sysid, compid)
-        self.zs = ZenohSession.get(endpoints, listen)
+        self.zs = ZenohSession.get(endpoints, listen, role)
         self.pub = self.zs.session.declare_publisher(pub_key)
         self.sub = self.zs.session.declare_subscriber(sub_key, self._on_sample)
         self.pub_key, self.sub_key = pub_key, sub_key
@@ -491,6 +523,7 @@ class LinkSpec:
     listen: bool = False
     pub_key: str = ""
     sub_key: str = ""
+    role: str = ""  # zenoh: whose certificate the session presents (NODE_ROLES)
 
 
 def parse(conn: str, pub_key: str = "", sub_key: str = "", listen_default: bool = False) -> LinkSpec:
@@ -524,7 +557,8 @@ def parse(conn: str, pub_key: str = "", sub_key: str = "", listen_default: bool 
 def open_link(name: str, spec: LinkSpec, inbox: Inbox, sysid: int, compid: int) -> Link:
     """Open the link a spec describes."""
     if spec.kind == "zenoh":
-        return ZenohLink(name, inbox, sysid, compid, spec.endpoints, spec.listen, spec.pub_key, spec.sub_key)
+        return ZenohLink(name, inbox, sysid, compid, spec.endpoints, spec.listen, spec.pub_key, spec.sub_key,
+                         spec.role)
     return UdpLink(name, inbox, sysid, compid, spec.kind, spec.host, spec.port)
 
 
@@ -564,7 +598,8 @@ def plan_links(node: str, transport: str, sysid: int = 1, overrides: dict[str, s
             conn = f"{udp_mode}:{base.host}:{base.port + UDP_OFFSETS[name]}"
         elif conn is None:
             conn = transport
-        out[name] = parse(conn, key(sysid, pub_dir), key(sysid, sub_dir), listen_default=(node == "gcs"))
+        spec = parse(conn, key(sysid, pub_dir), key(sysid, sub_dir), listen_default=(node == "gcs"))
+        out[name] = dataclasses.replace(spec, role=NODE_ROLES[node]) if spec.kind == "zenoh" else spec
     return out
 
 
@@ -590,22 +625,39 @@ def open_links(node: str, transport: str, inbox: Inbox, identity: dict[str, tupl
 def run_router(listen: tuple[str, ...] = (), config_path: str | None = None, stop: Any = None) -> None:
     """A Zenoh router in this process (for several hosts; zenohd does the same job).
 
-    ``config_path``: a JSON5 Zenoh config (e.g. ``docs/zenoh-router.json5``); ``listen``
-    replaces its listen endpoints. Runs until ``stop`` (a :class:`cagetrack.node.StopFlag`).
+    ``config_path``: a JSON5 Zenoh config (e.g. ``docs/zenoh-router.json5``, or
+    ``docs/zenoh-router-tls.json5`` for TLS and access control); ``listen`` replaces its
+    listen endpoints. With ``CAGETRACK_ZENOH_CERTS`` set, the router's TLS files are those of
+    the role ``router`` there (replacing the config's paths). With TLS or access control on,
+    refused TLS connections and the messages the ACL denies are logged (rate-limited:
+    :func:`cagetrack.zenoh_router.log_security_events`). Runs until ``stop`` (a
+    :class:`cagetrack.node.StopFlag`).
     """
     import zenoh
 
-    conf = zenoh.Config.from_file(config_path) if config_path else zenoh.Config()
+    try:
+        conf = zenoh.Config.from_file(config_path) if config_path else zenoh.Config()
+    except Exception as exc:
+        raise CagetrackError(f"bad zenoh config {config_path}: {exc}") from exc
     conf.insert_json5("mode", '"router"')
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    endpoints = [str(e) for e in json.loads(conf.get_json("listen/endpoints") or "[]")
+                 if isinstance(e, str)] if not listen else list(listen)
+    tls = zenoh_tls(conf, "router", endpoints) or any(e.startswith("tls/") for e in endpoints)
+    acl = bool(json.loads(conf.get_json("access_control/enabled") or "false"))
+    if tls or acl:
+        from cagetrack.zenoh_router import log_security_events
+
+        log_security_events()
     try:
         session = zenoh.open(conf)
     except Exception as exc:
         raise CagetrackError(f"zenoh router cannot listen on {', '.join(listen) or config_path}: {exc}") from exc
     # On stdout too: scripts and health checks read the router's id from this line.
-    print(f"zenoh router {session.info.zid()} listening on {', '.join(listen) or 'the config endpoints'}",
+    print(f"zenoh router {session.info.zid()} listening on {', '.join(endpoints) or 'the config endpoints'}"
+          f"{' (TLS, mutual authentication)' if tls else ''}{' (access control on)' if acl else ''}",
           flush=True)
     try:
         while stop is None or not stop:

@@ -13,6 +13,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
+import os
+import re
 import sys
 import threading
 import time
@@ -24,6 +27,100 @@ from cagetrack.errors import CagetrackError
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 PROBE_KEY = "cagetrack/probe/echo"
+
+#: zenoh's log filter for the router's security events: the TLS listener's accepted and
+#: refused handshakes (debug) and the access-control decisions (trace: zenoh logs a denial
+#: at no higher level; the allowed ones are dropped here, see :func:`_security_line`).
+SECURITY_LOG_FILTER = "warn,zenoh_link_tls=debug,zenoh::net::routing::interceptor::access_control=trace"
+_ANSI = re.compile(r"\x1b\[[0-9;]*m")
+_LEVEL = re.compile(r"\b(TRACE|DEBUG|INFO|WARN|ERROR)\b")
+seclog = logging.getLogger("cagetrack.router.security")
+
+
+_TARGET = re.compile(r"\b(zenoh[\w:]*): (.*)$")
+_DECISION = re.compile(r"^(?:Using cached result: )?(\w+)(?: on (\S+))? is (un)?authorized to (.+) on (\S+)$")
+_CN = re.compile(r"CertCommonName\(([^)]*)\)")
+_HINT = ". Hint: increase the system open file limit."  # zenoh's hint on every failed accept: wrong here
+
+
+def _security_line(line: str, names: dict[str, str]) -> tuple[int, str, str] | None:
+    """(log level, rate-limit key, text) of a zenoh log line worth reporting, or None.
+
+    zenoh's access control traces two kinds of decisions: the permissions it computes for a
+    client and key expression when one is declared (``<zid> on <subject> is unauthorized to
+    Put (ingress) on <key>``: reported as INFO for the ingress put and subscribe, the rest
+    follows from them), and each message it checks against them (``Using cached result:
+    <zid> is unauthorized to ...``: a message dropped, reported as WARNING). ``names`` maps
+    client ids to their certificate's common name, learnt from the former. Also reported:
+    clients that match no ACL subject, refused TLS connections (the TLS listener's warnings),
+    accepted ones (INFO) and anything else zenoh logs at WARN or above. Allowed decisions: dropped.
+    """
+    line = _ANSI.sub("", line).strip()
+    lv = _LEVEL.search(line)
+    tm = _TARGET.search(line)
+    if lv is None or tm is None:
+        return None
+    target, text = tm.group(1), tm.group(2).replace(_HINT, "")
+    level = lv.group(1)
+    d = _DECISION.match(text)
+    if d is not None:
+        zid, subject, denied, action, key_expr = d.groups()
+        if subject is not None and (cn := _CN.search(subject)):
+            names[zid] = cn.group(1)
+        who = f"{names.get(zid, '?')} ({zid})"
+        if not denied:
+            return None
+        if not text.startswith("Using cached result"):
+            if action not in ("Put (ingress)", "Declare/Undeclare Subscriber (ingress)"):
+                return None
+            return logging.INFO, text, f"ACL: {who} may not {action.split(' (')[0].lower()} on {key_expr}"
+        return logging.WARNING, f"{zid} {action} {key_expr}", f"ACL denied: {who} {action} on {key_expr}"
+    if "did not match any configured ACL subject" in text:
+        return logging.WARNING, text, f"ACL: {text}"
+    if target.startswith("zenoh_link_tls") and level in ("WARN", "ERROR"):
+        return logging.WARNING, "tls " + text, f"TLS connection refused: {text}"
+    if "Accepted TLS connection" in text:
+        return logging.INFO, text, f"TLS: {text}"
+    if level in ("WARN", "ERROR"):
+        return logging.WARNING, text, f"zenoh: {text}"
+    return None
+
+
+def log_security_events(period_s: float = 1.0) -> None:
+    """Report the router's refused TLS connections and ACL denials through :data:`seclog`.
+
+    zenoh writes its log to the process's stdout (file descriptor 1); this points that
+    descriptor at a pipe read by a thread that keeps what :func:`_security_line` keeps, at
+    most once per ``period_s`` per kind (the count of the suppressed in the next line), and
+    gives Python's ``sys.stdout`` the original descriptor back. Call once, before the session opens.
+    """
+    read_fd, write_fd = os.pipe()
+    sys.stdout.flush()
+    original = os.dup(1)
+    os.dup2(write_fd, 1)
+    os.close(write_fd)
+    sys.stdout = os.fdopen(original, "w", buffering=1)
+    last: dict[str, float] = {}
+    suppressed: dict[str, int] = {}
+    names: dict[str, str] = {}
+
+    def reader() -> None:
+        with os.fdopen(read_fd, "r", errors="replace") as fh:
+            for line in fh:
+                got = _security_line(line, names)
+                if got is None:
+                    continue
+                level, k, text = got
+                now = time.monotonic()
+                if now - last.get(k, -float("inf")) < period_s:
+                    suppressed[k] = suppressed.get(k, 0) + 1
+                    continue
+                last[k] = now
+                more = suppressed.pop(k, 0)
+                seclog.log(level, "%s%s", text, f" ({more} more since)" if more else "")
+
+    threading.Thread(target=reader, name="zenoh-log", daemon=True).start()
+    zenoh.init_log_from_env_or(SECURITY_LOG_FILTER)
 
 
 def _config(mode: str, *, listen: Sequence[str] = (), connect: Sequence[str] = ()) -> zenoh.Config:

@@ -165,6 +165,32 @@ def router_cmd(
         fail(str(exc))
 
 
+@app.command("certs")
+def certs_cmd(
+    out_dir: Path = typer.Argument(..., help="deployment folder: DIR/ca/ and one DIR/ROLE/ per name"),
+    names: str = typer.Option("router,vehicle,gcs,sim", "--names",
+                              help="comma-separated roles: each certificate's common name (what the router's ACL "
+                                   "matches)"),
+    host: list[str] = typer.Option([], "--host", help="extra host name or IP address for every certificate's "
+                                                     "subject alternative names (e.g. the router's host); "
+                                                     "localhost, 127.0.0.1 and ::1 are always there"),
+    days: int = typer.Option(365, "--days", help="validity in days"),
+    force: bool = typer.Option(False, "--force", help="overwrite existing files"),
+) -> None:
+    """Make the deployment's Zenoh TLS certificates: a CA and, per role, a key and a certificate signed by it."""
+    from cagetrack.certs import CERTS_ENV, make_deployment
+
+    try:
+        written = make_deployment(out_dir, [n for n in names.split(",") if n.strip()], host, days, force)
+    except CagetrackError as exc:
+        fail(str(exc))
+        return
+    console.print(f"{len(written)} files written under {out_dir} (mode 0600); keep {out_dir / 'ca' / 'ca-key.pem'} "
+                  "off the vehicles", markup=False)
+    console.print(f"each process: {CERTS_ENV}={out_dir}/ROLE (or {out_dir}) with --link zenoh:tls/HOST:PORT",
+                  markup=False)
+
+
 @app.command()
 def demo(
     transport: str = typer.Option("zenoh", "--transport", help="zenoh (peer on loopback) or udp"),

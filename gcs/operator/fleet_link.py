@@ -161,7 +161,7 @@ class ZenohFleetLink(FleetLink):
         if spec.kind != "zenoh":
             raise CagetrackError(f"not a zenoh connection string: {conn!r}")
         self._q: queue.Queue[tuple[bytes, Any]] = queue.Queue()
-        self.zs = ZenohSession.get(spec.endpoints, spec.listen)
+        self.zs = ZenohSession.get(spec.endpoints, spec.listen, "gcs")  # operator commands act as the station
         self._pubs: dict[int, Any] = {}
 
         def on_sample(sample: Any) -> None:
