@@ -491,7 +491,9 @@ class ZenohLink(Link):
         super().__init__(name, inbox, sysid, compid)
         self.zs = ZenohSession.get(endpoints, listen, role)
         self.pub = self.zs.session.declare_publisher(pub_key)
-        self.sub = self.zs.session.declare_subscriber(sub_key, self._on_sample)
+        # a one-way link's other side ("unused") is not declared: a router's ACL would refuse it
+        self.sub = (None if sub_key.endswith("/unused") else
+                    self.zs.session.declare_subscriber(sub_key, self._on_sample))
         self.pub_key, self.sub_key = pub_key, sub_key
 
     def _on_sample(self, sample: Any) -> None:
@@ -505,7 +507,8 @@ class ZenohLink(Link):
 
     def close(self) -> None:
         try:
-            self.sub.undeclare()
+            if self.sub is not None:
+                self.sub.undeclare()
             self.pub.undeclare()
         except Exception as exc:
             log.debug("%s: undeclare: %s", self.name, exc)

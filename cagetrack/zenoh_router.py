@@ -48,9 +48,10 @@ def _security_line(line: str, names: dict[str, str]) -> tuple[int, str, str] | N
 
     zenoh's access control traces two kinds of decisions: the permissions it computes for a
     client and key expression when one is declared (``<zid> on <subject> is unauthorized to
-    Put (ingress) on <key>``: reported as INFO for the ingress put and subscribe, the rest
-    follows from them), and each message it checks against them (``Using cached result:
-    <zid> is unauthorized to ...``: a message dropped, reported as WARNING). ``names`` maps
+    Put (ingress) on <key>``: what the client may not do there, DEBUG, for the ingress put and
+    subscribe; the rest follows from them), and each message it checks against them (``Using
+    cached result: <zid> is unauthorized to ...``, and the subscriber declarations it withholds:
+    a message dropped, WARNING). ``names`` maps
     client ids to their certificate's common name, learnt from the former. Also reported:
     clients that match no ACL subject, refused TLS connections (the TLS listener's warnings),
     accepted ones (INFO) and anything else zenoh logs at WARN or above. Allowed decisions: dropped.
@@ -70,13 +71,17 @@ def _security_line(line: str, names: dict[str, str]) -> tuple[int, str, str] | N
         who = f"{names.get(zid, '?')} ({zid})"
         if not denied:
             return None
-        if not text.startswith("Using cached result"):
-            if action not in ("Put (ingress)", "Declare/Undeclare Subscriber (ingress)"):
-                return None
-            return logging.INFO, text, f"ACL: {who} may not {action.split(' (')[0].lower()} on {key_expr}"
-        return logging.WARNING, f"{zid} {action} {key_expr}", f"ACL denied: {who} {action} on {key_expr}"
+        if text.startswith("Using cached result") or action == "Declare Subscriber (egress)":
+            # a message dropped; "Declare Subscriber (egress)": a subscriber withheld from a
+            # client, whose publisher on that key is then told of nobody to send to
+            return logging.WARNING, f"{zid} {action} {key_expr}", f"ACL denied: {who} {action} on {key_expr}"
+        if action in ("Put (ingress)", "Declare/Undeclare Subscriber (ingress)"):
+            return logging.DEBUG, text, f"ACL: {who} may not {action.split(' (')[0].lower()} on {key_expr}"
+        return None
     if "did not match any configured ACL subject" in text:
         return logging.WARNING, text, f"ACL: {text}"
+    if target.startswith("zenoh_link_tls") and "handshake eof" in text:
+        return logging.DEBUG, "tls eof", f"TLS: {text} (closed before any handshake: a port probe, a health check)"
     if target.startswith("zenoh_link_tls") and level in ("WARN", "ERROR"):
         return logging.WARNING, "tls " + text, f"TLS connection refused: {text}"
     if "Accepted TLS connection" in text:
