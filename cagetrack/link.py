@@ -625,7 +625,8 @@ def open_links(node: str, transport: str, inbox: Inbox, identity: dict[str, tupl
     return links
 
 
-def run_router(listen: tuple[str, ...] = (), config_path: str | None = None, stop: Any = None) -> None:
+def run_router(listen: tuple[str, ...] = (), config_path: str | None = None, stop: Any = None,
+               security_log: bool = True) -> None:
     """A Zenoh router in this process (for several hosts; zenohd does the same job).
 
     ``config_path``: a JSON5 Zenoh config (e.g. ``docs/zenoh-router.json5``, or
@@ -633,7 +634,8 @@ def run_router(listen: tuple[str, ...] = (), config_path: str | None = None, sto
     listen endpoints. With ``CAGETRACK_ZENOH_CERTS`` set, the router's TLS files are those of
     the role ``router`` there (replacing the config's paths). With TLS or access control on,
     refused TLS connections and the messages the ACL denies are logged (rate-limited:
-    :func:`cagetrack.zenoh_router.log_security_events`). Runs until ``stop`` (a
+    :func:`cagetrack.zenoh_router.log_security_events`) unless ``security_log`` is False
+    (zenoh traces every ACL decision; reading them costs the router). Runs until ``stop`` (a
     :class:`cagetrack.node.StopFlag`).
     """
     import zenoh
@@ -650,7 +652,7 @@ def run_router(listen: tuple[str, ...] = (), config_path: str | None = None, sto
                  if isinstance(e, str)] if not listen else list(listen)
     tls = zenoh_tls(conf, "router", endpoints) or any(e.startswith("tls/") for e in endpoints)
     acl = bool(json.loads(conf.get_json("access_control/enabled") or "false"))
-    if tls or acl:
+    if (tls or acl) and security_log:
         from cagetrack.zenoh_router import log_security_events
 
         log_security_events()

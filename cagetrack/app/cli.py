@@ -149,6 +149,9 @@ def agent_cmd(
 def router_cmd(
     listen: list[str] = typer.Option([], "--listen", help="endpoint to listen on, e.g. tcp/127.0.0.1:7447"),
     config: Path | None = typer.Option(None, "--config", help="Zenoh JSON5 config (docs/zenoh-router.json5)"),
+    security_log: bool = typer.Option(True, "--security-log/--no-security-log",
+                                      help="with TLS or access control: log refused TLS connections and ACL "
+                                           "denials (reads zenoh's ACL trace)"),
 ) -> None:
     """A Zenoh router for several hosts: every process then connects with zenoh:tcp/HOST:PORT?listen=0."""
     from cagetrack.link import run_router
@@ -160,7 +163,7 @@ def router_cmd(
     stop = StopFlag()
     stop.install()
     try:
-        run_router(tuple(listen), str(config) if config else None, stop)
+        run_router(tuple(listen), str(config) if config else None, stop, security_log)
     except CagetrackError as exc:
         fail(str(exc))
 
