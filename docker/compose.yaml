@@ -9,8 +9,9 @@
 # Scenario variants are override files on top of this one (podman-compose 1.0.3 has no
 # profiles): compose.gcs-restart.yaml (real time; e2e.sh stops the ground station 20 s
 # mid-mission), compose.gcs-disconnect.yaml (real time; e2e.sh cuts the ground station's
-# network mid-mission and the vehicle's failsafe must surface) and compose.split-networks.yaml (HIL over UDP on the vehicle network, an
-# isolation probe on the ground network).
+# network mid-mission and the vehicle's failsafe must surface), compose.split-networks.yaml (HIL over UDP on the vehicle network, an
+# isolation probe on the ground network) and compose.tls.yaml (the router on TLS with mutual
+# authentication and access control; e2e.sh makes the certificates).
 #
 # Variables (docker/e2e.sh sets them all):
 #   CAGETRACK_IMAGE     image with the `cagetrack` entrypoint        (cagetrack:local)
@@ -47,7 +48,8 @@ services:
   zenoh-router:
     <<: *cagetrack
     container_name: ${CAGETRACK_PROJECT:-cagetrack}-zenoh-router
-    command: ["router", "--listen", "tcp/0.0.0.0:7447"]
+    # (strings, not lists, here and below: podman-compose 1.0.3 appends an override file's list to this one)
+    command: router --listen tcp/0.0.0.0:7447
     networks: [vehicle, ground]
     healthcheck:
       test: ["CMD-SHELL", "python3 -c \"import socket; socket.create_connection(('127.0.0.1', 7447), 2)\""]
@@ -63,10 +65,7 @@ services:
   mission-runner:
     <<: [*cagetrack, *writer]
     container_name: ${CAGETRACK_PROJECT:-cagetrack}-mission-runner
-    command: ["gcs", "fly", "${CAGETRACK_SCENARIO:-sea-trial}", "--link", "zenoh:tcp/zenoh-router:7447?listen=0",
-              "--out", "/results/mission", "--ready-file", "/tmp/gcs-ready",
-              "--timeout", "${CAGETRACK_MISSION_TIMEOUT:-600}",
-              "--peer-timeout", "${CAGETRACK_GCS_PEER_TIMEOUT:-10}"]
+    command: gcs fly ${CAGETRACK_SCENARIO:-sea-trial} --link zenoh:tcp/zenoh-router:7447?listen=0 --out /results/mission --ready-file /tmp/gcs-ready --timeout ${CAGETRACK_MISSION_TIMEOUT:-600} --peer-timeout ${CAGETRACK_GCS_PEER_TIMEOUT:-10}
     networks: [ground]
     depends_on:
       zenoh-router: {condition: service_healthy}

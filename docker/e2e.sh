@@ -18,6 +18,11 @@
 #                          network for --gap S (12) seconds mid-mission (8 s after the hand-off)
 #                          and connected again; the scenario's FS_GCS_ENABLE must surface the
 #                          vehicle on time (checked by `cagetrack gcs check-failsafe`)
+#   --case tls             the router case with the Zenoh router on TLS, mutual authentication
+#                          and access control (compose.tls.yaml): certificates made for the run
+#                          by `cagetrack certs` in a temporary folder (removed at the end), each
+#                          container given its own role's; the router's log must show the three
+#                          roles accepted and no ACL denial
 #
 #   exit 0  the mission met its criteria (and the case's own checks held)
 #   exit 1  the mission failed its criteria (or the case's checks: e.g. data lost on restart)
@@ -49,7 +54,7 @@ while [ $# -gt 0 ]; do
     --results) results="$2"; shift 2 ;;
     --timeout) timeout_s="$2"; shift 2 ;;
     --no-build) build=0; shift ;;
-    -h|--help) sed -n '2,31p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,36p' "$0"; exit 0 ;;
     *) die "unknown argument $1 (see --help)" ;;
   esac
 done
@@ -62,7 +67,8 @@ case "$case_name" in
     # the station must outlast the cut, not count the vehicle lost and exit
     export CAGETRACK_GCS_PEER_TIMEOUT="${CAGETRACK_GCS_PEER_TIMEOUT:-60}"
     [ "$gap_s" = 20 ] && gap_s=12 ;;
-  *) die "unknown --case $case_name (router, gcs-restart, split-networks, gcs-disconnect)" ;;
+  tls) overlay=(-f "$here/compose.tls.yaml") ;;
+  *) die "unknown --case $case_name (router, gcs-restart, split-networks, gcs-disconnect, tls)" ;;
 esac
 
 t0=$(date +%s.%N)
@@ -147,6 +153,20 @@ if [ "$build" -eq 1 ]; then
   fi
 fi
 
+# ---- tls: the deployment's certificates, made by the image, never kept ------------------
+certs_tmp=""
+if [ "$case_name" = tls ]; then
+  certs_tmp="$(mktemp -d "${TMPDIR:-/tmp}/cagetrack-certs.XXXXXX")"
+  export CAGETRACK_CERTS="$certs_tmp/pki"
+  if ! "$ENGINE" run --rm --network none --user "$CAGETRACK_UID:$CAGETRACK_GID" -v "$certs_tmp:/certs" "$IMAGE" \
+      certs /certs/pki --names router,vehicle,gcs,sim,injector --host zenoh-router >"$results/logs/certs.log" 2>&1; then
+    cat "$results/logs/certs.log" >&2
+    rm -rf "$certs_tmp"
+    log "making the certificates failed"
+    exit 3
+  fi
+fi
+
 # ---- run, always torn down -----------------------------------------------------------
 state() { "$ENGINE" inspect -f "{{.State.$2}}" "$(cname "$1")" 2>/dev/null || echo missing; }
 teardown() {
@@ -160,6 +180,7 @@ teardown() {
     "$ENGINE" network rm "${CAGETRACK_PROJECT}_${n}" >/dev/null 2>&1
   done
   [ "$ENGINE" = podman ] && podman pod rm -f "pod_${CAGETRACK_PROJECT}" >/dev/null 2>&1
+  [ -n "$certs_tmp" ] && rm -rf "$certs_tmp"
   return 0
 }
 trap teardown EXIT
@@ -345,6 +366,22 @@ if [ "$case_name" = gcs-disconnect ] && [ "$pipeline_ok" -eq 1 ]; then
   if [ "$failsafe_check" -ne 0 ] && [ "$verdict" -eq 0 ]; then verdict=1; fi
 fi
 
+# tls's own checks, in the router's log: each role came in over TLS, nothing of theirs denied.
+tls_check=null
+if [ "$case_name" = tls ] && [ "$pipeline_ok" -eq 1 ]; then
+  "$ENGINE" logs "$(cname zenoh-router)" >"$results/logs/zenoh-router.log" 2>&1 || true
+  tls_check=0
+  for role in gcs vehicle sim; do
+    grep -q "Accepted TLS connection.*Common Name: $role\." "$results/logs/zenoh-router.log" \
+      || { log "tls: the router never accepted the $role certificate"; tls_check=1; }
+  done
+  if grep -q "ACL denied" "$results/logs/zenoh-router.log"; then
+    grep "ACL denied" "$results/logs/zenoh-router.log" | head -5 >&2
+    log "tls: the router denied the mission's own traffic"; tls_check=1
+  fi
+  if [ "$tls_check" -ne 0 ] && [ "$verdict" -eq 0 ]; then verdict=1; fi
+fi
+
 cat >"$results/e2e.json" <<JSON
 {
   "engine": "$ENGINE",
@@ -359,6 +396,7 @@ cat >"$results/e2e.json" <<JSON
   "restart_check": $restart_check,
   "disconnect": $disconnect_json,
   "failsafe_check": $failsafe_check,
+  "tls_check": $tls_check,
   "run_s": $run_s,
   "timed_out": $([ "$timed_out" -eq 1 ] && echo true || echo false),
   "exit_codes": {"mission-runner": $mission_rc, "sim-bridge": $sim_rc, "probes": $probe_json},
@@ -380,6 +418,7 @@ if [ -f "$results/mission/report.md" ]; then
 fi
 [ "$restart_check" = null ] || log "restart checks (cagetrack gcs check-restart): exit $restart_check"
 [ "$failsafe_check" = null ] || log "failsafe checks (cagetrack gcs check-failsafe): exit $failsafe_check"
+[ "$tls_check" = null ] || log "tls checks (router log: roles accepted, no ACL denial): exit $tls_check"
 case "$verdict" in
   0) log "PASS: mission $label met its criteria (results: $results)" ;;
   1) log "FAIL: mission $label failed its criteria (report: $results/mission/report.md)" ;;
