@@ -143,3 +143,32 @@ def test_configs_need_endpoints():
         client_config([])
     with pytest.raises(CagetrackError):
         client_config(["not-an-endpoint"])
+
+
+def test_router_security_log_keeps_denials_and_refusals_only():
+    """Of zenoh's ACL trace, allowed decisions are dropped, computed permissions are DEBUG, dropped
+    messages and withheld subscribers are WARNING (with the client's CN), TLS refusals WARNING."""
+    import logging
+
+    from cagetrack.zenoh_router import _security_line
+
+    pre = "\x1b[2m2026-12-16T20:54:50.5Z\x1b[0m \x1b[35mTRACE\x1b[0m  rx-0 ThreadId(08) " \
+          "\x1b[2mzenoh::net::routing::interceptor::access_control\x1b[0m\x1b[2m:\x1b[0m "
+    names: dict[str, str] = {}
+    computed = (pre + "69a4 on Interface(lo)+CertCommonName(sim)+Transport(Tls)+69a4 is unauthorized to "
+                "Put (ingress) on cagetrack/1/mavlink/gcs2veh")
+    assert _security_line(computed, names)[0] == logging.DEBUG
+    assert names == {"69a4": "sim"}
+    assert _security_line(pre + "Using cached result: 69a4 is authorized to Put (ingress) on k", names) is None
+    level, _, text = _security_line(pre + "Using cached result: 69a4 is unauthorized to Declare Subscriber "
+                                    "(ingress) on cagetrack/1/mavlink/veh2gcs", names)
+    assert level == logging.WARNING and text.startswith("ACL denied: sim (69a4) Declare Subscriber")
+    withheld = (pre + "69a4 on Interface(lo)+CertCommonName(sim)+Transport(Tls)+69a4 is unauthorized to "
+                "Declare Subscriber (egress) on cagetrack/1/mavlink/gcs2veh")
+    assert _security_line(withheld, names)[0] == logging.WARNING
+    tls = ("2026-12-16T20:55:58Z  WARN acc-0 ThreadId(06) zenoh_link_tls::unicast: invalid peer certificate: "
+           "BadSignature. Hint: increase the system open file limit.")
+    assert _security_line(tls, names) == (logging.WARNING, "tls invalid peer certificate: BadSignature",
+                                          "TLS connection refused: invalid peer certificate: BadSignature")
+    eof = "2026-12-16T20:55:58Z  WARN acc-0 ThreadId(06) zenoh_link_tls::unicast: tls handshake eof"
+    assert _security_line(eof, names)[0] == logging.DEBUG

@@ -230,3 +230,18 @@ def test_acl_denied_publisher_and_listener_get_nothing_through(router, certs, tm
     tr, attacker = fly_attacked(router.endpoint, certs, "gcs", tmp_path / "allowed", scenario)
     assert attacker.heard["veh2gcs"] > 0
     assert np.max(np.abs(tr["depth_m"] - truth)) > 1.0
+
+
+def test_tls_endpoint_without_certificates_is_refused_with_the_reason(monkeypatch):
+    """A tls/ link with no CAGETRACK_ZENOH_CERTS is refused before any connection, naming the
+    variable; with it, each node's links present its own role's certificate."""
+    from cagetrack.errors import CagetrackError
+    from cagetrack.link import ZenohSession, plan_links
+
+    monkeypatch.delenv(CERTS_ENV, raising=False)
+    with pytest.raises(CagetrackError, match=CERTS_ENV):
+        ZenohSession(("tls/127.0.0.1:9",), False, "vehicle")
+    roles = {node: {s.role for s in plan_links(node, "zenoh:tls/127.0.0.1:7447?listen=0").values()}
+             for node in ("agent", "sim", "sim-control", "gcs", "injector")}
+    assert roles == {"agent": {"vehicle"}, "sim": {"sim"}, "sim-control": {"sim"}, "gcs": {"gcs"},
+                     "injector": {"injector"}}
