@@ -61,11 +61,13 @@ def _check_name(name: str) -> str:
 
 def _write_private(path: Path, data: bytes, force: bool) -> None:
     """Write ``data`` to ``path`` as mode 0600 from the start (never world-readable, even briefly)."""
-    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | (0 if force else os.O_EXCL)
+    flags = os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW | (0 if force else os.O_EXCL)
     try:
         fd = os.open(path, flags, 0o600)
     except FileExistsError:
         raise CertsError(f"{path} exists: not overwritten (use --force)") from None
+    except OSError as exc:  # e.g. a symbolic link in the key's place (never followed)
+        raise CertsError(f"cannot write {path}: {exc}") from exc
     with os.fdopen(fd, "wb") as fh:
         fh.write(data)
     os.chmod(path, 0o600)  # an existing file overwritten with --force keeps its old mode otherwise
