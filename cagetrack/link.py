@@ -57,6 +57,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from cagetrack.errors import CagetrackError
 from cagetrack.messages import new_mav
+from cagetrack.signing import REFUSAL_KINDS, SigningState, is_setup_signing
 
 log = logging.getLogger("cagetrack.link")
 
@@ -160,11 +161,14 @@ class Inbox:
 
 
 #: Kinds of frames that do not parse, as counted per link (:attr:`Link.bad_by_kind`).
-BAD_KINDS = ("bad_prefix", "bad_crc", "truncated", "unknown_id", "malformed")
+#: With signing on (:mod:`cagetrack.signing`), frames refused by the signature check count here too.
+BAD_KINDS = ("bad_prefix", "bad_crc", "truncated", "unknown_id", "malformed", *REFUSAL_KINDS)
 #: A short label per kind, for log lines and texts.
 BAD_KIND_LABELS = {"bad_prefix": "bad prefix (no MAVLink start byte)", "bad_crc": "bad CRC",
                    "truncated": "truncated frame", "unknown_id": "unknown message id",
-                   "malformed": "malformed frame"}
+                   "malformed": "malformed frame", "unsigned": "unsigned (signing on)",
+                   "bad_signature": "bad signature", "replay": "replayed or old signed frame",
+                   "mavlink1": "MAVLink 1 (signing on)"}
 _V1, _V2 = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
 _V1_BYTE, _V2_BYTE = bytes([_V1]), bytes([_V2])
 
@@ -189,6 +193,10 @@ class Link:
         ``bad_frames`` per kind (:data:`BAD_KINDS`); ``bad_bytes`` their bytes.
     last_bad : dict of str to str
         The latest reason per kind (for the node's rate-limited report).
+    signing : SigningState or None
+        With signing on (:meth:`enable_signing`): every frame sent is signed as this link's
+        link id, and every frame received must pass :meth:`SigningState.check` (verify first)
+        before it is queued; refusals count per kind like frames that do not parse.
     """
 
     def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int) -> None:
@@ -206,8 +214,22 @@ class Link:
         self.tlog: Any = None  # optional gcs.recordings.tlog.TlogWriter (write_frame): every frame in and out
         self.on_send: Any = None  # optional callable(msg): every frame sent (the ground station's dashboard)
         self.impair: Any = None  # optional cagetrack.impair.Impairment: link faults on every datagram, both ways
+        self.signing: SigningState | None = None
         self._lock = threading.Lock()
         self._rx_lock = threading.Lock()
+
+    def enable_signing(self, state: SigningState, link_id: int) -> None:
+        """Sign every frame sent as ``link_id`` and refuse received frames that do not verify."""
+        with self._lock:
+            state.configure_tx(self.tx, link_id)
+            self.signing = state
+
+    def disable_signing(self) -> None:
+        """Back to unsigned frames, every frame taken."""
+        with self._lock:
+            if self.signing is not None:
+                self.signing.release_tx(self.tx)
+            self.signing = None
 
     # pymavlink file protocol
     def write(self, buf: bytes) -> None:
@@ -221,9 +243,10 @@ class Link:
         with self._lock:
             self.tx.send(msg)
             self.tx_frames += 1
-            if self.tlog is not None:
+            secret = is_setup_signing(msg)  # its bytes carry the key: never recorded
+            if self.tlog is not None and not secret:
                 self.tlog.write_frame(msg.get_msgbuf())
-        if self.on_send is not None:
+        if self.on_send is not None and not secret:
             self.on_send(msg)
 
     def send_all(self, msgs: list[Any]) -> None:
@@ -300,6 +323,10 @@ class Link:
             if isinstance(m, mavlink.MAVLink_unknown):
                 self._bad("unknown_id", length, f"unknown message id {m.get_type()[8:]}")
                 continue
+            signing = self.signing
+            if signing is not None and (refusal := signing.check(frame)) is not None:
+                self._bad(refusal[0], length, refusal[1])
+                continue
             out.append(m)
         return out
 
@@ -311,7 +338,7 @@ class Link:
         now = time.time()
         for m in msgs:
             self.rx_frames += 1
-            if self.tlog is not None:
+            if self.tlog is not None and not is_setup_signing(m):
                 self.tlog.write_frame(m.get_msgbuf())
             self.inbox.put(Received(self.name, m, now))
         return len(msgs)

@@ -27,6 +27,9 @@ the link faults.
 The trace (:class:`cagetrack.trace.Trace`, one row per step, the planes applied during that
 step; the vehicle's internals, :data:`cagetrack.trace.VEHICLE_COLUMNS`, unknown) goes to a
 CSV file.
+Signing (:mod:`cagetrack.signing`): with a key (``--signing-key``, kept in ``--state-dir``, or set
+by SETUP_SIGNING on the control link) every link signs and verifies, each as its own link id.
+
 Dead peer: in lockstep, when no reply comes for ``peer_timeout_s`` the run is aborted
 (partial trace written, exit code 3).
 """
@@ -40,6 +43,7 @@ from pathlib import Path
 from pymavlink.dialects.v20.common import MAVLink_message
 
 from cagetrack import messages as mm
+from cagetrack import signing as sg
 from cagetrack.errors import CagetrackError
 from cagetrack.faults import Fault, InjectRefused, decode_inject
 from cagetrack.impair import Impairment
@@ -78,8 +82,13 @@ class SimNode:
     MAX_LIVE_FAULTS = 32
 
     def __init__(self, links: dict[str, Link], inbox: Inbox, scenario: Scenario, lockstep: bool = True,
-                 resend_s: float = 0.25, peer_timeout_s: float = 15.0) -> None:
+                 resend_s: float = 0.25, peer_timeout_s: float = 15.0, signing: sg.SigningState | None = None,
+                 state_dir: Path | None = None) -> None:
         self.links = links
+        self.state_dir = state_dir
+        self.signing: sg.SigningState | None = None
+        if signing is not None:
+            self._sign_with(signing)
         self.inbox = inbox
         self.sc = scenario
         self.lockstep = lockstep
@@ -153,7 +162,11 @@ class SimNode:
                         self._latest = (step_us, planes, self._seq)
             elif r.link == "control" and kind == "COMMAND_LONG":
                 self._command(r.link, m)
+            elif r.link == "control" and kind == "SETUP_SIGNING":
+                self._setup_signing(m)
             r = self.inbox.get(0.0)
+        if self.signing is not None:
+            self.signing.tick()
         for imp in self.impairments.values():
             imp.poll()
         for _link, line in self.bad_frames.poll(time.monotonic()):
@@ -194,6 +207,37 @@ class SimNode:
         self._last_command = (ident, result)
         self.links[link].send(mav.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(),
                                                               m.get_srcComponent()))
+
+    def _sign_with(self, state: sg.SigningState) -> None:
+        self.signing = state
+        for name, link in self.links.items():
+            link.enable_signing(state, sg.LINK_IDS[name])
+
+    def _setup_signing(self, m: MAVLink_message) -> None:
+        """SETUP_SIGNING on the control link: sign and verify every link with that key (all zeros: off).
+
+        With signing on, the frame itself had to verify with the current key. Only the key id is logged.
+        """
+        if m.target_system not in (0, self.links["hil"].tx.srcSystem) or m.target_component not in (0, mm.SIM_COMPID):
+            return
+        key = sg.key_from_setup(m)
+        for link in self.links.values():
+            link.disable_signing()
+        if key is None:
+            if self.signing is not None:
+                self.signing.forget()
+            self.signing = None
+            log.warning("signing off (SETUP_SIGNING from system %d)", m.get_srcSystem())
+            return
+        stored = self.signing.current() if self.signing is not None else 0
+        self._sign_with(sg.SigningState(key, self.state_dir, max(stored, int(m.initial_timestamp))))
+        assert self.signing is not None
+        try:
+            self.signing.save()
+        except (OSError, sg.SigningError) as exc:
+            log.warning("signing key not kept: %s", exc)
+        log.info("signing on: key %s from system %d%s", sg.key_id(key), m.get_srcSystem(),
+                 "" if self.state_dir is not None else " (no --state-dir: lost at restart)")
 
     def _refuse_inject(self, exc: Exception) -> None:
         if (before := self._refusals.allow("inject", time.monotonic())) is not None:
@@ -309,14 +353,18 @@ class SimNode:
 
 def serve(transport: str, scenario: str, lockstep: bool = True, trace_path: Path | None = None,
           sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, str] | None = None,
-          peer_timeout_s: float = 15.0) -> int:
-    """Open the links, fly the scenario, write the trace; the ``cagetrack sim-bridge`` command."""
+          peer_timeout_s: float = 15.0, state_dir: Path | None = None, signing_key: Path | None = None) -> int:
+    """Open the links, fly the scenario, write the trace; the ``cagetrack sim-bridge`` command.
+
+    ``state_dir``, ``signing_key``: signing, as the agent's (:func:`cagetrack.signing.load_or_provision`).
+    """
     from cagetrack.link import open_links
     from cagetrack.scenario import load_scenario
 
     stop = StopFlag()
     stop.install()
     sc = load_scenario(scenario)
+    signing = sg.load_or_provision(state_dir, signing_key)
     inbox = Inbox(("hil", "cage"))  # the vehicle's replies first
     links = open_links("sim", transport, inbox,
                        {"hil": (sysid, mm.SIM_COMPID), "cage": (mm.CAGE_SYSID, mm.CAGE_COMPID)},
@@ -326,10 +374,14 @@ def serve(transport: str, scenario: str, lockstep: bool = True, trace_path: Path
                                 overrides))
     except CagetrackError as exc:
         log.warning("no control link, live fault injection off: %s", exc)
-    node = SimNode(links, inbox, sc, lockstep, peer_timeout_s=peer_timeout_s)
+    node = SimNode(links, inbox, sc, lockstep, peer_timeout_s=peer_timeout_s, signing=signing, state_dir=state_dir)
+    if signing is not None:
+        log.info("signing on: key %s", sg.key_id(signing.key))
     try:
         return node.run(stop)
     finally:
+        if node.signing is not None:
+            node.signing.save()
         if trace_path is not None:
             Path(trace_path).parent.mkdir(parents=True, exist_ok=True)
             node.trace.build().write_csv(trace_path)

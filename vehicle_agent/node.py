@@ -37,6 +37,11 @@ every text the network can cause (refusals, bad-frame reports, texts said while 
 ground frame) goes out at most once a second per kind, saying how many were suppressed; the
 counts go to the ground in SYS_STATUS at 1 Hz (:func:`cagetrack.messages.sys_status_msg`).
 
+Signing (:mod:`cagetrack.signing`, ``docs/security.md``): with a key (``--signing-key`` at start, kept
+in ``--state-dir``, or set by the ground station's SETUP_SIGNING) every link signs what it sends, as
+its own link id, and refuses frames that are unsigned, do not verify, are replays or MAVLink 1; the
+key and the timestamps are kept in the state directory (saved every 10 s and at exit).
+
 Dead peer: the agent exits on its own when the HIL link has been silent for
 ``peer_timeout_s`` after the first sensor step (or ``startup_timeout_s`` before it). A
 lost ground link does not stop it: FS_GCS_ENABLE says what it does.
@@ -56,6 +61,7 @@ from pymavlink import mavftp_op
 from pymavlink.dialects.v20.common import MAVLink_message
 
 from cagetrack import messages as mm
+from cagetrack import signing as sg
 from cagetrack.errors import CagetrackError, ModeChangeRefused
 from cagetrack.link import Inbox, Link
 from cagetrack.mission import MissionItem
@@ -126,6 +132,10 @@ class AgentNode:
         The planes sent to the actuator and reported in telemetry are that sum.
     onboard_log : OnboardLog, optional
         The vehicle's own log: every step's sensor readings and the planes sent.
+    signing : SigningState, optional
+        Signing on from the start (a provisioned key, or the state directory's).
+    state_dir : Path, optional
+        Where a key set up by SETUP_SIGNING and the signing timestamps are kept.
     """
 
     MISSION_TIMEOUT_S = 1.0
@@ -141,8 +151,13 @@ class AgentNode:
                  start_mode: Mode | None = None, sysid: int = mm.VEHICLE_SYSID,
                  setpoint_wait_s: float = 2.0, peer_timeout_s: float = 10.0,
                  startup_timeout_s: float = 60.0, telemetry_hz: float = 8.0,
-                 program: ScenarioProgram | None = None, onboard_log: OnboardLog | None = None) -> None:
+                 program: ScenarioProgram | None = None, onboard_log: OnboardLog | None = None,
+                 signing: sg.SigningState | None = None, state_dir: Path | None = None) -> None:
         self.links = links
+        self.state_dir = state_dir
+        self.signing: sg.SigningState | None = None
+        if signing is not None:
+            self._sign_with(signing)
         self.onboard_log = onboard_log
         self.inbox = inbox
         self.core = core
@@ -243,6 +258,8 @@ class AgentNode:
                 return 3
         log.info("stopping (%s) after %d steps", stop.reason, self.steps)
         log.info("frames dropped: %s", self.drop_summary())
+        if self.signing is not None:
+            self.signing.save()
         return 0
 
     # --- bad and refused frames: counted, said at most once a second per kind ---------------
@@ -288,6 +305,8 @@ class AgentNode:
     def periodic(self) -> None:
         """Heartbeats, lockstep setpoint timeout, mission upload retries, ground loss."""
         now = time.monotonic()
+        if self.signing is not None:
+            self.signing.tick(now)
         if self._heartbeat.due(now):
             hb = mm.heartbeat_vehicle(self.core.mode)
             self.links["ground"].send(hb)
@@ -647,6 +666,45 @@ class AgentNode:
         sysid, compid = self._requester
         self.links["ground"].send(mav.MAVLink_file_transfer_protocol_message(0, sysid, compid, payload))
 
+    # --- signing ---------------------------------------------------------------------------
+
+    def _sign_with(self, state: sg.SigningState) -> None:
+        self.signing = state
+        for name, link in self.links.items():
+            link.enable_signing(state, sg.LINK_IDS[name])
+
+    def on_setup_signing(self, msg: MAVLink_message) -> None:
+        """SETUP_SIGNING from the ground link: the key every link signs and verifies with from now on.
+
+        With signing on, this frame itself had to verify with the current key (the links check
+        every frame), so only a key holder changes or removes the key. A key and timestamp of
+        all zeros switches signing off. The key is never logged or said: only its key id.
+        """
+        sysid, compid = self._requester
+        key = sg.key_from_setup(msg)
+        if key is None:
+            if self.signing is not None:
+                self.signing.forget()
+            for link in self.links.values():
+                link.disable_signing()
+            self.signing = None
+            self.say(f"signing off (SETUP_SIGNING from system {sysid} component {compid})", "warning")
+            return
+        stored = self.signing.current() if self.signing is not None else 0
+        state = sg.SigningState(key, self.state_dir, max(stored, int(msg.initial_timestamp)))
+        if self.signing is not None:
+            for link in self.links.values():
+                link.disable_signing()
+        self._sign_with(state)
+        kept = "kept in the state directory" if self.state_dir is not None else \
+            "NOT kept: no --state-dir, lost at restart"
+        try:
+            state.save()
+        except (OSError, sg.SigningError) as exc:
+            kept = f"NOT kept: {exc}"
+        self.say(f"signing on: key {sg.key_id(key)} from system {sysid} component {compid} ({kept})",
+                 "info" if self.state_dir is not None else "warning")
+
     def on_set_mode(self, msg: MAVLink_message) -> None:
         self._set_mode(msg.custom_mode, "ground station SET_MODE")
 
@@ -810,10 +868,13 @@ class AgentNode:
 def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sysid: int = mm.VEHICLE_SYSID,
           overrides: dict[str, str] | None = None, peer_timeout_s: float = 10.0,
           startup_timeout_s: float = 60.0, start_mode: str | None = None,
-          log_path: Path | None = None) -> int:
+          log_path: Path | None = None, state_dir: Path | None = None, signing_key: Path | None = None) -> int:
     """Open the links and run the agent until stopped; the ``cagetrack agent`` command.
 
     ``log_path``: write the vehicle's own log there (:class:`OnboardLog`; must not exist).
+
+    ``state_dir``: where the signing key and timestamps are kept (a key there turns signing on);
+    ``signing_key``: a key file to sign with from the start (copied into ``state_dir``).
 
     ``scenario`` configures the core as the scenario does (design coefficients, parameters),
     enters its mode at the first sensor step and flies its test programme (hold-depth
@@ -836,6 +897,7 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
         core = VehicleCore()
     if start_mode is not None:
         mode = Mode.parse(start_mode)
+    signing = sg.load_or_provision(state_dir, signing_key)
     onboard = OnboardLog(log_path) if log_path is not None else None
     inbox = Inbox(LINK_PRIORITY)
     ids = (sysid, mm.VEHICLE_COMPID)
@@ -847,7 +909,11 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
         raise
     try:
         node = AgentNode(links, inbox, core, lockstep, mode, sysid, peer_timeout_s=peer_timeout_s,
-                         startup_timeout_s=startup_timeout_s, program=program, onboard_log=onboard)
+                         startup_timeout_s=startup_timeout_s, program=program, onboard_log=onboard,
+                         signing=signing, state_dir=state_dir)
+        if signing is not None:
+            log.info("signing on: key %s, links signed as link ids %s", sg.key_id(signing.key),
+                     ", ".join(f"{n} {sg.LINK_IDS[n]}" for n in links))
         return node.run(stop)
     finally:
         for link in links.values():

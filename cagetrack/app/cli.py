@@ -48,6 +48,9 @@ def _overrides(**kw: str | None) -> dict[str, str]:
     return {k: v for k, v in kw.items() if v}
 
 
+STATE_DIR_HELP = "keep the signing key and timestamps here (a key there turns signing on; docs/security.md)"
+SIGNING_KEY_HELP = "sign with this key file (cagetrack gcs signing keygen) from the start"
+
 LINK_HELP = ("transport: udp:HOST:PORT (ground P, cage P+1, HIL P+10) or zenoh:ENDPOINT "
              "(e.g. zenoh:tcp/127.0.0.1:7447)")
 
@@ -65,6 +68,8 @@ def sim_bridge_cmd(
                                        help="abort when the vehicle is silent this long (s)"),
     control: str | None = typer.Option(None, "--control", help="override the fault-injection control link "
                                        "(e.g. udpin:127.0.0.1:14562)"),
+    state_dir: Path | None = typer.Option(None, "--state-dir", help=STATE_DIR_HELP),
+    signing_key: Path | None = typer.Option(None, "--signing-key", help=SIGNING_KEY_HELP),
     verbose: bool = typer.Option(False, "-v"),
 ) -> None:
     """The sim bridge: plant, sensors and cage over the HIL link (PX4 HIL pattern)."""
@@ -74,7 +79,7 @@ def sim_bridge_cmd(
     setup_logging("sim-bridge", verbose)
     try:
         code = serve(link, scenario, not realtime, trace, sysid, _overrides(hil=hil, cage=cage, control=control),
-                     peer_timeout)
+                     peer_timeout, state_dir, signing_key)
     except CagetrackError as exc:
         fail(str(exc))
         return
@@ -129,6 +134,8 @@ def agent_cmd(
                                           help="exit if no sensor data this long (s)"),
     log: Path | None = typer.Option(None, "--log", help="write the vehicle's own log (CSV, every step; "
                                     "`cagetrack ident` reads it); must not exist"),
+    state_dir: Path | None = typer.Option(None, "--state-dir", help=STATE_DIR_HELP),
+    signing_key: Path | None = typer.Option(None, "--signing-key", help=SIGNING_KEY_HELP),
     verbose: bool = typer.Option(False, "-v"),
 ) -> None:
     """The vehicle agent: modes and controllers behind MAVLink."""
@@ -138,7 +145,7 @@ def agent_cmd(
     setup_logging("agent", verbose)
     try:
         code = serve(link, scenario, not realtime, sysid, _overrides(hil=hil, ground=ground), peer_timeout,
-                     startup_timeout, mode, log)
+                     startup_timeout, mode, log, state_dir, signing_key)
     except CagetrackError as exc:
         fail(str(exc))
         return
@@ -171,12 +178,14 @@ def demo(
     realtime: bool = typer.Option(False, "--realtime", help="wall clock (150 s) instead of lockstep"),
     runs: Path = typer.Option(Path("runs"), "--runs", help="where the trace, events and .tlog go"),
     scenario: str = typer.Option("sea-trial", "--scenario", help="scenario to fly"),
+    signing: bool = typer.Option(False, "--signing", help="fly signed: a new key for the run, every link "
+                                 "MAVLink 2 signed (docs/security.md)"),
 ) -> None:
     """The main job: the three processes on loopback fly the sea-trial mission over MAVLink."""
     from gcs.station.demo import run_demo
 
     try:
-        result = run_demo(transport, realtime, runs, scenario)
+        result = run_demo(transport, realtime, runs, scenario, signing)
     except CagetrackError as exc:
         fail(str(exc))
         return

@@ -321,8 +321,55 @@ def mode(
 
 params_app = typer.Typer(help="Vehicle parameters: list, get, set, save to / load from a file.", no_args_is_help=True)
 missions_app = typer.Typer(help="Missions: upload, download, start, clear.", no_args_is_help=True)
+signing_app = typer.Typer(help="MAVLink 2 signing: make a key, set it up on a vehicle (docs/security.md).",
+                          no_args_is_help=True)
 operator_app.add_typer(params_app, name="params")
 operator_app.add_typer(missions_app, name="missions")
+operator_app.add_typer(signing_app, name="signing")
+
+
+@signing_app.command("keygen")
+def signing_keygen(
+    path: Path = typer.Argument(..., help="the key file to create (mode 0600; never overwritten without --force)"),
+    force: bool = typer.Option(False, "--force", help="replace an existing key file"),
+) -> None:
+    """Make a new 32-byte signing key (Python's secrets) in a file only you can read."""
+    from gcs.operator.signing_ops import keygen
+
+    try:
+        kid = keygen(path, force)
+    except CagetrackError as exc:
+        fail(str(exc))
+        return
+    console.print(f"key {kid} written to {path} (mode 0600); set it up with: cagetrack gcs signing setup {path}")
+
+
+@signing_app.command("setup")
+def signing_setup(
+    key: Path = typer.Argument(..., help="the key file (cagetrack gcs signing keygen)"),
+    vehicle: Vehicle = 1,
+    listen: Listen = DEFAULT_LISTEN,
+    wait_s: Wait = 10.0,
+    current_key: Path | None = typer.Option(None, "--current-key",
+                                            help="the key the vehicle signs with now (to change it)"),
+    sim: bool = typer.Option(False, "--sim", help="also set the key up on the sim bridge (control link)"),
+    link: str = typer.Option("udp:127.0.0.1:14550", "--link", help="the sim bridge's transport (with --sim)"),
+    control: str | None = typer.Option(None, "--control", help="override the sim bridge's control link"),
+) -> None:
+    """Send SETUP_SIGNING with the key: the vehicle signs and verifies with it from now on (kept in its
+    --state-dir). Succeeds once a heartbeat signed with the new key is heard. Use a link you trust: the
+    key travels in the clear."""
+    from gcs.operator.signing_ops import setup_sim, setup_vehicle
+
+    try:
+        if sim:
+            setup_sim(link, key, vehicle, control, current_key)
+            console.print(f"sim bridge of vehicle {vehicle}: SETUP_SIGNING sent")
+        kid = setup_vehicle(listen, vehicle, key, wait_s, current_key)
+    except CagetrackError as exc:
+        fail(str(exc), "is the vehicle running and sending to --listen?")
+        return
+    console.print(f"vehicle {vehicle}: signing on with key {kid} (a heartbeat signed with it verified)")
 
 
 @params_app.command("list")

@@ -6,10 +6,16 @@ whoever spoke last. :class:`FleetLink` keeps the address of each system id it ha
 and sends a vehicle's frames there. Frames are pymavlink MAVLink 2 (``common``), sent as
 the ground station (system 255, component 190); frames that do not parse are counted in
 ``bad_frames`` and never stop the link.
+
+Signing (:meth:`FleetLink.enable_signing`; the operator commands take the key file named by
+``CAGETRACK_SIGNING_KEY``): frames sent are signed as link id ``LINK_IDS["operator"]``, frames
+received must verify (:meth:`cagetrack.signing.SigningState.check`), the others are counted in
+``refused`` per kind and dropped. SETUP_SIGNING is never passed to ``on_frame`` (no recording).
 """
 
 from __future__ import annotations
 
+import os
 import socket
 import time
 from collections import deque
@@ -17,8 +23,12 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from cagetrack import signing as sg
 from cagetrack.errors import CagetrackError
 from cagetrack.messages import GCS_COMPID, GCS_SYSID
+
+#: The environment variable naming the key file every operator command signs with.
+KEY_ENV = "CAGETRACK_SIGNING_KEY"
 
 
 def parse_udpin(conn: str) -> tuple[str, int]:
@@ -62,6 +72,13 @@ class FleetLink:
         self.pending: deque = deque()
         self.bad_frames = 0
         self.rx_frames = 0
+        self.signing: sg.SigningState | None = None
+        self.refused: dict[str, int] = dict.fromkeys(sg.REFUSAL_KINDS, 0)
+
+    def enable_signing(self, state: sg.SigningState) -> None:
+        """Sign what is sent (link id ``LINK_IDS["operator"]``); take only frames that verify."""
+        state.configure_tx(self.tx, sg.LINK_IDS["operator"])
+        self.signing = state
 
     def _next_datagram(self, timeout_s: float) -> tuple[bytes, Any] | None:
         """One datagram and its sender's address, or None after ``timeout_s``."""
@@ -106,6 +123,9 @@ class FleetLink:
                 if m.get_type() in ("BAD_DATA", "UNKNOWN"):
                     self.bad_frames += 1
                     continue
+                if self.signing is not None and (refusal := self.signing.check(m.get_msgbuf())) is not None:
+                    self.refused[refusal[0]] += 1
+                    continue
                 self.rx_frames += 1
                 src = m.get_srcSystem()
                 if src != GCS_SYSID:
@@ -123,7 +143,7 @@ class FleetLink:
         buf = msg.pack(self.tx)
         self.tx.seq = (self.tx.seq + 1) % 256
         self._send_bytes(sysid, bytes(buf))
-        if self.on_frame is not None:
+        if self.on_frame is not None and not sg.is_setup_signing(msg):  # its bytes are the key
             self.on_frame(msg, True)
 
     def wait_heartbeat(self, sysid: int | None, timeout_s: float) -> Any:
@@ -201,8 +221,14 @@ class ZenohFleetLink(FleetLink):
         self.zs.release()
 
 
-def open_fleet_link(conn: str, on_frame: Any = None) -> FleetLink:
-    """A :class:`FleetLink` (``udpin:``/``udp:``) or :class:`ZenohFleetLink` (``zenoh:``)."""
-    if conn.startswith("zenoh:"):
-        return ZenohFleetLink(conn, on_frame)
-    return FleetLink(conn, on_frame)
+def open_fleet_link(conn: str, on_frame: Any = None, signed: bool = True) -> FleetLink:
+    """A :class:`FleetLink` (``udpin:``/``udp:``) or :class:`ZenohFleetLink` (``zenoh:``).
+
+    ``signed``: sign with the key file ``$CAGETRACK_SIGNING_KEY`` names, if it names one.
+    """
+    key_path = os.environ.get(KEY_ENV) if signed else None
+    state = sg.SigningState(sg.read_key_file(key_path)) if key_path else None  # before binding: a bad key fails
+    link = ZenohFleetLink(conn, on_frame) if conn.startswith("zenoh:") else FleetLink(conn, on_frame)
+    if state is not None:
+        link.enable_signing(state)
+    return link

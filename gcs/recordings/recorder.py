@@ -64,7 +64,7 @@ class Recorder:
         ``vehicle`` attributes a cage-sensor frame to the vehicle whose cage it is.
         """
         t_wall = time.time() if t_wall is None else t_wall
-        if msg.get_type() in ("BAD_DATA", "UNKNOWN"):
+        if msg.get_type() in ("BAD_DATA", "UNKNOWN", "SETUP_SIGNING"):  # SETUP_SIGNING's bytes are the key
             return
         if self.tlog is not None:
             self.tlog.write_frame(bytes(msg.get_msgbuf()), int(t_wall * 1e6))

@@ -33,6 +33,8 @@ def run(
     web_port: int = typer.Option(9090, "--web-port", help="web viewer port (serve)"),
     faults: str | None = typer.Option(None, "--faults", help="apply this scenario's ground-link [[faults]] "
                                       "(docs/fault-injection.md)"),
+    signing_key: Path | None = typer.Option(None, "--signing-key", help="sign and verify every frame with "
+                                            "this key file (docs/security.md)"),
     verbose: bool = typer.Option(False, "-v"),
 ) -> None:
     """Run the ground station. Stdin commands: mode NAME, set-mode NAME, param-list, param-get NAME,
@@ -43,7 +45,7 @@ def run(
     setup_logging("gcs", verbose)
     try:
         code = serve(link, sysid, {k: v for k, v in (("ground", ground), ("cage", cage)) if v}, tlog, events,
-                     commands, peer_timeout, dashboard, rrd, grpc_port, web_port, faults)
+                     commands, peer_timeout, dashboard, rrd, grpc_port, web_port, faults, signing_key)
     except CagetrackError as exc:
         fail(str(exc))
         return

@@ -33,9 +33,27 @@ def handoff_from_events(events: list[dict]) -> float | None:
                           if ev.get("event") == "statustext")
 
 
+def signing_args(out: Path) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str, ...], str]:
+    """A new key in ``out/keys/`` and the (gcs, agent, sim) arguments that fly signed with it; its key id.
+
+    The agent and the sim bridge keep the key and their timestamps in ``out/state/<node>/``.
+    """
+    from cagetrack import signing as sg
+
+    key_path = out / "keys" / "signing.key"
+    key = sg.generate_key()
+    sg.write_key_file(key_path, key)
+    return (("--signing-key", str(key_path)),
+            ("--signing-key", str(key_path), "--state-dir", str(out / "state" / "agent")),
+            ("--signing-key", str(key_path), "--state-dir", str(out / "state" / "sim")), sg.key_id(key))
+
+
 def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path("runs"),
-             scenario: str = "sea-trial") -> DemoResult:
-    """Start the three processes, fly the scenario, stop them, summarise."""
+             scenario: str = "sea-trial", signing: bool = False) -> DemoResult:
+    """Start the three processes, fly the scenario, stop them, summarise.
+
+    ``signing``: every link MAVLink 2 signed with a key made for the run (``docs/security.md``).
+    """
     sc = load_scenario(scenario)
     stamp = time.strftime("%Y%m%d-%H%M%S")
     out = runs / f"demo-{stamp}"
@@ -44,7 +62,14 @@ def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path
     conn = transport_string(transport, None if busy else port)
     t0 = time.monotonic()
     # the ground station also records its Rerun dashboard (flight.rrd beside flight.tlog)
-    system = start_system(conn, out, scenario, realtime, new_session=False, gcs_args=("--dashboard", "record"))
+    gcs_sign: tuple[str, ...] = ()
+    agent_sign: tuple[str, ...] = ()
+    sim_sign: tuple[str, ...] = ()
+    kid = ""
+    if signing:
+        gcs_sign, agent_sign, sim_sign, kid = signing_args(out)
+    system = start_system(conn, out, scenario, realtime, new_session=False,
+                          gcs_args=("--dashboard", "record", *gcs_sign), agent_args=agent_sign, sim_args=sim_sign)
     interrupted = False
     try:
         sim_code = system.wait_sim(sc.duration_s * (1.5 if realtime else 1.0) + 120.0)
@@ -68,7 +93,7 @@ def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path
     m = tr.metrics(saturated=saturated, handoff_s=handoff_from_events(system.events()))
     mode = "real time" if realtime else "lockstep"
     rows = list(m.rows()) + [
-        ("transport", conn),
+        ("transport", conn + (f", MAVLink 2 signed (key {kid})" if signing else "")),
         ("steps flown", f"{len(tr)} of {sc.steps}"),
         ("wall time", f"{wall:.1f} s ({sc.duration_s / wall:.1f}x real time)" if not interrupted
          else f"{wall:.1f} s (interrupted)"),

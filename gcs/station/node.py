@@ -17,6 +17,10 @@
   request within ``MISSION_TIMEOUT_S`` resends the last frame, up to ``MISSION_RETRIES`` times.
   Mission files are QGC WPL 110 (:func:`cagetrack.mission.read_wpl`, pymavlink's mavwp).
 
+Signing (``--signing-key``, :mod:`cagetrack.signing`): both links sign what they send (each as its own
+link id) and refuse frames that do not verify; SETUP_SIGNING is never written to the ``.tlog`` nor
+shown on the dashboard (its bytes are the key).
+
 Dead peer: the ground station exits on its own when the vehicle's heartbeat has been
 missing for ``peer_timeout_s`` after it was first heard (exit code 3).
 """
@@ -274,24 +278,32 @@ class GcsNode:
 def serve(transport: str, sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, str] | None = None,
           tlog: Path | None = None, events: Path | None = None, commands: bool = True,
           peer_timeout_s: float = 10.0, dashboard: str | None = None, rrd: Path | None = None,
-          grpc_port: int = 9876, web_port: int = 9090, faults: str | None = None) -> int:
+          grpc_port: int = 9876, web_port: int = 9090, faults: str | None = None,
+          signing_key: Path | None = None) -> int:
     """Open the links and run the ground station; the ``cagetrack gcs run`` command.
 
     ``tlog``: every frame in and out (:class:`gcs.recordings.tlog.TlogWriter`: flushed every 0.5 s; an
     existing file is never overwritten, a restart writes ``<stem>-N.tlog``). ``dashboard``
     (record | serve | spawn): the Rerun dashboard, recorded to ``rrd`` (default: beside the
     ``.tlog``). ``faults``: a scenario whose ``link = "ground"`` faults this end applies to the
-    ground link (both directions), on :meth:`GcsNode.vehicle_clock_s`.
+    ground link (both directions), on :meth:`GcsNode.vehicle_clock_s`. ``signing_key``: sign and verify
+    every frame with that key file's key (:mod:`cagetrack.signing`).
     """
+    from cagetrack import signing as sg
     from cagetrack.link import open_links
     from gcs.recordings.recorder import Recorder
     from gcs.recordings.tlog import TlogWriter, new_tlog_path, numbered
 
     stop = StopFlag()
     stop.install()
+    signing = sg.SigningState(sg.read_key_file(signing_key)) if signing_key is not None else None
     inbox = Inbox(LINK_PRIORITY)
     ids = (mm.GCS_SYSID, mm.GCS_COMPID)
     links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides)
+    if signing is not None:
+        for name, link in links.items():
+            link.enable_signing(signing, sg.LINK_IDS[name])
+        log.info("signing on: key %s", sg.key_id(signing.key))
     writer = None
     recorder = None
     try:
