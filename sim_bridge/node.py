@@ -221,6 +221,8 @@ class SimNode:
         if m.target_system not in (0, self.links["hil"].tx.srcSystem) or m.target_component not in (0, mm.SIM_COMPID):
             return
         key = sg.key_from_setup(m)
+        if key is not None and self.signing is not None and self.signing.key == key:
+            return  # a resend of the key in use: its streams' timestamps kept
         for link in self.links.values():
             link.disable_signing()
         if key is None:

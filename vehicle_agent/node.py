@@ -690,6 +690,13 @@ class AgentNode:
             self.signing = None
             self.say(f"signing off (SETUP_SIGNING from system {sysid} component {compid})", "warning")
             return
+        if self.signing is not None and self.signing.key == key:
+            # the same key again (a station's resend): the streams' timestamps are kept (a new state would
+            # forget them, and frames captured within the last minute could be replayed)
+            self.signing.timestamp = max(self.signing.timestamp, int(msg.initial_timestamp))
+            log.info("SETUP_SIGNING from system %d component %d: key %s already in use", sysid, compid,
+                     sg.key_id(key))
+            return
         stored = self.signing.current() if self.signing is not None else 0
         state = sg.SigningState(key, self.state_dir, max(stored, int(msg.initial_timestamp)))
         if self.signing is not None:

@@ -11,7 +11,8 @@
   joined by :class:`cagetrack.messages.StatusTextAssembler` (``"complete": false`` marks a
   text that lost chunks).
 - Commands: lines on stdin (``mode NAME``, ``param-list``, ``param-get NAME``,
-  ``param-set NAME VALUE``, ``upload FILE``, ``quit``), answered as JSON lines.
+  ``param-set NAME VALUE``, ``upload FILE``, ``signing-setup``, ``quit``), answered as JSON lines;
+  ``signing-setup`` sends SETUP_SIGNING with the station's own key (``--signing-key``).
 - Mission upload (we are the sender, :class:`gcs.operator.mission_client.MissionUpload`):
   MISSION_COUNT, then each MISSION_ITEM_INT the vehicle requests, until MISSION_ACK; no
   request within ``MISSION_TIMEOUT_S`` resends the last frame, up to ``MISSION_RETRIES`` times.
@@ -208,9 +209,17 @@ class GcsNode:
                                                       float(args[1]), mav.MAV_PARAM_TYPE_REAL32))
         elif op == "upload" and len(args) == 1:
             self.start_upload(read_wpl(find_mission(args[0])))
+        elif op == "signing-setup" and not args:
+            from cagetrack import signing as sg
+
+            state = ground.signing
+            if state is None:
+                raise CagetrackError("signing-setup: this ground station has no key (start it with --signing-key)")
+            ground.send(sg.setup_signing_msg(self.vehicle, mm.VEHICLE_COMPID, state.key))
+            self.emit("signing_setup", key_id=sg.key_id(state.key))
         else:
             raise CagetrackError(f"unknown command {line!r}: mode NAME | set-mode NAME | param-list | "
-                                 "param-get NAME | param-set NAME VALUE | upload FILE | quit")
+                                 "param-get NAME | param-set NAME VALUE | upload FILE | signing-setup | quit")
 
     def start_upload(self, items: list[MissionItem]) -> None:
         """Begin a mission upload (one at a time: a new one replaces an upload in progress)."""
