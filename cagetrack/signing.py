@@ -245,7 +245,7 @@ class SigningState:
 
     def current(self) -> int:
         """This system's signing time: the newest of its own and every link's (10 us since 2015)."""
-        return max([self.timestamp, *(s.timestamp for s in self._tx)])
+        return max([self.timestamp, *(int(s.timestamp) for s in self._tx)])
 
     def configure_tx(self, mav: Any, link_id: int) -> None:
         """Make a pymavlink ``MAVLink`` sign what it sends with this key as ``link_id``."""

@@ -19,6 +19,7 @@ import os
 import socket
 import time
 from collections import deque
+from pathlib import Path
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -227,7 +228,7 @@ def open_fleet_link(conn: str, on_frame: Any = None, signed: bool = True) -> Fle
     ``signed``: sign with the key file ``$CAGETRACK_SIGNING_KEY`` names, if it names one.
     """
     key_path = os.environ.get(KEY_ENV) if signed else None
-    state = sg.SigningState(sg.read_key_file(key_path)) if key_path else None  # before binding: a bad key fails
+    state = sg.SigningState(sg.read_key_file(Path(key_path))) if key_path else None  # before binding: a bad key fails
     link = ZenohFleetLink(conn, on_frame) if conn.startswith("zenoh:") else FleetLink(conn, on_frame)
     if state is not None:
         link.enable_signing(state)
