@@ -176,7 +176,9 @@ class SigningState:
         self.refused: dict[str, int] = dict.fromkeys(REFUSAL_KINDS, 0)
         self._tx: list[Any] = []  # the pymavlink MAVLinkSigning of every link signing with this key
         self._lock = threading.Lock()
-        self._next_save = 0.0
+        self._next_save = time.monotonic() + SAVE_PERIOD_S  # saved at start by whoever made it (load_or_provision)
+        self._saving: threading.Thread | None = None
+        self._save_lock = threading.Lock()  # the saver thread and the exit's save write the same file
 
     # --- on disk ------------------------------------------------------------------------
 
@@ -205,23 +207,30 @@ class SigningState:
         """Write the key (if not yet there) and the timestamps to the state directory (atomically)."""
         if self.state_dir is None:
             return
-        self.state_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
-        key_path = self.state_dir / KEY_FILE
+        with self._save_lock:
+            self._save(self.state_dir)
+
+    def _save(self, state_dir: Path) -> None:
+        state_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+        key_path = state_dir / KEY_FILE
         if not key_path.exists() or read_key_file(key_path) != self.key:
             write_key_file(key_path, self.key, overwrite=True)
         with self._lock:
             doc = {"timestamp": self.current(),
                    "streams": {f"{s}/{c}/{lk}": ts for (s, c, lk), ts in self.streams.items()}}
-        tmp = self.state_dir / (STATE_FILE + ".tmp")
+        tmp = state_dir / (STATE_FILE + ".tmp")
         fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w") as fh:
             json.dump(doc, fh)
             fh.flush()
             os.fsync(fh.fileno())
-        os.replace(tmp, self.state_dir / STATE_FILE)
+        os.replace(tmp, state_dir / STATE_FILE)
 
     def tick(self, now_s: float | None = None) -> None:
-        """Keep the signing time up with the wall clock; save every :data:`SAVE_PERIOD_S` (call often)."""
+        """Keep the signing time up with the wall clock; save every :data:`SAVE_PERIOD_S` (call often).
+
+        The save (an fsync) runs in a thread of its own: a slow disk must not stall a control step.
+        """
         now_s = time.monotonic() if now_s is None else now_s
         if now_s < self._next_save:
             return
@@ -231,10 +240,15 @@ class SigningState:
             self.timestamp = max(self.timestamp, wall)
             for s in self._tx:
                 s.timestamp = max(s.timestamp, wall)
+        if self.state_dir is not None and (self._saving is None or not self._saving.is_alive()):
+            self._saving = threading.Thread(target=self._save_logged, name="signing-save", daemon=True)
+            self._saving.start()
+
+    def _save_logged(self) -> None:
         try:
             self.save()
-        except OSError as exc:
-            log.warning("cannot save the signing state in %s: %s", self.state_dir, exc.strerror)
+        except (OSError, SigningError) as exc:
+            log.warning("cannot save the signing state in %s: %s", self.state_dir, exc)
 
     def forget(self) -> None:
         """Signing switched off: remove the key from the state directory (the timestamps stay)."""
