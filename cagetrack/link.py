@@ -39,6 +39,12 @@ memory nor starve another. Frames that do not parse are counted per link and kin
 (:data:`BAD_KINDS`) and dropped in the reader thread: they never reach a node's loop, never
 stop a link, and cost a header check and at most one CRC each (a datagram's bytes before the
 first MAVLink start byte are skipped in one ``bytes.find``, not byte by byte in Python).
+
+Signing (:meth:`Link.enable_signing`, :mod:`cagetrack.signing`): a link signs every frame it
+sends as its own link id, and a received frame whose CRC is good must then pass the verify-first
+check; the refused (unsigned, bad signature, replay, MAVLink 1) are counted per kind like the
+frames that do not parse, in the reader thread, and never queued. SETUP_SIGNING, whose bytes are
+the key, is never written to the ``.tlog`` nor passed to ``on_send``.
 """
 
 from __future__ import annotations

@@ -38,7 +38,7 @@ def run(
     verbose: bool = typer.Option(False, "-v"),
 ) -> None:
     """Run the ground station. Stdin commands: mode NAME, set-mode NAME, param-list, param-get NAME,
-    param-set NAME VALUE, upload FILE, quit. Events go to stdout as JSON lines."""
+    param-set NAME VALUE, upload FILE, signing-setup, quit. Events go to stdout as JSON lines."""
     from cagetrack.node import setup_logging
     from gcs.station.node import serve
 

@@ -219,3 +219,39 @@ def test_signing_timestamp_is_monotonic_across_a_vehicle_restart(tmp_path, syste
     assert all(verify.check(f) is None for f in before)
     assert ts(before[0]) < ts(before[1]) <= stored < ts(after[0]) < ts(after[1])
     assert verify.check(after[0]) is None  # the same key, a newer timestamp on the same stream
+
+
+@pytest.mark.timeout(240)
+def test_demo_with_signing_flies_signed_and_keygen_writes_a_0600_key(tmp_path):
+    """`cagetrack demo --signing` flies the scenario with every recorded frame signed (key made for the run, kept
+    out of its files); `gcs signing keygen` writes a 0600 key file and refuses to overwrite it."""
+    cli = [sys.executable, "-m", "cagetrack.app"]
+    kg = subprocess.run([*cli, "gcs", "signing", "keygen", str(tmp_path / "k")], capture_output=True, text=True,
+                        timeout=60)
+    assert kg.returncode == 0, kg.stderr
+    assert (tmp_path / "k").stat().st_mode & 0o777 == 0o600 and len(sg.read_key_file(tmp_path / "k")) == 32
+    again = subprocess.run([*cli, "gcs", "signing", "keygen", str(tmp_path / "k")], capture_output=True, text=True,
+                           timeout=60)
+    assert again.returncode == 2 and "exists" in again.stderr
+    scenario = short_sea_trial(tmp_path)
+    demo = subprocess.run([*cli, "demo", "--signing", "--transport", "udp", "--runs", str(tmp_path / "runs"),
+                           "--scenario", str(scenario)], capture_output=True, text=True, timeout=200)
+    assert demo.returncode == 0, demo.stdout + demo.stderr
+    assert "MAVLink 2 signed" in demo.stdout
+    (out,) = (tmp_path / "runs").glob("demo-*")
+    key = sg.read_key_file(out / "keys" / "signing.key")
+    from cagetrack.recording import read_frames
+
+    frames = list(read_frames(out / "flight.tlog"))
+    assert {m.get_srcSystem() for _, m in frames} == {1, 100, 255}
+    assert all(m.get_msgbuf()[2] & mavlink.MAVLINK_IFLAG_SIGNED for _, m in frames)
+    verify = sg.SigningState(key)
+    assert all(verify.check(m.get_msgbuf()) is None for _, m in frames[:200] if m.get_srcSystem() == 1)
+    ref = run_scenario(scenario)
+    tr = read_trace(out / "trace.csv")
+    assert np.max(np.abs(tr["depth_m"] - ref.depth_m)) < 1e-6
+    for sub in ("keys", "state"):  # where the key belongs; everywhere else it must not be
+        for p in (out / sub).rglob("*"):
+            if p.is_file():
+                p.rename(tmp_path / f"{sub}-{p.parent.name}-{p.name}")
+    assert key_leaks(out, key, [demo.stdout, demo.stderr]) == []
