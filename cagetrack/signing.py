@@ -90,6 +90,13 @@ def generate_key() -> bytes:
     return secrets.token_bytes(KEY_LEN)
 
 
+def passphrase_key(passphrase: str) -> bytes:
+    """The key MAVProxy's ``signing`` module derives from a passphrase: sha256 of its ASCII bytes."""
+    if not passphrase:
+        raise SigningError("an empty passphrase")
+    return hashlib.sha256(passphrase.encode("ascii")).digest()
+
+
 def key_id(key: bytes) -> str:
     """A short name for a key (8 hex digits of a domain-separated hash): says which key, reveals nothing of it."""
     return hashlib.sha256(b"cagetrack signing key id\0" + key).hexdigest()[:8]

@@ -332,12 +332,15 @@ operator_app.add_typer(signing_app, name="signing")
 def signing_keygen(
     path: Path = typer.Argument(..., help="the key file to create (mode 0600; never overwritten without --force)"),
     force: bool = typer.Option(False, "--force", help="replace an existing key file"),
+    passphrase: bool = typer.Option(False, "--passphrase", help="derive the key from a passphrase (asked for) "
+                                    "as MAVProxy's signing module does, instead of a random key"),
 ) -> None:
     """Make a new 32-byte signing key (Python's secrets) in a file only you can read."""
     from gcs.operator.signing_ops import keygen
 
+    phrase = typer.prompt("passphrase", hide_input=True, confirmation_prompt=True) if passphrase else None
     try:
-        kid = keygen(path, force)
+        kid = keygen(path, force, phrase)
     except CagetrackError as exc:
         fail(str(exc))
         return

@@ -18,9 +18,13 @@ from cagetrack.link import Inbox, open_links
 mav = mm.mav
 
 
-def keygen(path: Path, force: bool = False) -> str:
-    """A new key (:func:`secrets.token_bytes`) in a new file of mode 0600; its key id."""
-    key = sg.generate_key()
+def keygen(path: Path, force: bool = False, passphrase: str | None = None) -> str:
+    """A new key (:func:`secrets.token_bytes`) in a new file of mode 0600; its key id.
+
+    ``passphrase``: the key MAVProxy's ``signing setup``/``signing key PASSPHRASE`` derive from it
+    (sha256 of the passphrase) instead of a random one, so MAVProxy talks to the vehicle with it.
+    """
+    key = sg.generate_key() if passphrase is None else sg.passphrase_key(passphrase)
     sg.write_key_file(path, key, overwrite=force)
     return sg.key_id(key)
 

@@ -255,3 +255,48 @@ def test_demo_with_signing_flies_signed_and_keygen_writes_a_0600_key(tmp_path):
             if p.is_file():
                 p.rename(tmp_path / f"{sub}-{p.parent.name}-{p.name}")
     assert key_leaks(out, key, [demo.stdout, demo.stderr]) == []
+
+
+@pytest.mark.timeout(180)
+def test_mavproxy_signing_procedure_talks_to_a_signed_vehicle(tmp_path, systems):
+    """What MAVProxy's `signing setup PASSPHRASE` does (pymavlink's setup_signing_send, then mavutil's setup_signing
+    with sha256 of the passphrase) keys the vehicle; its heartbeats then pass pymavlink's own check and its mode
+    command is ACCEPTED. (MAVProxy itself is not installed here: this is its procedure, over mavutil.)"""
+    key_path = tmp_path / "k"
+    kg = subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", "signing", "keygen", str(key_path),
+                         "--passphrase"], input="sesame\nsesame\n", capture_output=True, text=True, timeout=60)
+    assert kg.returncode == 0, kg.stderr
+    key = sg.read_key_file(key_path)
+    import hashlib
+
+    assert key == hashlib.sha256(b"sesame").digest()  # MAVProxy's passphrase_to_key
+    port = free_port()
+    system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True, gcs=False,
+                          agent_args=("--ground", f"udpout:127.0.0.1:{port}", "--state-dir", str(tmp_path / "st")),
+                          sim_args=("--signing-key", str(key_path)))
+    systems.append(system)
+    m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    try:
+        assert m.wait_heartbeat(timeout=30) is not None
+        m.mav.setup_signing_send(1, 1, list(key), sg.now_ticks())  # MAVProxy: cmd_signing_setup
+        m.setup_signing(key, sign_outgoing=True)  # then cmd_signing_key: pymavlink verifies from now on
+        hb = None
+        end = time.monotonic() + 20
+        while time.monotonic() < end and hb is None:
+            msg = m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if msg is not None and msg.get_srcSystem() == 1 and msg._signed:
+                hb = msg
+        assert hb is not None, "no signed heartbeat passed pymavlink's check"
+        m.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                2, 0, 0, 0, 0, 0)  # DEPTH_HOLD (ArduSub ALT_HOLD)
+        ack = None
+        end = time.monotonic() + 20
+        while time.monotonic() < end and ack is None:
+            msg = m.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+            if msg is not None and msg.command == mavlink.MAV_CMD_DO_SET_MODE:
+                ack = msg
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED and ack._signed
+        assert m.mav.signing.badsig_count == 0
+    finally:
+        m.close()
+    assert sg.read_key_file(tmp_path / "st" / sg.KEY_FILE) == key
