@@ -5,7 +5,8 @@ link signs what it sends (pymavlink) and verifies what it receives (cagetrack.si
 verify first), with a key made for the run (gcs.station.demo.signing_args, as `cagetrack demo
 --signing`). Speed: the 1200 steps divided by the sim bridge's wall time from the first step to
 the last (process start-up excluded), median of ``--runs`` runs, the two variants interleaved.
-The cost of the check alone (no processes) is printed too.
+The cost of the check alone (no processes) is printed too, and each run's figure: on a shared
+machine the spread between runs is often larger than the cost of signing.
 
 Usage: ``.venv/bin/python benchmarks/bench_signing.py [--runs 3] [--transports udp,zenoh]``
 """
@@ -80,7 +81,9 @@ def main() -> None:
                 for signed in (False, True):  # interleaved: load drifts affect both alike
                     res[signed].append(steps_per_s(kind, tmp / f"{kind}-{i}-{int(signed)}", signed))
             plain, signed_ = statistics.median(res[False]), statistics.median(res[True])
-            print(f"{kind:<10} {plain:>10.1f} {signed_:>10.1f} {signed_ / plain:>16.2f}", flush=True)
+            print(f"{kind:<10} {plain:>10.1f} {signed_:>10.1f} {signed_ / plain:>16.2f}   runs: unsigned "
+                  f"{', '.join(f'{v:.0f}' for v in res[False])}; signed {', '.join(f'{v:.0f}' for v in res[True])}",
+                  flush=True)
     print(f"verify-first check alone: {check_cost_us():.1f} us per frame")
 
 
