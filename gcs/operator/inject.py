@@ -3,17 +3,22 @@
 ``cagetrack inject-failure UNIT TYPE`` (``docs/fault-injection.md`` maps units and types onto
 the fault set). The sim bridge binds the control link (UDP: base port + 12; Zenoh:
 ``cagetrack/<sysid>/mavlink/ctl2sim``); this end sends the command, resending it until the
-ACK comes, as MAVLink's command protocol does.
+ACK comes, as MAVLink's command protocol does. With ``CAGETRACK_SIGNING_KEY`` naming a key file, the
+command is signed and only a signed ACK is heard.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import time
+from pathlib import Path
 
 from cagetrack import messages as mm
+from cagetrack import signing as sg
 from cagetrack.errors import CagetrackError
 from cagetrack.link import Inbox, open_links
+from gcs.operator.fleet_link import KEY_ENV
 
 mav = mm.mav
 
@@ -56,6 +61,9 @@ def inject_failure(transport: str, unit: str, failure_type: str, instance: str =
                        {"control": override} if override else None)
     link = links["control"]
     try:
+        key_path = os.environ.get(KEY_ENV)
+        if key_path:  # a signing sim bridge takes only signed commands (docs/security.md)
+            link.enable_signing(sg.SigningState(sg.read_key_file(Path(key_path))), sg.LINK_IDS["control"])
         end = time.monotonic() + timeout_s
         attempt = 0
         while time.monotonic() < end:

@@ -300,3 +300,35 @@ def test_mavproxy_signing_procedure_talks_to_a_signed_vehicle(tmp_path, systems)
     finally:
         m.close()
     assert sg.read_key_file(tmp_path / "st" / sg.KEY_FILE) == key
+
+
+@pytest.mark.timeout(180)
+def test_a_signing_sim_bridge_takes_only_signed_fault_injections(tmp_path, systems):
+    """A sim bridge signing with the key ignores an unsigned INJECT_FAILURE (no ACK, the trace shows no fault) and
+    ACCEPTS the same command signed with the key named by CAGETRACK_SIGNING_KEY (the trace shows it)."""
+    import os
+
+    key_path = tmp_path / "k"
+    sg.write_key_file(key_path, sg.generate_key())
+    transport = transport_string("udp")
+    system = start_system(transport, tmp_path, "sea-trial", realtime=True, gcs=False,
+                          agent_args=("--signing-key", str(key_path), "--ground", f"udpout:127.0.0.1:{free_port()}"),
+                          sim_args=("--signing-key", str(key_path)))
+    systems.append(system)
+    cmd = [sys.executable, "-m", "cagetrack.app", "inject-failure", "depth", "stuck", "--link", transport,
+           "--timeout", "3"]
+    env = {k: v for k, v in os.environ.items() if k != "CAGETRACK_SIGNING_KEY"}
+    end = time.monotonic() + 60
+    while "1200 steps, real time" not in system.log_path("sim").read_text() and time.monotonic() < end:
+        time.sleep(0.1)  # the sim bridge is up and listening on its control link
+    unsigned = subprocess.run(cmd, capture_output=True, text=True, timeout=60, env=env)
+    assert unsigned.returncode != 0 and "no COMMAND_ACK" in unsigned.stderr
+    signed = subprocess.run(cmd, capture_output=True, text=True, timeout=60,
+                            env={**env, "CAGETRACK_SIGNING_KEY": str(key_path)})
+    assert signed.returncode == 0 and "ACCEPTED" in signed.stdout, signed.stdout + signed.stderr
+    time.sleep(1.0)
+    system.close()
+    tr = read_trace(system.trace_path)
+    faults = [f for f in tr["faults"] if f != "none"]
+    assert faults and all("depth" in f for f in faults)  # the signed one acted, and only it
+    assert "control link: dropped bad frame: unsigned" in system.log_path("sim").read_text()
