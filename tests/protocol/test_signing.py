@@ -122,6 +122,7 @@ def test_signed_system_refuses_forged_frames_never_locks_out_the_ground_station_
     system.wait_event(lambda ev: ev.get("event") == "signing_setup", 30.0, "signing-setup")
 
     stranger = Stranger(transport.removeprefix("zenoh:"))
+    time.sleep(0.5)  # its declarations reach the listening peer before it publishes
     try:
         plain = mavlink.MAVLink(None, 255, 190)  # claims to be the ground station
         stranger.send(bytes(param_set("MIS_DEPTH_M", 8.0).pack(plain)))
