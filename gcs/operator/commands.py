@@ -243,7 +243,10 @@ def vehicle_session(listen: str, vehicle: int, wait_s: float, what: str | None =
         fail(str(exc), "stop the program bound to that port (another ground station?) or use --listen")
     try:
         try:
-            link.wait_heartbeat(vehicle, wait_s)
+            hb = link.wait_heartbeat(vehicle, wait_s)
+            if link.signing is None and hb.get_msgbuf()[2] & 1:  # MAVLINK_IFLAG_SIGNED
+                err_console.print(f"[yellow]warning:[/] vehicle {vehicle} signs its frames and refuses unsigned "
+                                  "ones: give the key with CAGETRACK_SIGNING_KEY=FILE (docs/security.md)")
         except CagetrackError as exc:
             fail(str(exc), "is the vehicle running and sending to this address? check --vehicle and --listen "
                  "(`cagetrack gcs status` lists the vehicles heard)")
