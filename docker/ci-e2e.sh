@@ -12,6 +12,9 @@
 #   gcs-disconnect   --case gcs-disconnect  must PASS (0): real time (80 s); the ground
 #                                           station's network cut 12 s mid-mission: the
 #                                           vehicle's FS_GCS failsafe surfaces it on time
+#   tls              --case tls             must PASS (0): the router on TLS with mutual
+#                                           authentication and its access-control list; each
+#                                           container holds only its own role's certificate
 #   gcs-restart      --case gcs-restart     must PASS (0): real time (150 s); the ground
 #                                           station stopped 20 s mid-mission and restarted
 # Exits 0 only if every verdict is the expected one. Prints the timings (base image, image,
@@ -31,7 +34,7 @@ quick=0
 case "${1:-}" in
   --quick) quick=1 ;;
   "") ;;
-  -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
+  -h|--help) sed -n '2,25p' "$0"; exit 0 ;;
   *) die "unknown argument $1 (see --help)" ;;
 esac
 if [ "${CI:-}" = true ]; then
@@ -57,6 +60,7 @@ runs=(
   "must-fail|1|--no-build --case router --scenario $here/scenarios/must-fail-cage-period.toml --timeout 300"
   "split-networks|0|--no-build --case split-networks --scenario sea-trial --timeout 300"
   "gcs-disconnect|0|--no-build --case gcs-disconnect --scenario $here/scenarios/ground-loss.toml --timeout 300"
+  "tls|0|--no-build --case tls --scenario sea-trial --timeout 300"
 )
 [ "$quick" -eq 1 ] || runs+=("gcs-restart|0|--no-build --case gcs-restart --scenario $here/scenarios/gcs-restart.toml --timeout 420")
 
