@@ -65,6 +65,9 @@ MIN_POINTS_PER_PARAMETER = 4
 #: Frequency grid oversampling of the Lomb-Scargle periodogram (grid step = the record's
 #: resolution 2 pi / span divided by this).
 OVERSAMPLING = 8
+#: Cap on the fit's function evaluations (a bounded cost per identification: a fit that
+#: has not converged by then, typically two sinusoids merging, is reported as it stands).
+MAX_FIT_EVALUATIONS = 40
 #: Most readings the periodogram is computed on (the fit uses all of them).
 PERIODOGRAM_POINTS = 360
 
@@ -168,13 +171,16 @@ class CageEstimator:
         Standard deviation of a cage reading (m). Default 0.05 m: the size of Appendix A's
         depth noise (0.046 m), a cage sensor no better than the vehicle's.
     mean_q_m2_s : float
-        Random-walk intensity of the mean (m^2/s). Default 1e-4: a mean that wanders about
-        1 cm in 1 s and 13 cm in 3 min (tide, ship's draft, winch), slow against the heave.
+        Random-walk intensity of the mean (m^2/s). Default 1e-5: a mean that wanders about
+        1 cm in 10 s and 4 cm in 3 min (tide, ship's draft, winch), slow against the heave;
+        a sudden move of the cage is the gate's re-initialisation's job.
     harmonic_q_m2_s : float
-        Random-walk intensity of each component (m^2/s). Default 1e-3: an amplitude and
-        phase that change over a few periods (about 0.1 m in 10 s), so an irregular sea's
-        group structure is followed while one 0.05 m reading moves the estimate little
-        (the filter averages over about 2 s of 8 Hz readings).
+        Random-walk intensity of each component (m^2/s). Default 3e-4: a JONSWAP sea's heave
+        is narrow-band, a sinusoid whose amplitude and phase wander over a few periods (its
+        variance, ~(0.125 m)^2 at Hs 0.5 m, renewed in ~50 s). Measured (0.046 m noise, 0.7 s
+        delay, 30 % loss, 3 identified frequencies): the error of the predicted depth is 36 %
+        of a Tp 12 s sea's heave sd and 23 % at Tp 20 s (1e-4: 40 %, 24 %); on a clean 0.5 m
+        sine 1.7 cm RMS (1e-4: 1.4 cm). Lower it for a regular cage.
     gate_sigma : float
         Innovation gate, :data:`GATE_SIGMA`.
     reinit_after : int
@@ -196,7 +202,7 @@ class CageEstimator:
     """
 
     def __init__(self, omegas_rad_s: Sequence[float], reading_sd_m: float = 0.05,
-                 mean_q_m2_s: float = 1e-4, harmonic_q_m2_s: float = 1e-3, *,
+                 mean_q_m2_s: float = 1e-5, harmonic_q_m2_s: float = 3e-4, *,
                  gate_sigma: float = GATE_SIGMA, reinit_after: int = REINIT_AFTER,
                  initial_amplitude_sd_m: float = INITIAL_AMPLITUDE_SD_M) -> None:
         _require_positive(reading_sd_m=reading_sd_m, mean_q_m2_s=mean_q_m2_s, harmonic_q_m2_s=harmonic_q_m2_s,
@@ -466,7 +472,8 @@ class SpectrumEstimate:
     Attributes
     ----------
     periods_s : tuple of float, length P
-        Periods (s), largest amplitude first.
+        Periods (s), largest amplitude first; ``P <= n_peaks`` (two fitted sinusoids
+        closer than half the record's resolution ``2 pi / span`` are reported as one).
     amplitudes_m : tuple of float, length P
         Their amplitudes (m).
     omegas_rad_s : tuple of float, length P
@@ -535,7 +542,7 @@ def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min
     Returns
     -------
     SpectrumEstimate or None
-        None when the record is too short: fewer than ``4 (1 + 3 n_peaks)`` readings, or a
+        None for a still record (no variation), or when the record is too short: fewer than ``4 (1 + 3 n_peaks)`` readings, or a
         span shorter than :data:`MIN_CYCLES` times ``min_period_s``. While the span is
         shorter than ``max_period_s``, only periods up to the span are searched, and None
         is returned if a fitted period ends at that limit (it may be longer than the
@@ -566,6 +573,9 @@ def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min
     longest_s = min(max_period_s, span / MIN_CYCLES)
     if t.size < MIN_POINTS_PER_PARAMETER * (1 + 3 * k) or longest_s <= 1.01 * min_period_s:
         return None
+    sd = float(np.std(y))
+    if not sd > 1e-9 * max(1.0, float(np.max(np.abs(y)))):
+        return None  # a still record: no motion, no period
     w_lo, w_hi = 2.0 * math.pi / longest_s, 2.0 * math.pi / min_period_s
     resolution = 2.0 * math.pi / span
     step = resolution / OVERSAMPLING
@@ -590,7 +600,10 @@ def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min
     ws = np.array(starts, dtype=float)
     # Linear least squares of mean and components at the start frequencies.
     basis = np.column_stack([np.ones_like(tc)] + [f(w * tc) for w in ws for f in (np.cos, np.sin)])
-    lin = np.linalg.lstsq(basis, y, rcond=None)[0]
+    try:  # normal equations: a (1 + 2k)-square solve (centred time keeps it well conditioned)
+        lin = np.linalg.solve(basis.T @ basis, basis.T @ y)
+    except np.linalg.LinAlgError:
+        lin = np.linalg.lstsq(basis, y, rcond=None)[0]
     p0 = np.empty(1 + 3 * k)
     p0[0] = lin[0]
     p0[1::3], p0[2::3], p0[3::3] = lin[1::2], lin[2::2], ws
@@ -600,15 +613,23 @@ def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min
     # Start strictly inside the bounds (least_squares requires it).
     p0[3::3] = np.clip(p0[3::3], w_lo * (1 + 1e-9), w_hi * (1 - 1e-9))
     fit = least_squares(lambda p: _model(p, tc, k) - y, p0, jac=lambda p: _jacobian(p, tc, k),
-                        bounds=(lo, hi), method="trf", x_scale="jac")
+                        bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=MAX_FIT_EVALUATIONS,
+                        tr_solver="lsmr")
     p = fit.x
     w_fit = p[3::3]
     amps = np.hypot(p[1::3], p[2::3])
+    # Two sinusoids within one resolution of each other are one peak the record cannot split
+    # (and a near-duplicate frequency would make the internal model ill-conditioned): the
+    # weaker is dropped from the report (the fit quality is that of the full fit).
+    keep = np.ones(k, dtype=bool)
+    for i in np.argsort(amps)[::-1]:
+        if keep[i]:
+            close = (np.abs(w_fit - w_fit[i]) < 0.5 * resolution) & (np.arange(k) != i)
+            keep &= ~(close & (amps <= amps[i]))
+    w_fit, amps = w_fit[keep], amps[keep]
     if longest_s < max_period_s and np.any(w_fit <= w_lo * (1 + 1e-3)):
         return None
-    rms = float(np.sqrt(np.mean(fit.fun**2)))
-    sd = float(np.std(y))
-    ratio = rms / sd if sd > 0 else (0.0 if rms == 0 else math.inf)
+    ratio = float(np.sqrt(np.mean(fit.fun**2))) / sd
     by_amp = np.argsort(amps)[::-1]
     periods = tuple(float(2.0 * math.pi / w_fit[i]) for i in by_amp)
     return SpectrumEstimate(periods_s=periods, amplitudes_m=tuple(float(amps[i]) for i in by_amp),
