@@ -10,6 +10,13 @@ phi_i)``; depth ``r = m + sum_i c_i``. ``dw/dt = S w`` with ``S = blockdiag(0, [
 [w_i, 0]], ...)``, ``r = Q w`` with ``Q = [1, 1, 0, 1, 0, ...]``; the transition over
 ``tau`` is exact (rotation blocks), see :func:`exosystem` and :func:`transition`.
 
+Use (the product controller, each step at ``now``)
+--------------------------------------------------
+``est.predict_to(now)``; for each relayed setpoint ``est.update(depth, its_stamp)`` and
+``ident.add(depth, its_stamp)``; the cage for the planes is ``est.depth_at(now + lag)``,
+``est.rate_at(...)``; ``if ident.poll(now): est.set_omegas(ident.omegas_rad_s)`` (and the
+internal model redesigned on the same frequencies).
+
 Period identification: convergence
 ----------------------------------
 :class:`CageIdentifier` with its defaults (a re-identification every 2 s over the last

@@ -391,3 +391,19 @@ def test_estimator_refuses_bad_input():
         with pytest.raises((OutOfRangeError, NonFiniteInputError)):
             CageEstimator([0.3], **kwargs)
     assert est.t_s == 10.0 and est.initialised and est.readings_used == 1
+
+
+def test_identifier_refuses_bad_input():
+    """A NaN reading or stamp and non-positive or inverted settings are refused with a domain error."""
+    ident = CageIdentifier()
+    with pytest.raises(NonFiniteInputError):
+        ident.add(math.nan, 1.0)
+    with pytest.raises(NonFiniteInputError):
+        ident.add(3.0, math.nan)
+    with pytest.raises(NonFiniteInputError):
+        ident.due(math.inf)
+    for kwargs in ({"every_s": 0.0}, {"window_s": -1.0}, {"rel_tol": math.nan}, {"n_peaks": 0},
+                   {"min_period_s": 60.0, "max_period_s": 8.0}, {"capacity": 4}):
+        with pytest.raises((OutOfRangeError, NonFiniteInputError)):
+            CageIdentifier(**kwargs)
+    assert ident.readings == 0 and not ident.due(100.0) and ident.periods_s is None
