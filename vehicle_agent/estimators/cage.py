@@ -549,8 +549,9 @@ def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min
     Returns
     -------
     SpectrumEstimate or None
-        None for a still record (no variation), or when the record is too short: fewer than ``4 (1 + 3 n_peaks)`` readings, or a
-        span shorter than :data:`MIN_CYCLES` times ``min_period_s``. While the span is
+        None for a still record (no variation), or when the record is too short: fewer
+        than ``4 (1 + 3 n_peaks)`` readings, or a span shorter than :data:`MIN_CYCLES`
+        times ``min_period_s``. While the span is
         shorter than ``max_period_s``, only periods up to the span are searched, and None
         is returned if a fitted period ends at that limit (it may be longer than the
         record can tell).
