@@ -75,6 +75,12 @@ OVERSAMPLING = 8
 #: Cap on the fit's function evaluations (a bounded cost per identification: a fit that
 #: has not converged by then, typically two sinusoids merging, is reported as it stands).
 MAX_FIT_EVALUATIONS = 40
+#: A new set of periods must cut the residual of the current set (re-fitted on the same
+#: record) by this share to be accepted by :class:`CageIdentifier`.
+FIT_MARGIN = 0.1
+#: A record fitted this well (the sinusoids explain over 88 % of its variance) is a clear
+#: sinusoid: the fit-margin hysteresis is skipped (a 0.5 m sine with 0.046 m noise: 0.13).
+CLEAN_FIT_RATIO = 0.35
 #: Most readings the periodogram is computed on (the fit uses all of them).
 PERIODOGRAM_POINTS = 360
 
@@ -645,6 +651,35 @@ def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min
                             fit_ratio=ratio, span_s=span, points=int(t.size))
 
 
+def linear_fit_ratio(t_s: np.ndarray, depth_m: np.ndarray, omegas_rad_s: np.ndarray) -> float:
+    """Residual RMS over the record's sd of mean + sinusoids at fixed ``omegas_rad_s``
+    (amplitudes and phases fitted linearly).
+
+    Parameters
+    ----------
+    t_s, depth_m : ndarray, shape (N,)
+    omegas_rad_s : ndarray, shape (K,)
+
+    Returns
+    -------
+    float
+        ``inf`` for a record too short or still.
+    """
+    t = np.asarray(t_s, dtype=float)
+    y = np.asarray(depth_m, dtype=float)
+    w = np.asarray(omegas_rad_s, dtype=float)
+    sd = float(np.std(y)) if y.size else 0.0
+    if y.size < 1 + 2 * w.size or not sd > 0:
+        return math.inf
+    tc = t - 0.5 * (t[0] + t[-1])
+    basis = np.column_stack([np.ones_like(tc)] + [f(wi * tc) for wi in w for f in (np.cos, np.sin)])
+    try:
+        coef = np.linalg.solve(basis.T @ basis, basis.T @ y)
+    except np.linalg.LinAlgError:
+        coef = np.linalg.lstsq(basis, y, rcond=None)[0]
+    return float(np.sqrt(np.mean((basis @ coef - y) ** 2))) / sd
+
+
 class CageIdentifier:
     """Online period identification over a sliding window of cage readings.
 
@@ -654,10 +689,15 @@ class CageIdentifier:
     window (at 8 Hz every reading is kept with the defaults). :meth:`add`, :meth:`due` and
     :meth:`poll` when not due are O(1); :meth:`identify` costs one :func:`identify_periods`.
 
-    A new set of periods is accepted when its fit ratio is at most ``max_fit_ratio`` and
-    it differs from the current set by more than ``rel_tol`` in some period (sorted
-    periods compared; a different count counts as different): the hysteresis that keeps
-    noise from chattering the model.
+    A new set of periods is accepted when its fit ratio is at most ``max_fit_ratio``, it
+    differs from the current set by more than ``rel_tol`` in some period (sorted periods
+    compared; a different count counts as different), and, unless the record is a clear
+    sinusoid (fit ratio at most :data:`CLEAN_FIT_RATIO`), it fits the record clearly
+    better than the current periods do (their amplitudes re-fitted on the same record):
+    its residual at most ``1 - fit_margin`` times theirs. That is the hysteresis that keeps
+    noise, and an irregular sea's wandering peaks, from chattering the model: a clean sine's
+    period 0.5 % off leaves a residual far above the right one's, a JONSWAP record's
+    neighbouring peak sets explain it about as well.
 
     Parameters
     ----------
@@ -677,11 +717,13 @@ class CageIdentifier:
         sea over 200 s 0.4 to 0.8 (3 peaks) or 0.6 to 0.93 (1 peak), noise alone about 0.99.
     capacity : int
         Readings kept at most, default 2048 (33 kB).
+    fit_margin : float
+        Relative improvement of the residual a new set must bring, :data:`FIT_MARGIN`.
     """
 
     def __init__(self, n_peaks: int = 1, every_s: float = 2.0, window_s: float = 180.0,
                  min_period_s: float = 8.0, max_period_s: float = 60.0, rel_tol: float = 0.005,
-                 max_fit_ratio: float = 0.9, capacity: int = 2048) -> None:
+                 max_fit_ratio: float = 0.9, capacity: int = 2048, fit_margin: float = FIT_MARGIN) -> None:
         _require_positive(every_s=every_s, window_s=window_s, min_period_s=min_period_s,
                           max_period_s=max_period_s, rel_tol=rel_tol, max_fit_ratio=max_fit_ratio)
         if int(n_peaks) != n_peaks or n_peaks < 1 or int(capacity) != capacity or capacity < 16:
@@ -695,6 +737,10 @@ class CageIdentifier:
         self.max_period_s = float(max_period_s)
         self.rel_tol = float(rel_tol)
         self.max_fit_ratio = float(max_fit_ratio)
+        require_finite(fit_margin=fit_margin)
+        if not 0.0 <= fit_margin < 1.0:
+            raise OutOfRangeError(f"fit_margin must be in [0, 1), got {fit_margin!r}")
+        self.fit_margin = float(fit_margin)
         self.capacity = int(capacity)
         self._min_spacing_s = self.window_s / self.capacity
         self._t = np.empty(self.capacity)
@@ -765,11 +811,21 @@ class CageIdentifier:
         self.latest = est
         if est is None or not est.fit_ratio <= self.max_fit_ratio:
             return False
-        if self.periods_s is not None and len(self.periods_s) == len(est.periods_s):
-            old = np.sort(np.asarray(self.periods_s))
-            new = np.sort(np.asarray(est.periods_s))
-            if np.all(np.abs(new - old) <= self.rel_tol * old):
-                return False
+        if self.periods_s is not None:
+            if len(self.periods_s) == len(est.periods_s):
+                old = np.sort(np.asarray(self.periods_s))
+                new = np.sort(np.asarray(est.periods_s))
+                if np.all(np.abs(new - old) <= self.rel_tol * old):
+                    return False
+            # The current periods, their amplitudes re-fitted on this record: the new ones
+            # must explain it clearly better (an irregular sea's peaks wander from record to
+            # record; the model follows only what the data insist on).
+            # A clear sinusoid (fit ratio at most CLEAN_FIT_RATIO) has precise periods: rel_tol
+            # alone decides, so an early estimate from a short record is corrected at once.
+            if est.fit_ratio > CLEAN_FIT_RATIO:
+                held = linear_fit_ratio(t, y, 2.0 * np.pi / np.asarray(self.periods_s))
+                if held <= self.max_fit_ratio and est.fit_ratio > (1.0 - self.fit_margin) * held:
+                    return False
         self.periods_s = est.periods_s
         self.accepted = est
         self.acceptances += 1

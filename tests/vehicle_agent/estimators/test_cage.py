@@ -407,3 +407,19 @@ def test_identifier_refuses_bad_input():
         with pytest.raises((OutOfRangeError, NonFiniteInputError)):
             CageIdentifier(**kwargs)
     assert ident.readings == 0 and not ident.due(100.0) and ident.periods_s is None
+
+
+def test_identifier_does_not_chatter_on_an_irregular_sea():
+    """On five minutes of a JONSWAP sea the fit hysteresis accepts a new period at most every 20 s, under half as
+    often as the period tolerance alone."""
+    sea = JonswapCage(hs_m=0.5, tp_s=12.0, seed=1)
+    rng = np.random.default_rng(0)
+    held, jumpy = CageIdentifier(), CageIdentifier(fit_margin=0.0)
+    for k in range(int(300 / DT_S)):
+        t = k * DT_S
+        y = sea.depth_m(t) + 0.046 * rng.standard_normal()
+        for ident in (held, jumpy):
+            ident.add(y, t)
+            ident.poll(t)
+    assert held.periods_s is not None and held.acceptances <= 300 / 20
+    assert held.acceptances < 0.5 * jumpy.acceptances
