@@ -233,7 +233,8 @@ class CageEstimator:
         self._x = np.zeros(self.n)
         self._P = np.zeros((self.n, self.n))
         self.initialised = False
-        #: Readings used, refused by the gate, and re-initialisations after refusals in a row.
+        #: Readings used, refused by the gate, and re-initialisations after refusals in a row
+        #: (the reading that completes a run of ``reinit_after`` is used, not counted refused).
         self.readings_used = 0
         self.readings_refused = 0
         self.reinitialisations = 0
@@ -695,9 +696,11 @@ class CageIdentifier:
     sinusoid (fit ratio at most :data:`CLEAN_FIT_RATIO`), it fits the record clearly
     better than the current periods do (their amplitudes re-fitted on the same record):
     its residual at most ``1 - fit_margin`` times theirs. That is the hysteresis that keeps
-    noise, and an irregular sea's wandering peaks, from chattering the model: a clean sine's
-    period 0.5 % off leaves a residual far above the right one's, a JONSWAP record's
-    neighbouring peak sets explain it about as well.
+    noise, and an irregular sea's wandering peaks, from chattering the model (measured on
+    5 min of a Tp 12 s sea: 9 acceptances, 50 without it). A clear sinusoid skips the
+    residual test: its periods are precise, and an early estimate from a short record must
+    be corrected at once (with the test, the noisy convergence at T = 12 and 30 s took 28
+    and 50 s instead of 16 and 34).
 
     Parameters
     ----------
