@@ -22,7 +22,7 @@ Connection strings
     TLS endpoints (``zenoh:tls/ROUTER:7447``) need the process's certificates, named by the
     environment variable ``CAGETRACK_ZENOH_CERTS`` (:mod:`cagetrack.certs`): the session then
     presents its role's certificate (mutual authentication), which the router's access
-    control matches (``docs/zenoh-router-tls.json5``, ``docs/security-zenoh.md``).
+    control matches (``docs/zenoh-router-tls.json5``, ``docs/security.md``).
 
 Frames travel as the bytes of one or more whole MAVLink frames per datagram or per Zenoh
 sample. Zenoh key expressions are per vehicle system id (:func:`key`)::

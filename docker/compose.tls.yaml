@@ -1,5 +1,5 @@
 # Scenario "tls" (on top of compose.yaml): the same lockstep mission with the Zenoh router on
-# TLS, mutual authentication and access control (docs/zenoh-router-tls.json5; docs/security-zenoh.md).
+# TLS, mutual authentication and access control (docs/zenoh-router-tls.json5; docs/security.md).
 # Every process is a TLS client of the router with its own role's certificate; the router
 # lets each role publish and subscribe only its own key expressions.
 #
