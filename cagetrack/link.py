@@ -206,6 +206,9 @@ class Link:
         self.tlog: Any = None  # optional gcs.recordings.tlog.TlogWriter (write_frame): every frame in and out
         self.on_send: Any = None  # optional callable(msg): every frame sent (the ground station's dashboard)
         self.impair: Any = None  # optional cagetrack.impair.Impairment: link faults on every datagram, both ways
+        #: optional callable(msg) -> bool: udpin takes a datagram's sender as its peer only if one of its frames
+        #: passes (the node's "who may send" rule: a stranger's valid frames must not redirect the replies)
+        self.peer_filter: Any = None
         self._lock = threading.Lock()
         self._rx_lock = threading.Lock()
 
@@ -244,7 +247,7 @@ class Link:
         with self._rx_lock:
             return self._deliver_locked(data)
 
-    def _on_valid(self) -> None:
+    def _on_valid(self, msgs: list[Any]) -> None:
         """Called before the frames of a datagram with at least one valid frame are queued."""
 
     def _bad(self, kind: str, nbytes: int, reason: str) -> None:
@@ -307,7 +310,7 @@ class Link:
         msgs = self._frames(data)
         if not msgs:
             return 0
-        self._on_valid()
+        self._on_valid(msgs)
         now = time.time()
         for m in msgs:
             self.rx_frames += 1
@@ -364,10 +367,13 @@ class UdpLink(Link):
             self._addr = addr
             self._deliver(data)
 
-    def _on_valid(self) -> None:
+    def _on_valid(self, msgs: list[Any]) -> None:
         # Answer whoever sent the last *valid* frame: garbage must not steal the link, nor may a
-        # second sender while the peer is alive (a restarted peer, on a new port, is taken after the hold).
+        # second sender while the peer is alive (a restarted peer, on a new port, is taken after the hold),
+        # nor a sender whose frames the node would refuse (peer_filter: not the system it expects).
         if self.mode == "udpin":
+            if self.peer_filter is not None and not any(self.peer_filter(m) for m in msgs):
+                return
             now = time.monotonic()
             if self._addr != self.peer and now - self._peer_heard > self.PEER_HOLD_S:
                 self.peer = self._addr

@@ -27,6 +27,10 @@ the link faults.
 The trace (:class:`cagetrack.trace.Trace`, one row per step, the planes applied during that
 step; the vehicle's internals, :data:`cagetrack.trace.VEHICLE_COLUMNS`, unknown) goes to a
 CSV file.
+Senders: on the ``hil`` link only the vehicle's frames (its system id, component ``vehicle_compid``,
+MAV_COMP_ID_AUTOPILOT1) are taken; anyone else's are refused, counted per kind (:attr:`SimNode.foreign`) and
+logged at most once a second (the same limiter as the refused replies).
+
 Dead peer: in lockstep, when no reply comes for ``peer_timeout_s`` the run is aborted
 (partial trace written, exit code 3).
 """
@@ -69,6 +73,8 @@ class SimNode:
     scenario : Scenario
         Plant truth, initial depth, cage motion, sensor noise, duration.
     lockstep : bool
+    vehicle_compid : int
+        The vehicle's component id: its system's frames from any other component are refused on ``hil``.
     """
 
     #: An actuator reply stamped beyond the step flown plus this is refused (64 steps: room for a vehicle in
@@ -78,7 +84,8 @@ class SimNode:
     MAX_LIVE_FAULTS = 32
 
     def __init__(self, links: dict[str, Link], inbox: Inbox, scenario: Scenario, lockstep: bool = True,
-                 resend_s: float = 0.25, peer_timeout_s: float = 15.0) -> None:
+                 resend_s: float = 0.25, peer_timeout_s: float = 15.0,
+                 vehicle_compid: int = mm.VEHICLE_COMPID) -> None:
         self.links = links
         self.inbox = inbox
         self.sc = scenario
@@ -120,6 +127,8 @@ class SimNode:
         # refused actuator replies and injections: each of a misbehaving vehicle's few is logged (a burst of 20),
         # a flood is one line a second with the count
         self._refusals = KindLimiter(1.0, burst=20)
+        self.vehicle_id = (links["hil"].tx.srcSystem, vehicle_compid)  # the sim bridge speaks with the vehicle's sysid
+        self.foreign: dict[str, int] = {}  # hil frames refused for their sender, per type (bounded: the dialect)
 
     def _send_step(self, t_s: float, plan: StepPlan) -> float:
         self.links["hil"].send_all(plan.frames(t_s))
@@ -134,7 +143,9 @@ class SimNode:
         while r is not None:
             m = r.msg
             kind = m.get_type()
-            if r.link == "hil" and kind == "HIL_ACTUATOR_CONTROLS":
+            if r.link == "hil" and (m.get_srcSystem(), m.get_srcComponent()) != self.vehicle_id:
+                self._foreign(m)
+            elif r.link == "hil" and kind == "HIL_ACTUATOR_CONTROLS":
                 try:
                     t_us, planes = mm.decode_actuator(m)
                     step_us = self._stamp_step.get(t_us, t_us)
@@ -194,6 +205,14 @@ class SimNode:
         self._last_command = (ident, result)
         self.links[link].send(mav.MAVLink_command_ack_message(m.command, result, 0, 0, m.get_srcSystem(),
                                                               m.get_srcComponent()))
+
+    def _foreign(self, m: MAVLink_message) -> None:
+        """A frame on the HIL link from someone not the vehicle: refused (never applied), counted, logged 1/s."""
+        kind = m.get_type()
+        self.foreign[kind] = self.foreign.get(kind, 0) + 1
+        if (before := self._refusals.allow(f"sender {kind}", time.monotonic())) is not None:
+            log.warning("refused %s from system %d component %d on the hil link: not the vehicle (%d/%d)%s", kind,
+                        m.get_srcSystem(), m.get_srcComponent(), *self.vehicle_id, more_since(before))
 
     def _refuse_inject(self, exc: Exception) -> None:
         if (before := self._refusals.allow("inject", time.monotonic())) is not None:
@@ -304,6 +323,8 @@ class SimNode:
         self.stepping_wall_s = time.monotonic() - t0
         log.info("scenario complete: %d steps, %d resends, %d late, stepping took %.3f s wall",
                  sc.steps, self.resends, self.late_steps, self.stepping_wall_s)
+        if self.foreign:
+            log.info("hil frames refused for their sender: %s", ", ".join(f"{k}={n}" for k, n in self.foreign.items()))
         return 0
 
 

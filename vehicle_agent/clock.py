@@ -94,3 +94,28 @@ class StampGuard:
     def first_of_episode(self) -> bool:
         """Whether the latest refusal is the first of its episode (the one to report)."""
         return self.episode_refused == 1
+
+
+#: MAVLink's ``time_boot_ms`` is a uint32 of milliseconds: it wraps after 2^32 ms (49.7 days).
+MS_WRAP = 1 << 32
+
+
+def unwrap_ms(time_boot_ms: int, ref_s: float) -> float:
+    """``time_boot_ms`` on the vehicle's timeline: the time (s) it stands for nearest ``ref_s`` (the vehicle's).
+
+    The field is the vehicle time modulo 2^32 ms; read as the time nearest the vehicle's own, a stamp past the wrap
+    is in the past or the future by what it really is (2^32 - 1 at t = 10 s is 1 ms before boot), never 49.7 days.
+
+    Parameters
+    ----------
+    time_boot_ms : int
+        0 .. 2^32 - 1.
+    ref_s : float
+        The vehicle's time, s (finite).
+    """
+    require_finite(ref_s=ref_s)
+    ref_ms = int(round(ref_s * 1e3))
+    delta = (int(time_boot_ms) - ref_ms) % MS_WRAP
+    if delta >= MS_WRAP // 2:
+        delta -= MS_WRAP
+    return (ref_ms + delta) / 1e3

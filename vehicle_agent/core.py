@@ -7,6 +7,7 @@ directly. Same code in lockstep, in real time and in process.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 from cagetrack.errors import ModeChangeRefused, OutOfRangeError
@@ -128,17 +129,21 @@ class VehicleCore:
         require_finite(planes_rad=planes_rad)
         self.ctx.manual_planes_rad = planes_rad
 
-    def push_setpoint(self, sp: CageSetpoint) -> None:
+    def push_setpoint(self, sp: CageSetpoint, vehicle_t_s: float | None = None) -> None:
         """Accept a relayed cage depth; out-of-limit depths are refused (ValueError).
 
-        So is one stamped more than FS_TIME_JUMP_S after the vehicle's time: kept, it would be the
-        newest for good and every later setpoint "older" (the stamp guard's rule, on the setpoint path).
+        So is one stamped more than SP_AHEAD_S after the vehicle's time (``vehicle_t_s``, the node's
+        estimate between sensor steps, else the latest sample's): kept, it would be the newest and every
+        later setpoint "older" until the vehicle's time caught up with it (a frame stamped 2^32 - 1 ms
+        held the target for good). Before any sample and without ``vehicle_t_s`` nothing judges the stamp.
         """
         self.ctx.check_depth(sp.depth_m, "cage setpoint depth")
-        ahead = sp.stamp_s - self.ctx.t_s
-        if self.ctx.sample is not None and ahead > self.ctx.params["FS_TIME_JUMP_S"]:
+        known = self.ctx.sample is not None or vehicle_t_s is not None
+        now_s = max(self.ctx.t_s, vehicle_t_s if vehicle_t_s is not None else -math.inf)
+        ahead = sp.stamp_s - now_s
+        if known and ahead > self.ctx.params["SP_AHEAD_S"]:
             raise OutOfRangeError(f"cage setpoint stamped {ahead:.3f} s after the vehicle's time "
-                                  f"(FS_TIME_JUMP_S {self.ctx.params['FS_TIME_JUMP_S']:g} s)")
+                                  f"(SP_AHEAD_S {self.ctx.params['SP_AHEAD_S']:g} s)")
         self.ctx.cage.push(sp)
 
     def step(self, sample: SensorSample) -> StepResult:

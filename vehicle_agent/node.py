@@ -30,6 +30,15 @@ Time: the sensor stamps pass :class:`vehicle_agent.clock.StampGuard` (a stamp fr
 or the far past is refused, reported once, and never moves the vehicle's time; a re-base needs
 FS_TIME_REBASE_N stamps that agree).
 
+Who may send what (the table in ``docs/protocol.md``): on the ground link only the ground station
+(SYSID_MYGCS, and SYSID_MYGCS_COMP unless 0) is obeyed; on the HIL link only this system's sensor driver
+(HIL_COMPID). Anyone else's frame is refused before its handler runs: a command gets COMMAND_ACK DENIED
+(SET_MODE too), a mission frame MISSION_ACK DENIED, a parameter request PARAM_ERROR PERMISSION_DENIED, all
+addressed to the sender; anything else nothing. Refusals are counted per link and kind and said at most once a
+second per kind. A mission upload is bound to its uploader's system and component and to its mission_type.
+A setpoint's ``time_boot_ms`` is read on the vehicle's timeline (unwrapped near the vehicle's time) and refused
+beyond SP_AHEAD_S ahead of it, so that one frame cannot hold the cage target.
+
 Bad and hostile frames cost little: the links drop frames that do not parse (counted per
 link and kind) before they reach the loop; each link has its own bounded queue and the loop
 takes the sensor link's frames first, so no flood on the ground link delays a control step;
@@ -56,14 +65,14 @@ from pymavlink import mavftp_op
 from pymavlink.dialects.v20.common import MAVLink_message
 
 from cagetrack import messages as mm
-from cagetrack.errors import CagetrackError, ModeChangeRefused
+from cagetrack.errors import CagetrackError, ModeChangeRefused, OutOfRangeError
 from cagetrack.link import Inbox, Link
 from cagetrack.mission import MissionItem
 from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
 from cagetrack.ratelimit import BadFrameMonitor, KindLimiter, more_since
 from vehicle_agent.cage_target import CageSetpoint
-from vehicle_agent.clock import Stamp, StampGuard
+from vehicle_agent.clock import Stamp, StampGuard, unwrap_ms
 from vehicle_agent.context import SensorSample
 from vehicle_agent.core import StepResult, VehicleCore
 from vehicle_agent.failsafe import GroundLinkRule, SensorLinkRule
@@ -90,6 +99,14 @@ class WrongTarget(CagetrackError):
     """A frame addressed to another system."""
 
 
+#: Ground-link frames a stranger is answered with COMMAND_ACK DENIED (the command it names; SET_MODE: DO_SET_MODE,
+#: as its acceptance is acknowledged), MISSION_ACK DENIED (its mission_type), PARAM_ERROR PERMISSION_DENIED.
+DENY_COMMAND = ("COMMAND_LONG", "COMMAND_INT", "SET_MODE")
+DENY_MISSION = ("MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_CLEAR_ALL", "MISSION_REQUEST_LIST",
+                "MISSION_REQUEST", "MISSION_REQUEST_INT")
+DENY_PARAM = ("PARAM_SET", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST")
+
+
 #: Link priority of the agent's inbox: sensor steps before anything from the ground.
 LINK_PRIORITY = ("hil", "ground")
 
@@ -102,6 +119,7 @@ class _Upload:
     items: list[MissionItem]
     sysid: int
     compid: int
+    mission_type: int = mav.MAV_MISSION_TYPE_MISSION
     next_seq: int = 0
     last_request: float = 0.0
     retries: int = 0
@@ -185,6 +203,8 @@ class AgentNode:
         self.limiter = KindLimiter(1.0, burst=self.TEXT_BURST)
         self.bad_frames = BadFrameMonitor(links, inbox)
         self.refused_by_kind: dict[str, int] = {}  # kinds from limiter.key: bounded
+        self.setpoints_early = 0  # setpoints before any sensor step (no vehicle time to judge them by): dropped
+        links["hil"].peer_filter = self.from_hil  # a stranger's frames must not become the HIL link's peer
         self._handling: str | None = None  # type of the ground frame being handled (the kind of its texts)
         self._status = Every(1.0)
         self._poll_bad = Every(0.1)
@@ -217,6 +237,51 @@ class AgentNode:
             self.say(text, severity)
         sysid, compid = self._requester
         self.links["ground"].send(mav.MAVLink_command_ack_message(command, result, 0, 0, sysid, compid))
+
+    # --- who may send what ------------------------------------------------------------------
+
+    def gcs_id(self) -> tuple[int, int]:
+        """(SYSID_MYGCS, SYSID_MYGCS_COMP): the ground station obeyed (component 0: any of its components)."""
+        p = self.core.ctx.params
+        return int(p["SYSID_MYGCS"]), int(p["SYSID_MYGCS_COMP"])
+
+    def from_gcs(self, msg: MAVLink_message) -> bool:
+        """Whether ``msg`` comes from the configured ground station."""
+        sysid, compid = self.gcs_id()
+        return msg.get_srcSystem() == sysid and compid in (0, msg.get_srcComponent())
+
+    def from_hil(self, msg: MAVLink_message) -> bool:
+        """Whether ``msg`` comes from this vehicle's sensor driver (its system, component HIL_COMPID)."""
+        return (msg.get_srcSystem(), msg.get_srcComponent()) == (self.sysid, int(self.core.ctx.params["HIL_COMPID"]))
+
+    def _foreign(self, link: str, msg: MAVLink_message) -> None:
+        """A frame from a sender not allowed on ``link``: refused, answered where the protocol asks, counted, said
+        at most once a second per link and kind; its handler never runs."""
+        kind = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        self.refused += 1
+        key = self.limiter.key(f"sender {link} {kind}")
+        self.refused_by_kind[key] = self.refused_by_kind.get(key, 0) + 1
+        target = getattr(msg, "target_system", 0)
+        if link == "ground" and target in (0, self.sysid):  # (one for another vehicle is not ours to answer)
+            ground = self.links["ground"]
+            if kind in DENY_COMMAND:
+                command = mav.MAV_CMD_DO_SET_MODE if kind == "SET_MODE" else msg.command
+                ground.send(mav.MAVLink_command_ack_message(command, mav.MAV_RESULT_DENIED, 0, 0, *src))
+            elif kind in DENY_MISSION:
+                ground.send(mav.MAVLink_mission_ack_message(*src, mav.MAV_MISSION_DENIED,
+                                                            getattr(msg, "mission_type", 0)))
+            elif kind in DENY_PARAM:
+                name = mm.param_id(msg).encode() if hasattr(msg, "param_id") else b""
+                ground.send(mav.MAVLink_param_error_message(*src, name, getattr(msg, "param_index", -1),
+                                                            mav.MAV_PARAM_ERROR_PERMISSION_DENIED))
+        if link == "ground":
+            sysid, compid = self.gcs_id()
+            who = f"the ground station (SYSID_MYGCS {sysid}" + (f", SYSID_MYGCS_COMP {compid})" if compid else ")")
+        else:
+            who = f"the sensor driver (system {self.sysid}, HIL_COMPID {int(self.core.ctx.params['HIL_COMPID'])})"
+        self.say(f"refused {kind} from system {src[0]} component {src[1]} on the {link} link: not {who}",
+                 "warning", kind=key)
 
     # --- the loop -----------------------------------------------------------------------
 
@@ -365,9 +430,18 @@ class AgentNode:
         if mm.is_bad(msg):  # the links drop and count these (Link.bad_by_kind); never queued
             return
         if link == "hil":
+            if not self.from_hil(msg):  # (nor may it keep the dead-peer exit quiet)
+                self._foreign(link, msg)
+                return
             self.last_hil_wall = time.monotonic()
             if kind in mm.HIL_STEP_MESSAGES:
                 self.on_hil(msg)
+            return
+        if not self.from_gcs(msg):
+            # another vehicle's heartbeat on a shared network is nobody's business; a second ground station's, or
+            # any frame asking something of this vehicle, is refused (a GCS heartbeat would keep the failsafe quiet)
+            if not (kind == "HEARTBEAT" and msg.type != mav.MAV_TYPE_GCS):
+                self._foreign(link, msg)
             return
         if kind == "HEARTBEAT":
             # a ground station's (MAV_TYPE_GCS): another vehicle's on a shared network must not keep the failsafe quiet
@@ -459,7 +533,21 @@ class AgentNode:
 
     def on_set_position_target_local_ned(self, msg: MAVLink_message) -> None:
         sp = mm.decode_setpoint(msg)
-        cage_sp = CageSetpoint(sp.depth_m, sp.rate_m_s, sp.stamp_s)
+        # the stamp on the vehicle's timeline (time_boot_ms wraps at 2^32 ms): refused from beyond SP_AHEAD_S ahead
+        # of the vehicle's time or from before it began, so no one frame holds the target
+        now_s = self.vehicle_time_s(time.monotonic())
+        stamp_s = unwrap_ms(msg.time_boot_ms, now_s)
+        ahead_s = stamp_s - now_s
+        if self.last_sample is None and ahead_s > self.core.ctx.params["SP_AHEAD_S"]:
+            self.setpoints_early += 1  # no sensor step yet (lockstep's t = 0 aside): nothing to judge it by
+            log.debug("setpoint stamped t = %.3f s before any sensor step: dropped", stamp_s)
+            return
+        if ahead_s > self.core.ctx.params["SP_AHEAD_S"]:
+            raise OutOfRangeError(f"cage setpoint stamped t = {stamp_s:.3f} s, {ahead_s:.3f} s ahead of the vehicle's "
+                                  f"time (SP_AHEAD_S {self.core.ctx.params['SP_AHEAD_S']:g} s)")
+        if stamp_s < 0:
+            raise OutOfRangeError(f"cage setpoint stamped {-stamp_s:.3f} s before the vehicle's time began")
+        cage_sp = CageSetpoint(sp.depth_m, sp.rate_m_s, stamp_s)
         self.core.ctx.check_depth(sp.depth_m, "cage setpoint depth")  # OutOfRangeError -> refused
         if self.lockstep:
             if not self.setpoint_source_ok:
@@ -473,7 +561,7 @@ class AgentNode:
                     del self.setpoints[next(iter(self.setpoints))]
             self.try_step()
         else:
-            self.core.push_setpoint(cage_sp)
+            self.core.push_setpoint(cage_sp, now_s)
 
     def try_step(self) -> None:
         """Lockstep: take the oldest pending sensor step once its setpoint is here (or late).
@@ -581,7 +669,7 @@ class AgentNode:
         try:
             first = 0 if math.isnan(first_item) else _item_number(first_item, "first item")
             last = None if math.isnan(last_item) or last_item in (0, -1) else _item_number(last_item, "last item")
-            self.core.start_mission(first, last, "ground station MISSION_START")
+            self.core.start_mission(first, last, f"{self._credit()} MISSION_START")
         except CagetrackError as exc:
             self.core.ctx.events.clear()  # the refusal event: the ACK's STATUSTEXT carries it
             self.ack(cmd, mav.MAV_RESULT_DENIED, f"MISSION_START refused: {exc}")
@@ -615,7 +703,7 @@ class AgentNode:
 
     def on_command_long(self, msg: MAVLink_message) -> None:
         if msg.command == mav.MAV_CMD_DO_SET_MODE:
-            self._set_mode(msg.param2, "ground station DO_SET_MODE")
+            self._set_mode(msg.param2, f"{self._credit()} DO_SET_MODE")
             return
         if msg.command == mav.MAV_CMD_MISSION_START:
             self._mission_start(msg.param1, msg.param2)
@@ -631,6 +719,12 @@ class AgentNode:
                 self._said_unsupported.add(msg.command)
             text = f"command {msg.command} not supported"
         self.ack(msg.command, mav.MAV_RESULT_UNSUPPORTED, text)
+
+    on_command_int = on_command_long  # (QGroundControl's form: the same command and params this vehicle reads)
+
+    def _credit(self) -> str:
+        """Who a text credits with an accepted command: the ground station, by the ids it really sent from."""
+        return f"ground station {self._requester[0]}/{self._requester[1]}"
 
     def on_file_transfer_protocol(self, msg: MAVLink_message) -> None:
         """MAVLink FTP: no file system here; every request gets a NAK so the client falls back at once.
@@ -648,7 +742,7 @@ class AgentNode:
         self.links["ground"].send(mav.MAVLink_file_transfer_protocol_message(0, sysid, compid, payload))
 
     def on_set_mode(self, msg: MAVLink_message) -> None:
-        self._set_mode(msg.custom_mode, "ground station SET_MODE")
+        self._set_mode(msg.custom_mode, f"{self._credit()} SET_MODE")
 
     # --- parameters -----------------------------------------------------------------------
 
@@ -703,9 +797,17 @@ class AgentNode:
 
     # --- missions ----------------------------------------------------------------------
 
-    def _mission_ack(self, result: int, sysid: int, compid: int) -> None:
-        self.links["ground"].send(mav.MAVLink_mission_ack_message(sysid, compid, result,
-                                                                  mav.MAV_MISSION_TYPE_MISSION))
+    def _mission_ack(self, result: int, sysid: int, compid: int,
+                     mission_type: int = mav.MAV_MISSION_TYPE_MISSION) -> None:
+        self.links["ground"].send(mav.MAVLink_mission_ack_message(sysid, compid, result, mission_type))
+
+    def _only_missions(self, msg: MAVLink_message) -> None:
+        """Fence and rally plans are not kept here: such a frame is answered UNSUPPORTED in its own type, and
+        touches neither the plan nor an upload in progress."""
+        mission_type = getattr(msg, "mission_type", mav.MAV_MISSION_TYPE_MISSION)
+        if mission_type != mav.MAV_MISSION_TYPE_MISSION:
+            self._mission_ack(mav.MAV_MISSION_UNSUPPORTED, *self._requester, mission_type)
+            raise CagetrackError(f"{msg.get_type()} of mission_type {mission_type}: only missions (0) are kept")
 
     def _request_item(self) -> None:
         up = self.upload
@@ -725,9 +827,7 @@ class AgentNode:
 
     def on_mission_count(self, msg: MAVLink_message) -> None:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
-        if getattr(msg, "mission_type", 0) != mav.MAV_MISSION_TYPE_MISSION:
-            self._mission_ack(mav.MAV_MISSION_UNSUPPORTED, sysid, compid)
-            return
+        self._only_missions(msg)
         self._not_another_uploader(sysid, compid)
         if not 0 < msg.count <= 64:
             self.say(f"mission of {msg.count} items refused (1..64)", "warning")
@@ -739,6 +839,7 @@ class AgentNode:
         self._request_item()
 
     def on_mission_item_int(self, msg: MAVLink_message) -> None:
+        self._only_missions(msg)  # (a FENCE item must not become a MISSION item: bound to the upload's type)
         up = self.upload
         if up is None:
             if self._accepted_upload == (*self._requester, msg.seq):
@@ -782,11 +883,13 @@ class AgentNode:
     on_mission_item = on_mission_item_int  # the deprecated float form: the same fields this vehicle reads
 
     def on_mission_request_list(self, msg: MAVLink_message) -> None:
+        self._only_missions(msg)
         plan = self.core.modes.mission.current_plan(self.core.ctx)
         self.links["ground"].send(mav.MAVLink_mission_count_message(
             msg.get_srcSystem(), msg.get_srcComponent(), len(plan), mav.MAV_MISSION_TYPE_MISSION))
 
     def on_mission_request_int(self, msg: MAVLink_message) -> None:
+        self._only_missions(msg)
         plan = self.core.modes.mission.current_plan(self.core.ctx)
         if not 0 <= msg.seq < len(plan):
             self._mission_ack(mav.MAV_MISSION_INVALID_SEQUENCE, *self._requester)  # ends the download, as the spec asks
@@ -798,6 +901,7 @@ class AgentNode:
     on_mission_request = on_mission_request_int  # old clients; we answer with the INT form
 
     def on_mission_clear_all(self, msg: MAVLink_message) -> None:
+        self._only_missions(msg)  # (a fence cleared must not clear the mission)
         self.core.modes.mission.load(None)
         self._accepted_upload = None
         self.say("mission cleared: MISSION flies the thesis mission from the parameters")

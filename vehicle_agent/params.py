@@ -54,6 +54,23 @@ FAILSAFE_SPECS: tuple[ParamSpec, ...] = (
               "refused stamps in a row that agree on a new timeline re-base the vehicle's time", integer=True),
 )
 
+#: Who may send what (docs/protocol.md, "Who may send what"): the ground station's identity and the sensor
+#: driver's. SYSID_MYGCS is ArduPilot's name and default; the component is any (0) by default because MAVProxy and
+#: mavutil send as component 0, the bundled ground station and Mission Planner as 190.
+SENDER_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("SYSID_MYGCS", "-", 1, 255, 255,
+              "system id of the ground station: commands, setpoints, parameters and missions only from it",
+              integer=True),
+    ParamSpec("SYSID_MYGCS_COMP", "-", 0, 255, 0,
+              "component id of that ground station (0: any component of SYSID_MYGCS; 190: the bundled station)",
+              integer=True),
+    ParamSpec("HIL_COMPID", "-", 1, 255, 220,
+              "component id of this vehicle's system whose HIL frames are the sensors (the sim bridge: 220)",
+              integer=True),
+    ParamSpec("SP_AHEAD_S", "s", 0.125, 10.0, 0.5,
+              "a cage setpoint stamped more than this ahead of the vehicle's time is refused"),
+)
+
 SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("ES_POLE_SET", "enum", 0, 2, 0, "error-space pole set: tracking, damped or custom",
               integer=True, choices=POLE_SET_NAMES),
@@ -77,6 +94,7 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("SP_STALE_S", "s", 0.2, 30.0, 1.0, "cage setpoint older than this is stale (predicted)"),
     *_custom_pole_specs(),
     *FAILSAFE_SPECS,
+    *SENDER_SPECS,
 )
 
 # --- rules between parameters (checked on PARAM_SET, on a scenario's [params], on a file load) ---

@@ -45,6 +45,9 @@ class MissionUpload:
         Wait this long (s) for an answer to our last frame before sending it again.
     retries : int
         Resends of one frame before giving up.
+    source : (int, int)
+        This station's system and component id: the vehicle's frames addressed to anyone else (its DENIED to a
+        stranger meddling with the upload) are not ours.
 
     Attributes
     ----------
@@ -58,8 +61,9 @@ class MissionUpload:
 
     def __init__(self, target_system: int, items: Sequence[MissionItem],
                  target_component: int = mm.VEHICLE_COMPID, timeout_s: float = TIMEOUT_S,
-                 retries: int = RETRIES) -> None:
+                 retries: int = RETRIES, source: tuple[int, int] = (mm.GCS_SYSID, mm.GCS_COMPID)) -> None:
         self.target_system = target_system
+        self.source = source
         self.target_component = target_component
         self.items = list(items)
         self.timeout_s = timeout_s
@@ -100,6 +104,9 @@ class MissionUpload:
         """
         if self.finished or msg.get_srcSystem() != self.target_system:
             return None
+        if getattr(msg, "target_system", 0) not in (0, self.source[0]) or \
+                getattr(msg, "target_component", 0) not in (0, self.source[1]):
+            return None  # addressed to another station
         kind = msg.get_type()
         if kind not in REQUESTS and kind != "MISSION_ACK":
             return None

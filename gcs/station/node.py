@@ -17,6 +17,12 @@
   request within ``MISSION_TIMEOUT_S`` resends the last frame, up to ``MISSION_RETRIES`` times.
   Mission files are QGC WPL 110 (:func:`cagetrack.mission.read_wpl`, pymavlink's mavwp).
 
+Senders: on the ground link only the vehicle's frames (its system, MAV_COMP_ID_AUTOPILOT1) are taken, and of
+its replies (COMMAND_ACK, MISSION_*, PARAM_ERROR) only those addressed to this station (a refusal the vehicle
+addresses to a stranger must not end this station's upload); on the cage link only the cage sensor's (100/1).
+Others are refused, counted per link and kind (:attr:`GcsNode.foreign`), logged at most once a second per kind,
+and never become a udpin link's peer.
+
 Dead peer: the ground station exits on its own when the vehicle's heartbeat has been
 missing for ``peer_timeout_s`` after it was first heard (exit code 3).
 """
@@ -38,7 +44,7 @@ from cagetrack.link import Inbox, Link
 from cagetrack.mission import MissionItem, find_mission, read_wpl
 from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
-from cagetrack.ratelimit import BadFrameMonitor
+from cagetrack.ratelimit import BadFrameMonitor, KindLimiter, more_since
 from gcs.operator import mission_client
 from gcs.station.relay import CageRelay
 
@@ -75,8 +81,13 @@ class GcsNode:
         self._t_s_wall = time.monotonic()  # when t_s was last set (here: the start)
         self.mode: Mode | int | None = None
         self.last_vehicle_wall: float | None = None
+        self._limiter = KindLimiter(1.0, burst=5)  # refusals the network can cause: logged 1/s per kind
+        self.foreign: dict[tuple[str, str], int] = {}  # ground link: (link, message type) -> refused for their sender
         self.relay = CageRelay(vehicle_sysid, lambda m: self.links["ground"].send(m),
-                               lambda why: log.warning("%s", why))
+                               lambda why: self._warn("cage", why))
+        links["ground"].peer_filter = self.from_vehicle  # (udpin: a stranger's frames must not take the link)
+        if "cage" in links:
+            links["cage"].peer_filter = self.relay.from_cage
         self.telemetry_frames = 0
         self._texts = mm.StatusTextAssembler()
         self._heartbeat = Every(1.0)
@@ -85,6 +96,14 @@ class GcsNode:
         self.cmdq: queue.Queue[str] = queue.Queue()
         if commands:
             threading.Thread(target=self._stdin_reader, daemon=True).start()
+
+    def from_vehicle(self, msg: Any) -> bool:
+        """Whether ``msg`` comes from this station's vehicle (its autopilot component)."""
+        return (msg.get_srcSystem(), msg.get_srcComponent()) == (self.vehicle, mm.VEHICLE_COMPID)
+
+    def _warn(self, kind: str, text: str) -> None:
+        if (before := self._limiter.allow(kind, time.monotonic())) is not None:
+            log.warning("%s%s", text, more_since(before))
 
     @property
     def relayed(self) -> int:
@@ -227,12 +246,17 @@ class GcsNode:
         if mm.is_bad(msg):
             log.warning("%s link: dropped bad frame: %s", link, getattr(msg, "reason", kind))
             return
-        src = msg.get_srcSystem()
         if link == "cage":
-            self.relay.feed(msg)
+            self.relay.feed(msg)  # (a stranger's frame refused there: counted in relay.foreign)
             return
-        if src != self.vehicle:
+        if not self.from_vehicle(msg):
+            self.foreign[link, kind] = self.foreign.get((link, kind), 0) + 1
+            self._warn(f"sender {link} {kind}", f"{link} link: refused {kind} from system {msg.get_srcSystem()} "
+                                                f"component {msg.get_srcComponent()}: not vehicle {self.vehicle}")
             return
+        if getattr(msg, "target_system", 0) not in (0, mm.GCS_SYSID) or \
+                getattr(msg, "target_component", 0) not in (0, mm.GCS_COMPID):
+            return  # the vehicle's answer to someone else (e.g. a stranger's command DENIED)
         if kind == "HEARTBEAT":
             self.last_vehicle_wall = time.monotonic()
             if msg.type == mav.MAV_TYPE_SUBMARINE and msg.custom_mode != self.mode:

@@ -143,3 +143,39 @@ def test_a_live_udpin_peer_shuts_other_senders_out_and_a_silent_one_lets_them_in
             assert link.bad_frames > 0
     finally:
         link.close()
+
+
+def test_a_udpin_peer_filter_keeps_a_strangers_valid_frames_from_taking_the_link():
+    """With a peer filter (the node's "who may send"), a stranger talking first never becomes the peer: the
+    expected sender's first frame does, and the replies go to it, not to the stranger."""
+    import socket
+
+    from cagetrack.link import open_link, parse
+    from gcs.station.launch import free_port
+
+    port = free_port()
+    inbox = Inbox(("hil",))
+    link = open_link("hil", parse(f"udpin:127.0.0.1:{port}"), inbox, 1, 1)
+    link.peer_filter = lambda m: (m.get_srcSystem(), m.get_srcComponent()) == (1, mm.SIM_COMPID)
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sim, \
+                socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+            sim.settimeout(5.0)
+            stranger.settimeout(0.5)
+            for _ in range(20):
+                stranger.sendto(bytes(mm.heartbeat_other(6).pack(mm.new_mav(200, mm.SIM_COMPID))), ("127.0.0.1", port))
+            while inbox.get(0.5) is not None:  # delivered (the node refuses them), never the peer
+                pass
+            assert link.peer is None
+            sim.sendto(bytes(mm.heartbeat_other(7).pack(mm.new_mav(1, mm.SIM_COMPID))), ("127.0.0.1", port))
+            assert inbox.get(5.0) is not None
+            assert link.peer is not None and link.peer[1] == sim.getsockname()[1]
+            link.send(mm.heartbeat_other(2))
+            assert sim.recvfrom(4096)[0]
+            try:
+                stranger.recvfrom(4096)
+                raise AssertionError("the stranger got the reply")
+            except TimeoutError:
+                pass
+    finally:
+        link.close()

@@ -7,7 +7,25 @@ import time
 import pytest
 from pymavlink import mavutil
 
+from cagetrack import messages as mm
 from gcs.station.launch import free_port, start_system, transport_string
+
+
+def sent_by(msg, sysid: int, compid: int):
+    """``msg`` as it arrives from ``(sysid, compid)``: packed, so that its header names the sender (the nodes obey
+    only the senders allowed on each link)."""
+    msg.pack(mm.new_mav(sysid, compid))
+    return msg
+
+
+def from_sim(msg):
+    """``msg`` as the sim bridge sends it (the vehicle's system, component 220)."""
+    return sent_by(msg, mm.VEHICLE_SYSID, mm.SIM_COMPID)
+
+
+def from_gcs(msg):
+    """``msg`` as the bundled ground station sends it (255, 190)."""
+    return sent_by(msg, mm.GCS_SYSID, mm.GCS_COMPID)
 
 
 def recv(m, types, timeout_s=5.0, cond=lambda msg: True):

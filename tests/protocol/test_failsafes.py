@@ -19,7 +19,7 @@ from cagetrack import messages as mm
 from cagetrack.modes import Mode
 from cagetrack.vehicle import design_model, load_coefficients
 from gcs.station.launch import free_port, stop_processes
-from tests.protocol.conftest import Capture
+from tests.protocol.conftest import Capture, from_sim
 
 DT_S = 0.125
 mav = mm.mav
@@ -416,7 +416,7 @@ def test_hil_sensor_missing_is_held_over_then_surfaces_after_fs_sens_timeout_in_
     for k in range(40):
         frames = mm.hil_sensor_msgs(k * DT_S, 3.0, 0.0, 0.0, 0.0)
         for f in frames[:2] if k >= 3 else frames:
-            node.handle("hil", f)
+            node.handle("hil", from_sim(f))
         modes.append(node.core.mode)
     r = _replies(hil)
     assert sorted(r) == [mm.us(k * DT_S) for k in range(38)]  # the last two wait for a newer frame or 0.2 s
@@ -435,14 +435,14 @@ def test_a_step_without_hil_sensor_waits_for_the_resend_in_lockstep():
     node, hil = _node(lockstep=True)
     node.setpoint_source_ok = False  # no ground station: step without setpoints
     for f in mm.hil_sensor_msgs(0.0, 3.0, 0.0, 0.0, 0.0):
-        node.handle("hil", f)
+        node.handle("hil", from_sim(f))
     frames = mm.hil_sensor_msgs(DT_S, 3.0, 0.0, 0.0, 0.0)
     for f in frames[:2]:
-        node.handle("hil", f)
+        node.handle("hil", from_sim(f))
     node.failsafe_tick(time.monotonic() + SENSOR_FRAME_WAIT_S + 1.0)
     assert mm.us(DT_S) not in _replies(hil)
     for f in frames:
-        node.handle("hil", f)
+        node.handle("hil", from_sim(f))
     assert mm.us(DT_S) in _replies(hil) and node.core.mode is Mode.DEPTH_HOLD and node.bad_sensor_steps == 0
 
 
@@ -456,7 +456,7 @@ def test_fields_updated_zero_is_no_depth_not_depth_zero():
             frames[2].fields_updated = 0
             frames[2].pressure_alt = 0.0
         for f in frames:
-            node.handle("hil", f)
+            node.handle("hil", from_sim(f))
     assert node.bad_sensor_steps == 1 and node.core.mode is Mode.DEPTH_HOLD
     assert node.core.ctx.sample is not None and node.core.ctx.sample.depth_m == 3.0
     assert mm.us(2 * DT_S) in _replies(hil)
@@ -469,6 +469,6 @@ def test_a_hil_sensor_reordered_behind_the_next_steps_attitude_is_still_used():
     order = [*frames[0], *frames[1], frames[2][0], frames[2][1], frames[3][0], frames[2][2], frames[3][1],
              frames[3][2], *frames[4]]
     for f in order:
-        node.handle("hil", f)
+        node.handle("hil", from_sim(f))
     assert sorted(_replies(hil)) == [mm.us(k * DT_S) for k in range(5)]
     assert node.core.mode is Mode.DEPTH_HOLD and node.bad_sensor_steps == 0

@@ -20,7 +20,7 @@ from cagetrack import messages as mm
 from cagetrack.modes import Mode
 from gcs.station.demo import read_trace
 from gcs.station.launch import free_port, stop_processes
-from tests.protocol.conftest import Capture
+from tests.protocol.conftest import Capture, from_sim
 from vehicle_agent.core import VehicleCore
 from vehicle_agent.node import AgentNode
 
@@ -62,7 +62,7 @@ def test_agent_node_answers_a_nonfinite_step_with_the_failsafe(bad):
     node = AgentNode({"hil": hil, "ground": ground}, None, VehicleCore(), lockstep=False, start_mode=Mode.DEPTH_HOLD)
     for k in range(3):
         for f in step_frames(k, bad if k == 1 else None):
-            node.handle("hil", f)
+            node.handle("hil", from_sim(f))
     replies = [m for m in hil.sent if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
     assert [m.time_usec for m in replies] == [0, 125_000, 250_000]
     assert all(math.isfinite(m.controls[0]) for m in replies)

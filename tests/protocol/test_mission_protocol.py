@@ -430,22 +430,26 @@ def test_mission_start_without_sensor_data_is_denied_with_the_reason(vehicle):
 
 @pytest.mark.timeout(180)
 def test_another_station_cannot_take_over_an_upload(vehicle):
-    """While system 255 uploads, system 254's MISSION_COUNT and item are DENIED to 254 with a text; 255's upload
-    completes with its own plan."""
+    """While 255/190 uploads, another component of the ground station's system (191) has its MISSION_COUNT and
+    item DENIED with a text, as has a stranger (system 254, not SYSID_MYGCS); 255/190's upload completes with its
+    own plan."""
     m, _ = vehicle
     new = (MissionItem("hold_depth", 5.0, 2.0), MissionItem("surface"))
     drain(m)
     m.mav.mission_count_send(1, 1, 2, mav.MAV_MISSION_TYPE_MISSION)
     assert recv(m, "MISSION_REQUEST_INT", 10, lambda r: r.seq == 0) is not None
-    m.mav.srcSystem = 254
-    try:
-        m.mav.mission_count_send(1, 1, 1, mav.MAV_MISSION_TYPE_MISSION)
-        send_item(m, item_msg(MissionItem("surface"), 0, 1, 1))
-    finally:
-        m.mav.srcSystem = 255
-    denied = [recv(m, "MISSION_ACK", 10) for _ in range(2)]
-    assert all(a is not None and a.type == mav.MAV_MISSION_DENIED and a.target_system == 254 for a in denied)
+    for sysid, compid in ((255, 191), (254, 190)):
+        m.mav.srcSystem, m.mav.srcComponent = sysid, compid
+        try:
+            m.mav.mission_count_send(1, 1, 1, mav.MAV_MISSION_TYPE_MISSION)
+            send_item(m, item_msg(MissionItem("surface"), 0, 1, 1))
+        finally:
+            m.mav.srcSystem, m.mav.srcComponent = 255, 190
+        denied = [recv(m, "MISSION_ACK", 10) for _ in range(2)]
+        assert all(a is not None and a.type == mav.MAV_MISSION_DENIED and
+                   (a.target_system, a.target_component) == (sysid, compid) for a in denied)
     assert text(m, "a mission upload from system 255 component 190 is in progress") is not None
+    assert text(m, "from system 254 component 190 on the ground link: not the ground station") is not None
     for seq in (0, 1):
         send_item(m, item_msg(new[seq], seq, 1, 1))
         nxt = recv(m, ["MISSION_REQUEST_INT", "MISSION_ACK"], 10,

@@ -40,3 +40,17 @@ def test_stamp_guard_refuses_a_rule_that_cannot_work():
     for jump, n in ((0.0, 4), (float("nan"), 4), (2.0, 1)):
         with pytest.raises(CagetrackError):
             StampGuard(jump, n)
+
+
+def test_time_boot_ms_is_read_nearest_the_vehicles_time():
+    """uint32 milliseconds unwrapped near the vehicle's time: 2^32 - 1 at t = 10 s is 1 ms before boot (not 49.7 days
+    ahead), and past the wrap the stamps continue the vehicle's timeline."""
+    from vehicle_agent.clock import MS_WRAP, unwrap_ms
+
+    assert unwrap_ms(10_000, 10.0) == 10.0
+    assert unwrap_ms(MS_WRAP - 1, 10.0) == -0.001
+    day50_s = 50 * 86400.0
+    assert unwrap_ms(int(day50_s * 1000) % MS_WRAP, day50_s - 0.125) == day50_s
+    assert unwrap_ms(9_875, 10.0) == 9.875  # a little in the past stays there
+    with pytest.raises(CagetrackError):
+        unwrap_ms(0, float("nan"))

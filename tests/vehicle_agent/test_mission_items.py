@@ -11,6 +11,7 @@ from cagetrack.mission import MissionItem
 from cagetrack.modes import Mode
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.plant import LinearPlant
+from tests.protocol.conftest import from_gcs, from_sim
 from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import Event, SensorSample
 from vehicle_agent.core import VehicleCore
@@ -153,9 +154,9 @@ def test_ground_sees_mission_current_and_texts_at_each_item_change():
     for k in range(int(60.0 / DT_S)):
         t = k * DT_S
         seen = len(ground.sent)
-        node.handle("ground", mm.setpoint_msg(1, cage_m(t), 0.0, t))
+        node.handle("ground", from_gcs(mm.setpoint_msg(1, cage_m(t), 0.0, t)))
         for f in mm.hil_sensor_msgs(t, plant.depth_m, float(plant.x[2]), float(plant.x[1]), plant.depth_rate_m_s):
-            node.handle("hil", f)
+            node.handle("hil", from_sim(f))
         current += [(k, m.seq, m.total) for m in ground.sent[seen:] if m.get_type() == "MISSION_CURRENT"]
         texts += [(k, st.text) for m in ground.sent[seen:] if m.get_type() == "STATUSTEXT"
                   for st in assembler.add(m)]

@@ -115,7 +115,8 @@ def test_wpl_refuses_an_empty_mission_and_bad_numbers(tmp_path):
 
 
 def test_cage_relay_passes_finite_readings_and_refuses_the_rest():
-    """A cage reading becomes the vehicle's setpoint; a NaN one is refused with a reason; other frames ignored."""
+    """A cage reading becomes the vehicle's setpoint; a NaN one is refused with a reason; a frame from anyone but
+    the cage sensor is refused and counted, with the sender named."""
     sent, why = [], []
     relay = CageRelay(2, sent.append, why.append)
     cage_tx, rx = mm.new_mav(mm.CAGE_SYSID, mm.CAGE_COMPID), mm.new_mav(255, 190)
@@ -132,7 +133,9 @@ def test_cage_relay_passes_finite_readings_and_refuses_the_rest():
     (sp,) = sent
     assert sp.get_type() == "SET_POSITION_TARGET_LOCAL_NED" and sp.target_system == 2
     assert mm.decode_setpoint(sp) == mm.Setpoint(3.25, pytest.approx(0.1), 1.25)
-    assert len(why) == 1 and why[0].startswith("cage sensor reading refused: ")
+    assert len(why) == 2 and why[0].startswith("cage sensor reading refused: ")
+    assert "HEARTBEAT from system 1 component 1 refused: not the cage sensor (100/1)" in why[1]
+    assert relay.foreign == {"HEARTBEAT": 1}
 
 
 class _ScriptedVehicle:
