@@ -330,8 +330,9 @@ class UdpLink(Link):
     PEER_HOLD_S = 2.0
 
     def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int, mode: str, host: str,
-                 port: int) -> None:
+                 port: int, peer_filter: Any = None) -> None:
         super().__init__(name, inbox, sysid, compid)
+        self.peer_filter = peer_filter  # before the reader starts: the first datagram may be a stranger's
         self.mode = mode
         self._peer_heard = -float("inf")
         self._connected = False  # udpin: the socket is connected to its live peer (see the module docstring)
@@ -527,11 +528,13 @@ def parse(conn: str, pub_key: str = "", sub_key: str = "", listen_default: bool 
     raise CagetrackError(f"unknown transport in {conn!r}: use udpin:, udpout:, udp: or zenoh:")
 
 
-def open_link(name: str, spec: LinkSpec, inbox: Inbox, sysid: int, compid: int) -> Link:
-    """Open the link a spec describes."""
+def open_link(name: str, spec: LinkSpec, inbox: Inbox, sysid: int, compid: int, peer_filter: Any = None) -> Link:
+    """Open the link a spec describes (``peer_filter``: :attr:`Link.peer_filter`, set before any frame is read)."""
     if spec.kind == "zenoh":
-        return ZenohLink(name, inbox, sysid, compid, spec.endpoints, spec.listen, spec.pub_key, spec.sub_key)
-    return UdpLink(name, inbox, sysid, compid, spec.kind, spec.host, spec.port)
+        link: Link = ZenohLink(name, inbox, sysid, compid, spec.endpoints, spec.listen, spec.pub_key, spec.sub_key)
+        link.peer_filter = peer_filter
+        return link
+    return UdpLink(name, inbox, sysid, compid, spec.kind, spec.host, spec.port, peer_filter)
 
 
 #: Per node: link name -> (UDP mode, pub direction, sub direction); the UDP side that binds is
@@ -575,17 +578,19 @@ def plan_links(node: str, transport: str, sysid: int = 1, overrides: dict[str, s
 
 
 def open_links(node: str, transport: str, inbox: Inbox, identity: dict[str, tuple[int, int]],
-               vehicle_sysid: int = 1, overrides: dict[str, str] | None = None) -> dict[str, Link]:
+               vehicle_sysid: int = 1, overrides: dict[str, str] | None = None,
+               peer_filters: dict[str, Any] | None = None) -> dict[str, Link]:
     """Open every link of a node (closing those already open if one fails).
 
     ``identity`` maps each link name to the (system id, component id) its frames carry;
-    ``vehicle_sysid`` picks the Zenoh key expressions.
+    ``vehicle_sysid`` picks the Zenoh key expressions; ``peer_filters`` (per link name) the senders a
+    udpin link may take as its peer (:attr:`Link.peer_filter`).
     """
     links: dict[str, Link] = {}
     try:
         for name, spec in plan_links(node, transport, vehicle_sysid, overrides).items():
             sysid, compid = identity[name]
-            links[name] = open_link(name, spec, inbox, sysid, compid)
+            links[name] = open_link(name, spec, inbox, sysid, compid, (peer_filters or {}).get(name))
     except Exception:
         for link in links.values():
             link.close()

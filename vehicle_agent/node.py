@@ -107,6 +107,11 @@ DENY_MISSION = ("MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_CL
 DENY_PARAM = ("PARAM_SET", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST")
 
 
+def from_sensor_driver(core: VehicleCore, sysid: int, msg: MAVLink_message) -> bool:
+    """Whether ``msg`` comes from the vehicle ``sysid``'s sensor driver (component HIL_COMPID of ``core``)."""
+    return (msg.get_srcSystem(), msg.get_srcComponent()) == (sysid, int(core.ctx.params["HIL_COMPID"]))
+
+
 #: Link priority of the agent's inbox: sensor steps before anything from the ground.
 LINK_PRIORITY = ("hil", "ground")
 
@@ -252,7 +257,7 @@ class AgentNode:
 
     def from_hil(self, msg: MAVLink_message) -> bool:
         """Whether ``msg`` comes from this vehicle's sensor driver (its system, component HIL_COMPID)."""
-        return (msg.get_srcSystem(), msg.get_srcComponent()) == (self.sysid, int(self.core.ctx.params["HIL_COMPID"]))
+        return from_sensor_driver(self.core, self.sysid, msg)
 
     def _foreign(self, link: str, msg: MAVLink_message) -> None:
         """A frame from a sender not allowed on ``link``: refused, answered where the protocol asks, counted, said
@@ -944,7 +949,8 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
     inbox = Inbox(LINK_PRIORITY)
     ids = (sysid, mm.VEHICLE_COMPID)
     try:
-        links = open_links("agent", transport, inbox, {"hil": ids, "ground": ids}, sysid, overrides)
+        links = open_links("agent", transport, inbox, {"hil": ids, "ground": ids}, sysid, overrides,
+                           {"hil": lambda m: from_sensor_driver(core, sysid, m)})
     except BaseException:
         if onboard is not None:
             onboard.close()

@@ -148,7 +148,7 @@ def fly(transport: str, scenario: Scenario, out_dir: Path, sysid: int = mm.VEHIC
     """
     from cagetrack.link import Inbox, open_links
     from gcs.recordings.tlog import TlogWriter
-    from gcs.station.node import LINK_PRIORITY, GcsNode
+    from gcs.station.node import LINK_PRIORITY, GcsNode, peer_filters
 
     out_dir.mkdir(parents=True, exist_ok=True)
     n = next_recording(out_dir)
@@ -163,7 +163,8 @@ def fly(transport: str, scenario: Scenario, out_dir: Path, sysid: int = mm.VEHIC
     # record up to then, which the restart check relies on), never over an existing file
     fh = TlogWriter(tlog)
     try:
-        links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides)
+        links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides,
+                           peer_filters(sysid))
     except BaseException:
         fh.close()
         raise

@@ -35,6 +35,7 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -56,6 +57,17 @@ log = logging.getLogger("gcs")
 #: telemetry is taken keeps the telemetry queue one step long; relaying first let a lockstep run
 #: outpace a busy station until the bounded queue dropped telemetry.
 LINK_PRIORITY = ("ground", "cage")
+
+
+def peer_filters(vehicle_sysid: int) -> dict[str, Callable[[Any], bool]]:
+    """Who the ground station's udpin links may take as their peer: the vehicle (ground), the cage sensor (cage)."""
+    def vehicle(m: Any) -> bool:
+        return (m.get_srcSystem(), m.get_srcComponent()) == (vehicle_sysid, mm.VEHICLE_COMPID)
+
+    def cage(m: Any) -> bool:
+        return (m.get_srcSystem(), m.get_srcComponent()) == (mm.CAGE_SYSID, mm.CAGE_COMPID)
+
+    return {"ground": vehicle, "cage": cage}
 
 
 class GcsNode:
@@ -315,7 +327,7 @@ def serve(transport: str, sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, st
     stop.install()
     inbox = Inbox(LINK_PRIORITY)
     ids = (mm.GCS_SYSID, mm.GCS_COMPID)
-    links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides)
+    links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides, peer_filters(sysid))
     writer = None
     recorder = None
     try:
