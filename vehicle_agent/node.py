@@ -538,6 +538,7 @@ class AgentNode:
 
     def on_set_position_target_local_ned(self, msg: MAVLink_message) -> None:
         sp = mm.decode_setpoint(msg)
+        self.core.ctx.check_depth(sp.depth_m, "cage setpoint depth")  # OutOfRangeError -> refused
         # the stamp on the vehicle's timeline (time_boot_ms wraps at 2^32 ms): refused from beyond SP_AHEAD_S ahead
         # of the vehicle's time or from before it began, so no one frame holds the target
         now_s = self.vehicle_time_s(time.monotonic())
@@ -553,12 +554,11 @@ class AgentNode:
         if stamp_s < 0:
             raise OutOfRangeError(f"cage setpoint stamped {-stamp_s:.3f} s before the vehicle's time began")
         cage_sp = CageSetpoint(sp.depth_m, sp.rate_m_s, stamp_s)
-        self.core.ctx.check_depth(sp.depth_m, "cage setpoint depth")  # OutOfRangeError -> refused
         if self.lockstep:
             if not self.setpoint_source_ok:
                 self.setpoint_source_ok = True
-                log.info("setpoints again (t = %.3f s): lockstep on the setpoint path", sp.stamp_s)
-            key = mm.ms(sp.stamp_s)
+                log.info("setpoints again (t = %.3f s): lockstep on the setpoint path", stamp_s)
+            key = mm.ms(stamp_s)
             if key * 1000 > self.last_t_us:
                 self.setpoints.pop(key, None)
                 self.setpoints[key] = cage_sp

@@ -199,3 +199,20 @@ def test_refusal_texts_are_limited_to_a_burst_then_one_a_second():
     assert len(_of(ground, "COMMAND_ACK")) == 1000  # the replies the protocol asks for, each time
     assert len([t for t in _texts(ground) if "not the ground station" in t]) <= AgentNode.TEXT_BURST
     assert node.refused_by_kind == {"sender ground COMMAND_LONG": 1000} and node.refused == 1000
+
+
+def test_in_lockstep_a_far_future_setpoint_is_never_kept_for_a_later_step():
+    """Lockstep keeps setpoints for the steps to come; one stamped 2^32 - 1 ms or 1 h ahead is refused, not kept,
+    and the steps take the ground station's real setpoints."""
+    hil, ground = Capture(), Capture()
+    node = AgentNode({"hil": hil, "ground": ground}, None, VehicleCore(), lockstep=True, start_mode=Mode.DEPTH_HOLD)
+    for k in range(3):
+        t = k * DT_S
+        _feed(node, "ground", from_gcs(mm.setpoint_msg(1, 8.0, 0.0, (2**32 - 1) / 1e3)))
+        _feed(node, "ground", from_gcs(mm.setpoint_msg(1, 8.0, 0.0, t + 3600.0)))
+        node.handle("ground", from_gcs(mm.setpoint_msg(1, 3.0, 0.0, t)))
+        _step(node, k)
+    assert node.steps == 3 and node.setpoints == {}
+    latest = node.core.ctx.cage.latest
+    assert latest is not None and (latest.depth_m, latest.stamp_s) == (3.0, 2 * DT_S)
+    assert node.refused_by_kind["refused SET_POSITION_TARGET_LOCAL_NED"] == 5 and node.setpoints_early == 1  # (t = 0)
