@@ -5,7 +5,7 @@ Boundary (all frames through :mod:`cagetrack.messages`):
 - ``hil`` link (sim bridge or hardware driver): HIL_STATE_QUATERNION +
   VISION_SPEED_ESTIMATE + HIL_SENSOR in,
   HIL_ACTUATOR_CONTROLS out (time_usec echoed), HEARTBEAT.
-- ``ground`` link (ground station): SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG
+- ``ground`` link (ground station): SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG or COMMAND_INT
   (MAV_CMD_DO_SET_MODE, MAV_CMD_MISSION_START, MAV_CMD_DO_SET_MISSION_CURRENT), SET_MODE, PARAM_*,
   MISSION_* (MISSION_SET_CURRENT too), FILE_TRANSFER_PROTOCOL in; HEARTBEAT,
   telemetry, STATUSTEXT, COMMAND_ACK, PARAM_VALUE, PARAM_ERROR, MISSION_*, FTP NAK out. Replies
@@ -124,7 +124,6 @@ class _Upload:
     items: list[MissionItem]
     sysid: int
     compid: int
-    mission_type: int = mav.MAV_MISSION_TYPE_MISSION
     next_seq: int = 0
     last_request: float = 0.0
     retries: int = 0
