@@ -228,6 +228,9 @@ class Link:
         self.on_send: Any = None  # optional callable(msg): every frame sent (the ground station's dashboard)
         self.impair: Any = None  # optional cagetrack.impair.Impairment: link faults on every datagram, both ways
         self.signing: SigningState | None = None
+        #: optional callable(msg) -> bool: udpin takes a datagram's sender as its peer only if one of its frames
+        #: passes (the node's "who may send" rule: a stranger's valid frames must not redirect the replies)
+        self.peer_filter: Any = None
         self._lock = threading.Lock()
         self._rx_lock = threading.Lock()
 
@@ -280,7 +283,7 @@ class Link:
         with self._rx_lock:
             return self._deliver_locked(data)
 
-    def _on_valid(self) -> None:
+    def _on_valid(self, msgs: list[Any]) -> None:
         """Called before the frames of a datagram with at least one valid frame are queued."""
 
     def _bad(self, kind: str, nbytes: int, reason: str) -> None:
@@ -347,7 +350,7 @@ class Link:
         msgs = self._frames(data)
         if not msgs:
             return 0
-        self._on_valid()
+        self._on_valid(msgs)
         now = time.time()
         for m in msgs:
             self.rx_frames += 1
@@ -367,8 +370,9 @@ class UdpLink(Link):
     PEER_HOLD_S = 2.0
 
     def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int, mode: str, host: str,
-                 port: int) -> None:
+                 port: int, peer_filter: Any = None) -> None:
         super().__init__(name, inbox, sysid, compid)
+        self.peer_filter = peer_filter  # before the reader starts: the first datagram may be a stranger's
         self.mode = mode
         self._peer_heard = -float("inf")
         self._connected = False  # udpin: the socket is connected to its live peer (see the module docstring)
@@ -404,10 +408,13 @@ class UdpLink(Link):
             self._addr = addr
             self._deliver(data)
 
-    def _on_valid(self) -> None:
+    def _on_valid(self, msgs: list[Any]) -> None:
         # Answer whoever sent the last *valid* frame: garbage must not steal the link, nor may a
-        # second sender while the peer is alive (a restarted peer, on a new port, is taken after the hold).
+        # second sender while the peer is alive (a restarted peer, on a new port, is taken after the hold),
+        # nor a sender whose frames the node would refuse (peer_filter: not the system it expects).
         if self.mode == "udpin":
+            if self.peer_filter is not None and not any(self.peer_filter(m) for m in msgs):
+                return
             now = time.monotonic()
             if self._addr != self.peer and now - self._peer_heard > self.PEER_HOLD_S:
                 self.peer = self._addr
@@ -590,12 +597,14 @@ def parse(conn: str, pub_key: str = "", sub_key: str = "", listen_default: bool 
     raise CagetrackError(f"unknown transport in {conn!r}: use udpin:, udpout:, udp: or zenoh:")
 
 
-def open_link(name: str, spec: LinkSpec, inbox: Inbox, sysid: int, compid: int) -> Link:
-    """Open the link a spec describes."""
+def open_link(name: str, spec: LinkSpec, inbox: Inbox, sysid: int, compid: int, peer_filter: Any = None) -> Link:
+    """Open the link a spec describes (``peer_filter``: :attr:`Link.peer_filter`, set before any frame is read)."""
     if spec.kind == "zenoh":
-        return ZenohLink(name, inbox, sysid, compid, spec.endpoints, spec.listen, spec.pub_key, spec.sub_key,
-                         spec.role)
-    return UdpLink(name, inbox, sysid, compid, spec.kind, spec.host, spec.port)
+        link: Link = ZenohLink(name, inbox, sysid, compid, spec.endpoints, spec.listen, spec.pub_key, spec.sub_key,
+                               spec.role)
+        link.peer_filter = peer_filter
+        return link
+    return UdpLink(name, inbox, sysid, compid, spec.kind, spec.host, spec.port, peer_filter)
 
 
 #: Per node: link name -> (UDP mode, pub direction, sub direction); the UDP side that binds is
@@ -640,17 +649,19 @@ def plan_links(node: str, transport: str, sysid: int = 1, overrides: dict[str, s
 
 
 def open_links(node: str, transport: str, inbox: Inbox, identity: dict[str, tuple[int, int]],
-               vehicle_sysid: int = 1, overrides: dict[str, str] | None = None) -> dict[str, Link]:
+               vehicle_sysid: int = 1, overrides: dict[str, str] | None = None,
+               peer_filters: dict[str, Any] | None = None) -> dict[str, Link]:
     """Open every link of a node (closing those already open if one fails).
 
     ``identity`` maps each link name to the (system id, component id) its frames carry;
-    ``vehicle_sysid`` picks the Zenoh key expressions.
+    ``vehicle_sysid`` picks the Zenoh key expressions; ``peer_filters`` (per link name) the senders a
+    udpin link may take as its peer (:attr:`Link.peer_filter`).
     """
     links: dict[str, Link] = {}
     try:
         for name, spec in plan_links(node, transport, vehicle_sysid, overrides).items():
             sysid, compid = identity[name]
-            links[name] = open_link(name, spec, inbox, sysid, compid)
+            links[name] = open_link(name, spec, inbox, sysid, compid, (peer_filters or {}).get(name))
     except Exception:
         for link in links.values():
             link.close()
