@@ -27,28 +27,41 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from cagetrack import signing as sg  # noqa: E402
 from gcs.station.demo import signing_args  # noqa: E402
-from gcs.station.launch import start_system, transport_string  # noqa: E402
+from gcs.station.launch import System, start_system, transport_string  # noqa: E402
 
 STEPS = 1200  # the 150 s sea-trial at 8 Hz
 
 
-def steps_per_s(kind: str, out: Path, signed: bool) -> float:
-    """Lockstep steps per wall second of one sea-trial run."""
-    gcs_a: tuple[str, ...] = ()
-    agent_a: tuple[str, ...] = ()
-    sim_a: tuple[str, ...] = ()
-    if signed:
-        gcs_a, agent_a, sim_a, _ = signing_args(out)
-    system = start_system(transport_string(kind), out, "sea-trial", gcs_args=gcs_a, agent_args=agent_a,
-                          sim_args=sim_a)
+def launch_args(out: Path, signed: bool) -> dict[str, tuple[str, ...]]:
+    """start_system's gcs/agent/sim arguments: signing with a key made for the run in ``out`` (as `demo --signing`),
+    or none."""
+    if not signed:
+        return {}
+    gcs_a, agent_a, sim_a, _ = signing_args(out)
+    return {"gcs_args": gcs_a, "agent_args": agent_a, "sim_args": sim_a}
+
+
+def stepping_wall_s(system: System) -> float:
+    """Wall seconds from the sim bridge's first step to its last (start-up excluded), from its log."""
+    m = re.search(r"stepping took ([0-9.]+) s wall", system.log_path("sim").read_text())
+    assert m is not None, f"no stepping time in {system.log_path('sim')}"
+    return float(m.group(1))
+
+
+def fly(transport: str, out: Path, signed: bool) -> System:
+    """One lockstep sea-trial run of the three processes on ``transport``, waited for and stopped."""
+    system = start_system(transport, out, "sea-trial", **launch_args(out, signed))
     try:
         if system.wait_sim(300.0) != 0:
             raise RuntimeError(f"sim bridge failed, see {system.log_path('sim')}")
     finally:
         system.close()
-    m = re.search(r"stepping took ([0-9.]+) s wall", system.log_path("sim").read_text())
-    assert m is not None
-    return STEPS / float(m.group(1))
+    return system
+
+
+def steps_per_s(kind: str, out: Path, signed: bool) -> float:
+    """Lockstep steps per wall second of one sea-trial run."""
+    return STEPS / stepping_wall_s(fly(transport_string(kind), out, signed))
 
 
 def check_cost_us(n: int = 20000) -> float:

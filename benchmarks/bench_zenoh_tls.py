@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import socket
 import statistics
 import subprocess
@@ -32,8 +31,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench_signing import fly, stepping_wall_s  # noqa: E402  (benchmarks/, the script's folder)
+
 from cagetrack.certs import CERTS_ENV, make_deployment  # noqa: E402
-from gcs.station.launch import free_port, start_system, stop_processes  # noqa: E402
+from gcs.station.launch import free_port, stop_processes  # noqa: E402
 
 CONFIGS = {  # name -> (router config, endpoint scheme, router options)
     "tcp": (ROOT / "docs" / "zenoh-router.json5", "tcp", ()),
@@ -61,26 +62,35 @@ def start_router(config: Path, endpoint: str, port: int, log: Path, opts: tuple[
     raise RuntimeError(f"router not listening on {port}")
 
 
-def lockstep_speed(config: Path, scheme: str, opts: tuple[str, ...], out: Path) -> float:
-    """x real time of one lockstep sea-trial run through a router."""
+def router_run(config: Path, scheme: str, opts: tuple[str, ...], out: Path, signed: bool = False) -> float:
+    """Wall seconds of one lockstep sea-trial run's stepping through a router (``signed``: MAVLink 2 signing too)."""
     out.mkdir(parents=True)
     port = free_port()
     endpoint = f"{scheme}/127.0.0.1:{port}"
     router = start_router(config, endpoint, port, out / "router.log", opts)
     try:
-        system = start_system(f"zenoh:{endpoint}?listen=0", out, "sea-trial")
-        try:
-            if system.wait_sim(300.0) != 0:
-                raise RuntimeError(f"sim bridge failed, see {system.log_path('sim')}")
-        finally:
-            system.close()
+        system = fly(f"zenoh:{endpoint}?listen=0", out, signed)
     finally:
         stop_processes([router])
-    m = re.search(r"stepping took ([0-9.]+) s wall", system.log_path("sim").read_text())
-    assert m is not None
     if "ACL denied" in (out / "router.log").read_text():
         raise RuntimeError(f"the router denied the mission's own traffic: {out / 'router.log'}")
-    return 150.0 / float(m.group(1))
+    return stepping_wall_s(system)
+
+
+def lockstep_speed(config: Path, scheme: str, opts: tuple[str, ...], out: Path) -> float:
+    """x real time of one lockstep sea-trial run through a router."""
+    return 150.0 / router_run(config, scheme, opts, out)
+
+
+def prepare(tmp: Path) -> dict[str, tuple[Path, str, tuple[str, ...]]]:
+    """Certificates for the run in ``tmp`` (found by every child through CAGETRACK_ZENOH_CERTS) and the router
+    configurations of :data:`CONFIGS` (the TLS one without access control written to ``tmp``)."""
+    make_deployment(tmp / "certs", ["router", "vehicle", "gcs", "sim"])
+    os.environ[CERTS_ENV] = str(tmp / "certs")  # every child finds its role's folder there
+    no_acl = tmp / "zenoh-router-tls-no-acl.json5"
+    tls_acl = ROOT / "docs" / "zenoh-router-tls.json5"
+    no_acl.write_text(tls_acl.read_text().replace("enabled: true,", "enabled: false,", 1))
+    return {name: (cfg or no_acl, scheme, opts) for name, (cfg, scheme, opts) in CONFIGS.items()}
 
 
 def main() -> None:
@@ -89,12 +99,7 @@ def main() -> None:
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
-        make_deployment(tmp / "certs", ["router", "vehicle", "gcs", "sim"])
-        os.environ[CERTS_ENV] = str(tmp / "certs")  # every child finds its role's folder there
-        no_acl = tmp / "zenoh-router-tls-no-acl.json5"
-        tls_acl = ROOT / "docs" / "zenoh-router-tls.json5"
-        no_acl.write_text(tls_acl.read_text().replace("enabled: true,", "enabled: false,", 1))
-        configs = {name: (cfg or no_acl, scheme, opts) for name, (cfg, scheme, opts) in CONFIGS.items()}
+        configs = prepare(tmp)
         speeds: dict[str, list[float]] = {name: [] for name in configs}
         for i in range(args.runs):
             for name, (cfg, scheme, opts) in configs.items():

@@ -123,7 +123,7 @@ def test_mavproxy_signing_setup_keys_the_vehicle_its_signed_mode_command_is_obey
     `gcs signing keygen --passphrase`); MAVProxy then hears only the vehicle's signed frames and its signed
     `mode ALT_HOLD` is ACCEPTED: the heartbeat says DEPTH_HOLD and the sim's truth holds HOLD_DEPTH_M, not the
     mission's depth. The same MAVProxy unsigned (`signing disable`) is refused: its `mode SURFACE` gets no answer,
-    the heartbeat and the truth stay in depth hold, and, keyed again (a new link id), it is heard once more."""
+    the heartbeat and the truth stay in depth hold; keyed again (a new link id), its command is ACCEPTED again."""
     exe = mavproxy_exe()
     key_path = tmp_path / "signing.key"
     kg = subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", "signing", "keygen", str(key_path),
@@ -131,7 +131,7 @@ def test_mavproxy_signing_setup_keys_the_vehicle_its_signed_mode_command_is_obey
                         timeout=60)
     assert kg.returncode == 0, kg.stderr
     scenario = tmp_path / "mission.toml"
-    text = re.sub(r"(?m)^duration_s = .*$", "duration_s = 30.0", find_scenario("sea-trial").read_text())
+    text = re.sub(r"(?m)^duration_s = .*$", "duration_s = 26.0", find_scenario("sea-trial").read_text())
     # the mission would dive to MISSION_M; depth hold holds HOLD_M; a lost-heartbeat failsafe must not act first
     scenario.write_text(text.replace("MIS_DEPTH_M = 3.0", f"MIS_DEPTH_M = {MISSION_M}\nHOLD_DEPTH_M = {HOLD_M}\n"
                                                           "FS_GCS_TIMEOUT = 30.0"))
@@ -152,29 +152,29 @@ def test_mavproxy_signing_setup_keys_the_vehicle_its_signed_mode_command_is_obey
         mp.expect(r"Mode ALT_HOLD")
         t_hold = time.monotonic()
         assert mp.heartbeat_mode() == 2
-
         time.sleep(max(0.0, t_hold + 8.0 - time.monotonic()))  # in depth hold a while (the truth shows it)
         mp.cmd("signing disable")  # the same ids, the same socket: only the signature is missing
         mp.expect(r"Disabled signing")
+        unsigned_from = len(mp.lines)
         mp.cmd("mode SURFACE")
         time.sleep(3.0)  # the answer it would get (ACK, heartbeats in SURFACE) has time to come
+        unsigned_said = mp.lines[unsigned_from:]
         mp.cmd(f"signing key {PASSPHRASE}")  # keyed again: verifies the vehicle's frames, signs as a new link
         mp.expect(r"Setup signing key")
-        time.sleep(1.5)  # a heartbeat or two since
         assert mp.heartbeat_mode() == 2
+        mp.cmd("mode ALT_HOLD")  # the mode already active: ACCEPTED, nothing re-entered; both ways signed again
+        mp.expect(r"COMMAND_ACK: DO_SET_MODE: ACCEPTED")
         assert system.wait_sim(120.0) == 0
     finally:
         mp.close()
     codes = system.close()
-    said = "\n".join(mp.lines)
-    assert "DO_SET_MODE: ACCEPTED" in said and said.count("COMMAND_ACK: DO_SET_MODE") == 1  # none for SURFACE
-    after_hold = said.split("Mode ALT_HOLD", 1)[1].splitlines()
-    assert not any(ln.endswith("Mode SURFACE") for ln in after_hold)  # no heartbeat in SURFACE ever came
+    assert not any("COMMAND_ACK" in ln or ln.endswith("Mode SURFACE") for ln in unsigned_said)  # no answer, no mode
     assert codes["agent"] == 0
     agent_log = system.log_path("agent").read_text()
     dropped = dict(re.findall(r"(ground\.\w+)=(\d+)", agent_log.split("frames dropped:")[-1]))
     assert int(dropped.get("ground.unsigned", 0)) >= 2  # the mode command and MAVProxy's heartbeats
-    assert re.search(r"mode mission -> depth.hold \(.*255/\d+ DO_SET_MODE", agent_log)
+    assert len(re.findall(r"mode mission -> depth_hold \(ground station 255/\d+ DO_SET_MODE\)", agent_log)) == 1
+    assert "-> surface (ground station" not in agent_log  # the unsigned SURFACE never obeyed
     key = sg.read_key_file(key_path)
     assert sg.read_key_file(state / sg.KEY_FILE) == key  # MAVProxy's passphrase key is ours
     ours = [p for p in (tmp_path / "run").rglob("*") if p.is_file() and (key in p.read_bytes()

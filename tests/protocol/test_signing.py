@@ -262,7 +262,7 @@ def test_demo_with_signing_flies_signed_and_keygen_writes_a_0600_key(tmp_path):
 def test_mavproxy_signing_procedure_talks_to_a_signed_vehicle(tmp_path, systems):
     """What MAVProxy's `signing setup PASSPHRASE` does (pymavlink's setup_signing_send, then mavutil's setup_signing
     with sha256 of the passphrase) keys the vehicle; its heartbeats then pass pymavlink's own check and its mode
-    command is ACCEPTED. (MAVProxy itself is not installed here: this is its procedure, over mavutil.)"""
+    command is ACCEPTED. (Its procedure over mavutil alone; test_mavproxy_signing.py runs MAVProxy itself.)"""
     key_path = tmp_path / "k"
     kg = subprocess.run([sys.executable, "-m", "cagetrack.app", "gcs", "signing", "keygen", str(key_path),
                          "--passphrase"], input="sesame\nsesame\n", capture_output=True, text=True, timeout=60)
