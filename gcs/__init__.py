@@ -1,1 +1,3 @@
 """Operator side: CLI, links, dashboards, reports."""
+
+import cagetrack._threads  # noqa: F401  (one BLAS thread: before numpy loads)
