@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -27,6 +28,15 @@ class CageSetpoint:
 
     def __post_init__(self) -> None:
         require_finite(depth_m=self.depth_m, rate_m_s=self.rate_m_s, stamp_s=self.stamp_s)
+
+
+class CagePredictor(Protocol):
+    """What the cage target may delegate to (vehicle_agent.estimators' cage estimator)."""
+
+    @property
+    def initialised(self) -> bool: ...
+
+    def depth_at(self, t_s: float) -> float: ...
 
 
 class CageTarget:
@@ -46,11 +56,19 @@ class CageTarget:
         self.stale_s = stale_s
         self._history: deque[CageSetpoint] = deque(maxlen=max(16, int(4 * period_s * 8)))
         self._fit: tuple[float, float, float] | None = None
+        #: When set (LAT_COMP), the target is this estimator's prediction to the asked instant, fresh or
+        #: stale: the time-stamped readings carried to when the planes act.
+        self.predictor: CagePredictor | None = None
 
     @property
     def latest(self) -> CageSetpoint | None:
         """The newest setpoint, or None before the first."""
         return self._history[-1] if self._history else None
+
+    @property
+    def history(self) -> tuple[CageSetpoint, ...]:
+        """The setpoints kept, oldest first."""
+        return tuple(self._history)
 
     def push(self, sp: CageSetpoint) -> bool:
         """Add a setpoint; an older-than-newest one is ignored (returns False)."""
@@ -70,6 +88,8 @@ class CageTarget:
         sp = self.latest
         if sp is None:
             return None
+        if self.predictor is not None and self.predictor.initialised:
+            return self.predictor.depth_at(t_s)
         age = t_s - sp.stamp_s
         if age <= 1e-9:
             return sp.depth_m

@@ -11,14 +11,26 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from cagetrack.errors import OutOfRangeError, require_finite
 from cagetrack.events import Event as Event  # re-exported: the traces (shared layer) keep the events
 from cagetrack.params import ParamStore
 from cagetrack.vehicle import VehicleCoefficients, design_model
 from vehicle_agent.cage_target import CageTarget
 from vehicle_agent.controllers.error_space import ErrorSpaceController, ErrorSpaceDesign, design_error_space
+from vehicle_agent.controllers.product import ProductController, ProductDesign, ProductWeights, design_product
 from vehicle_agent.controllers.sliding_mode import SlidingModeController, SlidingModeGains
-from vehicle_agent.params import CAGE_PARAMS, ES_CONTROLLER_PARAMS, ES_DESIGN_PARAMS, SMC_PARAMS, poles_from_params
+from vehicle_agent.estimators.cage import CageEstimator, CageIdentifier, transition
+from vehicle_agent.estimators.vehicle import DEPTH_SD_M, PITCH_RATE_SD_RAD_S, PITCH_SD_RAD, VehicleEstimator
+from vehicle_agent.params import (
+    AT_SEA_PARAMS,
+    CAGE_PARAMS,
+    ES_CONTROLLER_PARAMS,
+    ES_DESIGN_PARAMS,
+    SMC_PARAMS,
+    poles_from_params,
+)
 
 #: Error-space designs kept (by their inputs): a ground station toggling a design parameter
 #: between a few values redesigns each once; a sweep through many values keeps memory bounded.
@@ -40,6 +52,17 @@ def error_space_design(coeffs: VehicleCoefficients, cage_period_s: float, poles:
     for array in (design.E, design.F, design.poles, design.K, design.Ec, design.Fc, design.Ecd, design.Fcd):
         array.flags.writeable = False
     return design
+
+
+@functools.lru_cache(maxsize=DESIGN_CACHE_SIZE)
+def product_design(coeffs: VehicleCoefficients, periods_s: tuple[float, ...], weights: ProductWeights,
+                   aw_rate_rad_s: float, dt_s: float = CONTROL_DT_S) -> ProductDesign:
+    """:func:`design_product` for the cage periods ``periods_s``, memoised (arrays read-only, shared)."""
+    design = design_product(coeffs, tuple(2.0 * math.pi / p for p in periods_s), dt_s, weights, aw_rate_rad_s)
+    for array in design.arrays():
+        array.flags.writeable = False
+    return design
+
 
 if TYPE_CHECKING:
     from vehicle_agent.failsafe import BlindAscent
@@ -87,6 +110,220 @@ class SensorSample:
                 raise OutOfRangeError(f"sensor {name} = {value:g} outside any vehicle's range [{lo:g}, {hi:g}]")
 
 
+#: Identified periods are rounded to this (s) before a design: the memo then serves near repeats.
+PERIOD_RESOLUTION_S = 0.01
+#: Identified periods closer than this (relative) to a stronger one are dropped: one peak for the internal model.
+MIN_SEPARATION = 0.05
+#: A sample whose innovation exceeds this many standard deviations (the filter's prior plus the sensor's) on
+#: any channel is not used by the vehicle estimator: one absurd reading must not corrupt its bias for good.
+INNOVATION_GATE_SIGMA = 6.0
+#: Gated samples in a row after which the estimator restarts from the sample (keeping its bias): then the
+#: filter, not the sensor, was wrong (the sensor failsafes judge the sensor).
+INNOVATION_REINIT_N = 5
+_SENSOR_VAR = np.array([DEPTH_SD_M, PITCH_SD_RAD, PITCH_RATE_SD_RAD_S]) ** 2
+
+
+class AtSea:
+    """The at-sea capabilities at runtime (issue 13): estimators, identification, the product law.
+
+    Built only when a capability is on (:meth:`wanted`): with the thesis's controller the
+    vehicle carries none of it and flies exactly the thesis's code path.
+
+    Parameters
+    ----------
+    coeffs : VehicleCoefficients
+        Design coefficients.
+    params : ParamStore
+    """
+
+    def __init__(self, coeffs: VehicleCoefficients, params: ParamStore) -> None:
+        self.coeffs = coeffs
+        self.vest: VehicleEstimator | None = None
+        self.cest: CageEstimator | None = None
+        self.ident: CageIdentifier | None = None
+        self.law: ProductController | None = None
+        self.periods_s: tuple[float, ...] = ()
+        self.vest_bias = False
+        #: Samples in a row the vehicle estimator's innovation gate refused.
+        self.gated_in_a_row = 0
+        #: Stamp of the newest cage reading taken (None before the first).
+        self.latest_stamp_s: float | None = None
+        self.configure(params)
+
+    @staticmethod
+    def wanted(params: ParamStore) -> bool:
+        """Whether any at-sea capability is on."""
+        return any(params[n] for n in ("TRK_LAW", "EST_ENABLE", "EST_BIAS", "CAGE_ID", "LAT_COMP", "HANDOFF_PHASE"))
+
+    def configure(self, params: ParamStore) -> None:
+        """(Re)build from the parameters; an estimator whose switch stays on keeps its state.
+
+        Raises DesignError (and changes nothing) when the parameters give no design.
+        """
+        self.params = params
+        self.product = bool(params["TRK_LAW"])
+        self.bias = bool(params["EST_BIAS"]) and bool(params["EST_ENABLE"])
+        self.lat_comp = bool(params["LAT_COMP"])
+        self.handoff_phase = bool(params["HANDOFF_PHASE"])
+        self.nfreq = int(params["CAGE_NFREQ"]) if params["CAGE_ID"] else 1
+        self.weights = ProductWeights(depth_m=params["PRD_DEPTH_M"], pitch_rad=params["PRD_PITCH_RAD"],
+                                      planes_rad=params["PRD_PLANES_RAD"], integral_m_s=params["PRD_IM_M_S"],
+                                      oscillator_m_s=params["PRD_IM_M_S"])
+        self.limit_rad = min(params["PLANES_LIM_RAD"], self.coeffs.planes_limit_rad)
+        periods = self.periods_s if params["CAGE_ID"] and self.periods_s else (float(params["CAGE_PERIOD_S"]),)
+        law = None
+        if self.product:
+            law = ProductController(self._design(periods), self.limit_rad, params["PRD_IM_CLIP_M"],
+                                    params["PRD_FF_MAX"])
+            if self.law is not None and self.law.design.Sim.shape == law.design.Sim.shape:
+                law.xi = self.law.xi.copy()
+        self.law = law
+        if params["EST_ENABLE"]:
+            if self.vest is None or self.vest_bias != self.bias:
+                self.vest = VehicleEstimator(self.coeffs, CONTROL_DT_S, bias=self.bias)
+                self.vest_bias = self.bias
+        else:
+            self.vest = None
+        if self.product or self.lat_comp or self.handoff_phase or params["CAGE_ID"]:
+            if self.cest is None:
+                self.cest = CageEstimator(tuple(2.0 * math.pi / p for p in periods), reading_sd_m=params["CEST_SD_M"])
+        else:
+            self.cest = None
+        if params["CAGE_ID"]:
+            if self.ident is None or self.ident.n_peaks != self.nfreq:
+                self.ident = CageIdentifier(n_peaks=self.nfreq)
+        else:
+            self.ident = None
+        self.periods_s = periods
+        omegas = self._omegas(periods)
+        if self.cest is not None and not np.array_equal(np.asarray(omegas), self.cest.omegas_rad_s):
+            self.cest.set_omegas(omegas)
+
+    @staticmethod
+    def _omegas(periods_s: tuple[float, ...]) -> tuple[float, ...]:
+        return tuple(2.0 * math.pi / p for p in periods_s)
+
+    def _design(self, periods_s: tuple[float, ...]) -> ProductDesign:
+        key = tuple(round(p / PERIOD_RESOLUTION_S) * PERIOD_RESOLUTION_S for p in periods_s)
+        return product_design(self.coeffs, key, self.weights, float(self.params["ES_AW_RATE"]))
+
+    # --- the step ---------------------------------------------------------------------------
+
+    def restart_cage(self, history: Iterable[tuple[float, float]], t_s: float) -> None:
+        """A fresh cage estimator (and identifier) fed ``history`` of (depth m, stamp s) readings, oldest first,
+        then predicted to ``t_s``: after the vehicle's time was re-based, or to forget the cage's phase."""
+        if self.cest is not None:
+            self.cest = CageEstimator(tuple(self.cest.omegas_rad_s), reading_sd_m=self.params["CEST_SD_M"])
+        if self.ident is not None:
+            self.ident = CageIdentifier(n_peaks=self.nfreq)
+        self.latest_stamp_s = None
+        for depth_m, stamp_s in history:
+            self.on_setpoint(depth_m, stamp_s)
+        c = self.cest
+        if c is not None and c.initialised and c.t_s is not None and t_s > c.t_s:
+            c.predict_to(t_s)
+
+    def on_setpoint(self, depth_m: float, stamp_s: float) -> None:
+        """A relayed cage reading (accepted by the cage target): to the cage estimator and the identifier."""
+        self.latest_stamp_s = stamp_s
+        if self.cest is not None:
+            self.cest.update(depth_m, stamp_s)
+        if self.ident is not None:
+            self.ident.add(depth_m, stamp_s)
+
+    def sense(self, sample: SensorSample, trusted: bool, planes_rad: float) -> str | None:
+        """The estimators' step: predict over the step flown with ``planes_rad``, update if ``trusted``.
+
+        Returns what changed in the cage model (a new set of identified periods), for an event, or None.
+        """
+        v = self.vest
+        if v is not None:
+            if not v.initialised:
+                if trusted:
+                    v.reset(sample.depth_m, sample.pitch_rad, sample.pitch_rate_rad_s)
+            else:
+                v.predict(planes_rad)
+                if trusted:
+                    self._update_gated(v, sample)
+        c = self.cest
+        if c is not None and c.initialised and c.t_s is not None and sample.t_s > c.t_s:
+            c.predict_to(sample.t_s)  # (a reading stamped ahead of the vehicle's clock may have taken it past)
+        if self.ident is not None:
+            return self._follow_identification(sample)
+        return None
+
+    def _update_gated(self, v: VehicleEstimator, sample: SensorSample) -> None:
+        y = np.array([sample.depth_m, sample.pitch_rad, sample.pitch_rate_rad_s])
+        x = v.x_hat
+        prior = v.covariance.diagonal()
+        sd = np.sqrt(prior[[3, 2, 1]] + _SENSOR_VAR)
+        if np.all(np.abs(y - x[[3, 2, 1]]) <= INNOVATION_GATE_SIGMA * sd):
+            v.update(sample.depth_m, sample.pitch_rad, sample.pitch_rate_rad_s)
+            self.gated_in_a_row = 0
+            return
+        self.gated_in_a_row += 1
+        if self.gated_in_a_row >= INNOVATION_REINIT_N:
+            v.reset(sample.depth_m, sample.pitch_rad, sample.pitch_rate_rad_s, keep_bias=True)
+            self.gated_in_a_row = 0
+
+    def _follow_identification(self, sample: SensorSample) -> str | None:
+        assert self.ident is not None
+        if not self.ident.poll(sample.t_s) or self.ident.accepted is None:
+            return None
+        est = self.ident.accepted
+        # the strongest first (identify_periods' order); insignificant ones dropped, the strongest always kept
+        floor = self.params["PRD_MIN_AMP_M"]
+        periods = tuple(float(p) for i, (p, a) in enumerate(zip(est.periods_s, est.amplitudes_m, strict=True))
+                        if i == 0 or a >= floor)
+        kept: list[float] = []
+        for p in periods:  # a period within SEPARATION of a stronger one is the same peak for the internal model
+            if all(abs(p - q) > MIN_SEPARATION * q for q in kept):
+                kept.append(p)
+        key = tuple(round(p / PERIOD_RESOLUTION_S) * PERIOD_RESOLUTION_S for p in kept)
+        if key == self.periods_s:
+            return None
+        try:
+            design = self._design(key) if self.law is not None else None
+        except ValueError as exc:  # DesignError: keep flying the model we have
+            return f"cage periods identified ({', '.join(f'{p:.2f}' for p in key)} s) but no design: {exc}"
+        x, b = self.plant_state(sample)
+        w_old = self.cage_state(sample.t_s)
+        if self.cest is not None:
+            self.cest.set_omegas(self._omegas(key))
+        self.periods_s = key
+        if self.law is not None and w_old is not None:
+            w_new = self.cage_state(sample.t_s)
+            assert w_new is not None
+            assert design is not None
+            self.law.set_design(design, x, b, w_old, w_new)
+        return "cage periods identified: " + ", ".join(f"{p:.2f}" for p in key) + " s (internal model redesigned)"
+
+    def plant_state(self, sample: SensorSample) -> tuple[np.ndarray, np.ndarray]:
+        """(w, q, theta, z) and the bias (N, N m): estimated, or from the sample (heave from the depth rate)."""
+        v = self.vest
+        if v is not None and v.initialised:
+            return v.x_hat, (v.bias_hat if self.bias else np.zeros(2))
+        w = sample.depth_rate_m_s + self.coeffs.U * sample.pitch_rad  # zdot = w - U theta
+        return np.array([w, sample.pitch_rate_rad_s, sample.pitch_rad, sample.depth_m]), np.zeros(2)
+
+    def cage_state(self, t_s: float) -> np.ndarray | None:
+        """The cage state ``[m, c1, s1, ...]`` at ``t_s`` (LAT_COMP), else at the newest reading's stamp."""
+        c = self.cest
+        if c is None or not c.initialised or c.t_s is None:
+            return None
+        # LAT_COMP: predicted to the instant the planes act; else the newest reading taken as now
+        at = t_s if self.lat_comp or self.latest_stamp_s is None else self.latest_stamp_s
+        if at == c.t_s:
+            return c.state
+        return np.asarray(transition(c.omegas_rad_s, at - c.t_s) @ c.state)
+
+    def trim(self) -> tuple[float, float]:
+        """(planes rad, pitch rad) that balance the estimated bias at rest in depth; zeros without EST_BIAS."""
+        if not self.bias or self.vest is None or not self.vest.initialised:
+            return 0.0, 0.0
+        return self.vest.trim_planes_rad(), self.vest.trim_pitch_rad()
+
+
 @dataclass
 class StepOutput:
     """Telemetry of one step (SI units); None where the active controller has no value."""
@@ -124,10 +361,28 @@ class VehicleContext:
     smc: SlidingModeController = field(init=False)
     es: ErrorSpaceController = field(init=False)
     cage: CageTarget = field(init=False)
+    #: The at-sea capabilities' runtime; None when every one is off (the thesis's controller).
+    at_sea: AtSea | None = field(init=False, default=None)
 
     def __post_init__(self) -> None:
         self.rebuild_controllers()
         self.cage = CageTarget(self.params["CAGE_PERIOD_S"], self.params["SP_STALE_S"])
+        self.wire_cage()
+
+    def wire_cage(self) -> None:
+        """The cage target predicts with the cage estimator when LAT_COMP is on."""
+        a = self.at_sea
+        self.cage.predictor = a.cest if a is not None and a.lat_comp else None
+
+    def measured(self) -> tuple[float, float, float]:
+        """(q, theta, z) the controllers use: the estimator's with EST_ENABLE, else the sample's."""
+        s = self.sample
+        assert s is not None
+        a = self.at_sea
+        if a is not None and a.vest is not None and a.vest.initialised:
+            x = a.vest.x_hat
+            return float(x[1]), float(x[2]), float(x[3])
+        return s.pitch_rate_rad_s, s.pitch_rad, s.depth_m
 
     @property
     def t_s(self) -> float:
@@ -179,9 +434,19 @@ class VehicleContext:
             self.es = es
         if smc is not None:
             self.smc = smc
+        if touched(AT_SEA_PARAMS):
+            if AtSea.wanted(p):
+                if self.at_sea is None:
+                    self.at_sea = AtSea(self.coeffs, p)
+                else:
+                    self.at_sea.configure(p)
+            else:
+                self.at_sea = None
         if hasattr(self, "cage") and touched(CAGE_PARAMS):
             self.cage.period_s = p["CAGE_PERIOD_S"]
             self.cage.stale_s = p["SP_STALE_S"]
+        if hasattr(self, "cage"):
+            self.wire_cage()
 
     def check_depth(self, depth_m: float, what: str) -> float:
         """Refuse a depth target outside [DEPTH_MIN_M, DEPTH_MAX_M] or non-finite."""

@@ -139,7 +139,8 @@ class VehicleCore:
         if self.ctx.sample is not None and ahead > self.ctx.params["FS_TIME_JUMP_S"]:
             raise OutOfRangeError(f"cage setpoint stamped {ahead:.3f} s after the vehicle's time "
                                   f"(FS_TIME_JUMP_S {self.ctx.params['FS_TIME_JUMP_S']:g} s)")
-        self.ctx.cage.push(sp)
+        if self.ctx.cage.push(sp) and self.ctx.at_sea is not None:
+            self.ctx.at_sea.on_setpoint(sp.depth_m, sp.stamp_s)
 
     def step(self, sample: SensorSample) -> StepResult:
         """Take a new sample and run the active mode on it: ``sense`` then ``control``."""
@@ -168,6 +169,9 @@ class VehicleCore:
         if ctx.sample is not None:
             ctx.sample = dataclasses.replace(ctx.sample, t_s=ctx.sample.t_s + delta_s)
         ctx.cage.shift_time(delta_s)
+        if ctx.at_sea is not None:  # the cage estimator keeps no times to shift: rebuilt from the shifted readings
+            ctx.at_sea.restart_cage(((s.depth_m, s.stamp_s) for s in ctx.cage.history), ctx.t_s)
+            ctx.wire_cage()
         self.modes.mission.shift_time(delta_s)
         if ctx.blind is not None:
             ctx.blind = dataclasses.replace(ctx.blind, start_s=ctx.blind.start_s + delta_s)
@@ -177,6 +181,9 @@ class VehicleCore:
         sample = self.ctx.sample
         if sample is None:
             raise ValueError("control() before any sensor sample")
+        if self.ctx.at_sea is not None:  # untrusted sensors: the estimator predicts without updating
+            if (news := self.ctx.at_sea.sense(sample, self.ctx.sensors_trusted, self.ctx.last_planes_rad)) is not None:
+                self.ctx.emit("cage_id", news)
         stale = self.ctx.cage.latest is not None and self.ctx.cage.is_stale(sample.t_s)
         if stale != self._stale:
             self._stale = stale

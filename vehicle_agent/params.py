@@ -77,6 +77,24 @@ AT_SEA_SPECS: tuple[ParamSpec, ...] = (
               "(else the compensator from zero)", integer=True),
 )
 
+#: The product law's tunables (vehicle_agent.controllers.product; LQR weights by Bryson's rule).
+PRODUCT_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("PRD_DEPTH_M", "m", 0.005, 5.0, 0.05, "product law: depth excursion the LQR weighs as acceptable "
+              "(smaller: faster, more noise on the planes)"),
+    ParamSpec("PRD_PITCH_RAD", "rad", 0.01, 5.0, 0.2, "product law: pitch excursion the LQR weighs as acceptable"),
+    ParamSpec("PRD_PLANES_RAD", "rad", 0.01, 5.0, 0.2, "product law: planes excursion from the feedforward the "
+              "LQR weighs as acceptable"),
+    ParamSpec("PRD_IM_M_S", "m s", 0.01, 100.0, 3.0, "product law: internal-model state the LQR weighs as "
+              "acceptable (smaller: the residual of a truth off the design removed faster)"),
+    ParamSpec("PRD_IM_CLIP_M", "m", 0.001, 10.0, 0.05, "product law: the internal model integrates the depth "
+              "error clipped to this (a transient's large error does not load it)"),
+    ParamSpec("PRD_FF_MAX", "-", 0.1, 1.0, 0.97, "product law: the cage's motion is followed in full while its "
+              "feedforward needs at most this share of the planes limit; beyond, the reference is scaled down to fit"),
+    ParamSpec("PRD_MIN_AMP_M", "m", 0.0, 1.0, 0.02, "identified cage frequencies with a smaller amplitude are "
+              "dropped from the internal model"),
+    ParamSpec("CEST_SD_M", "m", 0.001, 1.0, 0.01, "cage estimator: standard deviation of a relayed cage reading"),
+)
+
 SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("ES_POLE_SET", "enum", 0, 2, 0, "error-space pole set: tracking, damped or custom",
               integer=True, choices=POLE_SET_NAMES),
@@ -101,6 +119,7 @@ SPECS: tuple[ParamSpec, ...] = (
     *_custom_pole_specs(),
     *FAILSAFE_SPECS,
     *AT_SEA_SPECS,
+    *PRODUCT_SPECS,
 )
 
 # --- rules between parameters (checked on PARAM_SET, on a scenario's [params], on a file load) ---
@@ -127,6 +146,9 @@ ES_DESIGN_PARAMS = frozenset({"CAGE_PERIOD_S", "ES_POLE_SET",
 ES_CONTROLLER_PARAMS = frozenset({"ES_GATE_M", "ES_ANTIWINDUP", "ES_AW_RATE", "PLANES_LIM_RAD"})
 #: The sliding-mode controller's settings.
 SMC_PARAMS = frozenset({"SMC_GAIN", "SMC_ETA", "SMC_PHI", "PLANES_LIM_RAD"})
+#: What the at-sea runtime (estimators, identifier, product law; VehicleContext.at_sea) is built from.
+AT_SEA_PARAMS = frozenset({*(s.name for s in AT_SEA_SPECS), *(s.name for s in PRODUCT_SPECS), "CAGE_PERIOD_S",
+                           "PLANES_LIM_RAD", "ES_AW_RATE"})
 #: The cage target's settings (no controller is rebuilt for them).
 CAGE_PARAMS = frozenset({"CAGE_PERIOD_S", "SP_STALE_S"})
 

@@ -16,9 +16,16 @@ from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import SensorSample, VehicleContext
 from vehicle_agent.core import VehicleCore
 from vehicle_agent.modes.surface import SurfaceMode
-from vehicle_agent.params import default_params
+from vehicle_agent.params import AT_SEA_SPECS
+from vehicle_agent.params import default_params as _default_params
 
 DT = 0.125
+#: These tests read the thesis's laws (Appendix E, eq 18): the at-sea capabilities off, the product's options on.
+AT_SEA_OFF = {s.name: 0 for s in AT_SEA_SPECS if s.name != "CAGE_NFREQ"}
+
+
+def default_params(**overrides: float):  # type: ignore[no-untyped-def]
+    return _default_params(**{**AT_SEA_OFF, **overrides})
 
 
 def sample(t: float, depth: float = 3.0, pitch: float = 0.0, rate: float = 0.0) -> SensorSample:
@@ -36,7 +43,7 @@ def flag(value: object) -> bool:
 def test_cage_tracking_telemetry_is_appendix_e_first_step():
     """From a cold start the first step's fields are Appendix E's: command = cage depth, e = depth - command,
     ucomp = 0, ufb = -3.8847 q + 1.7725 theta - 0.5133 e = planes, xcom = (-0.0026 e, 0.0045 e) after it."""
-    core = VehicleCore()
+    core = VehicleCore(params=default_params())
     q, th, depth, cage = 0.01, -0.02, 3.3, 3.0
     core.push_setpoint(CageSetpoint(cage, 0.0, 0.0))
     core.sense(sample(0.0, depth, th, q))
@@ -57,7 +64,7 @@ def test_cage_tracking_telemetry_is_appendix_e_first_step():
 def test_cage_tracking_reports_saturation_when_the_planes_hit_the_limit():
     """0.9 m below the cage (inside the 1 m gate) ufb = -0.5133 x 0.9 = -0.46 rad exceeds the 0.4 rad limit:
     planes = -0.4 and saturated is reported."""
-    core = VehicleCore()
+    core = VehicleCore(params=default_params())
     core.push_setpoint(CageSetpoint(3.0, 0.0, 0.0))
     core.sense(sample(0.0, 3.9))
     core.set_mode(Mode.CAGE_TRACKING, "test")
@@ -68,7 +75,7 @@ def test_cage_tracking_reports_saturation_when_the_planes_hit_the_limit():
 def test_gate_events_say_open_or_closed_with_the_error_and_their_severity():
     """The gate closing (|e| > 1 m, section V.A) is a notice 'compensator gate closed (|e| = 1.50 m)'; opening
     again is info 'compensator gate open (|e| = 0.20 m)'."""
-    core = VehicleCore()
+    core = VehicleCore(params=default_params())
     core.push_setpoint(CageSetpoint(3.0, 0.0, 0.0))
     core.sense(sample(0.0, 3.2))
     core.set_mode(Mode.CAGE_TRACKING, "test")
@@ -86,7 +93,7 @@ def test_gate_events_say_open_or_closed_with_the_error_and_their_severity():
 def test_bumpless_start_applies_at_exactly_the_gate_width():
     """|e| = 1 m exactly is inside the gate (|e| <= 1 m opens it), so a handover there is bumpless: the first
     tracking command equals the last applied planes."""
-    core = VehicleCore()  # ES_BUMPLESS = 1 by default
+    core = VehicleCore(params=default_params())  # ES_BUMPLESS = 1 by default
     core.push_setpoint(CageSetpoint(3.0, 0.0, 0.0))
     core.sense(sample(0.0, 4.0))
     core.set_mode(Mode.DEPTH_HOLD, "test")
@@ -101,7 +108,7 @@ def test_bumpless_start_applies_at_exactly_the_gate_width():
 
 def test_cage_tracking_refusal_reason_is_exact():
     """Without a setpoint the operator reads 'mode cage_tracking refused: no cage-depth setpoint received yet'."""
-    core = VehicleCore()
+    core = VehicleCore(params=default_params())
     core.sense(sample(0.0))
     with pytest.raises(ModeChangeRefused) as info:
         core.set_mode(Mode.CAGE_TRACKING, "test")
@@ -110,7 +117,7 @@ def test_cage_tracking_refusal_reason_is_exact():
 
 def test_no_sensor_refusal_reason_is_exact():
     """Before any sample the reason is exactly 'no sensor data yet'."""
-    core = VehicleCore()
+    core = VehicleCore(params=default_params())
     with pytest.raises(ModeChangeRefused) as info:
         core.set_mode(Mode.MANUAL, "test")
     assert str(info.value) == "mode manual refused: no sensor data yet"
@@ -121,7 +128,7 @@ def test_no_sensor_refusal_reason_is_exact():
 def test_depth_hold_telemetry_is_eq18_with_the_target_as_command():
     """Depth hold reports command = target, e = depth - target, sigma of eq 18 (s3 on the error in ft), and
     the saturation flag; the compensator fields stay empty."""
-    core = VehicleCore()
+    core = VehicleCore(params=default_params())
     q, th, depth = 0.02, -0.05, 2.0
     core.sense(sample(0.0, depth, th, q))
     core.set_hold_depth(3.0)
@@ -166,7 +173,7 @@ def test_depth_hold_refusal_names_the_hold_depth_and_the_limits():
 
 def test_manual_starts_neutral_and_clamps_both_ways():
     """Entering manual resets the planes to 0 (no stale command); +-1 rad is clamped to +-0.4 rad."""
-    core = VehicleCore()
+    core = VehicleCore(params=default_params())
     core.sense(sample(0.0))
     core.set_mode(Mode.MANUAL, "test")
     core.set_manual_planes(-1.0)
@@ -187,7 +194,7 @@ def test_manual_starts_neutral_and_clamps_both_ways():
 
 def test_surface_without_sensors_commands_neutral_planes():
     """The failsafe runs before any sample: planes 0, no target."""
-    ctx = VehicleContext(VehicleCore().ctx.coeffs, default_params())
+    ctx = VehicleContext(VehicleCore(params=default_params()).ctx.coeffs, default_params())
     mode = SurfaceMode()
     assert mode.refusal(ctx) is None
     mode.enter(ctx, None)
@@ -198,7 +205,7 @@ def test_surface_without_sensors_commands_neutral_planes():
 def test_surfaced_is_announced_below_0_2_m_only_and_once():
     """At 0.20 m the vehicle is not yet surfaced (shallower than 0.2 m counts); at 0.15 m the event says
     'surfaced (depth 0.15 m)' once, and the target is the surface."""
-    core = VehicleCore()
+    core = VehicleCore(params=default_params())
     core.sense(sample(0.0, 0.2))
     core.set_mode(Mode.SURFACE, "test")
     res = core.control()
@@ -285,7 +292,7 @@ def test_mission_refuses_only_a_plan_that_starts_by_tracking_without_a_cage():
     with exactly that reason."""
     core = _mission_core(cage=False)
     assert core.mode is Mode.MISSION
-    core = VehicleCore()
+    core = VehicleCore(params=default_params())
     core.sense(sample(0.0))
     core.modes.mission.plan = (MissionItem("track_cage"),)
     with pytest.raises(ModeChangeRefused) as info:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from cagetrack.modes import Mode
 from vehicle_agent.context import StepOutput, VehicleContext
 from vehicle_agent.modes.base import VehicleMode
@@ -15,6 +17,10 @@ def start_tracking(ctx: VehicleContext) -> None:
     "continuing" planes = 0 would cancel the feedback and, on the 1 m / 20 s cage of Figure 14,
     drops the loop into an antiphase limit cycle (RMS error 141 cm instead of 23 cm).
     """
+    a = ctx.at_sea
+    if a is not None and a.law is not None:
+        start_product(ctx)
+        return
     ctx.es.reset()
     s = ctx.sample
     command = ctx.cage.depth_at(ctx.t_s)
@@ -28,9 +34,14 @@ def cage_tracking_step(ctx: VehicleContext) -> StepOutput:
     """Error-space planes command toward the cage target at the sample's time."""
     s = ctx.sample
     assert s is not None
+    if ctx.at_sea is not None and ctx.at_sea.law is not None:
+        return product_step(ctx)
     command = ctx.cage.depth_at(s.t_s)
     assert command is not None  # the precondition guarantees a setpoint was received
-    out = ctx.es.update(s.pitch_rate_rad_s, s.pitch_rad, s.depth_m, command)
+    if ctx.at_sea is None:  # the thesis's path, exactly
+        out = ctx.es.update(s.pitch_rate_rad_s, s.pitch_rad, s.depth_m, command)
+    else:
+        out = ctx.es.update(*ctx.measured(), command)
     if out.gate_changed:
         state = "open" if out.gate_open else "closed"
         ctx.emit("gate", f"compensator gate {state} (|e| = {abs(out.error_m):.2f} m)",
@@ -38,6 +49,41 @@ def cage_tracking_step(ctx: VehicleContext) -> StepOutput:
     return StepOutput(planes_rad=out.planes_rad, command_m=command, error_m=out.error_m,
                       ucomp_rad=out.ucomp_rad, ufb_rad=out.ufb_rad, xcom1=float(ctx.es.xcom[0]),
                       xcom2=float(ctx.es.xcom[1]), saturated=out.saturated, gate_open=out.gate_open)
+
+
+def start_product(ctx: VehicleContext) -> None:
+    """Start the product law: the internal model from zero; the feedforward and the reference state
+    come from the cage estimator's state, so they start at the cage's estimated phase (HANDOFF_PHASE).
+
+    Without HANDOFF_PHASE the cage estimator starts afresh from the newest reading (the compensator
+    knows no phase: the thesis's start from zero, on the product law).
+    """
+    a = ctx.at_sea
+    assert a is not None and a.law is not None
+    a.law.reset()
+    latest = ctx.cage.latest
+    if not a.handoff_phase and a.cest is not None and latest is not None:
+        a.restart_cage([(latest.depth_m, latest.stamp_s)], ctx.t_s)
+        ctx.wire_cage()
+
+
+def product_step(ctx: VehicleContext) -> StepOutput:
+    """The product law toward the estimated cage (vehicle_agent.controllers.product)."""
+    a = ctx.at_sea
+    s = ctx.sample
+    assert a is not None and a.law is not None and s is not None
+    x, b = a.plant_state(s)
+    w = a.cage_state(s.t_s)
+    if w is None:  # no cage estimate yet: the newest setpoint as the mean, no motion
+        latest = ctx.cage.latest
+        assert latest is not None
+        w = np.zeros(a.law.design.Q.size)
+        w[0] = latest.depth_m
+    out = a.law.update(x, b, w)
+    xi = a.law.xi
+    return StepOutput(planes_rad=out.planes_rad, command_m=out.reference_m, error_m=out.error_m,
+                      ucomp_rad=out.uim_rad, ufb_rad=out.uff_rad + out.ufb_rad, xcom1=float(xi[0]),
+                      xcom2=float(xi[1]) if xi.size > 1 else 0.0, saturated=out.saturated)
 
 
 class CageTrackingMode(VehicleMode):

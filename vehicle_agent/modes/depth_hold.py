@@ -8,12 +8,26 @@ from vehicle_agent.modes.base import VehicleMode
 
 
 def depth_hold_step(ctx: VehicleContext, target_m: float) -> StepOutput:
-    """Sliding-mode planes command toward ``target_m`` from the latest sample."""
+    """Sliding-mode planes command toward ``target_m`` from the latest sample (or the estimates, EST_ENABLE).
+
+    With EST_BIAS the estimated bias's trim is fed forward: the surface regulates pitch about the trim
+    pitch and the trim planes are added, so at rest on the target the command is the trim and a heavy
+    or light vehicle holds its depth without offset.
+    """
     s = ctx.sample
     assert s is not None
-    out = ctx.smc.update(s.pitch_rate_rad_s, s.pitch_rad, s.depth_m, target_m)
-    return StepOutput(planes_rad=out.planes_rad, command_m=target_m, error_m=out.error_m,
-                      sigma=out.sigma, saturated=out.saturated)
+    if ctx.at_sea is None:  # the thesis's path, exactly
+        out = ctx.smc.update(s.pitch_rate_rad_s, s.pitch_rad, s.depth_m, target_m)
+        return StepOutput(planes_rad=out.planes_rad, command_m=target_m, error_m=out.error_m,
+                          sigma=out.sigma, saturated=out.saturated)
+    q, theta, z = ctx.measured()
+    trim_planes, trim_pitch = ctx.at_sea.trim()
+    out = ctx.smc.update(q, theta - trim_pitch, z, target_m)
+    limit = ctx.smc.planes_limit_rad
+    raw = out.planes_rad + trim_planes
+    planes = max(-limit, min(limit, raw))
+    return StepOutput(planes_rad=planes, command_m=target_m, error_m=out.error_m,
+                      sigma=out.sigma, saturated=out.saturated or planes != raw)
 
 
 class DepthHoldMode(VehicleMode):

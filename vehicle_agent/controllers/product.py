@@ -1,0 +1,408 @@
+"""The product's cage-tracking law: output regulation with an internal model, on estimates.
+
+Design (all from the *design* coefficients, with python-control):
+
+- plant: the full model (w, q, theta, z) of eq 51/52, ZOH at ``dt_s``:
+  ``x[k+1] = Ad x + Bd u + Bbd b``, ``b`` = (heave force N, pitch moment N m) through
+  ``M^-1 [e1 e2]``;
+- exosystem: the cage ``w = [m, c1, s1, ...]`` (mean + one oscillator per frequency,
+  ``c' = -w_i s``, ``s' = w_i c``), ``w[k+1] = Sd w``, depth ``r = Q w``, ``Q = [1, 1, 0, 1, 0 ...]``;
+  the bias constant;
+- feedforward from the discrete regulator (Francis) equations
+  ``Pi Sd = Ad Pi + Bd Gamma``, ``C Pi = Q`` and ``Pi_b = Ad Pi_b + Bd Gamma_b + Bbd``,
+  ``C Pi_b = 0``: ``u_ff = Gamma w + Gamma_b b``, the plant's inverse applied to the predicted
+  cage (it leads the cage by the plant's lag) plus the bias trim;
+- internal model (the thesis's error-space idea, discrete): an integrator and one oscillator
+  per frequency, ``xi[k+1] = Sim xi + Bim e``, ``e = z - r``; it removes what the feedforward
+  leaves when the truth differs from the design;
+- feedback ``u = u_ff - Kx (x - Pi w - Pi_b b) - Kxi xi``, ``[Kx Kxi]`` from ``ct.dlqr`` on
+  the plant stacked with the internal model (in the error coordinates ``x - Pi w``);
+- anti-windup, saturated: no integration of the error, and back-calculation of the internal
+  model's own push into the limit only, ``xi += L (u_im,target - u_im)``, ``L`` placing
+  ``eig(Sim + L Kxi)`` at ``exp(-aw_rate dt)`` (spread slightly to be distinct).
+
+Runtime: :class:`ProductController`, pure (no I/O, no clock): its ``update`` takes the
+estimated plant state, bias and cage state. A new frequency set swaps the design
+(:meth:`ProductController.set_design`) and re-initialises the internal model so the
+planes command does not jump.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control as ct
+import numpy as np
+import scipy.linalg
+
+from cagetrack.errors import DesignError, OutOfRangeError, require_finite, require_finite_array
+from cagetrack.vehicle import LinearModel, VehicleCoefficients, full_model, mass_matrices
+
+
+@dataclass(frozen=True)
+class ProductWeights:
+    """LQR weights of the product law (Bryson's rule: 1 / acceptable excursion^2).
+
+    Attributes
+    ----------
+    depth_m : float
+        Depth error (from the reference state) deemed acceptable.
+    pitch_rad : float
+        Pitch excursion from the reference state.
+    planes_rad : float
+        Planes excursion from the feedforward.
+    integral_m_s : float
+        The internal model's integrator state (m s).
+    oscillator_m_s : float
+        Each internal-model oscillator's states.
+    """
+
+    depth_m: float = 0.05
+    pitch_rad: float = 0.2
+    planes_rad: float = 0.4
+    integral_m_s: float = 0.5
+    oscillator_m_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        require_finite(depth_m=self.depth_m, pitch_rad=self.pitch_rad, planes_rad=self.planes_rad,
+                       integral_m_s=self.integral_m_s, oscillator_m_s=self.oscillator_m_s)
+        if min(self.depth_m, self.pitch_rad, self.planes_rad, self.integral_m_s, self.oscillator_m_s) <= 0:
+            raise OutOfRangeError("every LQR weight scale must be positive")
+
+
+def cage_exosystem(omegas_rad_s: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """The cage's exosystem in continuous time: ``w' = S w``, depth ``r = Q w``.
+
+    Parameters
+    ----------
+    omegas_rad_s : tuple of float, length K
+
+    Returns
+    -------
+    S : ndarray, shape (1 + 2K, 1 + 2K)
+    Q : ndarray, shape (1 + 2K,)
+    """
+    n = 1 + 2 * len(omegas_rad_s)
+    S = np.zeros((n, n))
+    Q = np.zeros(n)
+    Q[0] = 1.0
+    for i, w in enumerate(omegas_rad_s):
+        j = 1 + 2 * i
+        S[j, j + 1] = -w  # c' = -w s
+        S[j + 1, j] = w   # s' = w c
+        Q[j] = 1.0
+    return S, Q
+
+
+def bias_input(coeffs: VehicleCoefficients) -> np.ndarray:
+    """``M^-1 [e1 e2]``: state derivative per N of heave force and per N m of pitch moment, shape (4, 2)."""
+    M, _, _ = mass_matrices(coeffs)
+    return np.asarray(np.linalg.solve(M, np.eye(4)[:, :2]))
+
+
+def solve_francis(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, Sd: np.ndarray, Q: np.ndarray,
+                  P: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The discrete regulator equations ``Pi Sd = Ad Pi + Bd Gamma + P``, ``C Pi = Q``.
+
+    Parameters
+    ----------
+    Ad : ndarray, shape (n, n)
+    Bd : ndarray, shape (n,)
+    C : ndarray, shape (n,)
+    Sd : ndarray, shape (m, m)
+    Q : ndarray, shape (m,)
+    P : ndarray, shape (n, m), optional
+        The exogenous signal's direct input to the plant (zero if omitted).
+
+    Returns
+    -------
+    Pi : ndarray, shape (n, m)
+    Gamma : ndarray, shape (m,)
+
+    Raises
+    ------
+    DesignError
+        If the plant has a transmission zero at an eigenvalue of ``Sd`` (no solution).
+    """
+    n, m = Ad.shape[0], Sd.shape[0]
+    P = np.zeros((n, m)) if P is None else P
+    # unknowns vec(Pi) (column-major, n m) then Gamma (m)
+    top = np.hstack([np.kron(Sd.T, np.eye(n)) - np.kron(np.eye(m), Ad), -np.kron(np.eye(m), Bd.reshape(n, 1))])
+    bottom = np.hstack([np.kron(np.eye(m), C.reshape(1, n)), np.zeros((m, m))])
+    M = np.vstack([top, bottom])
+    rhs = np.concatenate([P.reshape(-1, order="F"), Q])
+    if np.linalg.cond(M) > 1e12:
+        raise DesignError("the regulator equations have no solution (a plant zero at a cage frequency)")
+    sol = np.linalg.solve(M, rhs)
+    return sol[: n * m].reshape((n, m), order="F"), sol[n * m:]
+
+
+@dataclass(frozen=True)
+class ProductDesign:
+    """A finished product-law design for one set of cage frequencies.
+
+    Attributes
+    ----------
+    omegas_rad_s : tuple of float, length K
+    dt_s : float
+    Ad : ndarray, shape (4, 4)
+    Bd : ndarray, shape (4,)
+    Bbd : ndarray, shape (4, 2)
+        ZOH bias input (heave force N, pitch moment N m).
+    Sd : ndarray, shape (1 + 2K, 1 + 2K)
+        The cage exosystem over one step.
+    Q : ndarray, shape (1 + 2K,)
+    Pi : ndarray, shape (4, 1 + 2K)
+    Gamma : ndarray, shape (1 + 2K,)
+    Pi_b : ndarray, shape (4, 2)
+    Gamma_b : ndarray, shape (2,)
+    Sim : ndarray, shape (1 + 2K, 1 + 2K)
+        The internal model over one step (integrator, oscillators).
+    Bim : ndarray, shape (1 + 2K,)
+    Kx : ndarray, shape (4,)
+    Kxi : ndarray, shape (1 + 2K,)
+    L_aw : ndarray, shape (1 + 2K,)
+    poles : ndarray, shape (5 + 2K,)
+        Eigenvalues (z-plane) of the plant and internal model under ``[Kx Kxi]``.
+    """
+
+    omegas_rad_s: tuple[float, ...]
+    dt_s: float
+    Ad: np.ndarray
+    Bd: np.ndarray
+    Bbd: np.ndarray
+    Sd: np.ndarray
+    Q: np.ndarray
+    Pi: np.ndarray
+    Gamma: np.ndarray
+    Pi_b: np.ndarray
+    Gamma_b: np.ndarray
+    Sim: np.ndarray
+    Bim: np.ndarray
+    Kx: np.ndarray
+    Kxi: np.ndarray
+    L_aw: np.ndarray
+    poles: np.ndarray
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """Every array of the design (to make a shared one read-only)."""
+        return (self.Ad, self.Bd, self.Bbd, self.Sd, self.Q, self.Pi, self.Gamma, self.Pi_b, self.Gamma_b,
+                self.Sim, self.Bim, self.Kx, self.Kxi, self.L_aw, self.poles)
+
+
+def design_product(coeffs: VehicleCoefficients, omegas_rad_s: tuple[float, ...], dt_s: float = 0.125,
+                   weights: ProductWeights | None = None, aw_rate_rad_s: float = 0.4) -> ProductDesign:
+    """Design the product law for a cage of frequencies ``omegas_rad_s``.
+
+    Parameters
+    ----------
+    coeffs : VehicleCoefficients
+        Design coefficients (the full model eq 51/52 is built from them).
+    omegas_rad_s : tuple of float, length K >= 1
+        The cage's frequencies (rad/s), each positive, distinct.
+    dt_s : float
+    weights : ProductWeights, optional
+    aw_rate_rad_s : float
+        Anti-windup: the saturated internal model's decay rate.
+
+    Returns
+    -------
+    ProductDesign
+
+    Raises
+    ------
+    DesignError
+        If no design exists (repeated frequency, a plant zero at a cage frequency).
+    """
+    require_finite(dt_s=dt_s, aw_rate_rad_s=aw_rate_rad_s)
+    omegas = tuple(float(w) for w in require_finite_array("omegas_rad_s", omegas_rad_s))
+    if not omegas or min(omegas) <= 0 or dt_s <= 0 or aw_rate_rad_s <= 0:
+        raise OutOfRangeError("need at least one positive frequency, a positive dt_s and aw_rate_rad_s")
+    if max(omegas) * dt_s >= math.pi:
+        raise OutOfRangeError(f"frequency {max(omegas):g} rad/s beyond the Nyquist rate of dt {dt_s:g} s")
+    if len(set(np.round(omegas, 9))) != len(omegas):
+        raise DesignError(f"cage frequencies must be distinct, got {omegas}")
+    w8 = weights or ProductWeights()
+    model = full_model(coeffs)
+    Ad, Bd2 = model.discretize(dt_s)
+    Bd = np.asarray(Bd2).ravel()
+    Cz = np.asarray(model.C).ravel()
+    Bb = bias_input(coeffs)
+    Bbd = np.asarray(ct.c2d(ct.ss(model.A, Bb, model.C, np.zeros((1, 2))), dt_s, method="zoh").B)
+    S, Q = cage_exosystem(omegas)
+    Sd = scipy.linalg.expm(S * dt_s)
+    Pi, Gamma = solve_francis(Ad, Bd, Cz, Sd, Q)
+    Pi_b, Gamma_b = solve_francis(Ad, Bd, Cz, np.eye(2), np.zeros(2), Bbd)
+    # internal model: integrator + the same oscillators, driven by the depth error
+    Sim = Sd.copy()
+    Bim = np.zeros_like(Q)
+    Bim[0] = dt_s
+    Bim[2::2] = dt_s  # into each oscillator's s state (any non-zero direction keeps it controllable)
+    n, ni = 4, Sim.shape[0]
+    Aa = np.block([[Ad, np.zeros((n, ni))], [np.outer(Bim, Cz), Sim]])
+    Ba = np.concatenate([Bd, np.zeros(ni)]).reshape(-1, 1)
+    # Controllable iff the plant has no zero at an internal-model eigenvalue (PBH): the Francis solve
+    # above has checked that; a numerical rank of ctrb() would be ill-conditioned at 60 s periods.
+    qx = np.array([0.0, 0.0, 1.0 / w8.pitch_rad**2, 1.0 / w8.depth_m**2])
+    qi = np.full(ni, 1.0 / w8.oscillator_m_s**2)
+    qi[0] = 1.0 / w8.integral_m_s**2
+    try:
+        K, _, poles = ct.dlqr(Aa, Ba, np.diag(np.concatenate([qx, qi])), np.array([[1.0 / w8.planes_rad**2]]))
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise DesignError(f"LQR design failed: {exc}") from exc
+    K = np.asarray(K).ravel()
+    Kx, Kxi = K[:n], K[n:]
+    # anti-windup: saturated, xi[k+1] = (Sim + L Kxi) xi + ...; place it (dual problem) at a stable rate
+    z_aw = math.exp(-aw_rate_rad_s * dt_s)
+    aw_poles = [z_aw ** (1.0 + 0.1 * i) for i in range(ni)]
+    try:
+        G = np.asarray(ct.place(Sim.T, Kxi.reshape(-1, 1), aw_poles)).ravel()
+    except ValueError as exc:
+        raise DesignError(f"anti-windup placement failed: {exc}") from exc
+    return ProductDesign(omegas, float(dt_s), Ad, Bd, Bbd, Sd, Q, Pi, Gamma, Pi_b, Gamma_b, Sim, Bim, Kx, Kxi,
+                         -G, np.asarray(poles))
+
+
+def design_model_of(design: ProductDesign) -> LinearModel:
+    """The discrete plant a design was made for, as a LinearModel (A, B, C in z), for analysis."""
+    return LinearModel(A=design.Ad, B=design.Bd.reshape(4, 1), C=np.array([[0.0, 0.0, 0.0, 1.0]]),
+                       states=("w_m_s", "q_rad_s", "theta_rad", "z_m"))
+
+
+@dataclass
+class ProductOutput:
+    """What one update produced (telemetry, SI units)."""
+
+    planes_rad: float
+    error_m: float
+    reference_m: float
+    uff_rad: float
+    ufb_rad: float
+    uim_rad: float
+    saturated: bool
+
+
+class ProductController:
+    """The product law at runtime, pure: no I/O, no clock.
+
+    Parameters
+    ----------
+    design : ProductDesign
+    planes_limit_rad : float
+        Symmetric saturation of the planes command.
+    ff_max : float
+        Authority governor: when the cage's oscillating part would need a feedforward beyond
+        ``ff_max`` of the planes limit (summed amplitudes, after the bias trim), the reference is
+        that part scaled down to fit, in phase: the loop stays linear on a cage it can follow, the
+        error is the excess alone, instead of a saturated limit cycle on an impossible target.
+    im_clip_m : float
+        The internal model integrates the depth error clipped to +-this: a transient's large error
+        (a handoff, a start from rest) would otherwise load it with what its slow modes take long to
+        unwind; the residual it exists for (a truth off the design) is small and passes unclipped.
+    """
+
+    def __init__(self, design: ProductDesign, planes_limit_rad: float = 0.4, im_clip_m: float = 0.05,
+                 ff_max: float = 0.97) -> None:
+        require_finite(planes_limit_rad=planes_limit_rad, im_clip_m=im_clip_m, ff_max=ff_max)
+        if planes_limit_rad <= 0 or im_clip_m <= 0 or not 0 < ff_max <= 1:
+            raise OutOfRangeError("planes_limit_rad and im_clip_m must be positive, ff_max in (0, 1]")
+        self.design = design
+        self.planes_limit_rad = planes_limit_rad
+        self.im_clip_m = im_clip_m
+        self.ff_max = ff_max
+        #: The factor the cage's oscillating part was scaled by at the last update (1: tracked in full).
+        self.scale = 1.0
+        self.xi = np.zeros(design.Sim.shape[0])
+
+    def reset(self) -> None:
+        """Internal model back to zero."""
+        self.xi = np.zeros(self.design.Sim.shape[0])
+
+    def command(self, x_hat: np.ndarray, bias_hat: np.ndarray, w_hat: np.ndarray) -> tuple[float, float, float]:
+        """(feedforward, state feedback, internal model) parts of the planes command, unsaturated."""
+        d = self.design
+        uff = float(d.Gamma @ w_hat + d.Gamma_b @ bias_hat)
+        xref = d.Pi @ w_hat + d.Pi_b @ bias_hat
+        ufb = -float(d.Kx @ (x_hat - xref))
+        uim = -float(d.Kxi @ self.xi)
+        return uff, ufb, uim
+
+    def governed(self, w_hat: np.ndarray, bias_hat: np.ndarray) -> np.ndarray:
+        """``w_hat``, its oscillators scaled so their feedforward fits ``ff_max`` of the limit (sets ``scale``)."""
+        d = self.design
+        amps = np.hypot(w_hat[1::2], w_hat[2::2])
+        gains = np.hypot(d.Gamma[1::2], d.Gamma[2::2])
+        need = float(gains @ amps)
+        room = self.ff_max * self.planes_limit_rad - abs(float(d.Gamma_b @ bias_hat) + d.Gamma[0] * w_hat[0])
+        self.scale = 1.0 if need <= room or need == 0.0 else max(0.0, room) / need
+        if self.scale == 1.0:
+            return w_hat
+        w = w_hat.copy()
+        w[1:] *= self.scale
+        return w
+
+    def set_design(self, design: ProductDesign, x_hat: np.ndarray, bias_hat: np.ndarray,
+                   w_old: np.ndarray, w_new: np.ndarray) -> None:
+        """Switch to ``design`` (new frequencies) without a jump in the planes command.
+
+        The internal model is re-initialised so that the new design's command at the present
+        estimates equals the old one's (least-norm ``xi`` solving ``Kxi' xi = u_old - u_ff' - u_fb'``).
+
+        Parameters
+        ----------
+        design : ProductDesign
+        x_hat : ndarray, shape (4,)
+        bias_hat : ndarray, shape (2,)
+        w_old : ndarray, shape (1 + 2K_old,)
+            The cage state in the old design's frequencies.
+        w_new : ndarray, shape (1 + 2K_new,)
+            The cage state in the new design's frequencies.
+        """
+        old = sum(self.command(x_hat, bias_hat, self.governed(w_old, bias_hat)))
+        self.design = design
+        self.reset()
+        uff, ufb, _ = self.command(x_hat, bias_hat, self.governed(w_new, bias_hat))
+        k = design.Kxi
+        self.xi = -k * (old - uff - ufb) / float(k @ k)
+
+    def update(self, x_hat: np.ndarray, bias_hat: np.ndarray, w_hat: np.ndarray) -> ProductOutput:
+        """One step: the planes command from the estimated plant state, bias and cage state.
+
+        Parameters
+        ----------
+        x_hat : ndarray, shape (4,)
+            (w, q, theta, z) estimated.
+        bias_hat : ndarray, shape (2,)
+            (heave force N, pitch moment N m) estimated (zeros if not estimated).
+        w_hat : ndarray, shape (1 + 2K,)
+            The cage state ``[m, c1, s1, ...]`` at the instant the planes act.
+
+        Returns
+        -------
+        ProductOutput
+        """
+        x_hat = require_finite_array("x_hat", x_hat)
+        bias_hat = require_finite_array("bias_hat", bias_hat)
+        w_hat = require_finite_array("w_hat", w_hat)
+        d = self.design
+        if w_hat.shape != d.Q.shape:
+            raise OutOfRangeError(f"cage state of {w_hat.size} components for a design of {d.Q.size}")
+        w_hat = self.governed(w_hat, bias_hat)
+        uff, ufb, uim = self.command(x_hat, bias_hat, w_hat)
+        raw = uff + ufb + uim
+        limit = self.planes_limit_rad
+        planes = max(-limit, min(limit, raw))
+        r = float(d.Q @ w_hat)
+        e = float(x_hat[3]) - r
+        if planes == raw:
+            self.xi = d.Sim @ self.xi + d.Bim * max(-self.im_clip_m, min(self.im_clip_m, e))
+        else:
+            # Saturated: stop integrating the error, and pull back only the internal model's own push
+            # into the limit (to what room the feedforward and feedback leave, never past zero). Plain
+            # back-calculation would load the internal model with the feedback's transient excess,
+            # which it then takes its slowest mode to unwind.
+            room = planes - (uff + ufb)
+            target = min(uim, max(0.0, room)) if raw > planes else max(uim, min(0.0, room))
+            self.xi = d.Sim @ self.xi + d.L_aw * (target - uim)
+        return ProductOutput(planes, e, r, uff, ufb, uim, planes != raw)
