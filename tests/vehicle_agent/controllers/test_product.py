@@ -1,0 +1,147 @@
+"""The product's tracking law (vehicle_agent.controllers.product): its design against the plant's physics
+(the sim bridge's truth plant), its closed loop's poles over the identification range, and its bumpless
+frequency switch."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from cagetrack.errors import DesignError
+from cagetrack.vehicle import load_coefficients
+from sim_bridge.plant import LinearPlant
+from vehicle_agent.controllers.product import ProductController, ProductWeights, design_product
+from vehicle_agent.estimators.cage import CageEstimator
+from vehicle_agent.estimators.vehicle import VehicleEstimator
+
+ARIES = load_coefficients("aries")
+DT = 0.125
+#: Periods sampled over the identification range (8 to 60 s).
+PERIODS_S = tuple(float(p) for p in np.geomspace(8.0, 60.0, 9))
+
+
+def period_sets(n: int) -> list[tuple[float, ...]]:
+    """Sets of ``n`` distinct periods in 8..60 s, the first one sweeping the range."""
+    ratios = (1.0, 1.6, 0.7)[:n]
+    sets = []
+    for T in PERIODS_S:
+        ps = tuple(min(60.0, max(8.0, T * r)) for r in ratios)
+        if len({round(p, 3) for p in ps}) == n:
+            sets.append(ps)
+    return sets
+
+
+def closed_loop(design) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """The plant and internal model under the law's feedback, in the error coordinates, shape (5+2K, 5+2K)."""
+    d = design
+    cz = np.array([0.0, 0.0, 0.0, 1.0])
+    top = np.hstack([d.Ad - np.outer(d.Bd, d.Kx), -np.outer(d.Bd, d.Kxi)])
+    bottom = np.hstack([np.outer(d.Bim, cz), d.Sim])
+    return np.vstack([top, bottom])
+
+
+@pytest.mark.parametrize("nfreq", [1, 2, 3])
+def test_closed_loop_is_stable_at_every_period_of_the_identification_range(nfreq: int) -> None:
+    """For CAGE_NFREQ 1..3 frequency sets over 8..60 s, every eigenvalue of plant + internal model under the
+    law's feedback is inside the unit circle (and so is the vehicle estimator's error dynamics, below)."""
+    for periods in period_sets(nfreq):
+        d = design_product(ARIES, tuple(2 * math.pi / p for p in periods), DT)
+        radius = np.abs(np.linalg.eigvals(closed_loop(d))).max()
+        assert radius < 1.0, (periods, radius)
+        # the internal model's own eigenvalues are the cage's (on the unit circle): the loop moved them all
+        assert radius < 0.9995, (periods, radius)
+
+
+def test_vehicle_estimator_error_dynamics_are_stable() -> None:
+    """The vehicle estimator's steady error map (I - K H) A, fitted from its own responses to random readings,
+    has every eigenvalue inside the unit circle (the separation principle: the loop on estimates is stable)."""
+    est = VehicleEstimator(ARIES, DT, bias=True)
+    est.reset(3.0, 0.0, 0.0)
+    rng = np.random.default_rng(1)
+    for _ in range(3000):
+        est.predict(0.0)
+        est.update(3.0 + 0.05 * rng.standard_normal(), 0.04 * rng.standard_normal(), 0.02 * rng.standard_normal())
+        if est.steady:
+            break
+    assert est.steady
+    xs, ys = [np.r_[est.x_hat, est.bias_hat]], []
+    for _ in range(60):
+        y = rng.standard_normal(3)
+        est.predict(0.0)
+        est.update(*y)
+        ys.append(y)
+        xs.append(np.r_[est.x_hat, est.bias_hat])
+    X = np.array(xs)
+    regressors = np.hstack([X[:-1], np.array(ys)])
+    coef, *_ = np.linalg.lstsq(regressors, X[1:], rcond=None)
+    F = coef[:6].T
+    assert np.allclose(regressors @ coef, X[1:], atol=1e-9)  # the map is affine: the fit is exact
+    assert np.abs(np.linalg.eigvals(F)).max() < 1.0
+
+
+def test_feedforward_makes_the_truth_plant_follow_the_cage_exactly() -> None:
+    """Started on the reference state Pi w and driven by Gamma w + Gamma_b b alone, the sim's plant (truth =
+    design, with a 24.5 N heave bias) keeps its depth on the cage's (mean + two sinusoids) at every step."""
+    omegas = (2 * math.pi / 20.0, 2 * math.pi / 13.0)
+    d = design_product(ARIES, omegas, DT)
+    bias = np.array([24.5, 0.0])
+    plant = LinearPlant(ARIES, DT, 0.0, heave_force_bias_N=24.5)
+    w = np.array([3.0, 0.3, 0.1, -0.05, 0.08])
+    plant.x = d.Pi @ w + d.Pi_b @ bias
+    worst = 0.0
+    for _ in range(400):
+        worst = max(worst, abs(plant.depth_m - float(d.Q @ w)))
+        plant.step(float(d.Gamma @ w + d.Gamma_b @ bias))
+        w = d.Sd @ w
+    assert worst < 1e-9
+
+
+def test_repeated_frequency_is_refused() -> None:
+    """Two equal internal-model frequencies give no design: refused as a DesignError."""
+    with pytest.raises(DesignError):
+        design_product(ARIES, (0.3, 0.3), DT)
+
+
+def test_frequency_switch_is_bumpless() -> None:
+    """Switching the design from 20 s to 23 s (the cage estimator's bumpless map of the cage state) changes the
+    planes command at that instant by less than 1e-9 rad: the internal model is re-initialised to take it up."""
+    d20 = design_product(ARIES, (2 * math.pi / 20.0,), DT)
+    d23 = design_product(ARIES, (2 * math.pi / 23.0,), DT)
+    law = ProductController(d20, 0.4)
+    cage = CageEstimator((2 * math.pi / 20.0,), reading_sd_m=0.01)
+    t = 0.0
+    for k in range(400):  # a 0.3 m, 23 s cage read at 8 Hz
+        t = k * DT
+        cage.update(3.0 + 0.3 * math.sin(2 * math.pi * t / 23.0), t)
+    x, b = np.array([0.05, 0.01, -0.02, 3.1]), np.array([5.0, 1.0])
+    w_old = cage.state
+    for _ in range(20):  # give the internal model a state of its own
+        law.update(x, b, w_old)
+    before = sum(law.command(x, b, law.governed(w_old, b)))
+    cage.set_omegas((2 * math.pi / 23.0,))
+    w_new = cage.state
+    law.set_design(d23, x, b, w_old, w_new)
+    after = sum(law.command(x, b, law.governed(w_new, b)))
+    assert abs(before) > 0.01  # a command worth keeping
+    assert after == pytest.approx(before, abs=1e-9)
+
+
+def test_the_governor_scales_an_unreachable_cage_in_phase() -> None:
+    """A cage whose feedforward would need twice the planes limit is followed at the share that fits (the
+    oscillation scaled, its mean kept), so the loop stays off the limits."""
+    d = design_product(ARIES, (2 * math.pi / 12.0,), DT)
+    law = ProductController(d, 0.4, ff_max=0.9)
+    gain = float(np.hypot(d.Gamma[1], d.Gamma[2]))
+    amp = 2 * 0.4 / gain
+    w = np.array([3.0, amp, 0.0])
+    governed = law.governed(w, np.zeros(2))
+    assert governed[0] == 3.0
+    assert float(np.hypot(governed[1], governed[2])) * gain == pytest.approx(0.9 * 0.4)
+
+
+def test_weights_must_be_positive() -> None:
+    """A zero LQR weight scale is refused."""
+    with pytest.raises(ValueError):
+        ProductWeights(depth_m=0.0)
