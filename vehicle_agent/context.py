@@ -114,6 +114,8 @@ class SensorSample:
 PERIOD_RESOLUTION_S = 0.01
 #: Identified periods closer than this (relative) to a stronger one are dropped: one peak for the internal model.
 MIN_SEPARATION = 0.05
+#: Identified peaks weaker than this share of the strongest are dropped from the internal model.
+MIN_RELATIVE_AMPLITUDE = 0.5
 #: A sample whose innovation exceeds this many standard deviations (the filter's prior plus the sensor's) on
 #: any channel is not used by the vehicle estimator: one absurd reading must not corrupt its bias for good.
 INNOVATION_GATE_SIGMA = 6.0
@@ -174,7 +176,7 @@ class AtSea:
         law = None
         if self.product:
             law = ProductController(self._design(periods), self.limit_rad, params["PRD_IM_CLIP_M"],
-                                    params["PRD_FF_MAX"])
+                                    params["PRD_FF_MAX"], params["PRD_FB_CLIP_M"])
             if self.law is not None and self.law.design.Sim.shape == law.design.Sim.shape:
                 law.xi = self.law.xi.copy()
         self.law = law
@@ -273,6 +275,7 @@ class AtSea:
         est = self.ident.accepted
         # the strongest first (identify_periods' order); insignificant ones dropped, the strongest always kept
         floor = self.params["PRD_MIN_AMP_M"]
+        floor = max(floor, MIN_RELATIVE_AMPLITUDE * est.amplitudes_m[0])
         periods = tuple(float(p) for i, (p, a) in enumerate(zip(est.periods_s, est.amplitudes_m, strict=True))
                         if i == 0 or a >= floor)
         kept: list[float] = []

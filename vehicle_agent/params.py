@@ -69,8 +69,9 @@ AT_SEA_SPECS: tuple[ParamSpec, ...] = (
               integer=True),
     ParamSpec("CAGE_ID", "bool", 0, 1, 1, "identify the cage's period online (8 to 60 s) and follow it "
               "(else CAGE_PERIOD_S)", integer=True),
-    ParamSpec("CAGE_NFREQ", "-", 1, 4, 3, "frequencies of the cage's internal model (the identified spectrum's "
-              "strongest peaks)", integer=True),
+    ParamSpec("CAGE_NFREQ", "-", 1, 4, 1, "frequencies of the cage's internal model (the identified spectrum's "
+              "strongest peaks; measured on JONSWAP seas, 2 or 3 follow the sea no better than 1 and switch "
+              "more often)", integer=True),
     ParamSpec("LAT_COMP", "bool", 0, 1, 1, "predict the cage from time-stamped setpoints to the instant the "
               "planes act (else the newest setpoint, as the thesis)", integer=True),
     ParamSpec("HANDOFF_PHASE", "bool", 0, 1, 1, "start cage tracking from the cage's estimated phase "
@@ -84,10 +85,12 @@ PRODUCT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("PRD_PITCH_RAD", "rad", 0.01, 5.0, 0.2, "product law: pitch excursion the LQR weighs as acceptable"),
     ParamSpec("PRD_PLANES_RAD", "rad", 0.01, 5.0, 0.2, "product law: planes excursion from the feedforward the "
               "LQR weighs as acceptable"),
-    ParamSpec("PRD_IM_M_S", "m s", 0.01, 100.0, 3.0, "product law: internal-model state the LQR weighs as "
+    ParamSpec("PRD_IM_M_S", "m s", 0.01, 100.0, 0.5, "product law: internal-model state the LQR weighs as "
               "acceptable (smaller: the residual of a truth off the design removed faster)"),
-    ParamSpec("PRD_IM_CLIP_M", "m", 0.001, 10.0, 0.05, "product law: the internal model integrates the depth "
+    ParamSpec("PRD_IM_CLIP_M", "m", 0.001, 10.0, 0.03, "product law: the internal model integrates the depth "
               "error clipped to this (a transient's large error does not load it)"),
+    ParamSpec("PRD_FB_CLIP_M", "m", 0.005, 10.0, 0.1, "product law: the state feedback sees the depth's distance "
+              "from its reference clipped to this (a bounded approach from far, no saturated limit cycle)"),
     ParamSpec("PRD_FF_MAX", "-", 0.1, 1.0, 0.97, "product law: the cage's motion is followed in full while its "
               "feedforward needs at most this share of the planes limit; beyond, the reference is scaled down to fit"),
     ParamSpec("PRD_MIN_AMP_M", "m", 0.0, 1.0, 0.02, "identified cage frequencies with a smaller amplitude are "

@@ -13,8 +13,8 @@ Design (all from the *design* coefficients, with python-control):
   ``C Pi_b = 0``: ``u_ff = Gamma w + Gamma_b b``, the plant's inverse applied to the predicted
   cage (it leads the cage by the plant's lag) plus the bias trim;
 - internal model (the thesis's error-space idea, discrete): an integrator and one oscillator
-  per frequency, ``xi[k+1] = Sim xi + Bim e``, ``e = z - r``; it removes what the feedforward
-  leaves when the truth differs from the design;
+  per frequency, ``xi[k+1] = Sim xi + Bim e``, ``e = z - r`` on the *measured* depth; it removes
+  what the feedforward and the estimates leave when the truth differs from the design;
 - feedback ``u = u_ff - Kx (x - Pi w - Pi_b b) - Kxi xi``, ``[Kx Kxi]`` from ``ct.dlqr`` on
   the plant stacked with the internal model (in the error coordinates ``x - Pi w``);
 - anti-windup, saturated: no integration of the error, and back-calculation of the internal
@@ -296,17 +296,23 @@ class ProductController:
         ``ff_max`` of the planes limit (summed amplitudes, after the bias trim), the reference is
         that part scaled down to fit, in phase: the loop stays linear on a cage it can follow, the
         error is the excess alone, instead of a saturated limit cycle on an impossible target.
+    fb_clip_m : float
+        The state feedback sees the depth's distance from its reference clipped to +-this (the
+        outer loop of a nested saturation): far from the cage the law asks for a bounded approach,
+        not planes that bang between the limits and, on a slow large cage started from rest, fall
+        into a saturated limit cycle; within it the feedback is the linear LQR one.
     im_clip_m : float
         The internal model integrates the depth error clipped to +-this: a transient's large error
         (a handoff, a start from rest) would otherwise load it with what its slow modes take long to
         unwind; the residual it exists for (a truth off the design) is small and passes unclipped.
     """
 
-    def __init__(self, design: ProductDesign, planes_limit_rad: float = 0.4, im_clip_m: float = 0.05,
-                 ff_max: float = 0.97) -> None:
-        require_finite(planes_limit_rad=planes_limit_rad, im_clip_m=im_clip_m, ff_max=ff_max)
-        if planes_limit_rad <= 0 or im_clip_m <= 0 or not 0 < ff_max <= 1:
-            raise OutOfRangeError("planes_limit_rad and im_clip_m must be positive, ff_max in (0, 1]")
+    def __init__(self, design: ProductDesign, planes_limit_rad: float = 0.4, im_clip_m: float = 0.03,
+                 ff_max: float = 0.97, fb_clip_m: float = 0.1) -> None:
+        require_finite(planes_limit_rad=planes_limit_rad, im_clip_m=im_clip_m, ff_max=ff_max, fb_clip_m=fb_clip_m)
+        if planes_limit_rad <= 0 or im_clip_m <= 0 or fb_clip_m <= 0 or not 0 < ff_max <= 1:
+            raise OutOfRangeError("planes_limit_rad, im_clip_m and fb_clip_m must be positive, ff_max in (0, 1]")
+        self.fb_clip_m = fb_clip_m
         self.design = design
         self.planes_limit_rad = planes_limit_rad
         self.im_clip_m = im_clip_m
@@ -323,8 +329,9 @@ class ProductController:
         """(feedforward, state feedback, internal model) parts of the planes command, unsaturated."""
         d = self.design
         uff = float(d.Gamma @ w_hat + d.Gamma_b @ bias_hat)
-        xref = d.Pi @ w_hat + d.Pi_b @ bias_hat
-        ufb = -float(d.Kx @ (x_hat - xref))
+        dx = x_hat - (d.Pi @ w_hat + d.Pi_b @ bias_hat)
+        dx[3] = max(-self.fb_clip_m, min(self.fb_clip_m, float(dx[3])))
+        ufb = -float(d.Kx @ dx)
         uim = -float(d.Kxi @ self.xi)
         return uff, ufb, uim
 
@@ -366,7 +373,8 @@ class ProductController:
         k = design.Kxi
         self.xi = -k * (old - uff - ufb) / float(k @ k)
 
-    def update(self, x_hat: np.ndarray, bias_hat: np.ndarray, w_hat: np.ndarray) -> ProductOutput:
+    def update(self, x_hat: np.ndarray, bias_hat: np.ndarray, w_hat: np.ndarray,
+               depth_m: float | None = None) -> ProductOutput:
         """One step: the planes command from the estimated plant state, bias and cage state.
 
         Parameters
@@ -377,6 +385,11 @@ class ProductController:
             (heave force N, pitch moment N m) estimated (zeros if not estimated).
         w_hat : ndarray, shape (1 + 2K,)
             The cage state ``[m, c1, s1, ...]`` at the instant the planes act.
+        depth_m : float, optional
+            The measured depth: the internal model integrates ``depth_m - r`` (None: the estimate's).
+            The estimate is the design model's, and on a truth off the design it is off at the cage's
+            own frequency; only the measurement's error goes to zero with the true one. The internal
+            model's narrow band filters the measurement's noise.
 
         Returns
         -------
@@ -395,8 +408,11 @@ class ProductController:
         planes = max(-limit, min(limit, raw))
         r = float(d.Q @ w_hat)
         e = float(x_hat[3]) - r
+        if depth_m is not None:
+            require_finite(depth_m=depth_m)
+        e_im = e if depth_m is None else depth_m - r
         if planes == raw:
-            self.xi = d.Sim @ self.xi + d.Bim * max(-self.im_clip_m, min(self.im_clip_m, e))
+            self.xi = d.Sim @ self.xi + d.Bim * max(-self.im_clip_m, min(self.im_clip_m, e_im))
         else:
             # Saturated: stop integrating the error, and pull back only the internal model's own push
             # into the limit (to what room the feedforward and feedback leave, never past zero). Plain

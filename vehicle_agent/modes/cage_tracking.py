@@ -79,7 +79,7 @@ def product_step(ctx: VehicleContext) -> StepOutput:
         assert latest is not None
         w = np.zeros(a.law.design.Q.size)
         w[0] = latest.depth_m
-    out = a.law.update(x, b, w)
+    out = a.law.update(x, b, w, s.depth_m if ctx.sensors_trusted else None)
     xi = a.law.xi
     return StepOutput(planes_rad=out.planes_rad, command_m=out.reference_m, error_m=out.error_m,
                       ucomp_rad=out.uim_rad, ufb_rad=out.uff_rad + out.ufb_rad, xcom1=float(xi[0]),
