@@ -19,6 +19,10 @@ Connection strings
     listening peer routes between its clients (sim bridge <-> vehicle included). Multicast
     scouting is off: only the explicit endpoints are used. For multi-host use, start a Zenoh router
     (``docs/zenoh-router.json5``) and give every process ``zenoh:tcp/ROUTER:7447``.
+    TLS endpoints (``zenoh:tls/ROUTER:7447``) need the process's certificates, named by the
+    environment variable ``CAGETRACK_ZENOH_CERTS`` (:mod:`cagetrack.certs`): the session then
+    presents its role's certificate (mutual authentication), which the router's access
+    control matches (``docs/zenoh-router-tls.json5``, ``docs/security.md``).
 
 Frames travel as the bytes of one or more whole MAVLink frames per datagram or per Zenoh
 sample. Zenoh key expressions are per vehicle system id (:func:`key`)::
@@ -39,10 +43,17 @@ memory nor starve another. Frames that do not parse are counted per link and kin
 (:data:`BAD_KINDS`) and dropped in the reader thread: they never reach a node's loop, never
 stop a link, and cost a header check and at most one CRC each (a datagram's bytes before the
 first MAVLink start byte are skipped in one ``bytes.find``, not byte by byte in Python).
+
+Signing (:meth:`Link.enable_signing`, :mod:`cagetrack.signing`): a link signs every frame it
+sends as its own link id, and a received frame whose CRC is good must then pass the verify-first
+check; the refused (unsigned, bad signature, replay, MAVLink 1) are counted per kind like the
+frames that do not parse, in the reader thread, and never queued. SETUP_SIGNING, whose bytes are
+the key, is never written to the ``.tlog`` nor passed to ``on_send``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import socket
@@ -57,6 +68,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from cagetrack.errors import CagetrackError
 from cagetrack.messages import new_mav
+from cagetrack.signing import REFUSAL_KINDS, SigningState, is_setup_signing
 
 log = logging.getLogger("cagetrack.link")
 
@@ -66,6 +78,8 @@ DIRECTIONS = ("sim2veh", "veh2sim", "veh2gcs", "gcs2veh", "cage2gcs", "unused", 
 UDP_OFFSETS = {"ground": 0, "cage": 1, "hil": 10, "control": 12}
 DEFAULT_UDP = "udp:127.0.0.1:14550"
 DEFAULT_ZENOH = "zenoh:tcp/127.0.0.1:7447"
+#: Per node: the role whose certificate its Zenoh session presents (the router's ACL subject).
+NODE_ROLES = {"sim": "sim", "sim-control": "sim", "agent": "vehicle", "gcs": "gcs", "injector": "injector"}
 
 
 def key(sysid: int, direction: str) -> str:
@@ -160,11 +174,14 @@ class Inbox:
 
 
 #: Kinds of frames that do not parse, as counted per link (:attr:`Link.bad_by_kind`).
-BAD_KINDS = ("bad_prefix", "bad_crc", "truncated", "unknown_id", "malformed")
+#: With signing on (:mod:`cagetrack.signing`), frames refused by the signature check count here too.
+BAD_KINDS = ("bad_prefix", "bad_crc", "truncated", "unknown_id", "malformed", *REFUSAL_KINDS)
 #: A short label per kind, for log lines and texts.
 BAD_KIND_LABELS = {"bad_prefix": "bad prefix (no MAVLink start byte)", "bad_crc": "bad CRC",
                    "truncated": "truncated frame", "unknown_id": "unknown message id",
-                   "malformed": "malformed frame"}
+                   "malformed": "malformed frame", "unsigned": "unsigned (signing on)",
+                   "bad_signature": "bad signature", "replay": "replayed or old signed frame",
+                   "mavlink1": "MAVLink 1 (signing on)"}
 _V1, _V2 = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
 _V1_BYTE, _V2_BYTE = bytes([_V1]), bytes([_V2])
 
@@ -189,6 +206,10 @@ class Link:
         ``bad_frames`` per kind (:data:`BAD_KINDS`); ``bad_bytes`` their bytes.
     last_bad : dict of str to str
         The latest reason per kind (for the node's rate-limited report).
+    signing : SigningState or None
+        With signing on (:meth:`enable_signing`): every frame sent is signed as this link's
+        link id, and every frame received must pass :meth:`SigningState.check` (verify first)
+        before it is queued; refusals count per kind like frames that do not parse.
     """
 
     def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int) -> None:
@@ -206,8 +227,25 @@ class Link:
         self.tlog: Any = None  # optional gcs.recordings.tlog.TlogWriter (write_frame): every frame in and out
         self.on_send: Any = None  # optional callable(msg): every frame sent (the ground station's dashboard)
         self.impair: Any = None  # optional cagetrack.impair.Impairment: link faults on every datagram, both ways
+        self.signing: SigningState | None = None
+        #: optional callable(msg) -> bool: udpin takes a datagram's sender as its peer only if one of its frames
+        #: passes (the node's "who may send" rule: a stranger's valid frames must not redirect the replies)
+        self.peer_filter: Any = None
         self._lock = threading.Lock()
         self._rx_lock = threading.Lock()
+
+    def enable_signing(self, state: SigningState, link_id: int) -> None:
+        """Sign every frame sent as ``link_id`` and refuse received frames that do not verify."""
+        with self._lock:
+            state.configure_tx(self.tx, link_id)
+            self.signing = state
+
+    def disable_signing(self) -> None:
+        """Back to unsigned frames, every frame taken."""
+        with self._lock:
+            if self.signing is not None:
+                self.signing.release_tx(self.tx)
+            self.signing = None
 
     # pymavlink file protocol
     def write(self, buf: bytes) -> None:
@@ -221,9 +259,10 @@ class Link:
         with self._lock:
             self.tx.send(msg)
             self.tx_frames += 1
-            if self.tlog is not None:
+            secret = is_setup_signing(msg)  # its bytes carry the key: never recorded
+            if self.tlog is not None and not secret:
                 self.tlog.write_frame(msg.get_msgbuf())
-        if self.on_send is not None:
+        if self.on_send is not None and not secret:
             self.on_send(msg)
 
     def send_all(self, msgs: list[Any]) -> None:
@@ -244,7 +283,7 @@ class Link:
         with self._rx_lock:
             return self._deliver_locked(data)
 
-    def _on_valid(self) -> None:
+    def _on_valid(self, msgs: list[Any]) -> None:
         """Called before the frames of a datagram with at least one valid frame are queued."""
 
     def _bad(self, kind: str, nbytes: int, reason: str) -> None:
@@ -300,6 +339,10 @@ class Link:
             if isinstance(m, mavlink.MAVLink_unknown):
                 self._bad("unknown_id", length, f"unknown message id {m.get_type()[8:]}")
                 continue
+            signing = self.signing
+            if signing is not None and (refusal := signing.check(frame)) is not None:
+                self._bad(refusal[0], length, refusal[1])
+                continue
             out.append(m)
         return out
 
@@ -307,11 +350,11 @@ class Link:
         msgs = self._frames(data)
         if not msgs:
             return 0
-        self._on_valid()
+        self._on_valid(msgs)
         now = time.time()
         for m in msgs:
             self.rx_frames += 1
-            if self.tlog is not None:
+            if self.tlog is not None and not is_setup_signing(m):
                 self.tlog.write_frame(m.get_msgbuf())
             self.inbox.put(Received(self.name, m, now))
         return len(msgs)
@@ -327,8 +370,9 @@ class UdpLink(Link):
     PEER_HOLD_S = 2.0
 
     def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int, mode: str, host: str,
-                 port: int) -> None:
+                 port: int, peer_filter: Any = None) -> None:
         super().__init__(name, inbox, sysid, compid)
+        self.peer_filter = peer_filter  # before the reader starts: the first datagram may be a stranger's
         self.mode = mode
         self._peer_heard = -float("inf")
         self._connected = False  # udpin: the socket is connected to its live peer (see the module docstring)
@@ -364,10 +408,13 @@ class UdpLink(Link):
             self._addr = addr
             self._deliver(data)
 
-    def _on_valid(self) -> None:
+    def _on_valid(self, msgs: list[Any]) -> None:
         # Answer whoever sent the last *valid* frame: garbage must not steal the link, nor may a
-        # second sender while the peer is alive (a restarted peer, on a new port, is taken after the hold).
+        # second sender while the peer is alive (a restarted peer, on a new port, is taken after the hold),
+        # nor a sender whose frames the node would refuse (peer_filter: not the system it expects).
         if self.mode == "udpin":
+            if self.peer_filter is not None and not any(self.peer_filter(m) for m in msgs):
+                return
             now = time.monotonic()
             if self._addr != self.peer and now - self._peer_heard > self.PEER_HOLD_S:
                 self.peer = self._addr
@@ -404,12 +451,36 @@ class UdpLink(Link):
         self.sock.close()
 
 
+def zenoh_tls(conf: Any, role: str, endpoints: Sequence[str]) -> bool:
+    """Put ``role``'s TLS settings (from ``CAGETRACK_ZENOH_CERTS``) into a zenoh config.
+
+    Returns whether TLS was configured.
+
+    Raises
+    ------
+    CagetrackError
+        A ``tls/`` or ``quic/`` endpoint without certificates, or certificates not found.
+    """
+    from cagetrack.certs import CERTS_ENV, certs_from_env
+
+    settings = certs_from_env(role) if role else None
+    if settings is None:
+        secure = [e for e in endpoints if e.startswith(("tls/", "quic/"))]
+        if secure:
+            raise CagetrackError(f"{secure[0]} needs certificates: set {CERTS_ENV} to this process's folder "
+                                 f"(made by: cagetrack certs DIR)")
+        return False
+    for k, v in settings.items():
+        conf.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
+    return True
+
+
 class ZenohSession:
     """One Zenoh peer session per process, shared by its links."""
 
-    _cache: dict[tuple[tuple[str, ...], bool], ZenohSession] = {}
+    _cache: dict[tuple[tuple[str, ...], bool, str], ZenohSession] = {}
 
-    def __init__(self, endpoints: tuple[str, ...], listen: bool) -> None:
+    def __init__(self, endpoints: tuple[str, ...], listen: bool, role: str = "") -> None:
         import zenoh
 
         conf = zenoh.Config()
@@ -422,6 +493,7 @@ class ZenohSession:
             conf.insert_json5("mode", '"client"')
             conf.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
         conf.insert_json5("scouting/multicast/enabled", "false")
+        zenoh_tls(conf, role, endpoints)
         try:
             self.session = zenoh.open(conf)
         except Exception as exc:
@@ -429,11 +501,11 @@ class ZenohSession:
         self.users = 0
 
     @classmethod
-    def get(cls, endpoints: tuple[str, ...], listen: bool) -> ZenohSession:
-        """The process's session for these endpoints (opened on first use)."""
-        k = (endpoints, listen)
+    def get(cls, endpoints: tuple[str, ...], listen: bool, role: str = "") -> ZenohSession:
+        """The process's session for these endpoints and certificate role (opened on first use)."""
+        k = (endpoints, listen, role)
         if k not in cls._cache:
-            cls._cache[k] = ZenohSession(endpoints, listen)
+            cls._cache[k] = ZenohSession(endpoints, listen, role)
         s = cls._cache[k]
         s.users += 1
         return s
@@ -455,11 +527,13 @@ class ZenohLink(Link):
     """Publishes frames on ``pub_key``, receives from ``sub_key``."""
 
     def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int, endpoints: tuple[str, ...],
-                 listen: bool, pub_key: str, sub_key: str) -> None:
+                 listen: bool, pub_key: str, sub_key: str, role: str = "") -> None:
         super().__init__(name, inbox, sysid, compid)
-        self.zs = ZenohSession.get(endpoints, listen)
+        self.zs = ZenohSession.get(endpoints, listen, role)
         self.pub = self.zs.session.declare_publisher(pub_key)
-        self.sub = self.zs.session.declare_subscriber(sub_key, self._on_sample)
+        # a one-way link's other side ("unused") is not declared: a router's ACL would refuse it
+        self.sub = (None if sub_key.endswith("/unused") else
+                    self.zs.session.declare_subscriber(sub_key, self._on_sample))
         self.pub_key, self.sub_key = pub_key, sub_key
 
     def _on_sample(self, sample: Any) -> None:
@@ -473,7 +547,8 @@ class ZenohLink(Link):
 
     def close(self) -> None:
         try:
-            self.sub.undeclare()
+            if self.sub is not None:
+                self.sub.undeclare()
             self.pub.undeclare()
         except Exception as exc:
             log.debug("%s: undeclare: %s", self.name, exc)
@@ -491,6 +566,7 @@ class LinkSpec:
     listen: bool = False
     pub_key: str = ""
     sub_key: str = ""
+    role: str = ""  # zenoh: whose certificate the session presents (NODE_ROLES)
 
 
 def parse(conn: str, pub_key: str = "", sub_key: str = "", listen_default: bool = False) -> LinkSpec:
@@ -521,11 +597,14 @@ def parse(conn: str, pub_key: str = "", sub_key: str = "", listen_default: bool 
     raise CagetrackError(f"unknown transport in {conn!r}: use udpin:, udpout:, udp: or zenoh:")
 
 
-def open_link(name: str, spec: LinkSpec, inbox: Inbox, sysid: int, compid: int) -> Link:
-    """Open the link a spec describes."""
+def open_link(name: str, spec: LinkSpec, inbox: Inbox, sysid: int, compid: int, peer_filter: Any = None) -> Link:
+    """Open the link a spec describes (``peer_filter``: :attr:`Link.peer_filter`, set before any frame is read)."""
     if spec.kind == "zenoh":
-        return ZenohLink(name, inbox, sysid, compid, spec.endpoints, spec.listen, spec.pub_key, spec.sub_key)
-    return UdpLink(name, inbox, sysid, compid, spec.kind, spec.host, spec.port)
+        link: Link = ZenohLink(name, inbox, sysid, compid, spec.endpoints, spec.listen, spec.pub_key, spec.sub_key,
+                               spec.role)
+        link.peer_filter = peer_filter
+        return link
+    return UdpLink(name, inbox, sysid, compid, spec.kind, spec.host, spec.port, peer_filter)
 
 
 #: Per node: link name -> (UDP mode, pub direction, sub direction); the UDP side that binds is
@@ -564,22 +643,25 @@ def plan_links(node: str, transport: str, sysid: int = 1, overrides: dict[str, s
             conn = f"{udp_mode}:{base.host}:{base.port + UDP_OFFSETS[name]}"
         elif conn is None:
             conn = transport
-        out[name] = parse(conn, key(sysid, pub_dir), key(sysid, sub_dir), listen_default=(node == "gcs"))
+        spec = parse(conn, key(sysid, pub_dir), key(sysid, sub_dir), listen_default=(node == "gcs"))
+        out[name] = dataclasses.replace(spec, role=NODE_ROLES[node]) if spec.kind == "zenoh" else spec
     return out
 
 
 def open_links(node: str, transport: str, inbox: Inbox, identity: dict[str, tuple[int, int]],
-               vehicle_sysid: int = 1, overrides: dict[str, str] | None = None) -> dict[str, Link]:
+               vehicle_sysid: int = 1, overrides: dict[str, str] | None = None,
+               peer_filters: dict[str, Any] | None = None) -> dict[str, Link]:
     """Open every link of a node (closing those already open if one fails).
 
     ``identity`` maps each link name to the (system id, component id) its frames carry;
-    ``vehicle_sysid`` picks the Zenoh key expressions.
+    ``vehicle_sysid`` picks the Zenoh key expressions; ``peer_filters`` (per link name) the senders a
+    udpin link may take as its peer (:attr:`Link.peer_filter`).
     """
     links: dict[str, Link] = {}
     try:
         for name, spec in plan_links(node, transport, vehicle_sysid, overrides).items():
             sysid, compid = identity[name]
-            links[name] = open_link(name, spec, inbox, sysid, compid)
+            links[name] = open_link(name, spec, inbox, sysid, compid, (peer_filters or {}).get(name))
     except Exception:
         for link in links.values():
             link.close()
@@ -587,25 +669,44 @@ def open_links(node: str, transport: str, inbox: Inbox, identity: dict[str, tupl
     return links
 
 
-def run_router(listen: tuple[str, ...] = (), config_path: str | None = None, stop: Any = None) -> None:
+def run_router(listen: tuple[str, ...] = (), config_path: str | None = None, stop: Any = None,
+               security_log: bool = True) -> None:
     """A Zenoh router in this process (for several hosts; zenohd does the same job).
 
-    ``config_path``: a JSON5 Zenoh config (e.g. ``docs/zenoh-router.json5``); ``listen``
-    replaces its listen endpoints. Runs until ``stop`` (a :class:`cagetrack.node.StopFlag`).
+    ``config_path``: a JSON5 Zenoh config (e.g. ``docs/zenoh-router.json5``, or
+    ``docs/zenoh-router-tls.json5`` for TLS and access control); ``listen`` replaces its
+    listen endpoints. With ``CAGETRACK_ZENOH_CERTS`` set, the router's TLS files are those of
+    the role ``router`` there (replacing the config's paths). With TLS or access control on,
+    refused TLS connections and the messages the ACL denies are logged (rate-limited:
+    :func:`cagetrack.zenoh_router.log_security_events`) unless ``security_log`` is False
+    (zenoh traces every ACL decision; reading them costs the router). Runs until ``stop`` (a
+    :class:`cagetrack.node.StopFlag`).
     """
     import zenoh
 
-    conf = zenoh.Config.from_file(config_path) if config_path else zenoh.Config()
+    try:
+        conf = zenoh.Config.from_file(config_path) if config_path else zenoh.Config()
+    except Exception as exc:
+        raise CagetrackError(f"bad zenoh config {config_path}: {exc}") from exc
     conf.insert_json5("mode", '"router"')
     if listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(listen)))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    endpoints = [str(e) for e in json.loads(conf.get_json("listen/endpoints") or "[]")
+                 if isinstance(e, str)] if not listen else list(listen)
+    tls = zenoh_tls(conf, "router", endpoints) or any(e.startswith("tls/") for e in endpoints)
+    acl = bool(json.loads(conf.get_json("access_control/enabled") or "false"))
+    if (tls or acl) and security_log:
+        from cagetrack.zenoh_router import log_security_events
+
+        log_security_events()
     try:
         session = zenoh.open(conf)
     except Exception as exc:
         raise CagetrackError(f"zenoh router cannot listen on {', '.join(listen) or config_path}: {exc}") from exc
     # On stdout too: scripts and health checks read the router's id from this line.
-    print(f"zenoh router {session.info.zid()} listening on {', '.join(listen) or 'the config endpoints'}",
+    print(f"zenoh router {session.info.zid()} listening on {', '.join(endpoints) or 'the config endpoints'}"
+          f"{' (TLS, mutual authentication)' if tls else ''}{' (access control on)' if acl else ''}",
           flush=True)
     try:
         while stop is None or not stop:

@@ -5,7 +5,7 @@ Boundary (all frames through :mod:`cagetrack.messages`):
 - ``hil`` link (sim bridge or hardware driver): HIL_STATE_QUATERNION +
   VISION_SPEED_ESTIMATE + HIL_SENSOR in,
   HIL_ACTUATOR_CONTROLS out (time_usec echoed), HEARTBEAT.
-- ``ground`` link (ground station): SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG
+- ``ground`` link (ground station): SET_POSITION_TARGET_LOCAL_NED, COMMAND_LONG or COMMAND_INT
   (MAV_CMD_DO_SET_MODE, MAV_CMD_MISSION_START, MAV_CMD_DO_SET_MISSION_CURRENT), SET_MODE, PARAM_*,
   MISSION_* (MISSION_SET_CURRENT too), FILE_TRANSFER_PROTOCOL in; HEARTBEAT,
   telemetry, STATUSTEXT, COMMAND_ACK, PARAM_VALUE, PARAM_ERROR, MISSION_*, FTP NAK out. Replies
@@ -30,12 +30,26 @@ Time: the sensor stamps pass :class:`vehicle_agent.clock.StampGuard` (a stamp fr
 or the far past is refused, reported once, and never moves the vehicle's time; a re-base needs
 FS_TIME_REBASE_N stamps that agree).
 
+Who may send what (the table in ``docs/protocol.md``): on the ground link only the ground station
+(SYSID_MYGCS, and SYSID_MYGCS_COMP unless 0) is obeyed; on the HIL link only this system's sensor driver
+(HIL_COMPID). Anyone else's frame is refused before its handler runs: a command gets COMMAND_ACK DENIED
+(SET_MODE too), a mission frame MISSION_ACK DENIED, a parameter request PARAM_ERROR PERMISSION_DENIED, all
+addressed to the sender; anything else nothing. Refusals are counted per link and kind and said at most once a
+second per kind. A mission upload is bound to its uploader's system and component and to its mission_type.
+A setpoint's ``time_boot_ms`` is read on the vehicle's timeline (unwrapped near the vehicle's time) and refused
+beyond SP_AHEAD_S ahead of it, so that one frame cannot hold the cage target.
+
 Bad and hostile frames cost little: the links drop frames that do not parse (counted per
 link and kind) before they reach the loop; each link has its own bounded queue and the loop
 takes the sensor link's frames first, so no flood on the ground link delays a control step;
 every text the network can cause (refusals, bad-frame reports, texts said while handling a
 ground frame) goes out at most once a second per kind, saying how many were suppressed; the
 counts go to the ground in SYS_STATUS at 1 Hz (:func:`cagetrack.messages.sys_status_msg`).
+
+Signing (:mod:`cagetrack.signing`, ``docs/security.md``): with a key (``--signing-key`` at start, kept
+in ``--state-dir``, or set by the ground station's SETUP_SIGNING) every link signs what it sends, as
+its own link id, and refuses frames that are unsigned, do not verify, are replays or MAVLink 1; the
+key and the timestamps are kept in the state directory (saved every 10 s and at exit).
 
 Dead peer: the agent exits on its own when the HIL link has been silent for
 ``peer_timeout_s`` after the first sensor step (or ``startup_timeout_s`` before it). A
@@ -56,14 +70,15 @@ from pymavlink import mavftp_op
 from pymavlink.dialects.v20.common import MAVLink_message
 
 from cagetrack import messages as mm
-from cagetrack.errors import CagetrackError, ModeChangeRefused
+from cagetrack import signing as sg
+from cagetrack.errors import CagetrackError, ModeChangeRefused, OutOfRangeError
 from cagetrack.link import Inbox, Link
 from cagetrack.mission import MissionItem
 from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
 from cagetrack.ratelimit import BadFrameMonitor, KindLimiter, more_since
 from vehicle_agent.cage_target import CageSetpoint
-from vehicle_agent.clock import Stamp, StampGuard
+from vehicle_agent.clock import Stamp, StampGuard, unwrap_ms
 from vehicle_agent.context import SensorSample
 from vehicle_agent.core import StepResult, VehicleCore
 from vehicle_agent.failsafe import GroundLinkRule, SensorLinkRule
@@ -88,6 +103,19 @@ def _item_number(value: float, what: str) -> int:
     return int(value)
 class WrongTarget(CagetrackError):
     """A frame addressed to another system."""
+
+
+#: Ground-link frames a stranger is answered with COMMAND_ACK DENIED (the command it names; SET_MODE: DO_SET_MODE,
+#: as its acceptance is acknowledged), MISSION_ACK DENIED (its mission_type), PARAM_ERROR PERMISSION_DENIED.
+DENY_COMMAND = ("COMMAND_LONG", "COMMAND_INT", "SET_MODE")
+DENY_MISSION = ("MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_CLEAR_ALL", "MISSION_REQUEST_LIST",
+                "MISSION_REQUEST", "MISSION_REQUEST_INT")
+DENY_PARAM = ("PARAM_SET", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST")
+
+
+def from_sensor_driver(core: VehicleCore, sysid: int, msg: MAVLink_message) -> bool:
+    """Whether ``msg`` comes from the vehicle ``sysid``'s sensor driver (component HIL_COMPID of ``core``)."""
+    return (msg.get_srcSystem(), msg.get_srcComponent()) == (sysid, int(core.ctx.params["HIL_COMPID"]))
 
 
 #: Link priority of the agent's inbox: sensor steps before anything from the ground.
@@ -126,6 +154,10 @@ class AgentNode:
         The planes sent to the actuator and reported in telemetry are that sum.
     onboard_log : OnboardLog, optional
         The vehicle's own log: every step's sensor readings and the planes sent.
+    signing : SigningState, optional
+        Signing on from the start (a provisioned key, or the state directory's).
+    state_dir : Path, optional
+        Where a key set up by SETUP_SIGNING and the signing timestamps are kept.
     """
 
     MISSION_TIMEOUT_S = 1.0
@@ -141,8 +173,13 @@ class AgentNode:
                  start_mode: Mode | None = None, sysid: int = mm.VEHICLE_SYSID,
                  setpoint_wait_s: float = 2.0, peer_timeout_s: float = 10.0,
                  startup_timeout_s: float = 60.0, telemetry_hz: float = 8.0,
-                 program: ScenarioProgram | None = None, onboard_log: OnboardLog | None = None) -> None:
+                 program: ScenarioProgram | None = None, onboard_log: OnboardLog | None = None,
+                 signing: sg.SigningState | None = None, state_dir: Path | None = None) -> None:
         self.links = links
+        self.state_dir = state_dir
+        self.signing: sg.SigningState | None = None
+        if signing is not None:
+            self._sign_with(signing)
         self.onboard_log = onboard_log
         self.inbox = inbox
         self.core = core
@@ -185,6 +222,8 @@ class AgentNode:
         self.limiter = KindLimiter(1.0, burst=self.TEXT_BURST)
         self.bad_frames = BadFrameMonitor(links, inbox)
         self.refused_by_kind: dict[str, int] = {}  # kinds from limiter.key: bounded
+        self.setpoints_early = 0  # setpoints before any sensor step (no vehicle time to judge them by): dropped
+        links["hil"].peer_filter = self.from_hil  # a stranger's frames must not become the HIL link's peer
         self._handling: str | None = None  # type of the ground frame being handled (the kind of its texts)
         self._status = Every(1.0)
         self._poll_bad = Every(0.1)
@@ -218,6 +257,51 @@ class AgentNode:
         sysid, compid = self._requester
         self.links["ground"].send(mav.MAVLink_command_ack_message(command, result, 0, 0, sysid, compid))
 
+    # --- who may send what ------------------------------------------------------------------
+
+    def gcs_id(self) -> tuple[int, int]:
+        """(SYSID_MYGCS, SYSID_MYGCS_COMP): the ground station obeyed (component 0: any of its components)."""
+        p = self.core.ctx.params
+        return int(p["SYSID_MYGCS"]), int(p["SYSID_MYGCS_COMP"])
+
+    def from_gcs(self, msg: MAVLink_message) -> bool:
+        """Whether ``msg`` comes from the configured ground station."""
+        sysid, compid = self.gcs_id()
+        return msg.get_srcSystem() == sysid and compid in (0, msg.get_srcComponent())
+
+    def from_hil(self, msg: MAVLink_message) -> bool:
+        """Whether ``msg`` comes from this vehicle's sensor driver (its system, component HIL_COMPID)."""
+        return from_sensor_driver(self.core, self.sysid, msg)
+
+    def _foreign(self, link: str, msg: MAVLink_message) -> None:
+        """A frame from a sender not allowed on ``link``: refused, answered where the protocol asks, counted, said
+        at most once a second per link and kind; its handler never runs."""
+        kind = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        self.refused += 1
+        key = self.limiter.key(f"sender {link} {kind}")
+        self.refused_by_kind[key] = self.refused_by_kind.get(key, 0) + 1
+        target = getattr(msg, "target_system", 0)
+        if link == "ground" and target in (0, self.sysid):  # (one for another vehicle is not ours to answer)
+            ground = self.links["ground"]
+            if kind in DENY_COMMAND:
+                command = mav.MAV_CMD_DO_SET_MODE if kind == "SET_MODE" else msg.command
+                ground.send(mav.MAVLink_command_ack_message(command, mav.MAV_RESULT_DENIED, 0, 0, *src))
+            elif kind in DENY_MISSION:
+                ground.send(mav.MAVLink_mission_ack_message(*src, mav.MAV_MISSION_DENIED,
+                                                            getattr(msg, "mission_type", 0)))
+            elif kind in DENY_PARAM:
+                name = mm.param_id(msg).encode() if hasattr(msg, "param_id") else b""
+                ground.send(mav.MAVLink_param_error_message(*src, name, getattr(msg, "param_index", -1),
+                                                            mav.MAV_PARAM_ERROR_PERMISSION_DENIED))
+        if link == "ground":
+            sysid, compid = self.gcs_id()
+            who = f"the ground station (SYSID_MYGCS {sysid}" + (f", SYSID_MYGCS_COMP {compid})" if compid else ")")
+        else:
+            who = f"the sensor driver (system {self.sysid}, HIL_COMPID {int(self.core.ctx.params['HIL_COMPID'])})"
+        self.say(f"refused {kind} from system {src[0]} component {src[1]} on the {link} link: not {who}",
+                 "warning", kind=key)
+
     # --- the loop -----------------------------------------------------------------------
 
     def run(self, stop: StopFlag) -> int:
@@ -243,6 +327,8 @@ class AgentNode:
                 return 3
         log.info("stopping (%s) after %d steps", stop.reason, self.steps)
         log.info("frames dropped: %s", self.drop_summary())
+        if self.signing is not None:
+            self.signing.save()
         return 0
 
     # --- bad and refused frames: counted, said at most once a second per kind ---------------
@@ -288,6 +374,8 @@ class AgentNode:
     def periodic(self) -> None:
         """Heartbeats, lockstep setpoint timeout, mission upload retries, ground loss."""
         now = time.monotonic()
+        if self.signing is not None:
+            self.signing.tick(now)
         if self._heartbeat.due(now):
             hb = mm.heartbeat_vehicle(self.core.mode)
             self.links["ground"].send(hb)
@@ -365,9 +453,18 @@ class AgentNode:
         if mm.is_bad(msg):  # the links drop and count these (Link.bad_by_kind); never queued
             return
         if link == "hil":
+            if not self.from_hil(msg):  # (nor may it keep the dead-peer exit quiet)
+                self._foreign(link, msg)
+                return
             self.last_hil_wall = time.monotonic()
             if kind in mm.HIL_STEP_MESSAGES:
                 self.on_hil(msg)
+            return
+        if not self.from_gcs(msg):
+            # another vehicle's heartbeat on a shared network is nobody's business; a second ground station's, or
+            # any frame asking something of this vehicle, is refused (a GCS heartbeat would keep the failsafe quiet)
+            if not (kind == "HEARTBEAT" and msg.type != mav.MAV_TYPE_GCS):
+                self._foreign(link, msg)
             return
         if kind == "HEARTBEAT":
             # a ground station's (MAV_TYPE_GCS): another vehicle's on a shared network must not keep the failsafe quiet
@@ -459,13 +556,27 @@ class AgentNode:
 
     def on_set_position_target_local_ned(self, msg: MAVLink_message) -> None:
         sp = mm.decode_setpoint(msg)
-        cage_sp = CageSetpoint(sp.depth_m, sp.rate_m_s, sp.stamp_s)
         self.core.ctx.check_depth(sp.depth_m, "cage setpoint depth")  # OutOfRangeError -> refused
+        # the stamp on the vehicle's timeline (time_boot_ms wraps at 2^32 ms): refused from beyond SP_AHEAD_S ahead
+        # of the vehicle's time or from before it began, so no one frame holds the target
+        now_s = self.vehicle_time_s(time.monotonic())
+        stamp_s = unwrap_ms(msg.time_boot_ms, now_s)
+        ahead_s = stamp_s - now_s
+        if self.last_sample is None and ahead_s > self.core.ctx.params["SP_AHEAD_S"]:
+            self.setpoints_early += 1  # no sensor step yet (lockstep's t = 0 aside): nothing to judge it by
+            log.debug("setpoint stamped t = %.3f s before any sensor step: dropped", stamp_s)
+            return
+        if ahead_s > self.core.ctx.params["SP_AHEAD_S"]:
+            raise OutOfRangeError(f"cage setpoint stamped t = {stamp_s:.3f} s, {ahead_s:.3f} s ahead of the vehicle's "
+                                  f"time (SP_AHEAD_S {self.core.ctx.params['SP_AHEAD_S']:g} s)")
+        if stamp_s < 0:
+            raise OutOfRangeError(f"cage setpoint stamped {-stamp_s:.3f} s before the vehicle's time began")
+        cage_sp = CageSetpoint(sp.depth_m, sp.rate_m_s, stamp_s)
         if self.lockstep:
             if not self.setpoint_source_ok:
                 self.setpoint_source_ok = True
-                log.info("setpoints again (t = %.3f s): lockstep on the setpoint path", sp.stamp_s)
-            key = mm.ms(sp.stamp_s)
+                log.info("setpoints again (t = %.3f s): lockstep on the setpoint path", stamp_s)
+            key = mm.ms(stamp_s)
             if key * 1000 > self.last_t_us:
                 self.setpoints.pop(key, None)
                 self.setpoints[key] = cage_sp
@@ -473,7 +584,7 @@ class AgentNode:
                     del self.setpoints[next(iter(self.setpoints))]
             self.try_step()
         else:
-            self.core.push_setpoint(cage_sp)
+            self.core.push_setpoint(cage_sp, now_s)
 
     def try_step(self) -> None:
         """Lockstep: take the oldest pending sensor step once its setpoint is here (or late).
@@ -581,7 +692,7 @@ class AgentNode:
         try:
             first = 0 if math.isnan(first_item) else _item_number(first_item, "first item")
             last = None if math.isnan(last_item) or last_item in (0, -1) else _item_number(last_item, "last item")
-            self.core.start_mission(first, last, "ground station MISSION_START")
+            self.core.start_mission(first, last, f"{self._credit()} MISSION_START")
         except CagetrackError as exc:
             self.core.ctx.events.clear()  # the refusal event: the ACK's STATUSTEXT carries it
             self.ack(cmd, mav.MAV_RESULT_DENIED, f"MISSION_START refused: {exc}")
@@ -615,7 +726,7 @@ class AgentNode:
 
     def on_command_long(self, msg: MAVLink_message) -> None:
         if msg.command == mav.MAV_CMD_DO_SET_MODE:
-            self._set_mode(msg.param2, "ground station DO_SET_MODE")
+            self._set_mode(msg.param2, f"{self._credit()} DO_SET_MODE")
             return
         if msg.command == mav.MAV_CMD_MISSION_START:
             self._mission_start(msg.param1, msg.param2)
@@ -632,6 +743,12 @@ class AgentNode:
             text = f"command {msg.command} not supported"
         self.ack(msg.command, mav.MAV_RESULT_UNSUPPORTED, text)
 
+    on_command_int = on_command_long  # (QGroundControl's form: the same command and params this vehicle reads)
+
+    def _credit(self) -> str:
+        """Who a text credits with an accepted command: the ground station, by the ids it really sent from."""
+        return f"ground station {self._requester[0]}/{self._requester[1]}"
+
     def on_file_transfer_protocol(self, msg: MAVLink_message) -> None:
         """MAVLink FTP: no file system here; every request gets a NAK so the client falls back at once.
 
@@ -647,8 +764,54 @@ class AgentNode:
         sysid, compid = self._requester
         self.links["ground"].send(mav.MAVLink_file_transfer_protocol_message(0, sysid, compid, payload))
 
+    # --- signing ---------------------------------------------------------------------------
+
+    def _sign_with(self, state: sg.SigningState) -> None:
+        self.signing = state
+        for name, link in self.links.items():
+            link.enable_signing(state, sg.LINK_IDS[name])
+
+    def on_setup_signing(self, msg: MAVLink_message) -> None:
+        """SETUP_SIGNING from the ground link: the key every link signs and verifies with from now on.
+
+        With signing on, this frame itself had to verify with the current key (the links check
+        every frame), so only a key holder changes or removes the key. A key and timestamp of
+        all zeros switches signing off. The key is never logged or said: only its key id.
+        """
+        sysid, compid = self._requester
+        key = sg.key_from_setup(msg)
+        if key is None:
+            if self.signing is not None:
+                self.signing.forget()
+            for link in self.links.values():
+                link.disable_signing()
+            self.signing = None
+            self.say(f"signing off (SETUP_SIGNING from system {sysid} component {compid})", "warning")
+            return
+        if self.signing is not None and self.signing.key == key:
+            # the same key again (a station's resend): the streams' timestamps are kept (a new state would
+            # forget them, and frames captured within the last minute could be replayed)
+            self.signing.timestamp = max(self.signing.timestamp, int(msg.initial_timestamp))
+            log.info("SETUP_SIGNING from system %d component %d: key %s already in use", sysid, compid,
+                     sg.key_id(key))
+            return
+        stored = self.signing.current() if self.signing is not None else 0
+        state = sg.SigningState(key, self.state_dir, max(stored, int(msg.initial_timestamp)))
+        if self.signing is not None:
+            for link in self.links.values():
+                link.disable_signing()
+        self._sign_with(state)
+        kept = "kept in the state directory" if self.state_dir is not None else \
+            "NOT kept: no --state-dir, lost at restart"
+        try:
+            state.save()
+        except (OSError, sg.SigningError) as exc:
+            kept = f"NOT kept: {exc}"
+        self.say(f"signing on: key {sg.key_id(key)} from system {sysid} component {compid} ({kept})",
+                 "info" if self.state_dir is not None else "warning")
+
     def on_set_mode(self, msg: MAVLink_message) -> None:
-        self._set_mode(msg.custom_mode, "ground station SET_MODE")
+        self._set_mode(msg.custom_mode, f"{self._credit()} SET_MODE")
 
     # --- parameters -----------------------------------------------------------------------
 
@@ -703,9 +866,17 @@ class AgentNode:
 
     # --- missions ----------------------------------------------------------------------
 
-    def _mission_ack(self, result: int, sysid: int, compid: int) -> None:
-        self.links["ground"].send(mav.MAVLink_mission_ack_message(sysid, compid, result,
-                                                                  mav.MAV_MISSION_TYPE_MISSION))
+    def _mission_ack(self, result: int, sysid: int, compid: int,
+                     mission_type: int = mav.MAV_MISSION_TYPE_MISSION) -> None:
+        self.links["ground"].send(mav.MAVLink_mission_ack_message(sysid, compid, result, mission_type))
+
+    def _only_missions(self, msg: MAVLink_message) -> None:
+        """Fence and rally plans are not kept here: such a frame is answered UNSUPPORTED in its own type, and
+        touches neither the plan nor an upload in progress."""
+        mission_type = getattr(msg, "mission_type", mav.MAV_MISSION_TYPE_MISSION)
+        if mission_type != mav.MAV_MISSION_TYPE_MISSION:
+            self._mission_ack(mav.MAV_MISSION_UNSUPPORTED, *self._requester, mission_type)
+            raise CagetrackError(f"{msg.get_type()} of mission_type {mission_type}: only missions (0) are kept")
 
     def _request_item(self) -> None:
         up = self.upload
@@ -725,9 +896,7 @@ class AgentNode:
 
     def on_mission_count(self, msg: MAVLink_message) -> None:
         sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
-        if getattr(msg, "mission_type", 0) != mav.MAV_MISSION_TYPE_MISSION:
-            self._mission_ack(mav.MAV_MISSION_UNSUPPORTED, sysid, compid)
-            return
+        self._only_missions(msg)
         self._not_another_uploader(sysid, compid)
         if not 0 < msg.count <= 64:
             self.say(f"mission of {msg.count} items refused (1..64)", "warning")
@@ -739,6 +908,7 @@ class AgentNode:
         self._request_item()
 
     def on_mission_item_int(self, msg: MAVLink_message) -> None:
+        self._only_missions(msg)  # (a FENCE item must not become a MISSION item: bound to the upload's type)
         up = self.upload
         if up is None:
             if self._accepted_upload == (*self._requester, msg.seq):
@@ -782,11 +952,13 @@ class AgentNode:
     on_mission_item = on_mission_item_int  # the deprecated float form: the same fields this vehicle reads
 
     def on_mission_request_list(self, msg: MAVLink_message) -> None:
+        self._only_missions(msg)
         plan = self.core.modes.mission.current_plan(self.core.ctx)
         self.links["ground"].send(mav.MAVLink_mission_count_message(
             msg.get_srcSystem(), msg.get_srcComponent(), len(plan), mav.MAV_MISSION_TYPE_MISSION))
 
     def on_mission_request_int(self, msg: MAVLink_message) -> None:
+        self._only_missions(msg)
         plan = self.core.modes.mission.current_plan(self.core.ctx)
         if not 0 <= msg.seq < len(plan):
             self._mission_ack(mav.MAV_MISSION_INVALID_SEQUENCE, *self._requester)  # ends the download, as the spec asks
@@ -798,6 +970,7 @@ class AgentNode:
     on_mission_request = on_mission_request_int  # old clients; we answer with the INT form
 
     def on_mission_clear_all(self, msg: MAVLink_message) -> None:
+        self._only_missions(msg)  # (a fence cleared must not clear the mission)
         self.core.modes.mission.load(None)
         self._accepted_upload = None
         self.say("mission cleared: MISSION flies the thesis mission from the parameters")
@@ -810,10 +983,13 @@ class AgentNode:
 def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sysid: int = mm.VEHICLE_SYSID,
           overrides: dict[str, str] | None = None, peer_timeout_s: float = 10.0,
           startup_timeout_s: float = 60.0, start_mode: str | None = None,
-          log_path: Path | None = None) -> int:
+          log_path: Path | None = None, state_dir: Path | None = None, signing_key: Path | None = None) -> int:
     """Open the links and run the agent until stopped; the ``cagetrack agent`` command.
 
     ``log_path``: write the vehicle's own log there (:class:`OnboardLog`; must not exist).
+
+    ``state_dir``: where the signing key and timestamps are kept (a key there turns signing on);
+    ``signing_key``: a key file to sign with from the start (copied into ``state_dir``).
 
     ``scenario`` configures the core as the scenario does (design coefficients, parameters),
     enters its mode at the first sensor step and flies its test programme (hold-depth
@@ -836,18 +1012,24 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
         core = VehicleCore()
     if start_mode is not None:
         mode = Mode.parse(start_mode)
+    signing = sg.load_or_provision(state_dir, signing_key)
     onboard = OnboardLog(log_path) if log_path is not None else None
     inbox = Inbox(LINK_PRIORITY)
     ids = (sysid, mm.VEHICLE_COMPID)
     try:
-        links = open_links("agent", transport, inbox, {"hil": ids, "ground": ids}, sysid, overrides)
+        links = open_links("agent", transport, inbox, {"hil": ids, "ground": ids}, sysid, overrides,
+                           {"hil": lambda m: from_sensor_driver(core, sysid, m)})
     except BaseException:
         if onboard is not None:
             onboard.close()
         raise
     try:
         node = AgentNode(links, inbox, core, lockstep, mode, sysid, peer_timeout_s=peer_timeout_s,
-                         startup_timeout_s=startup_timeout_s, program=program, onboard_log=onboard)
+                         startup_timeout_s=startup_timeout_s, program=program, onboard_log=onboard,
+                         signing=signing, state_dir=state_dir)
+        if signing is not None:
+            log.info("signing on: key %s, links signed as link ids %s", sg.key_id(signing.key),
+                     ", ".join(f"{n} {sg.LINK_IDS[n]}" for n in links))
         return node.run(stop)
     finally:
         for link in links.values():

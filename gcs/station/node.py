@@ -11,11 +11,22 @@
   joined by :class:`cagetrack.messages.StatusTextAssembler` (``"complete": false`` marks a
   text that lost chunks).
 - Commands: lines on stdin (``mode NAME``, ``param-list``, ``param-get NAME``,
-  ``param-set NAME VALUE``, ``upload FILE``, ``quit``), answered as JSON lines.
+  ``param-set NAME VALUE``, ``upload FILE``, ``signing-setup``, ``quit``), answered as JSON lines;
+  ``signing-setup`` sends SETUP_SIGNING with the station's own key (``--signing-key``).
 - Mission upload (we are the sender, :class:`gcs.operator.mission_client.MissionUpload`):
   MISSION_COUNT, then each MISSION_ITEM_INT the vehicle requests, until MISSION_ACK; no
   request within ``MISSION_TIMEOUT_S`` resends the last frame, up to ``MISSION_RETRIES`` times.
   Mission files are QGC WPL 110 (:func:`cagetrack.mission.read_wpl`, pymavlink's mavwp).
+
+Signing (``--signing-key``, :mod:`cagetrack.signing`): both links sign what they send (each as its own
+link id) and refuse frames that do not verify; SETUP_SIGNING is never written to the ``.tlog`` nor
+shown on the dashboard (its bytes are the key).
+
+Senders: on the ground link only the vehicle's frames (its system, MAV_COMP_ID_AUTOPILOT1) are taken, and of
+its replies (COMMAND_ACK, MISSION_*, PARAM_ERROR) only those addressed to this station (a refusal the vehicle
+addresses to a stranger must not end this station's upload); on the cage link only the cage sensor's (100/1).
+Others are refused, counted per link and kind (:attr:`GcsNode.foreign`), logged at most once a second per kind,
+and never become a udpin link's peer.
 
 Dead peer: the ground station exits on its own when the vehicle's heartbeat has been
 missing for ``peer_timeout_s`` after it was first heard (exit code 3).
@@ -29,6 +40,7 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -38,7 +50,7 @@ from cagetrack.link import Inbox, Link
 from cagetrack.mission import MissionItem, find_mission, read_wpl
 from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
-from cagetrack.ratelimit import BadFrameMonitor
+from cagetrack.ratelimit import BadFrameMonitor, KindLimiter, more_since
 from gcs.operator import mission_client
 from gcs.station.relay import CageRelay
 
@@ -50,6 +62,17 @@ log = logging.getLogger("gcs")
 #: telemetry is taken keeps the telemetry queue one step long; relaying first let a lockstep run
 #: outpace a busy station until the bounded queue dropped telemetry.
 LINK_PRIORITY = ("ground", "cage")
+
+
+def peer_filters(vehicle_sysid: int) -> dict[str, Callable[[Any], bool]]:
+    """Who the ground station's udpin links may take as their peer: the vehicle (ground), the cage sensor (cage)."""
+    def vehicle(m: Any) -> bool:
+        return (m.get_srcSystem(), m.get_srcComponent()) == (vehicle_sysid, mm.VEHICLE_COMPID)
+
+    def cage(m: Any) -> bool:
+        return (m.get_srcSystem(), m.get_srcComponent()) == (mm.CAGE_SYSID, mm.CAGE_COMPID)
+
+    return {"ground": vehicle, "cage": cage}
 
 
 class GcsNode:
@@ -75,8 +98,13 @@ class GcsNode:
         self._t_s_wall = time.monotonic()  # when t_s was last set (here: the start)
         self.mode: Mode | int | None = None
         self.last_vehicle_wall: float | None = None
+        self._limiter = KindLimiter(1.0, burst=5)  # refusals the network can cause: logged 1/s per kind
+        self.foreign: dict[tuple[str, str], int] = {}  # ground link: (link, message type) -> refused for their sender
         self.relay = CageRelay(vehicle_sysid, lambda m: self.links["ground"].send(m),
-                               lambda why: log.warning("%s", why))
+                               lambda why: self._warn("cage", why))
+        links["ground"].peer_filter = self.from_vehicle  # (udpin: a stranger's frames must not take the link)
+        if "cage" in links:
+            links["cage"].peer_filter = self.relay.from_cage
         self.telemetry_frames = 0
         self._texts = mm.StatusTextAssembler()
         self._heartbeat = Every(1.0)
@@ -85,6 +113,14 @@ class GcsNode:
         self.cmdq: queue.Queue[str] = queue.Queue()
         if commands:
             threading.Thread(target=self._stdin_reader, daemon=True).start()
+
+    def from_vehicle(self, msg: Any) -> bool:
+        """Whether ``msg`` comes from this station's vehicle (its autopilot component)."""
+        return (msg.get_srcSystem(), msg.get_srcComponent()) == (self.vehicle, mm.VEHICLE_COMPID)
+
+    def _warn(self, kind: str, text: str) -> None:
+        if (before := self._limiter.allow(kind, time.monotonic())) is not None:
+            log.warning("%s%s", text, more_since(before))
 
     @property
     def relayed(self) -> int:
@@ -204,9 +240,17 @@ class GcsNode:
                                                       float(args[1]), mav.MAV_PARAM_TYPE_REAL32))
         elif op == "upload" and len(args) == 1:
             self.start_upload(read_wpl(find_mission(args[0])))
+        elif op == "signing-setup" and not args:
+            from cagetrack import signing as sg
+
+            state = ground.signing
+            if state is None:
+                raise CagetrackError("signing-setup: this ground station has no key (start it with --signing-key)")
+            ground.send(sg.setup_signing_msg(self.vehicle, mm.VEHICLE_COMPID, state.key))
+            self.emit("signing_setup", key_id=sg.key_id(state.key))
         else:
             raise CagetrackError(f"unknown command {line!r}: mode NAME | set-mode NAME | param-list | "
-                                 "param-get NAME | param-set NAME VALUE | upload FILE | quit")
+                                 "param-get NAME | param-set NAME VALUE | upload FILE | signing-setup | quit")
 
     def start_upload(self, items: list[MissionItem]) -> None:
         """Begin a mission upload (one at a time: a new one replaces an upload in progress)."""
@@ -227,12 +271,17 @@ class GcsNode:
         if mm.is_bad(msg):
             log.warning("%s link: dropped bad frame: %s", link, getattr(msg, "reason", kind))
             return
-        src = msg.get_srcSystem()
         if link == "cage":
-            self.relay.feed(msg)
+            self.relay.feed(msg)  # (a stranger's frame refused there: counted in relay.foreign)
             return
-        if src != self.vehicle:
+        if not self.from_vehicle(msg):
+            self.foreign[link, kind] = self.foreign.get((link, kind), 0) + 1
+            self._warn(f"sender {link} {kind}", f"{link} link: refused {kind} from system {msg.get_srcSystem()} "
+                                                f"component {msg.get_srcComponent()}: not vehicle {self.vehicle}")
             return
+        if getattr(msg, "target_system", 0) not in (0, mm.GCS_SYSID) or \
+                getattr(msg, "target_component", 0) not in (0, mm.GCS_COMPID):
+            return  # the vehicle's answer to someone else (e.g. a stranger's command DENIED)
         if kind == "HEARTBEAT":
             self.last_vehicle_wall = time.monotonic()
             if msg.type == mav.MAV_TYPE_SUBMARINE and msg.custom_mode != self.mode:
@@ -274,24 +323,32 @@ class GcsNode:
 def serve(transport: str, sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, str] | None = None,
           tlog: Path | None = None, events: Path | None = None, commands: bool = True,
           peer_timeout_s: float = 10.0, dashboard: str | None = None, rrd: Path | None = None,
-          grpc_port: int = 9876, web_port: int = 9090, faults: str | None = None) -> int:
+          grpc_port: int = 9876, web_port: int = 9090, faults: str | None = None,
+          signing_key: Path | None = None) -> int:
     """Open the links and run the ground station; the ``cagetrack gcs run`` command.
 
     ``tlog``: every frame in and out (:class:`gcs.recordings.tlog.TlogWriter`: flushed every 0.5 s; an
     existing file is never overwritten, a restart writes ``<stem>-N.tlog``). ``dashboard``
     (record | serve | spawn): the Rerun dashboard, recorded to ``rrd`` (default: beside the
     ``.tlog``). ``faults``: a scenario whose ``link = "ground"`` faults this end applies to the
-    ground link (both directions), on :meth:`GcsNode.vehicle_clock_s`.
+    ground link (both directions), on :meth:`GcsNode.vehicle_clock_s`. ``signing_key``: sign and verify
+    every frame with that key file's key (:mod:`cagetrack.signing`).
     """
+    from cagetrack import signing as sg
     from cagetrack.link import open_links
     from gcs.recordings.recorder import Recorder
     from gcs.recordings.tlog import TlogWriter, new_tlog_path, numbered
 
     stop = StopFlag()
     stop.install()
+    signing = sg.SigningState(sg.read_key_file(signing_key)) if signing_key is not None else None
     inbox = Inbox(LINK_PRIORITY)
     ids = (mm.GCS_SYSID, mm.GCS_COMPID)
-    links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides)
+    links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides, peer_filters(sysid))
+    if signing is not None:
+        for name, link in links.items():
+            link.enable_signing(signing, sg.LINK_IDS[name])
+        log.info("signing on: key %s", sg.key_id(signing.key))
     writer = None
     recorder = None
     try:

@@ -10,6 +10,13 @@ phi_i)``; depth ``r = m + sum_i c_i``. ``dw/dt = S w`` with ``S = blockdiag(0, [
 [w_i, 0]], ...)``, ``r = Q w`` with ``Q = [1, 1, 0, 1, 0, ...]``; the transition over
 ``tau`` is exact (rotation blocks), see :func:`exosystem` and :func:`transition`.
 
+Use (the product controller, each step at ``now``)
+--------------------------------------------------
+``est.predict_to(now)``; for each relayed setpoint ``est.update(depth, its_stamp)`` and
+``ident.add(depth, its_stamp)``; the cage for the planes is ``est.depth_at(now + lag)``,
+``est.rate_at(...)``; ``if ident.poll(now): est.set_omegas(ident.omegas_rad_s)`` (and the
+internal model redesigned on the same frequencies).
+
 Period identification: convergence
 ----------------------------------
 :class:`CageIdentifier` with its defaults (a re-identification every 2 s over the last
@@ -65,6 +72,15 @@ MIN_POINTS_PER_PARAMETER = 4
 #: Frequency grid oversampling of the Lomb-Scargle periodogram (grid step = the record's
 #: resolution 2 pi / span divided by this).
 OVERSAMPLING = 8
+#: Cap on the fit's function evaluations (a bounded cost per identification: a fit that
+#: has not converged by then, typically two sinusoids merging, is reported as it stands).
+MAX_FIT_EVALUATIONS = 40
+#: A new set of periods must cut the residual of the current set (re-fitted on the same
+#: record) by this share to be accepted by :class:`CageIdentifier`.
+FIT_MARGIN = 0.1
+#: A record fitted this well (the sinusoids explain over 88 % of its variance) is a clear
+#: sinusoid: the fit-margin hysteresis is skipped (a 0.5 m sine with 0.046 m noise: 0.13).
+CLEAN_FIT_RATIO = 0.35
 #: Most readings the periodogram is computed on (the fit uses all of them).
 PERIODOGRAM_POINTS = 360
 
@@ -168,13 +184,16 @@ class CageEstimator:
         Standard deviation of a cage reading (m). Default 0.05 m: the size of Appendix A's
         depth noise (0.046 m), a cage sensor no better than the vehicle's.
     mean_q_m2_s : float
-        Random-walk intensity of the mean (m^2/s). Default 1e-4: a mean that wanders about
-        1 cm in 1 s and 13 cm in 3 min (tide, ship's draft, winch), slow against the heave.
+        Random-walk intensity of the mean (m^2/s). Default 1e-5: a mean that wanders about
+        1 cm in 10 s and 4 cm in 3 min (tide, ship's draft, winch), slow against the heave;
+        a sudden move of the cage is the gate's re-initialisation's job.
     harmonic_q_m2_s : float
-        Random-walk intensity of each component (m^2/s). Default 1e-3: an amplitude and
-        phase that change over a few periods (about 0.1 m in 10 s), so an irregular sea's
-        group structure is followed while one 0.05 m reading moves the estimate little
-        (the filter averages over about 2 s of 8 Hz readings).
+        Random-walk intensity of each component (m^2/s). Default 3e-4: a JONSWAP sea's heave
+        is narrow-band, a sinusoid whose amplitude and phase wander over a few periods (its
+        variance, ~(0.125 m)^2 at Hs 0.5 m, renewed in ~50 s). Measured (0.046 m noise, 0.7 s
+        delay, 30 % loss, 3 identified frequencies): the error of the predicted depth is 36 %
+        of a Tp 12 s sea's heave sd and 23 % at Tp 20 s (1e-4: 40 %, 24 %); on a clean 0.5 m
+        sine 1.7 cm RMS (1e-4: 1.4 cm). Lower it for a regular cage.
     gate_sigma : float
         Innovation gate, :data:`GATE_SIGMA`.
     reinit_after : int
@@ -196,7 +215,7 @@ class CageEstimator:
     """
 
     def __init__(self, omegas_rad_s: Sequence[float], reading_sd_m: float = 0.05,
-                 mean_q_m2_s: float = 1e-4, harmonic_q_m2_s: float = 1e-3, *,
+                 mean_q_m2_s: float = 1e-5, harmonic_q_m2_s: float = 3e-4, *,
                  gate_sigma: float = GATE_SIGMA, reinit_after: int = REINIT_AFTER,
                  initial_amplitude_sd_m: float = INITIAL_AMPLITUDE_SD_M) -> None:
         _require_positive(reading_sd_m=reading_sd_m, mean_q_m2_s=mean_q_m2_s, harmonic_q_m2_s=harmonic_q_m2_s,
@@ -214,7 +233,8 @@ class CageEstimator:
         self._x = np.zeros(self.n)
         self._P = np.zeros((self.n, self.n))
         self.initialised = False
-        #: Readings used, refused by the gate, and re-initialisations after refusals in a row.
+        #: Readings used, refused by the gate, and re-initialisations after refusals in a row
+        #: (the reading that completes a run of ``reinit_after`` is used, not counted refused).
         self.readings_used = 0
         self.readings_refused = 0
         self.reinitialisations = 0
@@ -466,7 +486,8 @@ class SpectrumEstimate:
     Attributes
     ----------
     periods_s : tuple of float, length P
-        Periods (s), largest amplitude first.
+        Periods (s), largest amplitude first; ``P <= n_peaks`` (two fitted sinusoids
+        closer than half the record's resolution ``2 pi / span`` are reported as one).
     amplitudes_m : tuple of float, length P
         Their amplitudes (m).
     omegas_rad_s : tuple of float, length P
@@ -535,8 +556,9 @@ def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min
     Returns
     -------
     SpectrumEstimate or None
-        None when the record is too short: fewer than ``4 (1 + 3 n_peaks)`` readings, or a
-        span shorter than :data:`MIN_CYCLES` times ``min_period_s``. While the span is
+        None for a still record (no variation), or when the record is too short: fewer
+        than ``4 (1 + 3 n_peaks)`` readings, or a span shorter than :data:`MIN_CYCLES`
+        times ``min_period_s``. While the span is
         shorter than ``max_period_s``, only periods up to the span are searched, and None
         is returned if a fitted period ends at that limit (it may be longer than the
         record can tell).
@@ -566,6 +588,9 @@ def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min
     longest_s = min(max_period_s, span / MIN_CYCLES)
     if t.size < MIN_POINTS_PER_PARAMETER * (1 + 3 * k) or longest_s <= 1.01 * min_period_s:
         return None
+    sd = float(np.std(y))
+    if not sd > 1e-9 * max(1.0, float(np.max(np.abs(y)))):
+        return None  # a still record: no motion, no period
     w_lo, w_hi = 2.0 * math.pi / longest_s, 2.0 * math.pi / min_period_s
     resolution = 2.0 * math.pi / span
     step = resolution / OVERSAMPLING
@@ -590,7 +615,10 @@ def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min
     ws = np.array(starts, dtype=float)
     # Linear least squares of mean and components at the start frequencies.
     basis = np.column_stack([np.ones_like(tc)] + [f(w * tc) for w in ws for f in (np.cos, np.sin)])
-    lin = np.linalg.lstsq(basis, y, rcond=None)[0]
+    try:  # normal equations: a (1 + 2k)-square solve (centred time keeps it well conditioned)
+        lin = np.linalg.solve(basis.T @ basis, basis.T @ y)
+    except np.linalg.LinAlgError:
+        lin = np.linalg.lstsq(basis, y, rcond=None)[0]
     p0 = np.empty(1 + 3 * k)
     p0[0] = lin[0]
     p0[1::3], p0[2::3], p0[3::3] = lin[1::2], lin[2::2], ws
@@ -600,20 +628,57 @@ def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min
     # Start strictly inside the bounds (least_squares requires it).
     p0[3::3] = np.clip(p0[3::3], w_lo * (1 + 1e-9), w_hi * (1 - 1e-9))
     fit = least_squares(lambda p: _model(p, tc, k) - y, p0, jac=lambda p: _jacobian(p, tc, k),
-                        bounds=(lo, hi), method="trf", x_scale="jac")
+                        bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=MAX_FIT_EVALUATIONS,
+                        tr_solver="lsmr")
     p = fit.x
     w_fit = p[3::3]
     amps = np.hypot(p[1::3], p[2::3])
+    # Two sinusoids within one resolution of each other are one peak the record cannot split
+    # (and a near-duplicate frequency would make the internal model ill-conditioned): the
+    # weaker is dropped from the report (the fit quality is that of the full fit).
+    keep = np.ones(k, dtype=bool)
+    for i in np.argsort(amps)[::-1]:
+        if keep[i]:
+            close = (np.abs(w_fit - w_fit[i]) < 0.5 * resolution) & (np.arange(k) != i)
+            keep &= ~(close & (amps <= amps[i]))
+    w_fit, amps = w_fit[keep], amps[keep]
     if longest_s < max_period_s and np.any(w_fit <= w_lo * (1 + 1e-3)):
         return None
-    rms = float(np.sqrt(np.mean(fit.fun**2)))
-    sd = float(np.std(y))
-    ratio = rms / sd if sd > 0 else (0.0 if rms == 0 else math.inf)
+    ratio = float(np.sqrt(np.mean(fit.fun**2))) / sd
     by_amp = np.argsort(amps)[::-1]
     periods = tuple(float(2.0 * math.pi / w_fit[i]) for i in by_amp)
     return SpectrumEstimate(periods_s=periods, amplitudes_m=tuple(float(amps[i]) for i in by_amp),
                             omegas_rad_s=tuple(float(w_fit[i]) for i in by_amp), mean_m=float(p[0]),
                             fit_ratio=ratio, span_s=span, points=int(t.size))
+
+
+def linear_fit_ratio(t_s: np.ndarray, depth_m: np.ndarray, omegas_rad_s: np.ndarray) -> float:
+    """Residual RMS over the record's sd of mean + sinusoids at fixed ``omegas_rad_s``
+    (amplitudes and phases fitted linearly).
+
+    Parameters
+    ----------
+    t_s, depth_m : ndarray, shape (N,)
+    omegas_rad_s : ndarray, shape (K,)
+
+    Returns
+    -------
+    float
+        ``inf`` for a record too short or still.
+    """
+    t = np.asarray(t_s, dtype=float)
+    y = np.asarray(depth_m, dtype=float)
+    w = np.asarray(omegas_rad_s, dtype=float)
+    sd = float(np.std(y)) if y.size else 0.0
+    if y.size < 1 + 2 * w.size or not sd > 0:
+        return math.inf
+    tc = t - 0.5 * (t[0] + t[-1])
+    basis = np.column_stack([np.ones_like(tc)] + [f(wi * tc) for wi in w for f in (np.cos, np.sin)])
+    try:
+        coef = np.linalg.solve(basis.T @ basis, basis.T @ y)
+    except np.linalg.LinAlgError:
+        coef = np.linalg.lstsq(basis, y, rcond=None)[0]
+    return float(np.sqrt(np.mean((basis @ coef - y) ** 2))) / sd
 
 
 class CageIdentifier:
@@ -625,10 +690,17 @@ class CageIdentifier:
     window (at 8 Hz every reading is kept with the defaults). :meth:`add`, :meth:`due` and
     :meth:`poll` when not due are O(1); :meth:`identify` costs one :func:`identify_periods`.
 
-    A new set of periods is accepted when its fit ratio is at most ``max_fit_ratio`` and
-    it differs from the current set by more than ``rel_tol`` in some period (sorted
-    periods compared; a different count counts as different): the hysteresis that keeps
-    noise from chattering the model.
+    A new set of periods is accepted when its fit ratio is at most ``max_fit_ratio``, it
+    differs from the current set by more than ``rel_tol`` in some period (sorted periods
+    compared; a different count counts as different), and, unless the record is a clear
+    sinusoid (fit ratio at most :data:`CLEAN_FIT_RATIO`), it fits the record clearly
+    better than the current periods do (their amplitudes re-fitted on the same record):
+    its residual at most ``1 - fit_margin`` times theirs. That is the hysteresis that keeps
+    noise, and an irregular sea's wandering peaks, from chattering the model (measured on
+    5 min of a Tp 12 s sea: 9 acceptances, 50 without it). A clear sinusoid skips the
+    residual test: its periods are precise, and an early estimate from a short record must
+    be corrected at once (with the test, the noisy convergence at T = 12 and 30 s took 28
+    and 50 s instead of 16 and 34).
 
     Parameters
     ----------
@@ -648,11 +720,13 @@ class CageIdentifier:
         sea over 200 s 0.4 to 0.8 (3 peaks) or 0.6 to 0.93 (1 peak), noise alone about 0.99.
     capacity : int
         Readings kept at most, default 2048 (33 kB).
+    fit_margin : float
+        Relative improvement of the residual a new set must bring, :data:`FIT_MARGIN`.
     """
 
     def __init__(self, n_peaks: int = 1, every_s: float = 2.0, window_s: float = 180.0,
                  min_period_s: float = 8.0, max_period_s: float = 60.0, rel_tol: float = 0.005,
-                 max_fit_ratio: float = 0.9, capacity: int = 2048) -> None:
+                 max_fit_ratio: float = 0.9, capacity: int = 2048, fit_margin: float = FIT_MARGIN) -> None:
         _require_positive(every_s=every_s, window_s=window_s, min_period_s=min_period_s,
                           max_period_s=max_period_s, rel_tol=rel_tol, max_fit_ratio=max_fit_ratio)
         if int(n_peaks) != n_peaks or n_peaks < 1 or int(capacity) != capacity or capacity < 16:
@@ -666,6 +740,10 @@ class CageIdentifier:
         self.max_period_s = float(max_period_s)
         self.rel_tol = float(rel_tol)
         self.max_fit_ratio = float(max_fit_ratio)
+        require_finite(fit_margin=fit_margin)
+        if not 0.0 <= fit_margin < 1.0:
+            raise OutOfRangeError(f"fit_margin must be in [0, 1), got {fit_margin!r}")
+        self.fit_margin = float(fit_margin)
         self.capacity = int(capacity)
         self._min_spacing_s = self.window_s / self.capacity
         self._t = np.empty(self.capacity)
@@ -736,11 +814,21 @@ class CageIdentifier:
         self.latest = est
         if est is None or not est.fit_ratio <= self.max_fit_ratio:
             return False
-        if self.periods_s is not None and len(self.periods_s) == len(est.periods_s):
-            old = np.sort(np.asarray(self.periods_s))
-            new = np.sort(np.asarray(est.periods_s))
-            if np.all(np.abs(new - old) <= self.rel_tol * old):
-                return False
+        if self.periods_s is not None:
+            if len(self.periods_s) == len(est.periods_s):
+                old = np.sort(np.asarray(self.periods_s))
+                new = np.sort(np.asarray(est.periods_s))
+                if np.all(np.abs(new - old) <= self.rel_tol * old):
+                    return False
+            # The current periods, their amplitudes re-fitted on this record: the new ones
+            # must explain it clearly better (an irregular sea's peaks wander from record to
+            # record; the model follows only what the data insist on).
+            # A clear sinusoid (fit ratio at most CLEAN_FIT_RATIO) has precise periods: rel_tol
+            # alone decides, so an early estimate from a short record is corrected at once.
+            if est.fit_ratio > CLEAN_FIT_RATIO:
+                held = linear_fit_ratio(t, y, 2.0 * np.pi / np.asarray(self.periods_s))
+                if held <= self.max_fit_ratio and est.fit_ratio > (1.0 - self.fit_margin) * held:
+                    return False
         self.periods_s = est.periods_s
         self.accepted = est
         self.acceptances += 1

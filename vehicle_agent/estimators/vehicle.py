@@ -12,14 +12,17 @@ Observability: the augmented pair (6 states, depth, pitch and pitch rate measure
 rank 6 for the ARIES coefficients (:func:`observability_rank` checks any coefficients).
 Both biases are observable together: at steady state the pitch and the depth rate pin the
 heave velocity (``w = zdot + U theta``), and the heave and pitch rows of eq 36 then give ``F``
-and ``Mb`` separately. The weakest direction is the biases (a newton moves the heave
-acceleration by only ``(M^-1)[0, 0]``, about 2.6e-3 m/s^2), so their estimates take tens of
-seconds to settle from the depth sensor's noise.
+and ``Mb`` separately. The weakest direction is the heave force together with the heave: a
+newton moves the heave acceleration by only ``(M^-1)[0, 0]``, about 2.6e-3 m/s^2, and a steady
+newton is only 1/|Zw| = 1.3 mm/s of heave, so on Appendix A noise the heave-force estimate
+settles to about 1.8 N sd (the pitch moment to 0.9 N m) and the heave error follows the
+heave-force error (correlation 0.97 over a run).
 
 The filter is the time-varying one (covariance propagated every step), so its covariance is
 the error covariance whatever the sequence of updates; once the covariance stops changing
-(predict followed by update, to a relative 1e-9) it freezes at that steady state and each
-step costs only the state arithmetic, until a predict without an update or a reset.
+(predict followed by update, diagonal to a relative 1e-7 over 16 steps; about 430 s with the
+defaults) it freezes at that steady state (python-control's ``dlqe`` solution) and each step
+costs only the state arithmetic, until a predict without an update or a reset.
 
 Use per control step::
 
@@ -50,7 +53,7 @@ PITCH_RATE_SD_RAD_S = 0.02
 MEASURED = (3, 2, 1)
 
 #: Relative change of the covariance under which the filter is taken as converged.
-STEADY_RTOL = 1e-9
+STEADY_RTOL = 1e-7
 
 #: Predict-update cycles between two convergence checks (a check costs about a step).
 CHECK_EVERY = 16
@@ -126,9 +129,11 @@ def _inverse_3x3(S: np.ndarray) -> np.ndarray:
     det = a * A + b * B + c * C
     if not det > 0.0:  # S = C P C^T + R with R positive definite: positive unless P is broken
         raise CagetrackError(f"innovation covariance not positive definite (det {det!r})")
-    return np.array([[A, c * h - b * i, b * f - c * e],
-                     [B, a * i - c * g, c * d - a * f],
-                     [C, b * g - a * h, a * e - b * d]]) / det
+    inverse = np.array([[A, c * h - b * i, b * f - c * e],
+                        [B, a * i - c * g, c * d - a * f],
+                        [C, b * g - a * h, a * e - b * d]])
+    inverse /= det
+    return inverse
 
 
 class VehicleEstimator:
@@ -150,12 +155,21 @@ class VehicleEstimator:
         order 10 N or N m at the planes' and heave's usual excursions). Non-negative.
     heave_force_walk_N_rt_s, pitch_moment_walk_Nm_rt_s : float
         Random-walk intensity of the bias states (N per square-root second, N m per
-        square-root second): how fast the filter lets the trim drift. Non-negative.
+        square-root second): how fast the filter lets the trim drift. Non-negative. The
+        default 0.2 settles the heave-force estimate to about 1.8 N sd on Appendix A noise
+        (0.5 gives 2.8 N at little gain in depth), and the filter then follows a change of
+        trim with a time constant of about a minute; a large initial variance makes the
+        first convergence fast (tens of seconds).
     heave_sd0_m_s : float
         Standard deviation of the heave velocity at :meth:`reset` (not measured). Positive.
     heave_force_sd0_N, pitch_moment_sd0_Nm : float
         Standard deviations of the biases at :meth:`reset` (the trial's 0.25 m offset was
         24.5 N). Positive.
+    planes_lag_tau : float or None
+        The planes actuator's first-order lag per step, in (0, 1] (Appendix C's 0.5), if the
+        vehicle's actuator has one: :meth:`predict` then takes the command and tracks the
+        applied position (a known function of the commands, so no extra state). None
+        (default): the planes act as commanded.
 
     Attributes
     ----------
@@ -163,15 +177,18 @@ class VehicleEstimator:
         Whether :meth:`reset` has given the filter a first sample.
     n : int
         Number of states, 6 with the biases, else 4.
+    applied_planes_rad : float
+        The planes' position the next step flies on (with a lag; the actuator's state, kept
+        across :meth:`reset`).
     """
 
     def __init__(self, coeffs: VehicleCoefficients, dt_s: float = 0.125, *, bias: bool = True,
                  depth_sd_m: float = DEPTH_SD_M, pitch_sd_rad: float = PITCH_SD_RAD,
                  pitch_rate_sd_rad_s: float = PITCH_RATE_SD_RAD_S,
                  heave_force_sd_N: float = 10.0, pitch_moment_sd_Nm: float = 10.0,
-                 heave_force_walk_N_rt_s: float = 0.5, pitch_moment_walk_Nm_rt_s: float = 0.5,
+                 heave_force_walk_N_rt_s: float = 0.2, pitch_moment_walk_Nm_rt_s: float = 0.2,
                  heave_sd0_m_s: float = 0.1, heave_force_sd0_N: float = 50.0,
-                 pitch_moment_sd0_Nm: float = 20.0) -> None:
+                 pitch_moment_sd0_Nm: float = 20.0, planes_lag_tau: float | None = None) -> None:
         require_finite(dt_s=dt_s, depth_sd_m=depth_sd_m, pitch_sd_rad=pitch_sd_rad,
                        pitch_rate_sd_rad_s=pitch_rate_sd_rad_s, heave_force_sd_N=heave_force_sd_N,
                        pitch_moment_sd_Nm=pitch_moment_sd_Nm, heave_force_walk_N_rt_s=heave_force_walk_N_rt_s,
@@ -179,6 +196,12 @@ class VehicleEstimator:
                        heave_force_sd0_N=heave_force_sd0_N, pitch_moment_sd0_Nm=pitch_moment_sd0_Nm)
         if dt_s <= 0:
             raise OutOfRangeError(f"dt_s must be positive, got {dt_s}")
+        if planes_lag_tau is not None:
+            require_finite(planes_lag_tau=planes_lag_tau)
+            if not 0.0 < planes_lag_tau <= 1.0:
+                raise OutOfRangeError(f"planes_lag_tau must be in (0, 1], got {planes_lag_tau}")
+        self.planes_lag_tau = planes_lag_tau
+        self.applied_planes_rad = 0.0
         for name, value in (("depth_sd_m", depth_sd_m), ("pitch_sd_rad", pitch_sd_rad),
                             ("pitch_rate_sd_rad_s", pitch_rate_sd_rad_s), ("heave_sd0_m_s", heave_sd0_m_s),
                             ("heave_force_sd0_N", heave_force_sd0_N), ("pitch_moment_sd0_Nm", pitch_moment_sd0_Nm)):
@@ -229,6 +252,11 @@ class VehicleEstimator:
         return self._x[4:6].copy() if self.bias else self._zero_bias.copy()
 
     @property
+    def depth_rate_m_s(self) -> float:
+        """Estimated depth rate ``w - U theta`` (m/s, positive down), eq 35 linearised."""
+        return float(self._x[0] - self.coeffs.U * self._x[2])
+
+    @property
     def covariance(self) -> np.ndarray:
         """Error covariance of the full state (w, q, theta, z[, F, Mb]), shape (n, n): a copy."""
         return self._P.copy()
@@ -268,13 +296,21 @@ class VehicleEstimator:
     def predict(self, planes_rad: float) -> None:
         """Time update over one step with ``planes_rad`` held (the planes actually applied).
 
+        With ``planes_lag_tau`` it is the planes *command* given for the step, and the step
+        flies on the actuator's lagged position (the sim bridge's Appendix C lag).
         May be called without a following :meth:`update` (sensors not trusted): the
         covariance then grows.
         """
         require_finite(planes_rad=planes_rad)
         self._require_initialised()
+        tau = self.planes_lag_tau
+        if tau is None:
+            applied = planes_rad
+        else:  # this step flies on the position reached so far; the new command starts to move it
+            applied = self.applied_planes_rad
+            self.applied_planes_rad = (1.0 - tau) * applied + tau * planes_rad
         x = self._Ad @ self._x
-        x += self._Bd * planes_rad
+        x += self._Bd * applied
         self._x = x
         if self._K is None:
             self._P = self._Ad @ self._P @ self._AdT + self._Q
