@@ -80,7 +80,7 @@ AT_SEA_SPECS: tuple[ParamSpec, ...] = (
 
 #: The product law's tunables (vehicle_agent.controllers.product; LQR weights by Bryson's rule).
 PRODUCT_SPECS: tuple[ParamSpec, ...] = (
-    ParamSpec("PRD_DEPTH_M", "m", 0.005, 5.0, 0.05, "product law: depth excursion the LQR weighs as acceptable "
+    ParamSpec("PRD_DEPTH_M", "m", 0.005, 5.0, 0.02, "product law: depth excursion the LQR weighs as acceptable "
               "(smaller: faster, more noise on the planes)"),
     ParamSpec("PRD_PITCH_RAD", "rad", 0.01, 5.0, 0.2, "product law: pitch excursion the LQR weighs as acceptable"),
     ParamSpec("PRD_PLANES_RAD", "rad", 0.01, 5.0, 0.2, "product law: planes excursion from the feedforward the "
@@ -95,7 +95,7 @@ PRODUCT_SPECS: tuple[ParamSpec, ...] = (
               "feedforward needs at most this share of the planes limit; beyond, the reference is scaled down to fit"),
     ParamSpec("PRD_MIN_AMP_M", "m", 0.0, 1.0, 0.02, "identified cage frequencies with a smaller amplitude are "
               "dropped from the internal model"),
-    ParamSpec("CEST_SD_M", "m", 0.001, 1.0, 0.01, "cage estimator: standard deviation of a relayed cage reading"),
+    ParamSpec("CEST_SD_M", "m", 0.001, 1.0, 0.005, "cage estimator: standard deviation of a relayed cage reading"),
 )
 
 #: Who may send what (docs/protocol.md, "Who may send what"): the ground station's identity and the sensor

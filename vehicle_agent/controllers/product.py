@@ -270,6 +270,13 @@ def design_model_of(design: ProductDesign) -> LinearModel:
                        states=("w_m_s", "q_rad_s", "theta_rad", "z_m"))
 
 
+#: Engaging: the reference's oscillation may ask for this share of the planes limit from the first step (a
+#: handoff onto an ordinary cage is in full at once); more is let in over one period of the slowest component,
+#: and only while the loop keeps up (unsaturated, depth within the feedback's clip): a start far off a cage that
+#: takes the whole authority never asks for what the planes cannot give.
+ENGAGE_AT_ONCE = 0.5
+
+
 @dataclass
 class ProductOutput:
     """What one update produced (telemetry, SI units)."""
@@ -319,11 +326,14 @@ class ProductController:
         self.ff_max = ff_max
         #: The factor the cage's oscillating part was scaled by at the last update (1: tracked in full).
         self.scale = 1.0
+        #: The feedforward (rad) the reference's oscillation may ask for while engaging (None: not started).
+        self.engage: float | None = None
         self.xi = np.zeros(design.Sim.shape[0])
 
     def reset(self) -> None:
-        """Internal model back to zero."""
+        """Internal model back to zero; the next update engages afresh."""
         self.xi = np.zeros(self.design.Sim.shape[0])
+        self.engage = None
 
     def command(self, x_hat: np.ndarray, bias_hat: np.ndarray, w_hat: np.ndarray) -> tuple[float, float, float]:
         """(feedforward, state feedback, internal model) parts of the planes command, unsaturated."""
@@ -343,6 +353,8 @@ class ProductController:
         need = float(gains @ amps)
         room = self.ff_max * self.planes_limit_rad - abs(float(d.Gamma_b @ bias_hat) + d.Gamma[0] * w_hat[0])
         self.scale = 1.0 if need <= room or need == 0.0 else max(0.0, room) / need
+        if self.engage is not None and need > self.engage:
+            self.scale = min(self.scale, self.engage / need)
         if self.scale == 1.0:
             return w_hat
         w = w_hat.copy()
@@ -401,6 +413,8 @@ class ProductController:
         d = self.design
         if w_hat.shape != d.Q.shape:
             raise OutOfRangeError(f"cage state of {w_hat.size} components for a design of {d.Q.size}")
+        if self.engage is None:
+            self.engage = ENGAGE_AT_ONCE * self.planes_limit_rad
         w_hat = self.governed(w_hat, bias_hat)
         uff, ufb, uim = self.command(x_hat, bias_hat, w_hat)
         raw = uff + ufb + uim
@@ -411,6 +425,8 @@ class ProductController:
         if depth_m is not None:
             require_finite(depth_m=depth_m)
         e_im = e if depth_m is None else depth_m - r
+        if self.engage < self.planes_limit_rad and planes == raw and abs(e) < self.fb_clip_m:
+            self.engage += self.planes_limit_rad * d.dt_s * min(d.omegas_rad_s) / (2.0 * math.pi)
         if planes == raw:
             self.xi = d.Sim @ self.xi + d.Bim * max(-self.im_clip_m, min(self.im_clip_m, e_im))
         else:
