@@ -181,7 +181,9 @@ def test_a_frozen_depth_is_caught_within_fs_frozen_s(tmp_path):
         stop_processes([proc])
     frozen = [t for _, sev, t in texts if sev == mav.MAV_SEVERITY_CRITICAL and "frozen" in t]
     assert frozen, texts
-    blind = sorted(u for u, p in sim.replies.items() if u >= mm.us(freeze_k * DT_S) and p < -0.05)
+    # the blind ascent's planes are exactly -FS_BLIND_UP_RAD (0.1 rad up); the product's depth hold may itself ask for
+    # planes up on the frozen sensor's jump (it brakes what looks like a fast approach), so "< -0.05" would not tell
+    blind = sorted(u for u, p in sim.replies.items() if u >= mm.us(freeze_k * DT_S) and abs(p + 0.1) < 1e-6)
     assert blind, "no planes-up reply after the freeze"
     caught_s = blind[0] / 1e6 - freeze_k * DT_S
     assert 2.0 - 1e-6 <= caught_s <= 2.0 + DT_S + 1e-6

@@ -60,7 +60,7 @@ def test_vehicle_estimator_error_dynamics_are_stable() -> None:
     est = VehicleEstimator(ARIES, DT, bias=True)
     est.reset(3.0, 0.0, 0.0)
     rng = np.random.default_rng(1)
-    for _ in range(3000):
+    for _ in range(8000):  # the covariance freezes after about 430 s (3440 steps)
         est.predict(0.0)
         est.update(3.0 + 0.05 * rng.standard_normal(), 0.04 * rng.standard_normal(), 0.02 * rng.standard_normal())
         if est.steady:
