@@ -85,7 +85,7 @@ PRODUCT_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("PRD_PITCH_RAD", "rad", 0.01, 5.0, 0.2, "product law: pitch excursion the LQR weighs as acceptable"),
     ParamSpec("PRD_PLANES_RAD", "rad", 0.01, 5.0, 0.2, "product law: planes excursion from the feedforward the "
               "LQR weighs as acceptable"),
-    ParamSpec("PRD_IM_M_S", "m s", 0.01, 100.0, 0.5, "product law: internal-model state the LQR weighs as "
+    ParamSpec("PRD_IM_M_S", "m s", 0.01, 100.0, 0.3, "product law: internal-model state the LQR weighs as "
               "acceptable (smaller: the residual of a truth off the design removed faster)"),
     ParamSpec("PRD_IM_CLIP_M", "m", 0.001, 10.0, 0.03, "product law: the internal model integrates the depth "
               "error clipped to this (a transient's large error does not load it)"),

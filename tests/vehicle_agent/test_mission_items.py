@@ -82,10 +82,12 @@ def test_item_sequence_and_change_steps(flight):
 
 
 def test_controller_of_each_item(flight):
-    """Hold and surface fly the sliding mode (to 3 m, then to 0 m); cage tracking flies the error-space tracker."""
+    """Hold and surface fly the sliding mode (to 3 m, then to 0 m); cage tracking flies the tracker (the product's:
+    its command is its estimate of the cage, within 1 cm of the relayed depth)."""
     assert changes(flight.controller) == [(0, "smc"), (240, "es"), (400, "smc")]
     assert all(c == 3.0 for c in flight.command_m[:240])
-    assert all(c == pytest.approx(cage_m(k * DT_S)) for k, c in enumerate(flight.command_m[240:400], start=240))
+    assert all(c == pytest.approx(cage_m(k * DT_S), abs=0.01)
+               for k, c in enumerate(flight.command_m[240:400], start=240))
     assert all(c == 0.0 for c in flight.command_m[400:])
 
 

@@ -274,7 +274,7 @@ def design_model_of(design: ProductDesign) -> LinearModel:
 #: handoff onto an ordinary cage is in full at once); more is let in over one period of the slowest component,
 #: and only while the loop keeps up (unsaturated, depth within the feedback's clip): a start far off a cage that
 #: takes the whole authority never asks for what the planes cannot give.
-ENGAGE_AT_ONCE = 0.5
+ENGAGE_AT_ONCE = 0.75
 
 
 @dataclass
