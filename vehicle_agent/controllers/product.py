@@ -21,6 +21,12 @@ Design (all from the *design* coefficients, with python-control):
   model's own push into the limit only, ``xi += L (u_im,target - u_im)``, ``L`` placing
   ``eig(Sim + L Kxi)`` at ``exp(-aw_rate dt)`` (spread slightly to be distinct).
 
+Saturation (measured on starts from rest, the envelope at 12..60 s): the feedback sees the depth's
+distance from its reference clipped (nested saturation, ``fb_clip_m``); a cage whose feedforward
+exceeds ``ff_max`` of the limit is followed scaled down in phase (authority governor); one that takes
+more than ENGAGE_AT_ONCE of it is let in over one period while the loop keeps up (engagement). The
+internal model integrates the measured depth's error, clipped (``im_clip_m``).
+
 Runtime: :class:`ProductController`, pure (no I/O, no clock): its ``update`` takes the
 estimated plant state, bias and cage state. A new frequency set swaps the design
 (:meth:`ProductController.set_design`) and re-initialises the internal model so the
