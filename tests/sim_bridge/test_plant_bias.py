@@ -54,11 +54,11 @@ def test_heavy_vehicle_with_planes_held_sinks_at_the_steady_rate_of_the_model():
 
 @pytest.mark.parametrize("force, moment", [(20.0, 0.0), (-30.0, 0.0), (0.0, 5.0)])
 def test_bias_under_depth_hold_leaves_the_offset_the_control_law_and_trim_predict(tmp_path: Path, force, moment):
-    """Under depth hold the vehicle settles at the trim (theta, planes) of the biased model and at the depth offset
-    where the sliding-mode law gives that planes angle: deeper when heavy, shallower when light."""
+    """Under the thesis's depth hold the vehicle settles at the trim (theta, planes) of the biased model and at the
+    depth offset where the sliding-mode law gives that planes angle: deeper when heavy, shallower when light."""
     path = tmp_path / "bias.toml"
     path.write_text(f'[scenario]\nduration_s = 200\n[vehicle]\ninitial_depth_m = 3.0\nheave_force_bias_N = {force}\n'
-                    f'pitch_moment_bias_Nm = {moment}\n[control]\nmode = "depth_hold"\n')
+                    f'pitch_moment_bias_Nm = {moment}\n[control]\ncontroller = "thesis"\nmode = "depth_hold"\n')
     sc = load_scenario(path)
     tr = run_scenario(sc)
     theta, delta = trim(force, moment)

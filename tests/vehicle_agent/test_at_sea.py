@@ -46,6 +46,18 @@ def test_buoyancy_bias_is_rejected_in_steady_state(tmp_path: Path) -> None:
     assert last(thesis).mean() > 0.2
 
 
+@pytest.mark.parametrize("force, moment", [(20.0, 0.0), (-30.0, 0.0), (0.0, 5.0)])
+def test_depth_hold_has_no_offset_with_a_bias(tmp_path: Path, force: float, moment: float) -> None:
+    """The product's depth hold (sliding mode on the estimates, the estimated bias's trim fed forward) holds a
+    biased vehicle within 1 cm of its target over the last 40 s of 200 s, where the thesis's leaves an offset."""
+    path = tmp_path / "hold.toml"
+    path.write_text(f'[scenario]\nduration_s = 200\n[vehicle]\ninitial_depth_m = 3.0\nheave_force_bias_N = {force}\n'
+                    f'pitch_moment_bias_Nm = {moment}\n[control]\nmode = "depth_hold"\n[params]\nHOLD_DEPTH_M = 3.0\n')
+    tr = run_scenario(path)
+    held = tr.depth_m[tr.t_s >= 160.0] - 3.0
+    assert np.abs(held).max() < 0.01
+
+
 def test_a_period_other_than_the_design_is_identified_and_tracked(tmp_path: Path) -> None:
     """A 26 s cage with the design at 20 s (CAGE_PERIOD_S): the product identifies it and tracks with zero
     steady-state error (|e| < 1 cm over the last 40 s); the thesis's controller keeps a persistent error."""
