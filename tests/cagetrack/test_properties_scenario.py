@@ -166,6 +166,7 @@ FIELDS = {
     ("vehicle", "heave_force_bias_N"): lambda sc: sc.heave_force_bias_N,
     ("vehicle", "pitch_moment_bias_Nm"): lambda sc: sc.pitch_moment_bias_Nm,
     ("control", "mode"): lambda sc: next(k for k, m in MODES.items() if m is sc.mode),
+    ("control", "controller"): lambda sc: sc.controller,
     ("control", "follow_cage"): lambda sc: sc.follow_cage,
     ("control", "depth_schedule"): lambda sc: [list(s) for s in sc.depth_schedule],
     ("control", "depth_schedule_repeat_s"): lambda sc: sc.depth_schedule_repeat_s,
