@@ -303,6 +303,69 @@ def ident(
 
 
 @app.command()
+def montecarlo(
+    config: Annotated[Path | None, typer.Argument(
+        help="sea-state table (TOML); default the bundled cagetrack/data/sea-states.toml")] = None,
+    runs: Annotated[int, typer.Option("--runs", help="missions drawn and flown (each by every controller)")] = 100,
+    seed: Annotated[int, typer.Option("--seed", help="the draws' seed: the same seed, the same missions")] = 0,
+    json_out: Annotated[Path | None, typer.Option("--json", help="write per-run draws, figures and the summary "
+                                                  "here")] = None,
+    report_dir: Annotated[Path | None, typer.Option("--report", help="write montecarlo.json, summary.md, plots of "
+                                                    "the typical and worst missions and their scenario files "
+                                                    "here")] = None,
+    jobs: Annotated[int, typer.Option("--jobs", help="processes flying missions in parallel")] = 1,
+) -> None:
+    """Fly missions drawn from a sea-state table with the product's and the thesis's controller (and the oracle,
+    when present) and print the distribution of their tracking figures (docs/at-sea.md, Monte Carlo)."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    from cagetrack.app import montecarlo as mc
+
+    if runs < 1:
+        fail(f"--runs {runs}: at least one mission must be flown")
+    if jobs < 1:
+        fail(f"--jobs {jobs}: at least one process flies the missions")
+    if seed < 0:
+        fail(f"--seed {seed}: a seed is >= 0")
+    try:
+        table = mc.load_table(config)
+    except CagetrackError as exc:
+        fail(str(exc), f"the bundled table documents the format: {mc.DEFAULT_TABLE}")
+    with_oracle = mc.oracle_available()
+    controllers = list(mc.run_controllers(with_oracle))
+    with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TimeRemainingColumn(), console=err_console, transient=False) as progress:
+        task = progress.add_task(f"flying {len(controllers)} controllers", total=runs)
+        try:
+            results = mc.run_montecarlo(table, runs, seed, jobs, lambda _r: progress.advance(task), with_oracle)
+        except CagetrackError as exc:
+            fail(str(exc))
+    doc = mc.result_doc(table, results, seed)
+    summary = Table(title=f"{runs} missions from {table.path} (seed {seed}): the last {table.window_s:g} s, "
+                          f"error from the truth")
+    summary.add_column("figure")
+    for c in doc["controllers"]:
+        summary.add_column(c, justify="right")
+    for label, cells in mc.summary_rows(doc["summary"], doc["controllers"]):
+        summary.add_row(label, *cells)
+    console.print(summary)
+    if not with_oracle:
+        console.print("oracle: not in this tree (cagetrack.oracle); product and thesis only")
+    for r in results:
+        for who, why in r.errors.items():
+            err_console.print(f"run {r.index}, {who}: {why}", markup=False)
+    try:
+        if json_out is not None:
+            mc.write_json(doc, json_out)
+            console.print(f"per-run draws and figures written to {json_out}")
+        if report_dir is not None:
+            md = mc.write_report(report_dir, table, results, seed, doc)
+            console.print(f"report written to {md} (montecarlo.json, typical.png, worst.png, missions/)")
+    except OSError as exc:
+        fail(f"cannot write the results: {exc}")
+
+
+@app.command()
 def scenarios() -> None:
     """List the bundled scenarios."""
     from cagetrack.scenario import list_scenarios, load_scenario
