@@ -1,0 +1,298 @@
+"""Issue 13's Targets table, measured: each case flown by the thesis's controller and the product's, side by side.
+
+Every row comes from one run per controller of the same scenario (the same draw, the same noise seeds), judged
+from the truth (``error_m = depth_m - cage_m`` of the in-process trace), beside the issue's target. It measures
+whatever ``controller = "product"`` is in the tree it runs in; asserts nothing. Run with::
+
+    .venv/bin/python benchmarks/bench_at_sea.py [--quick] [--cases noise,bias,...] [--runs N] [--jobs J]
+
+Cases (``--cases``, comma separated; all by default):
+
+* ``period``: 0.5 m sine at 12, 15, 26 and 30 s, the design at 20 s, noise-free: time after the handoff until
+  |e| stays under 1 cm, in cage periods (target <= 3);
+* ``noise``: ``at-sea-noise`` (Appendix A noise, 20 s cage): RMS over the last 40 s (target <= 2 cm);
+* ``bias``: ``at-sea-bias`` (24.5 N heavy): offset, the mean error over the last 40 s (target <= 1 cm);
+* ``link``: ``at-sea-link`` (noise, 0.7 s latency, 30 % loss): RMS over the last 40 s (target <= 2 cm);
+* ``jonswap``: JONSWAP Tp 15 and 20 s x Hs 0.3 and 0.5 m, designed at Tp: RMS over the last 60 s of 200 s as a
+  share of the cage's heave standard deviation there, the worst of the grid (target <= 20 %);
+* ``oracle``: JONSWAP Tp 10, 15, 20, 25 s x Hs 0.5, 1.0 m: RMS over the oracle's (``cagetrack.oracle``, when
+  the tree has it), the worst of the grid (target <= 1.5);
+* ``handoff``: the sea-trial mission, noise-free: time after the 40 s handoff until |e| stays under 1 cm
+  (target <= 5 s);
+* ``envelope``: the zero-error tracking envelope (``cagetrack.app.envelope``, designed at each T, from rest on
+  the mean) as a share of the authority bound, the lowest over T = 12..60 s (target >= 95 % at every T);
+* ``montecarlo``: ``cagetrack montecarlo`` over the bundled ``sea-states.toml``: share of missions within 10 cm
+  for the whole last 60 s (target >= 99 %).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import platform
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from cagetrack.app import montecarlo as mc
+from cagetrack.app.envelope import PRODUCT_PARAMS, authority_bound_m, max_tracked_amplitude_m
+from cagetrack.app.simulate import Trace, run_scenario
+from cagetrack.cage import CageMotion, JonswapCage
+from cagetrack.scenario import Scenario, load_scenario
+from vehicle_agent.params import CONTROLLER_PRESETS
+
+WHO = ("thesis", "product")
+ENVELOPE_PERIODS_S = (12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 60.0)
+
+
+@dataclass(frozen=True)
+class Row:
+    """One printed row: a case, its figure per controller (text), the target, and whether the product meets it."""
+
+    case: str
+    figure: str
+    thesis: str
+    product: str
+    target: str
+    met: bool | None  # None: not measurable here (e.g. no oracle)
+
+
+def fly_both(sc: Scenario) -> dict[str, Trace]:
+    """The scenario flown by the thesis's controller and the product's (its [params] on top of either)."""
+    return {who: run_scenario(dataclasses.replace(sc, controller=who)) for who in WHO}
+
+
+def last(tr: Trace, window_s: float) -> np.ndarray:
+    """The mask of the final ``window_s``."""
+    mask: np.ndarray = tr.t_s >= tr.t_s[-1] - window_s + 1e-9
+    return mask
+
+
+def rms_last(tr: Trace, window_s: float) -> float:
+    return float(np.sqrt(np.mean(tr.error_m[last(tr, window_s)] ** 2)))
+
+
+def settle_after_handoff_s(tr: Trace, band_m: float = 0.01) -> float | None:
+    handoff = tr.handoff_s
+    return None if handoff is None else mc.settle_after_s(tr.t_s, tr.error_m, handoff, band_m)
+
+
+def cm(v: float) -> str:
+    return f"{100 * v:.2f} cm"
+
+
+def mission_base() -> Scenario:
+    """The sea-trial mission (0.5 m, 20 s cage at 3 m, 40 s handoff), noise-free, with the product's defaults."""
+    return dataclasses.replace(load_scenario("at-sea-noise"), noise={}, name="sea-trial-mission")
+
+
+# --- the cases ----------------------------------------------------------------------------------------------
+
+
+def case_period(quick: bool) -> list[Row]:
+    rows = []
+    for period in ((12.0, 30.0) if quick else (12.0, 15.0, 26.0, 30.0)):
+        sc = dataclasses.replace(mission_base(), cage=CageMotion(3.0, 0.5, period), duration_s=40.0 + 10 * period,
+                                 params={**mission_base().params, "CAGE_PERIOD_S": 20.0})
+        trs = fly_both(sc)
+
+        def periods(who: str, trs: dict[str, Trace] = trs, period: float = period) -> str:
+            s = settle_after_handoff_s(trs[who])
+            return "never (persistent error)" if s is None else f"{s / period:.2f} periods ({s:.1f} s)"
+        s_product = settle_after_handoff_s(trs["product"])
+        bound = authority_bound_m(period)
+        note = f"; 0.5 m > the authority bound {bound:.2f} m: no controller can" if bound < 0.5 else ""
+        rows.append(Row(f"0.5 m sine at {period:g} s, design 20 s, noise-free",
+                        f"|e| < 1 cm after handoff (of {10 * period:g} s flown){note}", periods("thesis"),
+                        periods("product"), "<= 3 periods", s_product is not None and s_product <= 3 * period))
+    return rows
+
+
+def _scenario_case(name: str, label: str, figure: str, measure: Callable[[Trace], float], target_m: float
+                   ) -> list[Row]:
+    trs = fly_both(load_scenario(name))
+    v = {who: measure(trs[who]) for who in WHO}
+    return [Row(label, figure, cm(v["thesis"]), cm(v["product"]), f"<= {cm(target_m)}",
+                bool(abs(v["product"]) <= target_m))]
+
+
+def case_noise(quick: bool) -> list[Row]:
+    return _scenario_case("at-sea-noise", "Appendix A noise, 20 s cage (at-sea-noise)", "RMS, last 40 s",
+                          lambda tr: rms_last(tr, 40.0), 0.02)
+
+
+def case_bias(quick: bool) -> list[Row]:
+    return _scenario_case("at-sea-bias", "24.5 N heavy (at-sea-bias)", "offset: mean error, last 40 s",
+                          lambda tr: float(np.mean(tr.error_m[last(tr, 40.0)])), 0.01)
+
+
+def case_link(quick: bool) -> list[Row]:
+    return _scenario_case("at-sea-link", "noise + 0.7 s latency + 30 % loss (at-sea-link)", "RMS, last 40 s",
+                          lambda tr: rms_last(tr, 40.0), 0.02)
+
+
+def jonswap_scenario(tp_s: float, hs_m: float, seed: int = 1) -> Scenario:
+    """The mission against a JONSWAP cage, 200 s, designed at Tp."""
+    base = mission_base()
+    return dataclasses.replace(base, name=f"jonswap-Tp{tp_s:g}-Hs{hs_m:g}", duration_s=200.0,
+                               cage=JonswapCage(3.0, hs_m, tp_s, seed=seed),
+                               params={**base.params, "CAGE_PERIOD_S": tp_s})
+
+
+def pct_heave(tr: Trace, window_s: float = 60.0) -> float:
+    f = mc.mission_figures(tr.t_s, tr.error_m, tr.cage_m, 40.0, window_s)
+    return f.rms_pct_heave_std
+
+
+def case_jonswap(quick: bool) -> list[Row]:
+    grid = [(15.0, 0.5)] if quick else [(tp, hs) for tp in (15.0, 20.0) for hs in (0.3, 0.5)]
+    got: dict[str, list[float]] = {who: [] for who in WHO}
+    for tp, hs in grid:
+        trs = fly_both(jonswap_scenario(tp, hs))
+        for who in WHO:
+            got[who].append(pct_heave(trs[who]))
+
+    def text(who: str) -> str:
+        return f"{min(got[who]):.0f}..{max(got[who]):.0f} %"
+    return [Row(f"JONSWAP Tp {'/'.join(f'{tp:g}' for tp in sorted({g[0] for g in grid}))} s, Hs "
+                f"{'/'.join(f'{hs:g}' for hs in sorted({g[1] for g in grid}))} m, designed at Tp",
+                "RMS / heave std, last 60 s (range over the grid)", text("thesis"), text("product"), "<= 20 %",
+                max(got["product"]) <= 20.0)]
+
+
+def case_oracle(quick: bool) -> list[Row]:
+    grid = [(15.0, 0.5), (25.0, 1.0)] if quick else [(tp, hs) for tp in (10.0, 15.0, 20.0, 25.0) for hs in (0.5, 1.0)]
+    label = (f"JONSWAP Tp {'/'.join(f'{tp:g}' for tp in sorted({g[0] for g in grid}))} s, Hs "
+             f"{'/'.join(f'{hs:g}' for hs in sorted({g[1] for g in grid}))} m")
+    if not mc.oracle_available():
+        return [Row(label, "RMS / the oracle's", "(no cagetrack.oracle in this tree)", "-", "<= 1.5", None)]
+    ratios: dict[str, list[float]] = {who: [] for who in WHO}
+    oracle_pct = []
+    for tp, hs in grid:
+        sc = jonswap_scenario(tp, hs)
+        trs = fly_both(sc)
+        o = mc.fly(sc, mc.ORACLE)
+        o_rms = float(np.sqrt(np.mean(o.error_m[o.t_s >= o.t_s[-1] - 60.0 + 1e-9] ** 2)))
+        oracle_pct.append(100 * o_rms / float(np.std(o.cage_m[o.t_s >= o.t_s[-1] - 60.0 + 1e-9])))
+        for who in WHO:
+            ratios[who].append(rms_last(trs[who], 60.0) / o_rms if o_rms > 0 else math.inf)
+
+    def text(who: str) -> str:
+        return f"{min(ratios[who]):.2f}..{max(ratios[who]):.2f}x"
+    return [Row(label, f"RMS, last 60 s / the oracle's (oracle: {min(oracle_pct):.0f}..{max(oracle_pct):.0f} % "
+                "of heave std)", text("thesis"), text("product"), "<= 1.5x", max(ratios["product"]) <= 1.5)]
+
+
+def case_handoff(quick: bool) -> list[Row]:
+    trs = fly_both(mission_base())
+    s = {who: settle_after_handoff_s(trs[who]) for who in WHO}
+
+    def text(who: str) -> str:
+        v = s[who]
+        return "never" if v is None else f"{v:.2f} s"
+    return [Row("handoff at 40 s (sea-trial mission, noise-free)", "|e| < 1 cm after the handoff", text("thesis"),
+                text("product"), "<= 5 s", s["product"] is not None and s["product"] <= 5.0)]
+
+
+def _envelope_point(who: str, period_s: float) -> tuple[str, float, float]:
+    params = dict(CONTROLLER_PRESETS["thesis"]) if who == "thesis" else dict(PRODUCT_PARAMS)
+    tracked = max_tracked_amplitude_m(period_s, params, "zero")
+    return who, period_s, tracked / authority_bound_m(period_s)
+
+
+def case_envelope(quick: bool, jobs: int) -> list[Row]:
+    periods = (12.0, 30.0, 60.0) if quick else ENVELOPE_PERIODS_S
+    work = [(who, T) for who in WHO for T in periods]
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        got = list(pool.map(_envelope_point, *zip(*work, strict=True)))
+    ratio = {(who, T): r for who, T, r in got}
+
+    def text(who: str) -> str:
+        worst = min(periods, key=lambda T: ratio[(who, T)])
+        each = ", ".join(f"{T:g}: {100 * ratio[(who, T)]:.0f}" for T in periods)
+        return f"lowest {100 * ratio[(who, worst)]:.0f} % at {worst:g} s ({each})"
+    return [Row(f"tracking envelope, T {periods[0]:g}..{periods[-1]:g} s", "zero-error amplitude / bound",
+                text("thesis"), text("product"), ">= 95 % at every T",
+                min(ratio[("product", T)] for T in periods) >= 0.95)]
+
+
+def case_montecarlo(quick: bool, jobs: int, runs: int) -> list[Row]:
+    table = mc.load_table()
+    results = mc.run_montecarlo(table, runs, seed=0, jobs=jobs)
+    controllers = mc.run_controllers(mc.oracle_available())
+    summary = mc.summarize(results, controllers)
+
+    def text(who: str) -> str:
+        s = summary[who]
+        return (f"{100 * s['within_10cm_share']:.1f} % (RMS median {cm(s['rms_m']['median'])}, "
+                f"p95 {cm(s['rms_m']['p95'])})")
+    oracle = f"; oracle {text(mc.ORACLE)}" if mc.ORACLE in summary else ""
+    return [Row(f"Monte Carlo, {runs} missions of sea-states.toml (seed 0)",
+                f"within 10 cm for the last 60 s{oracle}", text("thesis"), text("product"), ">= 99 %",
+                summary["product"]["within_10cm_share"] >= 0.99)]
+
+
+CASES = ("period", "noise", "bias", "link", "jonswap", "oracle", "handoff", "envelope", "montecarlo")
+
+
+def tree_state() -> str:
+    """The git commit the benchmark measures (with -dirty), or "unknown"."""
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True, timeout=10,
+                             cwd=Path(__file__).resolve().parent, check=False)
+        branch = subprocess.run(["git", "rev-parse", "--abbrev-ref", "HEAD"], capture_output=True, text=True,
+                                timeout=10, cwd=Path(__file__).resolve().parent, check=False)
+        return f"{branch.stdout.strip()} {out.stdout.strip()}".strip() or "unknown"
+    except OSError:
+        return "unknown"
+
+
+def print_table(rows: Iterable[Row]) -> None:
+    print("| case | figure | thesis controller | product | target | product meets it |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        met = "-" if r.met is None else ("yes" if r.met else "no")
+        cells = (r.case, r.figure, r.thesis, r.product, r.target, met)
+        print("| " + " | ".join(c.replace("|", r"\|") for c in cells) + " |")
+
+
+def main() -> None:
+    """Print the measured Targets table (markdown)."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="smaller grids, fewer periods, 10 Monte Carlo missions")
+    ap.add_argument("--cases", default=",".join(CASES), help=f"comma-separated subset of {', '.join(CASES)}")
+    ap.add_argument("--runs", type=int, default=None, help="Monte Carlo missions (default 100, --quick 10)")
+    ap.add_argument("--jobs", type=int, default=2, help="processes for the envelope and the Monte Carlo")
+    a = ap.parse_args()
+    cases = [c.strip() for c in a.cases.split(",") if c.strip()]
+    unknown = [c for c in cases if c not in CASES]
+    if unknown:
+        ap.error(f"unknown case(s) {', '.join(unknown)}; known: {', '.join(CASES)}")
+    runs = a.runs if a.runs is not None else (10 if a.quick else 100)
+    if runs < 1 or a.jobs < 1:
+        ap.error("--runs and --jobs must be at least 1")
+    print(f"python {platform.python_version()} on {platform.machine()}, numpy {np.__version__}; tree {tree_state()}; "
+          f"oracle {'present' if mc.oracle_available() else 'absent'}{'; --quick' if a.quick else ''}")
+    rows: list[Row] = []
+    for case in cases:
+        t0 = time.perf_counter()
+        if case == "envelope":
+            rows += case_envelope(a.quick, a.jobs)
+        elif case == "montecarlo":
+            rows += case_montecarlo(a.quick, a.jobs, runs)
+        else:
+            rows += globals()[f"case_{case}"](a.quick)
+        print(f"  {case}: {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+    print_table(rows)
+
+
+if __name__ == "__main__":
+    main()
