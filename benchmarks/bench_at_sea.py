@@ -15,8 +15,8 @@ Cases (``--cases``, comma separated; all by default):
 * ``link``: ``at-sea-link`` (noise, 0.7 s latency, 30 % loss): RMS over the last 40 s (target <= 2 cm);
 * ``jonswap``: JONSWAP Tp 15 and 20 s x Hs 0.3 and 0.5 m, designed at Tp: RMS over the last 60 s of 200 s as a
   share of the cage's heave standard deviation there, the worst of the grid (target <= 20 %);
-* ``oracle``: JONSWAP Tp 10, 15, 20, 25 s x Hs 0.5, 1.0 m: RMS over the oracle's (``cagetrack.oracle``, when
-  the tree has it), the worst of the grid (target <= 1.5);
+* ``oracle``: JONSWAP Tp 10, 15, 20, 25 s x Hs 0.5, 1.0 m: RMS over the oracle's (``cagetrack.oracle``, 3 s
+  of perfect preview; its RMS floored at 1 mm in the ratio), one row per point (target <= 1.5);
 * ``handoff``: the sea-trial mission, noise-free: time after the 40 s handoff until |e| stays under 1 cm
   (target <= 5 s);
 * ``envelope``: the zero-error tracking envelope (``cagetrack.app.envelope``, designed at each T, from rest on
@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import platform
 import subprocess
 import sys
@@ -168,27 +167,30 @@ def case_jonswap(quick: bool) -> list[Row]:
                 max(got["product"]) <= 20.0)]
 
 
+#: Below this the oracle's RMS is taken as this (1 mm) in the ratio: where the planes have the authority the oracle
+#: tracks to a fraction of a millimetre, and a ratio to that says nothing about the controller.
+ORACLE_FLOOR_M = 0.001
+
+
 def case_oracle(quick: bool) -> list[Row]:
     grid = [(15.0, 0.5), (25.0, 1.0)] if quick else [(tp, hs) for tp in (10.0, 15.0, 20.0, 25.0) for hs in (0.5, 1.0)]
-    label = (f"JONSWAP Tp {'/'.join(f'{tp:g}' for tp in sorted({g[0] for g in grid}))} s, Hs "
-             f"{'/'.join(f'{hs:g}' for hs in sorted({g[1] for g in grid}))} m")
-    if not mc.oracle_available():
-        return [Row(label, "RMS / the oracle's", "(no cagetrack.oracle in this tree)", "-", "<= 1.5", None)]
-    ratios: dict[str, list[float]] = {who: [] for who in WHO}
-    oracle_pct = []
+    rows = []
     for tp, hs in grid:
         sc = jonswap_scenario(tp, hs)
         trs = fly_both(sc)
-        o = mc.fly(sc, mc.ORACLE)
-        o_rms = float(np.sqrt(np.mean(o.error_m[o.t_s >= o.t_s[-1] - 60.0 + 1e-9] ** 2)))
-        oracle_pct.append(100 * o_rms / float(np.std(o.cage_m[o.t_s >= o.t_s[-1] - 60.0 + 1e-9])))
-        for who in WHO:
-            ratios[who].append(rms_last(trs[who], 60.0) / o_rms if o_rms > 0 else math.inf)
+        o = mc.fly(sc, mc.ORACLE, 60.0)
+        judged = o.t_s >= o.t_s[-1] - 60.0 + 1e-9
+        o_rms = float(np.sqrt(np.mean(o.error_m[judged] ** 2)))
+        o_pct = 100 * o_rms / float(np.std(o.cage_m[judged]))
+        ratio = {who: rms_last(trs[who], 60.0) / max(o_rms, ORACLE_FLOOR_M) for who in WHO}
 
-    def text(who: str) -> str:
-        return f"{min(ratios[who]):.2f}..{max(ratios[who]):.2f}x"
-    return [Row(label, f"RMS, last 60 s / the oracle's (oracle: {min(oracle_pct):.0f}..{max(oracle_pct):.0f} % "
-                "of heave std)", text("thesis"), text("product"), "<= 1.5x", max(ratios["product"]) <= 1.5)]
+        def text(who: str, ratio: dict[str, float] = ratio, trs: dict[str, Trace] = trs) -> str:
+            return f"{ratio[who]:.2f}x ({cm(rms_last(trs[who], 60.0))})"
+        rows.append(Row(f"JONSWAP Tp {tp:g} s, Hs {hs:g} m, designed at Tp",
+                        f"RMS, last 60 s / the oracle's {cm(o_rms)} ({o_pct:.1f} % of heave std; floored at "
+                        f"{cm(ORACLE_FLOOR_M)})", text("thesis"), text("product"), "<= 1.5x",
+                        ratio["product"] <= 1.5))
+    return rows
 
 
 def case_handoff(quick: bool) -> list[Row]:
@@ -227,7 +229,7 @@ def case_envelope(quick: bool, jobs: int) -> list[Row]:
 def case_montecarlo(quick: bool, jobs: int, runs: int) -> list[Row]:
     table = mc.load_table()
     results = mc.run_montecarlo(table, runs, seed=0, jobs=jobs)
-    controllers = mc.run_controllers(mc.oracle_available())
+    controllers = mc.run_controllers(True)
     summary = mc.summarize(results, controllers)
 
     def text(who: str) -> str:
@@ -279,8 +281,8 @@ def main() -> None:
     runs = a.runs if a.runs is not None else (10 if a.quick else 100)
     if runs < 1 or a.jobs < 1:
         ap.error("--runs and --jobs must be at least 1")
-    print(f"python {platform.python_version()} on {platform.machine()}, numpy {np.__version__}; tree {tree_state()}; "
-          f"oracle {'present' if mc.oracle_available() else 'absent'}{'; --quick' if a.quick else ''}")
+    print(f"python {platform.python_version()} on {platform.machine()}, numpy {np.__version__}; tree {tree_state()}"
+          f"{'; --quick' if a.quick else ''}")
     rows: list[Row] = []
     for case in cases:
         t0 = time.perf_counter()

@@ -314,9 +314,11 @@ def montecarlo(
                                                     "the typical and worst missions and their scenario files "
                                                     "here")] = None,
     jobs: Annotated[int, typer.Option("--jobs", help="processes flying missions in parallel")] = 1,
+    oracle: Annotated[bool, typer.Option("--oracle/--no-oracle", help="fly the oracle too (cagetrack.oracle: "
+                                         "perfect 3 s preview, the same planes limit)")] = True,
 ) -> None:
-    """Fly missions drawn from a sea-state table with the product's and the thesis's controller (and the oracle,
-    when present) and print the distribution of their tracking figures (docs/at-sea.md, Monte Carlo)."""
+    """Fly missions drawn from a sea-state table with the product's and the thesis's controller and the oracle, and
+    print the distribution of their tracking figures (docs/at-sea.md, Monte Carlo)."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
     from cagetrack.app import montecarlo as mc
@@ -331,13 +333,12 @@ def montecarlo(
         table = mc.load_table(config)
     except CagetrackError as exc:
         fail(str(exc), f"the bundled table documents the format: {mc.DEFAULT_TABLE}")
-    with_oracle = mc.oracle_available()
-    controllers = list(mc.run_controllers(with_oracle))
+    controllers = list(mc.run_controllers(oracle))
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeRemainingColumn(), console=err_console, transient=False) as progress:
         task = progress.add_task(f"flying {len(controllers)} controllers", total=runs)
         try:
-            results = mc.run_montecarlo(table, runs, seed, jobs, lambda _r: progress.advance(task), with_oracle)
+            results = mc.run_montecarlo(table, runs, seed, jobs, lambda _r: progress.advance(task), oracle)
         except CagetrackError as exc:
             fail(str(exc))
     doc = mc.result_doc(table, results, seed)
@@ -349,8 +350,6 @@ def montecarlo(
     for label, cells in mc.summary_rows(doc["summary"], doc["controllers"]):
         summary.add_row(label, *cells)
     console.print(summary)
-    if not with_oracle:
-        console.print("oracle: not in this tree (cagetrack.oracle); product and thesis only")
     for r in results:
         for who, why in r.errors.items():
             err_console.print(f"run {r.index}, {who}: {why}", markup=False)

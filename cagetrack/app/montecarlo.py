@@ -7,7 +7,9 @@ buoyancy bias, sensor noise as a scale of Appendix A's, setpoint latency and los
 coefficients scaled off the design, the seeds), writes it as a scenario file (so the scenario loader checks
 it, and any mission can be flown again with ``cagetrack sim``), and flies the thesis's mission (depth hold to
 the cage mean for ``handoff_s``, then cage tracking) in process with ``controller = "product"`` and, on the same
-draw, ``controller = "thesis"`` (and the oracle, ``cagetrack.oracle``, when it is there).
+draw, ``controller = "thesis"``, and the oracle (``cagetrack.oracle.fly_oracle``: the best any controller could do
+with the same planes limit knowing the cage's next 3 s; it tracks from t = 0, its settle times count from the
+handoff too).
 
 Every figure is judged from the truth: ``error_m = depth_m - cage_m`` of the run's trace (:func:`mission_figures`).
 
@@ -19,8 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import importlib
-import importlib.util
 import json
 import math
 import tempfile
@@ -39,6 +39,7 @@ import numpy as np
 from cagetrack.app.simulate import run_scenario
 from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError
 from cagetrack.metrics import SETTLE_BAND_M
+from cagetrack.oracle import fly_oracle
 from cagetrack.scenario import CAGE_MODEL_KEYS, CAGE_MODELS, SCHEMA, Key, Scenario, load_scenario
 from cagetrack.vehicle import VehicleCoefficients, load_coefficients, save_coefficients
 
@@ -46,7 +47,7 @@ from cagetrack.vehicle import VehicleCoefficients, load_coefficients, save_coeff
 DEFAULT_TABLE = Path(str(files("cagetrack") / "data" / "sea-states.toml"))
 #: "Within 10 cm": |e| under this for every step of the window.
 WITHIN_M = 0.10
-#: The controllers every mission is flown with (the oracle joins them when ``cagetrack.oracle`` exists).
+#: The controllers every mission is flown with; the oracle (``cagetrack.oracle``) flies beside them unless told not to.
 CONTROLLERS = ("product", "thesis")
 ORACLE = "oracle"
 #: Percentiles of the summary.
@@ -501,18 +502,6 @@ def mission_figures(t_s: np.ndarray, error_m: np.ndarray, cage_m: np.ndarray, ha
 # --- flying -----------------------------------------------------------------------------------------------------
 
 
-def oracle_available() -> bool:
-    """Whether ``cagetrack.oracle`` (the preview optimiser, issue 13 item 4) is in this tree."""
-    return importlib.util.find_spec("cagetrack.oracle") is not None
-
-
-def _fly_oracle(sc: Scenario) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(t_s, depth_m, cage_m, error_m) of the oracle on ``sc``."""
-    fly: Callable[[Scenario], Any] = importlib.import_module("cagetrack.oracle").fly_oracle
-    run = fly(sc)
-    return (np.asarray(run.t_s), np.asarray(run.depth_m), np.asarray(run.cage_m), np.asarray(run.error_m))
-
-
 @dataclass(frozen=True)
 class Flight:
     """One controller's run of a mission: the truth's columns, shape (n,) each."""
@@ -523,10 +512,12 @@ class Flight:
     error_m: np.ndarray
 
 
-def fly(sc: Scenario, who: str) -> Flight:
-    """Fly ``sc`` with the product (``who = "product"``), the thesis's controller or the oracle."""
+def fly(sc: Scenario, who: str, window_s: float = 60.0) -> Flight:
+    """Fly ``sc`` with the product (``who = "product"``), the thesis's controller or the oracle (its 3 s preview;
+    it picks its weight on the last ``window_s``, the window the figures judge)."""
     if who == ORACLE:
-        return Flight(*_fly_oracle(dataclasses.replace(sc, controller="product")))
+        run = fly_oracle(sc, window_s=window_s)
+        return Flight(np.asarray(run.t_s), np.asarray(run.depth_m), np.asarray(run.cage_m), np.asarray(run.error_m))
     tr = run_scenario(dataclasses.replace(sc, controller=who))
     return Flight(tr.t_s, tr.depth_m, tr.cage_m, tr.error_m)
 
@@ -567,7 +558,7 @@ def fly_run(table: SeaStateTable, seed: int, index: int, with_oracle: bool = Fal
         draws, sc = mission_scenario(table, seed, index, Path(tmp))
         for who in run_controllers(with_oracle):
             try:
-                f = fly(sc, who)
+                f = fly(sc, who, table.window_s)
                 figures[who] = mission_figures(f.t_s, f.error_m, f.cage_m, table.handoff_s, table.window_s)
             except (CagetrackError, ArithmeticError) as exc:  # one bad run is a result, not the end of the study
                 figures[who] = None
@@ -577,12 +568,12 @@ def fly_run(table: SeaStateTable, seed: int, index: int, with_oracle: bool = Fal
 
 def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
                    on_done: Callable[[RunResult], None] | None = None,
-                   with_oracle: bool | None = None) -> list[RunResult]:
+                   with_oracle: bool = True) -> list[RunResult]:
     """Fly ``runs`` drawn missions; the results in run order.
 
     ``jobs > 1`` flies them in that many processes (spawned, so no thread of the caller's, e.g. a progress bar,
-    is forked). ``on_done`` is called after each run, in the order they finish. ``with_oracle`` defaults to
-    whether :func:`oracle_available`.
+    is forked). ``on_done`` is called after each run, in the order they finish. ``with_oracle``: the oracle flies
+    each mission too.
     """
     if runs < 1:
         raise OutOfRangeError(f"runs must be at least 1, got {runs}")
@@ -590,7 +581,7 @@ def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
         raise OutOfRangeError(f"jobs must be at least 1, got {jobs}")
     if seed < 0:
         raise OutOfRangeError(f"seed must be >= 0, got {seed}")
-    oracle = oracle_available() if with_oracle is None else with_oracle
+    oracle = with_oracle
     done: list[RunResult] = []
     if jobs == 1:
         for i in range(runs):
@@ -793,7 +784,7 @@ def write_report(folder: Path, table: SeaStateTable, results: Sequence[RunResult
         flights = {}
         for who in controllers:
             try:
-                flights[who] = fly(sc, who)
+                flights[who] = fly(sc, who, table.window_s)
             except (CagetrackError, ArithmeticError):
                 continue
         f = r.figures.get("product")

@@ -174,16 +174,17 @@ def test_settle_time_counts_from_the_handoff_to_the_last_step_outside():
 
 
 def test_json_summary_is_the_median_and_p95_of_the_per_run_figures(short_table, tmp_path):
-    """The JSON's summary equals, per controller, the median and p95 (linear interpolation, computed here by hand)
+    """The JSON's summary equals, per controller (the oracle too), the median and p95 (linear interpolation, computed here by hand)
     of the per-run RMS and the share of runs within 10 cm; the report writes its markdown and two PNG plots."""
     out = tmp_path / "mc.json"
     res = invoke("montecarlo", str(short_table), "--runs", "5", "--seed", "4", "--json", str(out),
                  "--report", str(tmp_path / "rep"))
     assert res.exit_code == 0, res.output
-    assert "RMS error, median" in res.output and "product" in res.output and "thesis" in res.output
+    assert "RMS error, median" in res.output and all(who in res.output for who in ("product", "thesis", "oracle"))
     doc = json.loads(out.read_text())
     assert doc["runs"] == 5 and len(doc["missions"]) == 5 and doc["seed"] == 4
-    for who in ("product", "thesis"):
+    assert doc["controllers"] == ["product", "thesis", "oracle"]
+    for who in ("product", "thesis", "oracle"):
         figs = [m["figures"][who] for m in doc["missions"]]
         rms = [f["rms_m"] for f in figs]
         s = doc["summary"][who]
