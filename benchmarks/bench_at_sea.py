@@ -229,7 +229,7 @@ def case_envelope(quick: bool, jobs: int) -> list[Row]:
 def case_montecarlo(quick: bool, jobs: int, runs: int) -> list[Row]:
     table = mc.load_table()
     results = mc.run_montecarlo(table, runs, seed=0, jobs=jobs)
-    controllers = mc.run_controllers(True)
+    controllers = mc.CONTROLLERS
     summary = mc.summarize(results, controllers)
 
     def text(who: str) -> str:

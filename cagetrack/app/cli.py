@@ -314,8 +314,9 @@ def montecarlo(
                                                     "the typical and worst missions and their scenario files "
                                                     "here")] = None,
     jobs: Annotated[int, typer.Option("--jobs", help="processes flying missions in parallel")] = 1,
-    oracle: Annotated[bool, typer.Option("--oracle/--no-oracle", help="fly the oracle too (cagetrack.oracle: "
-                                         "perfect 3 s preview, the same planes limit)")] = True,
+    who: Annotated[str, typer.Option("--controllers", help="who flies each mission, comma separated: product, "
+                                     "thesis, oracle (cagetrack.oracle: perfect 3 s preview, the same planes "
+                                     "limit)")] = "product,thesis,oracle",
 ) -> None:
     """Fly missions drawn from a sea-state table with the product's and the thesis's controller and the oracle, and
     print the distribution of their tracking figures (docs/at-sea.md, Monte Carlo)."""
@@ -333,12 +334,16 @@ def montecarlo(
         table = mc.load_table(config)
     except CagetrackError as exc:
         fail(str(exc), f"the bundled table documents the format: {mc.DEFAULT_TABLE}")
-    controllers = list(mc.run_controllers(oracle))
+    controllers = [c.strip() for c in who.split(",") if c.strip()]
+    try:
+        mc.check_controllers(controllers)
+    except CagetrackError as exc:
+        fail(f"--controllers {who}: {exc}")
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
                   TimeRemainingColumn(), console=err_console, transient=False) as progress:
         task = progress.add_task(f"flying {len(controllers)} controllers", total=runs)
         try:
-            results = mc.run_montecarlo(table, runs, seed, jobs, lambda _r: progress.advance(task), oracle)
+            results = mc.run_montecarlo(table, runs, seed, jobs, lambda _r: progress.advance(task), controllers)
         except CagetrackError as exc:
             fail(str(exc))
     doc = mc.result_doc(table, results, seed)

@@ -47,9 +47,10 @@ from cagetrack.vehicle import VehicleCoefficients, load_coefficients, save_coeff
 DEFAULT_TABLE = Path(str(files("cagetrack") / "data" / "sea-states.toml"))
 #: "Within 10 cm": |e| under this for every step of the window.
 WITHIN_M = 0.10
-#: The controllers every mission is flown with; the oracle (``cagetrack.oracle``) flies beside them unless told not to.
-CONTROLLERS = ("product", "thesis")
 ORACLE = "oracle"
+#: Who may fly each mission: the two controllers (``[control] controller``) and the oracle (``cagetrack.oracle``);
+#: all three by default.
+CONTROLLERS = ("product", "thesis", ORACLE)
 #: Percentiles of the summary.
 PERCENTILES = (50.0, 95.0)
 #: The coefficients a table may scale (the hydrodynamic and hydrostatic ones; not speed, size, mass, inertia).
@@ -539,24 +540,19 @@ class RunResult:
         return doc
 
 
-def run_controllers(with_oracle: bool) -> tuple[str, ...]:
-    """The controllers a Monte Carlo flies."""
-    return (*CONTROLLERS, ORACLE) if with_oracle else CONTROLLERS
-
-
 def mission_scenario(table: SeaStateTable, seed: int, index: int, folder: Path) -> tuple[dict[str, Any], Scenario]:
     """Draw run ``index``, write it into ``folder`` and load it (the scenario loader checks the draw)."""
     draws = draw_mission(table, seed, index)
     return draws, load_scenario(write_mission(folder, table, draws, f"montecarlo-{seed}-{index}"))
 
 
-def fly_run(table: SeaStateTable, seed: int, index: int, with_oracle: bool = False) -> RunResult:
+def fly_run(table: SeaStateTable, seed: int, index: int, controllers: Sequence[str] = CONTROLLERS) -> RunResult:
     """Draw run ``index`` and fly it with every controller (module level: the process pool pickles it)."""
     figures: dict[str, Figures | None] = {}
     errors: dict[str, str] = {}
     with tempfile.TemporaryDirectory(prefix="cagetrack-mc-") as tmp:
         draws, sc = mission_scenario(table, seed, index, Path(tmp))
-        for who in run_controllers(with_oracle):
+        for who in controllers:
             try:
                 f = fly(sc, who, table.window_s)
                 figures[who] = mission_figures(f.t_s, f.error_m, f.cage_m, table.handoff_s, table.window_s)
@@ -566,14 +562,23 @@ def fly_run(table: SeaStateTable, seed: int, index: int, with_oracle: bool = Fal
     return RunResult(index, draws, figures, errors)
 
 
+def check_controllers(controllers: Sequence[str]) -> None:
+    """Refuse an empty list, a repeated or an unknown name."""
+    unknown = [c for c in controllers if c not in CONTROLLERS]
+    if not controllers or unknown or len(set(controllers)) != len(controllers):
+        raise OutOfRangeError(f"controllers {', '.join(controllers) or '(none)'}: name each of "
+                              f"{', '.join(CONTROLLERS)} at most once" + (f" ({', '.join(unknown)} unknown)"
+                                                                           if unknown else ""))
+
+
 def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
                    on_done: Callable[[RunResult], None] | None = None,
-                   with_oracle: bool = True) -> list[RunResult]:
+                   controllers: Sequence[str] = CONTROLLERS) -> list[RunResult]:
     """Fly ``runs`` drawn missions; the results in run order.
 
     ``jobs > 1`` flies them in that many processes (spawned, so no thread of the caller's, e.g. a progress bar,
-    is forked). ``on_done`` is called after each run, in the order they finish. ``with_oracle``: the oracle flies
-    each mission too.
+    is forked). ``on_done`` is called after each run, in the order they finish. ``controllers``: who flies each
+    mission (of :data:`CONTROLLERS`).
     """
     if runs < 1:
         raise OutOfRangeError(f"runs must be at least 1, got {runs}")
@@ -581,16 +586,16 @@ def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
         raise OutOfRangeError(f"jobs must be at least 1, got {jobs}")
     if seed < 0:
         raise OutOfRangeError(f"seed must be >= 0, got {seed}")
-    oracle = with_oracle
+    check_controllers(controllers)
     done: list[RunResult] = []
     if jobs == 1:
         for i in range(runs):
-            done.append(fly_run(table, seed, i, oracle))
+            done.append(fly_run(table, seed, i, controllers))
             if on_done:
                 on_done(done[-1])
     else:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-            futures = [pool.submit(fly_run, table, seed, i, oracle) for i in range(runs)]
+            futures = [pool.submit(fly_run, table, seed, i, controllers) for i in range(runs)]
             for fut in as_completed(futures):
                 done.append(fut.result())
                 if on_done:
@@ -673,7 +678,7 @@ def summary_rows(summary: Mapping[str, Any], controllers: Sequence[str]) -> list
 
 def result_doc(table: SeaStateTable, results: Sequence[RunResult], seed: int) -> dict[str, Any]:
     """The JSON document: settings, per-run draws and figures, the summary."""
-    controllers = [c for c in run_controllers(True) if any(c in r.figures for r in results)]
+    controllers = [c for c in CONTROLLERS if any(c in r.figures for r in results)]
     return {
         "tool": "cagetrack montecarlo",
         "table": str(table.path) if table.path else None,
@@ -763,13 +768,15 @@ def _brief(draws: Mapping[str, Any]) -> str:
 
 def write_report(folder: Path, table: SeaStateTable, results: Sequence[RunResult], seed: int,
                  doc: Mapping[str, Any] | None = None) -> Path:
-    """``folder``: ``montecarlo.json``, ``summary.md``, ``typical.png``, ``worst.png`` and the two missions as
-    scenario files (``missions/``, fly again with ``cagetrack sim``). Returns the markdown's path."""
+    """``folder``: ``montecarlo.json``, ``summary.md``, ``typical.png``, ``worst.png`` (the runs of median and of
+    largest RMS of the product, or of the first controller flown) and the two missions as scenario files
+    (``missions/``, fly again with ``cagetrack sim``). Returns the markdown's path."""
     folder.mkdir(parents=True, exist_ok=True)
     doc = doc if doc is not None else result_doc(table, results, seed)
     write_json(doc, folder / "montecarlo.json")
     controllers = list(doc["controllers"])
-    typical, worst = pick_typical_and_worst(results)
+    judged = controllers[0]  # the product when it flew
+    typical, worst = pick_typical_and_worst(results, judged)
     md = [f"# Monte Carlo: {len(results)} missions from {table.path}", "",
           f"`cagetrack montecarlo {table.path} --runs {len(results)} --seed {seed}`. Each mission: depth hold to "
           f"the cage mean for {table.handoff_s:g} s, then cage tracking, {table.duration_s:g} s in all; figures "
@@ -787,8 +794,8 @@ def write_report(folder: Path, table: SeaStateTable, results: Sequence[RunResult
                 flights[who] = fly(sc, who, table.window_s)
             except (CagetrackError, ArithmeticError):
                 continue
-        f = r.figures.get("product")
-        score = "failed" if f is None else f"product RMS {100 * f.rms_m:.2f} cm"
+        f = r.figures.get(judged)
+        score = "failed" if f is None else f"{judged} RMS {100 * f.rms_m:.2f} cm"
         title = f"{label} mission (run {r.index}, {score})\n{_brief(r.draws)}"
         if flights:
             plot_mission(flights, table.handoff_s, table.window_s, title, folder / f"{label}.png")

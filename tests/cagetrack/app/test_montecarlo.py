@@ -49,10 +49,11 @@ def percentile_by_hand(values: list[float], q: float) -> float:
 
 
 def test_same_seed_same_missions_and_figures_whatever_the_jobs(short_table):
-    """Two Monte Carlos with one seed draw and score the same missions, in one process or in two."""
+    """Two Monte Carlos with one seed draw and score the same missions, in one process or in two (the thesis's
+    controller flies: the tool's reproducibility, not the product's speed, is under test)."""
     table = mc.load_table(short_table)
-    a = [r.as_json() for r in mc.run_montecarlo(table, 2, seed=7, jobs=1, with_oracle=False)]
-    b = [r.as_json() for r in mc.run_montecarlo(table, 2, seed=7, jobs=2, with_oracle=False)]
+    a = [r.as_json() for r in mc.run_montecarlo(table, 2, seed=7, jobs=1, controllers=("thesis",))]
+    b = [r.as_json() for r in mc.run_montecarlo(table, 2, seed=7, jobs=2, controllers=("thesis",))]
     assert a == b
     assert a[0]["draws"] != a[1]["draws"]  # the runs themselves differ
 
@@ -174,17 +175,18 @@ def test_settle_time_counts_from_the_handoff_to_the_last_step_outside():
 
 
 def test_json_summary_is_the_median_and_p95_of_the_per_run_figures(short_table, tmp_path):
-    """The JSON's summary equals, per controller (the oracle too), the median and p95 (linear interpolation, computed here by hand)
-    of the per-run RMS and the share of runs within 10 cm; the report writes its markdown and two PNG plots."""
+    """The JSON's summary equals, per controller (the oracle too), the median and p95 (linear interpolation,
+    computed here by hand) of the per-run RMS and the share of runs within 10 cm; the report writes its markdown
+    and two PNG plots; the worst mission's scenario file flies again to its figure."""
     out = tmp_path / "mc.json"
     res = invoke("montecarlo", str(short_table), "--runs", "5", "--seed", "4", "--json", str(out),
-                 "--report", str(tmp_path / "rep"))
+                 "--report", str(tmp_path / "rep"), "--controllers", "thesis,oracle")
     assert res.exit_code == 0, res.output
-    assert "RMS error, median" in res.output and all(who in res.output for who in ("product", "thesis", "oracle"))
+    assert "RMS error, median" in res.output and all(who in res.output for who in ("thesis", "oracle"))
     doc = json.loads(out.read_text())
     assert doc["runs"] == 5 and len(doc["missions"]) == 5 and doc["seed"] == 4
-    assert doc["controllers"] == ["product", "thesis", "oracle"]
-    for who in ("product", "thesis", "oracle"):
+    assert doc["controllers"] == ["thesis", "oracle"]
+    for who in ("thesis", "oracle"):
         figs = [m["figures"][who] for m in doc["missions"]]
         rms = [f["rms_m"] for f in figs]
         s = doc["summary"][who]
@@ -199,10 +201,10 @@ def test_json_summary_is_the_median_and_p95_of_the_per_run_figures(short_table, 
     for name in ("typical.png", "worst.png"):
         assert (rep / name).read_bytes()[:8] == PNG_MAGIC
     # the worst mission's scenario file flies again to the figure the JSON holds for its run
-    worst = max(doc["missions"], key=lambda m: m["figures"]["product"]["rms_m"])
-    tr = run_scenario(load_scenario(rep / "missions" / "worst.toml"))
+    worst = max(doc["missions"], key=lambda m: m["figures"]["thesis"]["rms_m"])
+    tr = run_scenario(dataclasses.replace(load_scenario(rep / "missions" / "worst.toml"), controller="thesis"))
     again = mc.mission_figures(tr.t_s, tr.error_m, tr.cage_m, 40.0, 60.0)
-    assert again.rms_m == worst["figures"]["product"]["rms_m"]
+    assert again.rms_m == worst["figures"]["thesis"]["rms_m"]
 
 
 def test_cli_refuses_a_missing_or_invalid_table_and_too_few_runs(tmp_path):
@@ -222,6 +224,8 @@ def test_cli_refuses_a_missing_or_invalid_table_and_too_few_runs(tmp_path):
     assert "mission.window_s is the same for every mission" in text
     res = invoke("montecarlo", "--runs", "0")
     assert res.exit_code == 2 and "at least one mission" in res.output
+    res = invoke("montecarlo", "--runs", "1", "--controllers", "thesis,oracel")
+    assert res.exit_code == 2 and "oracel unknown" in " ".join(res.output.split())
 
 
 def test_unknown_coefficient_and_a_backwards_range_are_refused(tmp_path):
