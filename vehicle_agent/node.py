@@ -15,7 +15,9 @@ Boundary (all frames through :mod:`cagetrack.messages`):
 Stepping: in *lockstep* the agent steps at time t only when it holds both the sensor step
 stamped t and a cage setpoint stamped t (the setpoint path is in lockstep too); if no
 setpoint for t arrives within ``setpoint_wait_s`` of wall time it steps without one (the
-cage target then predicts through the gap and the core reports it stale). In *real time*
+cage target then predicts through the gap and the core reports it stale). Over a scenario's slow
+lossy cage link (``[link]`` latency and loss) the step's reading is the one the same seeded delay
+line releases at t (:attr:`AgentNode.setpoint_path`), or none, as in process. In *real time*
 it steps on every sensor step with whatever setpoints have arrived.
 
 Failsafes (:mod:`vehicle_agent.failsafe`, the table in ``docs/safety.md``): the ground link's
@@ -77,6 +79,7 @@ from cagetrack.mission import MissionItem
 from cagetrack.modes import Mode
 from cagetrack.node import Every, StopFlag
 from cagetrack.ratelimit import BadFrameMonitor, KindLimiter, more_since
+from cagetrack.setpoint_link import SetpointDelay
 from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.clock import Stamp, StampGuard, unwrap_ms
 from vehicle_agent.context import SensorSample
@@ -174,7 +177,8 @@ class AgentNode:
                  setpoint_wait_s: float = 2.0, peer_timeout_s: float = 10.0,
                  startup_timeout_s: float = 60.0, telemetry_hz: float = 8.0,
                  program: ScenarioProgram | None = None, onboard_log: OnboardLog | None = None,
-                 signing: sg.SigningState | None = None, state_dir: Path | None = None) -> None:
+                 signing: sg.SigningState | None = None, state_dir: Path | None = None,
+                 setpoint_path: SetpointDelay[int] | None = None) -> None:
         self.links = links
         self.state_dir = state_dir
         self.signing: sg.SigningState | None = None
@@ -193,6 +197,13 @@ class AgentNode:
         self.hil = mm.HilAssembler()
         self.pending: dict[int, tuple[mm.HilSample, float]] = {}  # time_usec -> (sample, wall arrival)
         self.setpoints: dict[int, CageSetpoint] = {}  # time_boot_ms -> setpoint
+        #: Lockstep over a scenario's slow lossy cage link ([link] latency, loss): the same seeded delay line the sim
+        #: bridge's cage path runs, fed the step times, says which reading each step gets (the newest released, as in
+        #: process) or none (lost, or still on its way), so the step waits for exactly that one. None: the reading
+        #: stamped with the step's own time.
+        self.setpoint_path = setpoint_path
+        self._wanted: dict[int, int | None] = {}  # step time_usec -> stamp (ms) of its setpoint, or None
+        self._last_wanted_ms = -1
         self.setpoint_source_ok = True
         self.last_t_us = -1
         self.last_reply: tuple[int, float] | None = None
@@ -535,6 +546,10 @@ class AgentNode:
         if len(self.pending) >= self.MAX_PENDING:  # stamps come from the network: memory stays bounded
             raise CagetrackError(f"sensor step t = {sample.t_s:.3f} s refused: {len(self.pending)} steps pending")
         self.pending[t_us] = (sample, now)
+        if self.setpoint_path is not None and t_us % 1000 == 0:
+            self.setpoint_path.offer(sample.t_s, t_us // 1000)
+            due = self.setpoint_path.due(sample.t_s)
+            self._wanted[t_us] = due[-1] if due else None
         if self.lockstep:
             self.try_step()
         else:
@@ -577,7 +592,8 @@ class AgentNode:
                 self.setpoint_source_ok = True
                 log.info("setpoints again (t = %.3f s): lockstep on the setpoint path", stamp_s)
             key = mm.ms(stamp_s)
-            if key * 1000 > self.last_t_us:
+            newer = key > self._last_wanted_ms if self.setpoint_path is not None else key * 1000 > self.last_t_us
+            if newer:
                 self.setpoints.pop(key, None)
                 self.setpoints[key] = cage_sp
                 while len(self.setpoints) > 256:  # the earliest arrived: far-future stamps must not evict real ones
@@ -596,6 +612,20 @@ class AgentNode:
         while self.pending:
             t_us = min(self.pending)
             sample, arrived = self.pending[t_us]
+            if self.setpoint_path is not None:
+                want = self._wanted.get(t_us)
+                sp = self.setpoints.pop(want, None) if want is not None else None
+                if want is not None and sp is None and self.setpoint_source_ok \
+                        and time.monotonic() - arrived < self.setpoint_wait_s:
+                    return
+                self._wanted.pop(t_us, None)
+                if want is not None:
+                    self._last_wanted_ms = want
+                del self.pending[t_us]
+                for old in [k for k in self.setpoints if want is not None and k <= want]:
+                    del self.setpoints[old]
+                self.step(sample, sp)
+                continue
             sp = self.setpoints.pop(t_us // 1000, None) if t_us % 1000 == 0 else None
             if sp is None and self.setpoint_source_ok and time.monotonic() - arrived < self.setpoint_wait_s:
                 return
@@ -621,8 +651,9 @@ class AgentNode:
         self.links["hil"].send(mm.actuator_msg(t_us, planes))
         if self.onboard_log is not None:
             self.onboard_log.write(sensed, planes, res.mode, res.output.command_m)
-        for t in [t for t in self.setpoints if t * 1000 <= t_us]:
-            del self.setpoints[t]
+        if self.setpoint_path is None:  # (with one, try_step drops what the step's reading made old)
+            for t in [t for t in self.setpoints if t * 1000 <= t_us]:
+                del self.setpoints[t]
         if s.t_s - self.last_tel_s >= self.telemetry_period_s - 1e-9:
             self.last_tel_s = s.t_s
             self.telemetry(sensed, res, planes)
@@ -1003,6 +1034,7 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
     stop.install()
     mode: Mode | None = None
     program: ScenarioProgram | None = None
+    sc = None
     if scenario is not None:
         sc = load_scenario(scenario)
         core = core_for(sc)
@@ -1024,9 +1056,12 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
             onboard.close()
         raise
     try:
+        path: SetpointDelay[int] | None = None
+        if lockstep and sc is not None and (sc.setpoint_latency_s > 0 or sc.setpoint_loss > 0):
+            path = SetpointDelay(sc.setpoint_latency_s, sc.setpoint_loss, sc.link_seed)
         node = AgentNode(links, inbox, core, lockstep, mode, sysid, peer_timeout_s=peer_timeout_s,
                          startup_timeout_s=startup_timeout_s, program=program, onboard_log=onboard,
-                         signing=signing, state_dir=state_dir)
+                         signing=signing, state_dir=state_dir, setpoint_path=path)
         if signing is not None:
             log.info("signing on: key %s, links signed as link ids %s", sg.key_id(signing.key),
                      ", ".join(f"{n} {sg.LINK_IDS[n]}" for n in links))

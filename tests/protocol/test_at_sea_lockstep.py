@@ -62,12 +62,6 @@ def test_noisy_heavy_vehicle_lockstep_matches_in_process(tmp_path, systems):
     assert np.max(np.abs(run_scenario(sc).depth_m - clean.depth_m)) > 0.05
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-    "the lockstep agent waits for the setpoint stamped with each step's own time (vehicle_agent.node try_step); "
-    "with [link] latency the reading due at step t is stamped t - latency, and a lost one never comes, so the agent "
-    "times out (2 s) and steps without it where the in-process loop had one: the runs part. A fix: the agent, "
-    "which reads the scenario, expects the stamp a shadow cagetrack.setpoint_link.SetpointDelay (same latency, "
-    "loss, seed) releases at t, and none where it releases none"))
 @pytest.mark.timeout(240)
 def test_slow_lossy_link_lockstep_matches_in_process(tmp_path, systems):
     """With the 0.7 s latency and 30 % loss too (6 s, the handoff at 2 s so the setpoints steer), over UDP the true
