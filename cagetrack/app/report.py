@@ -328,6 +328,8 @@ def build_report(out_dir: Path, with_envelope: bool = True,
     results: list[tuple[Scenario, Trace]] = []
     for path in list_scenarios():
         sc = load_scenario(path)
+        if sc.controller != "thesis":  # the at-sea scenarios fly the product: docs/at-sea.md reports them
+            continue
         say(f"running {sc.name}")
         tr = run_scenario(sc)
         plot_trace(tr, img / f"{sc.name}.png")
@@ -360,9 +362,11 @@ def build_report(out_dir: Path, with_envelope: bool = True,
           "",
           "## The thesis's scenarios",
           "",
-          "The `fig*` and `sea-trial` scenarios run with both improvements off (`ES_ANTIWINDUP = 0`, "
-          "`ES_BUMPLESS = 0`): they are the thesis's experiment. The `options-*` scenarios are the product "
-          "defaults (both on) and are not in the thesis.",
+          "The `fig*` and `sea-trial` scenarios fly the thesis's exact controller (`[control] controller = "
+          "\"thesis\"`: both improvements off, `ES_ANTIWINDUP = 0`, `ES_BUMPLESS = 0`, and none of the at-sea "
+          "capabilities of [at-sea.md](at-sea.md)): they are the thesis's experiment. The `options-*` scenarios fly "
+          "the thesis's error-space tracker with both improvements on (`controller = \"thesis\"` and the two "
+          "options set in `[params]`) and are not in the thesis.",
           "",
           *_thesis_table(thesis + options),
           ""]
