@@ -12,6 +12,9 @@
 #   gcs-disconnect   --case gcs-disconnect  must PASS (0): real time (80 s); the ground
 #                                           station's network cut 12 s mid-mission: the
 #                                           vehicle's FS_GCS failsafe surfaces it on time
+#   at-sea           --case router          must PASS (0): the product's controller through the
+#                                           router on an at-sea mission (Appendix A noise, 0.7 s
+#                                           setpoint latency, 30 % loss): RMS <= 2 cm
 #   tls              --case tls             must PASS (0): the router on TLS with mutual
 #                                           authentication and its access-control list; each
 #                                           container holds only its own role's certificate
@@ -34,7 +37,7 @@ quick=0
 case "${1:-}" in
   --quick) quick=1 ;;
   "") ;;
-  -h|--help) sed -n '2,25p' "$0"; exit 0 ;;
+  -h|--help) sed -n '2,28p' "$0"; exit 0 ;;
   *) die "unknown argument $1 (see --help)" ;;
 esac
 if [ "${CI:-}" = true ]; then
@@ -60,6 +63,7 @@ runs=(
   "must-fail|1|--no-build --case router --scenario $here/scenarios/must-fail-cage-period.toml --timeout 300"
   "split-networks|0|--no-build --case split-networks --scenario sea-trial --timeout 300"
   "gcs-disconnect|0|--no-build --case gcs-disconnect --scenario $here/scenarios/ground-loss.toml --timeout 300"
+  "at-sea|0|--no-build --case router --scenario at-sea-link --timeout 300"
   "tls|0|--no-build --case tls --scenario sea-trial --timeout 300"
 )
 [ "$quick" -eq 1 ] || runs+=("gcs-restart|0|--no-build --case gcs-restart --scenario $here/scenarios/gcs-restart.toml --timeout 420")
