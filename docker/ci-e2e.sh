@@ -13,8 +13,8 @@
 #                                           station's network cut 12 s mid-mission: the
 #                                           vehicle's FS_GCS failsafe surfaces it on time
 #   at-sea           --case router          must PASS (0): the product's controller through the
-#                                           router on an at-sea mission (Appendix A noise, 0.7 s
-#                                           setpoint latency, 30 % loss): RMS <= 2 cm
+#                                           router at sea: a 26 s cage against a 20 s design, a
+#                                           24.5 N buoyancy error, 0.7 s setpoint latency, 30 % loss
 #   tls              --case tls             must PASS (0): the router on TLS with mutual
 #                                           authentication and its access-control list; each
 #                                           container holds only its own role's certificate
@@ -63,7 +63,7 @@ runs=(
   "must-fail|1|--no-build --case router --scenario $here/scenarios/must-fail-cage-period.toml --timeout 300"
   "split-networks|0|--no-build --case split-networks --scenario sea-trial --timeout 300"
   "gcs-disconnect|0|--no-build --case gcs-disconnect --scenario $here/scenarios/ground-loss.toml --timeout 300"
-  "at-sea|0|--no-build --case router --scenario at-sea-link --timeout 300"
+  "at-sea|0|--no-build --case router --scenario $here/scenarios/at-sea.toml --timeout 300"
   "tls|0|--no-build --case tls --scenario sea-trial --timeout 300"
 )
 [ "$quick" -eq 1 ] || runs+=("gcs-restart|0|--no-build --case gcs-restart --scenario $here/scenarios/gcs-restart.toml --timeout 420")
