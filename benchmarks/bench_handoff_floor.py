@@ -1,4 +1,4 @@
-"""The handoff's physical floor: how soon perfect knowledge can be within 1 cm of the cage after the sea trial's handoff.
+"""The handoff's physical floor: how soon perfect knowledge can be within 1 cm of the cage after the handoff.
 
 At the 40 s handoff of the sea trial the vehicle is at rest at 3 m (the depth hold) and the cage,
 0.5 m at 20 s, passes its mean at its fastest (0.157 m/s). From that state the oracle
