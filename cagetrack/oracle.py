@@ -49,7 +49,14 @@ from numpy.lib.stride_tricks import sliding_window_view
 
 from cagetrack.errors import DesignError, OutOfRangeError, require_finite
 from cagetrack.scenario import Scenario
-from cagetrack.vehicle import LinearModel, VehicleCoefficients, full_model, load_coefficients, mass_matrices
+from cagetrack.vehicle import (
+    LinearModel,
+    VehicleCoefficients,
+    bias_input_matrix,
+    check_planes_lag,
+    full_model,
+    load_coefficients,
+)
 
 DEFAULT_PREVIEW_S = 3.0
 DEFAULT_Q_DEPTH = 1.0
@@ -147,15 +154,11 @@ def truth_model(coeffs: VehicleCoefficients, dt_s: float, planes_lag_tau: float 
     require_finite(dt_s=dt_s)
     if dt_s <= 0:
         raise OutOfRangeError(f"dt_s must be positive, got {dt_s}")
-    if planes_lag_tau is not None:
-        require_finite(planes_lag_tau=planes_lag_tau)
-        if not 0.0 < planes_lag_tau <= 1.0:
-            raise OutOfRangeError(f"planes_lag_tau must be in (0, 1], got {planes_lag_tau}")
+    check_planes_lag(planes_lag_tau)
     full = full_model(coeffs)
     Ad, Bd = full.discretize(dt_s)
-    M, _, _ = mass_matrices(coeffs)
     # the biases enter eq 36 as forces beside B delta: continuous input M^-1 [e1 e2], held over the step
-    forcing = np.linalg.solve(M, np.eye(4)[:, :2])
+    forcing = bias_input_matrix(coeffs)
     _, bias_Bd = LinearModel(A=full.A, B=forcing, C=full.C, states=full.states).discretize(dt_s)
     if planes_lag_tau is None:
         return _read_only(TruthModel(A=Ad, B=Bd.ravel(), bias_B=np.asarray(bias_Bd), planes_lag_tau=None))

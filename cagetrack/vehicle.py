@@ -221,6 +221,35 @@ def full_model(c: VehicleCoefficients) -> LinearModel:
     )
 
 
+def bias_input_matrix(c: VehicleCoefficients) -> np.ndarray:
+    """``M^-1 [e1 e2]``: the state derivative per newton of heave force and per N m of pitch moment.
+
+    A steady buoyancy error or trim moment enters eq 36 as a force beside ``B delta``; the truth plant,
+    the vehicle's estimator and law and the oracle all take it from here.
+
+    Returns
+    -------
+    ndarray, shape (4, 2)
+        Columns: heave force (N, positive down), pitch moment (N m, positive nose up).
+    """
+    M, _, _ = mass_matrices(c)
+    return np.asarray(np.linalg.solve(M, np.eye(4)[:, :2]))
+
+
+def check_planes_lag(planes_lag_tau: float | None) -> float | None:
+    """Appendix C's planes lag, ``applied += tau (command - applied)`` per step: None (no lag) or in (0, 1].
+
+    Raises
+    ------
+    NonFiniteInputError, OutOfRangeError
+    """
+    if planes_lag_tau is not None:
+        require_finite(planes_lag_tau=planes_lag_tau)
+        if not 0.0 < planes_lag_tau <= 1.0:
+            raise OutOfRangeError(f"planes_lag_tau must be in (0, 1], got {planes_lag_tau}")
+    return planes_lag_tau
+
+
 def design_model(c: VehicleCoefficients) -> LinearModel:
     """The heave-free design model Asm, Bsm (eq 53/54), states (q, theta, z)."""
     inertia = c.Iyy - c.Mq_dot

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from cagetrack.errors import OutOfRangeError, require_finite
-from cagetrack.vehicle import LinearModel, VehicleCoefficients, full_model, mass_matrices
+from cagetrack.vehicle import LinearModel, VehicleCoefficients, bias_input_matrix, check_planes_lag, full_model
 
 
 class LinearPlant:
@@ -41,11 +41,7 @@ class LinearPlant:
                  pitch_moment_bias_Nm: float = 0.0) -> None:
         require_finite(dt_s=dt_s, depth_m=depth_m, heave_force_bias_N=heave_force_bias_N,
                        pitch_moment_bias_Nm=pitch_moment_bias_Nm)
-        if planes_lag_tau is not None:
-            require_finite(planes_lag_tau=planes_lag_tau)
-            if not 0.0 < planes_lag_tau <= 1.0:
-                raise OutOfRangeError(f"planes_lag_tau must be in (0, 1], got {planes_lag_tau}")
-        self.planes_lag_tau = planes_lag_tau
+        self.planes_lag_tau = check_planes_lag(planes_lag_tau)
         self.applied_planes_rad = 0.0
         self.coeffs = coeffs
         self.dt_s = dt_s
@@ -87,18 +83,6 @@ class LinearPlant:
             self.x = self.x + self._bias_step
         self.steps += 1
         self.t_s = self.steps * self.dt_s
-
-
-def bias_input_matrix(coeffs: VehicleCoefficients) -> np.ndarray:
-    """``M^-1 [e1 e2]``: the state derivative per newton of heave force and per N m of pitch moment.
-
-    Returns
-    -------
-    ndarray, shape (4, 2)
-        Columns: heave force (N, positive down), pitch moment (N m, positive nose up).
-    """
-    M, _, _ = mass_matrices(coeffs)
-    return np.asarray(np.linalg.solve(M, np.eye(4)[:, :2]))
 
 
 def bias_step(coeffs: VehicleCoefficients, dt_s: float, heave_force_bias_N: float,

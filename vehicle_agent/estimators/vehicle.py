@@ -41,7 +41,7 @@ import control as ct
 import numpy as np
 
 from cagetrack.errors import CagetrackError, OutOfRangeError, require_finite
-from cagetrack.vehicle import VehicleCoefficients, full_model, mass_matrices
+from cagetrack.vehicle import VehicleCoefficients, bias_input_matrix, check_planes_lag, full_model
 
 #: Appendix A's sensor noise standard deviations, SI (the sim bridge's ``APPENDIX_A_NOISE``:
 #: the thesis gives depth in feet, 0.15 ft).
@@ -71,8 +71,7 @@ def _discrete_model(coeffs: VehicleCoefficients, dt_s: float, bias: bool
     ``T`` maps (F, Mb) to the steady (w, q, theta, planes) that hold depth against them.
     """
     full = full_model(coeffs)
-    M, _, _ = mass_matrices(coeffs)
-    E = np.linalg.solve(M, np.eye(4)[:, :2])
+    E = bias_input_matrix(coeffs)
     # one ZOH of the 4 states driven by (planes, F, Mb): Bd's columns are the inputs' steps
     sysd = ct.c2d(ct.ss(full.A, np.hstack([full.B, E]), np.eye(4), 0.0), dt_s, method="zoh")
     A4, B3 = np.asarray(sysd.A), np.asarray(sysd.B)
@@ -106,10 +105,9 @@ def augmented_model(coeffs: VehicleCoefficients) -> tuple[np.ndarray, np.ndarray
         Depth, pitch, pitch rate.
     """
     full = full_model(coeffs)
-    M, _, _ = mass_matrices(coeffs)
     A = np.zeros((6, 6))
     A[:4, :4] = full.A
-    A[:4, 4:] = np.linalg.solve(M, np.eye(4)[:, :2])
+    A[:4, 4:] = bias_input_matrix(coeffs)
     C = np.zeros((3, 6))
     for row, state in enumerate(MEASURED):
         C[row, state] = 1.0
@@ -196,11 +194,7 @@ class VehicleEstimator:
                        heave_force_sd0_N=heave_force_sd0_N, pitch_moment_sd0_Nm=pitch_moment_sd0_Nm)
         if dt_s <= 0:
             raise OutOfRangeError(f"dt_s must be positive, got {dt_s}")
-        if planes_lag_tau is not None:
-            require_finite(planes_lag_tau=planes_lag_tau)
-            if not 0.0 < planes_lag_tau <= 1.0:
-                raise OutOfRangeError(f"planes_lag_tau must be in (0, 1], got {planes_lag_tau}")
-        self.planes_lag_tau = planes_lag_tau
+        self.planes_lag_tau = check_planes_lag(planes_lag_tau)
         self.applied_planes_rad = 0.0
         for name, value in (("depth_sd_m", depth_sd_m), ("pitch_sd_rad", pitch_sd_rad),
                             ("pitch_rate_sd_rad_s", pitch_rate_sd_rad_s), ("heave_sd0_m_s", heave_sd0_m_s),
