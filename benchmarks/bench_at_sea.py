@@ -42,11 +42,10 @@ from pathlib import Path
 import numpy as np
 
 from cagetrack.app import montecarlo as mc
-from cagetrack.app.envelope import PRODUCT_PARAMS, authority_bound_m, max_tracked_amplitude_m
+from cagetrack.app.envelope import authority_bound_m, max_tracked_amplitude_m
 from cagetrack.app.simulate import Trace, run_scenario
 from cagetrack.cage import CageMotion, JonswapCage
 from cagetrack.scenario import Scenario, load_scenario
-from vehicle_agent.params import CONTROLLER_PRESETS
 
 WHO = ("thesis", "product")
 ENVELOPE_PERIODS_S = (12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 25.0, 30.0, 35.0, 40.0, 45.0, 50.0, 60.0)
@@ -205,8 +204,8 @@ def case_handoff(quick: bool) -> list[Row]:
 
 
 def _envelope_point(who: str, period_s: float) -> tuple[str, float, float]:
-    params = dict(CONTROLLER_PRESETS["thesis"]) if who == "thesis" else dict(PRODUCT_PARAMS)
-    tracked = max_tracked_amplitude_m(period_s, params, "zero")
+    # each controller as a scenario names it: the thesis's preset, or the product's defaults
+    tracked = max_tracked_amplitude_m(period_s, None, "zero", controller=who)
     return who, period_s, tracked / authority_bound_m(period_s)
 
 
