@@ -19,7 +19,14 @@ from cagetrack.params import ParamStore
 from cagetrack.vehicle import VehicleCoefficients, design_model
 from vehicle_agent.cage_target import CageTarget
 from vehicle_agent.controllers.error_space import ErrorSpaceController, ErrorSpaceDesign, design_error_space
-from vehicle_agent.controllers.product import ProductController, ProductDesign, ProductWeights, design_product
+from vehicle_agent.controllers.product import (
+    FeedforwardBank,
+    ProductController,
+    ProductDesign,
+    ProductWeights,
+    design_feedforward_bank,
+    design_product,
+)
 from vehicle_agent.controllers.sliding_mode import SlidingModeController, SlidingModeGains
 from vehicle_agent.estimators.cage import CageEstimator, CageIdentifier, transition
 from vehicle_agent.estimators.vehicle import DEPTH_SD_M, PITCH_RATE_SD_RAD_S, PITCH_SD_RAD, VehicleEstimator
@@ -62,6 +69,31 @@ def product_design(coeffs: VehicleCoefficients, periods_s: tuple[float, ...], we
     for array in design.arrays():
         array.flags.writeable = False
     return design
+
+
+@functools.lru_cache(maxsize=DESIGN_CACHE_SIZE)
+def feedforward_bank(coeffs: VehicleCoefficients, peak_period_s: float, n: int, lo: float, hi: float,
+                     weights: ProductWeights, aw_rate_rad_s: float) -> FeedforwardBank:
+    """:func:`design_feedforward_bank` on ``n`` frequencies evenly from ``lo`` to ``hi`` times the peak's, memoised
+    (the plant of :func:`product_design`'s at the peak)."""
+    design = product_design(coeffs, (peak_period_s,), weights, aw_rate_rad_s)
+    w0 = 2.0 * math.pi / peak_period_s
+    # evenly over the band, shifted so one lands on the peak itself (a regular cage is then one oscillator)
+    step = (hi - lo) / (n - 1) if n > 1 else 0.0
+    first = 1.0 - step * round((1.0 - lo) / step) if n > 1 else 1.0
+    omegas = tuple(w0 * (first + step * i) for i in range(n))
+    bank = design_feedforward_bank(design, omegas)
+    for array in (bank.Q, bank.Pi, bank.Gamma):
+        array.flags.writeable = False
+    return bank
+
+
+#: The feedforward bank spans this band of the identified peak frequency. Measured on JONSWAP seas (Tp 12..25 s,
+#: seeds 1, 2): 0.8..2.0 beat 0.6..1.8, 0.7..1.4 and 0.8..1.3 (the identified peak lies low of the heave's
+#: energy, and the fast components are those the plant lags most).
+BANK_BAND = (0.8, 2.0)
+#: The bank is re-set when the identified peak moves by more than this share (it wanders in an irregular sea).
+BANK_RESET_SHARE = 0.1
 
 
 if TYPE_CHECKING:
@@ -144,6 +176,9 @@ class AtSea:
         self.cest: CageEstimator | None = None
         self.ident: CageIdentifier | None = None
         self.law: ProductController | None = None
+        #: The feedforward bank's cage estimator (FF_BANK) and the peak period it is set for.
+        self.best: CageEstimator | None = None
+        self.bank_peak_s: float | None = None
         self.periods_s: tuple[float, ...] = ()
         self.vest_bias = False
         #: Samples in a row the vehicle estimator's innovation gate refused.
@@ -200,6 +235,35 @@ class AtSea:
         omegas = self._omegas(periods)
         if self.cest is not None and not np.array_equal(np.asarray(omegas), self.cest.omegas_rad_s):
             self.cest.set_omegas(omegas)
+        self.bank_n = int(params["FF_BANK_N"]) if params["FF_BANK"] and self.product else 0
+        if self.bank_n:
+            if self.best is None or len(self.best.omegas_rad_s) != self.bank_n:
+                self.best = None
+                self.bank_peak_s = None
+            self._follow_bank(periods[0])
+        else:
+            self.best = None
+            self.bank_peak_s = None
+
+    def _new_bank_estimator(self, omegas: tuple[float, ...]) -> CageEstimator:
+        return CageEstimator(omegas, reading_sd_m=self.params["CEST_SD_M"],
+                             harmonic_q_m2_s=self.params["FF_BANK_Q"])
+
+    def _follow_bank(self, peak_s: float) -> None:
+        """Set the law's feedforward bank for the peak period ``peak_s`` (re-set only when it moved enough)."""
+        if self.law is None or not self.bank_n:
+            return
+        if self.bank_peak_s is None or abs(peak_s - self.bank_peak_s) > BANK_RESET_SHARE * self.bank_peak_s:
+            self.bank_peak_s = round(peak_s / PERIOD_RESOLUTION_S) * PERIOD_RESOLUTION_S
+            bank = feedforward_bank(self.coeffs, self.bank_peak_s, self.bank_n, *BANK_BAND, self.weights,
+                                    float(self.params["ES_AW_RATE"]))
+            if self.best is None:
+                self.best = self._new_bank_estimator(bank.omegas_rad_s)
+            else:
+                self.best.set_omegas(bank.omegas_rad_s)
+        bank = feedforward_bank(self.coeffs, self.bank_peak_s, self.bank_n, *BANK_BAND, self.weights,
+                                    float(self.params["ES_AW_RATE"]))
+        self.law.bank = bank
 
     @staticmethod
     def _omegas(periods_s: tuple[float, ...]) -> tuple[float, ...]:
@@ -218,10 +282,15 @@ class AtSea:
             self.cest = CageEstimator(tuple(self.cest.omegas_rad_s), reading_sd_m=self.params["CEST_SD_M"])
         if self.ident is not None:
             self.ident = CageIdentifier(n_peaks=self.nfreq)
+        if self.best is not None:
+            self.best = self._new_bank_estimator(tuple(self.best.omegas_rad_s))
         self.latest_stamp_s = None
         for depth_m, stamp_s in history:
             self.on_setpoint(depth_m, stamp_s)
         c = self.cest
+        if c is not None and c.initialised and c.t_s is not None and t_s > c.t_s:
+            c.predict_to(t_s)
+        c = self.best
         if c is not None and c.initialised and c.t_s is not None and t_s > c.t_s:
             c.predict_to(t_s)
 
@@ -230,6 +299,8 @@ class AtSea:
         self.latest_stamp_s = stamp_s
         if self.cest is not None:
             self.cest.update(depth_m, stamp_s)
+        if self.best is not None:
+            self.best.update(depth_m, stamp_s)
         if self.ident is not None:
             self.ident.add(depth_m, stamp_s)
 
@@ -250,6 +321,9 @@ class AtSea:
         c = self.cest
         if c is not None and c.initialised and c.t_s is not None and sample.t_s > c.t_s:
             c.predict_to(sample.t_s)  # (a reading stamped ahead of the vehicle's clock may have taken it past)
+        c = self.best
+        if c is not None and c.initialised and c.t_s is not None and sample.t_s > c.t_s:
+            c.predict_to(sample.t_s)
         if self.ident is not None:
             return self._follow_identification(sample)
         return None
@@ -299,6 +373,7 @@ class AtSea:
             assert w_new is not None
             assert design is not None
             self.law.set_design(design, x, b, w_old, w_new)
+        self._follow_bank(key[0])
         return "cage periods identified: " + ", ".join(f"{p:.2f}" for p in key) + " s (internal model redesigned)"
 
     def plant_state(self, sample: SensorSample) -> tuple[np.ndarray, np.ndarray]:
@@ -316,6 +391,15 @@ class AtSea:
             return None
         # LAT_COMP: predicted to the instant the planes act; else the newest reading taken as now
         at = t_s if self.lat_comp or self.latest_stamp_s is None else self.latest_stamp_s
+        if self.law is not None:
+            # FF_BANK: the law's feedforward reads the bank's cage at the same instant
+            self.law.w_bank = self._at(self.best, at) if self.law.bank is not None else None
+        return self._at(c, at)
+
+    @staticmethod
+    def _at(c: CageEstimator | None, at: float) -> np.ndarray | None:
+        if c is None or not c.initialised or c.t_s is None:
+            return None
         if at == c.t_s:
             return c.state
         return np.asarray(transition(c.omegas_rad_s, at - c.t_s) @ c.state)

@@ -72,6 +72,11 @@ AT_SEA_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("CAGE_NFREQ", "-", 1, 4, 1, "frequencies of the cage's internal model (the identified spectrum's "
               "strongest peaks; measured on JONSWAP seas, 2 or 3 follow the sea no better than 1 and switch "
               "more often)", integer=True),
+    ParamSpec("FF_BANK", "bool", 0, 1, 1, "product law: the feedforward follows the cage estimated on a bank of "
+              "FF_BANK_N frequencies over the identified peak's band (the internal model keeps the peak)",
+              integer=True),
+    ParamSpec("FF_BANK_N", "-", 1, 15, 5, "frequencies of the feedforward bank (evenly from 0.8 to 2 times the "
+              "identified peak's)", integer=True),
     ParamSpec("LAT_COMP", "bool", 0, 1, 1, "predict the cage from time-stamped setpoints to the instant the "
               "planes act (else the newest setpoint, as the thesis)", integer=True),
     ParamSpec("HANDOFF_PHASE", "bool", 0, 1, 1, "start cage tracking from the cage's estimated phase "
@@ -95,6 +100,7 @@ PRODUCT_SPECS: tuple[ParamSpec, ...] = (
               "feedforward needs at most this share of the planes limit; beyond, the reference is scaled down to fit"),
     ParamSpec("PRD_MIN_AMP_M", "m", 0.0, 1.0, 0.02, "identified cage frequencies with a smaller amplitude are "
               "dropped from the internal model"),
+    ParamSpec("FF_BANK_Q", "m^2/s", 1e-7, 1.0, 3e-4, "feedforward bank: random-walk intensity of each oscillator"),
     ParamSpec("CEST_SD_M", "m", 0.001, 1.0, 0.005, "cage estimator: standard deviation of a relayed cage reading"),
 )
 
@@ -175,7 +181,8 @@ CAGE_PARAMS = frozenset({"CAGE_PERIOD_S", "SP_STALE_S"})
 
 #: The thesis's experiment: both improvements off, and every at-sea capability off (the thesis's exact controller).
 THESIS_OVERRIDES: dict[str, float] = {"ES_ANTIWINDUP": 0, "ES_BUMPLESS": 0, "TRK_LAW": 0,
-                                      **{s.name: 0 for s in AT_SEA_SPECS if s.name not in ("TRK_LAW", "CAGE_NFREQ")}}
+                                      **{s.name: 0 for s in AT_SEA_SPECS
+                                         if s.name not in ("TRK_LAW", "CAGE_NFREQ", "FF_BANK_N")}}
 
 #: What a scenario's ``[control] controller`` selects (its ``[params]`` then apply on top): the product's
 #: defaults, or the thesis's exact controller.

@@ -22,7 +22,7 @@ def test_thesis_controller_turns_every_capability_and_option_off(tmp_path: Path)
     """controller = "thesis" flies TRK_LAW 0 with every at-sea capability, anti-windup and bumpless off."""
     p = core_for(load_scenario(_scenario(tmp_path, 'controller = "thesis"'))).ctx.params
     assert p["TRK_LAW"] == 0 and p["ES_ANTIWINDUP"] == 0 and p["ES_BUMPLESS"] == 0
-    assert all(p[s.name] == 0 for s in AT_SEA_SPECS if s.name not in ("TRK_LAW", "CAGE_NFREQ"))
+    assert all(p[s.name] == 0 for s in AT_SEA_SPECS if s.name not in ("TRK_LAW", "CAGE_NFREQ", "FF_BANK_N"))
 
 
 def test_product_is_the_default_and_params_apply_on_top_of_a_preset(tmp_path: Path) -> None:

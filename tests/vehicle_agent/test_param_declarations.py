@@ -69,7 +69,7 @@ def test_pole_set_parameter_selects_by_index():
 
 def test_thesis_overrides_turn_both_improvements_off():
     """The thesis flew neither anti-windup nor bumpless handover nor any at-sea capability; the product has all on."""
-    switches = ("ES_ANTIWINDUP", "ES_BUMPLESS", "TRK_LAW", "EST_ENABLE", "EST_BIAS", "CAGE_ID", "LAT_COMP",
+    switches = ("ES_ANTIWINDUP", "ES_BUMPLESS", "TRK_LAW", "EST_ENABLE", "EST_BIAS", "CAGE_ID", "FF_BANK", "LAT_COMP",
                 "HANDOFF_PHASE")
     assert set(THESIS_OVERRIDES) == set(switches)
     product, thesis = default_params(), default_params(**THESIS_OVERRIDES)

@@ -276,6 +276,59 @@ def design_model_of(design: ProductDesign) -> LinearModel:
                        states=("w_m_s", "q_rad_s", "theta_rad", "z_m"))
 
 
+@dataclass(frozen=True)
+class FeedforwardBank:
+    """The feedforward's own cage model: a bank of oscillators (the regulator equations on it).
+
+    The internal model (feedback) keeps the identified peak; the feedforward and the reference state
+    use this bank's estimate of an irregular cage (several fixed frequencies over its band, each
+    with its own plant inverse, ``Gamma`` per oscillator block).
+
+    Attributes
+    ----------
+    omegas_rad_s : tuple of float, length N
+    Q : ndarray, shape (1 + 2N,)
+    Pi : ndarray, shape (4, 1 + 2N)
+    Gamma : ndarray, shape (1 + 2N,)
+    """
+
+    omegas_rad_s: tuple[float, ...]
+    Q: np.ndarray
+    Pi: np.ndarray
+    Gamma: np.ndarray
+
+
+def design_feedforward_bank(design: ProductDesign, omegas_rad_s: tuple[float, ...]) -> FeedforwardBank:
+    """The regulator equations of ``design``'s plant on the exosystem of ``omegas_rad_s``.
+
+    Parameters
+    ----------
+    design : ProductDesign
+        Its plant (``Ad``, ``Bd``, ``dt_s``) is used.
+    omegas_rad_s : tuple of float, length N >= 1
+        Positive, distinct, below the Nyquist rate.
+
+    Returns
+    -------
+    FeedforwardBank
+
+    Raises
+    ------
+    DesignError
+        If the plant has a zero at a bank frequency.
+    """
+    omegas = tuple(float(w) for w in require_finite_array("omegas_rad_s", omegas_rad_s))
+    if not omegas or min(omegas) <= 0 or max(omegas) * design.dt_s >= math.pi:
+        raise OutOfRangeError("bank frequencies must be positive and below the Nyquist rate")
+    if len(set(np.round(omegas, 9))) != len(omegas):
+        raise DesignError(f"bank frequencies must be distinct, got {omegas}")
+    S, Q = cage_exosystem(omegas)
+    Sd = scipy.linalg.expm(S * design.dt_s)
+    Cz = np.array([0.0, 0.0, 0.0, 1.0])
+    Pi, Gamma = solve_francis(design.Ad, design.Bd, Cz, Sd, Q)
+    return FeedforwardBank(omegas, Q, Pi, Gamma)
+
+
 #: Engaging: the reference's oscillation may ask for this share of the planes limit from the first step (a
 #: handoff onto an ordinary cage is in full at once); more is let in over one period of the slowest component,
 #: and only while the loop keeps up (unsaturated, depth within the feedback's clip): a start far off a cage that
@@ -335,6 +388,10 @@ class ProductController:
         #: The feedforward (rad) the reference's oscillation may ask for while engaging (None: not started).
         self.engage: float | None = None
         self.xi = np.zeros(design.Sim.shape[0])
+        #: The feedforward's own cage model (None: the design's exosystem) and its state at the
+        #: instant the planes act, set before each update by the owner of the bank's estimator.
+        self.bank: FeedforwardBank | None = None
+        self.w_bank: np.ndarray | None = None
 
     def reset(self) -> None:
         """Internal model back to zero; the next update engages afresh."""
@@ -344,8 +401,11 @@ class ProductController:
     def command(self, x_hat: np.ndarray, bias_hat: np.ndarray, w_hat: np.ndarray) -> tuple[float, float, float]:
         """(feedforward, state feedback, internal model) parts of the planes command, unsaturated."""
         d = self.design
-        uff = float(d.Gamma @ w_hat + d.Gamma_b @ bias_hat)
-        dx = x_hat - (d.Pi @ w_hat + d.Pi_b @ bias_hat)
+        Gamma, Pi = d.Gamma, d.Pi
+        if self.bank is not None and self.w_bank is not None:
+            Gamma, Pi, w_hat = self.bank.Gamma, self.bank.Pi, self._governed_bank()
+        uff = float(Gamma @ w_hat + d.Gamma_b @ bias_hat)
+        dx = x_hat - (Pi @ w_hat + d.Pi_b @ bias_hat)
         dx[3] = max(-self.fb_clip_m, min(self.fb_clip_m, float(dx[3])))
         ufb = -float(d.Kx @ dx)
         uim = -float(d.Kxi @ self.xi)
@@ -364,6 +424,15 @@ class ProductController:
         if self.scale == 1.0:
             return w_hat
         w = w_hat.copy()
+        w[1:] *= self.scale
+        return w
+
+    def _governed_bank(self) -> np.ndarray:
+        """The bank's state scaled by the governor's factor of this update (the design's ``scale``)."""
+        assert self.w_bank is not None
+        if self.scale == 1.0:
+            return self.w_bank
+        w = self.w_bank.copy()
         w[1:] *= self.scale
         return w
 
@@ -427,6 +496,8 @@ class ProductController:
         limit = self.planes_limit_rad
         planes = max(-limit, min(limit, raw))
         r = float(d.Q @ w_hat)
+        if self.bank is not None and self.w_bank is not None:
+            r = float(self.bank.Q @ self._governed_bank())
         e = float(x_hat[3]) - r
         if depth_m is not None:
             require_finite(depth_m=depth_m)
