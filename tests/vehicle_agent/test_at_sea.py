@@ -13,7 +13,8 @@ import pytest
 
 from cagetrack import trace
 from cagetrack.app.simulate import Trace, run_scenario
-from cagetrack.scenario import load_scenario
+from cagetrack.cage import CageMotion
+from cagetrack.scenario import Scenario, load_scenario
 from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import AtSea, SensorSample
 from vehicle_agent.controllers.product import ProductController
@@ -174,3 +175,33 @@ def _write(tmp_path: Path) -> Path:
     path = tmp_path / "product-hold.toml"
     path.write_text('[scenario]\nduration_s = 30.0\n[control]\nmode = "depth_hold"\n[params]\nHOLD_DEPTH_M = 3.0\n')
     return path
+
+
+@dataclass(frozen=True)
+class _TwoSineCage(CageMotion):
+    """The thesis's sine (0.5 m, 20 s) plus a second one (0.15 m) at 1.3 times its frequency."""
+
+    amplitude2_m: float = 0.15
+    period2_s: float = 20.0 / 1.3
+
+    def depth_m(self, t_s: float) -> float:
+        return super().depth_m(t_s) + self.amplitude2_m * math.sin(2.0 * math.pi * t_s / self.period2_s)
+
+    def rate_m_s(self, t_s: float) -> float:
+        w = 2.0 * math.pi / self.period2_s
+        return super().rate_m_s(t_s) + self.amplitude2_m * w * math.cos(w * t_s)
+
+
+@pytest.mark.parametrize("bank", [1, 0])
+def test_the_feedforward_bank_follows_a_two_sine_cage(bank: int) -> None:
+    """A cage of two sines (20 s and 1.3 times its frequency; the internal model at 20 s, CAGE_ID off): with the
+    feedforward bank (FF_BANK) the truth follows it within 1 mm over the last 40 s of 200 s; the single-frequency
+    feedforward cannot (over 1 cm RMS)."""
+    tr = run_scenario(Scenario(name="two-sine", path=None, duration_s=200.0, initial_depth_m=3.0,
+                               cage=_TwoSineCage(), params={"CAGE_ID": 0, "CAGE_PERIOD_S": 20.0, "FF_BANK": bank}))
+    m = tr.t_s >= 160.0
+    e = tr.depth_m[m] - tr.cage_m[m]
+    if bank:
+        assert np.abs(e).max() < 0.001
+    else:
+        assert np.sqrt(np.mean(e**2)) > 0.01
