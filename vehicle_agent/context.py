@@ -94,6 +94,10 @@ def feedforward_bank(coeffs: VehicleCoefficients, peak_period_s: float, n: int, 
 BANK_BAND = (0.8, 2.0)
 #: The bank is re-set when the identified peak moves by more than this share (it wanders in an irregular sea).
 BANK_RESET_SHARE = 0.1
+#: The bank drives the feedforward only on an irregular cage: the identification's single-peak fit leaves more
+#: than this share of the record's sd (a sine with Appendix A noise ~0.13; a JONSWAP sea more). On a regular cage
+#: the bank's close frequencies would take their beat period (minutes at 30 s) to tell the one line apart.
+BANK_FIT_RATIO = 0.3
 
 
 if TYPE_CHECKING:
@@ -179,6 +183,8 @@ class AtSea:
         #: The feedforward bank's cage estimator (FF_BANK) and the peak period it is set for.
         self.best: CageEstimator | None = None
         self.bank_peak_s: float | None = None
+        #: The identification found the cage irregular (BANK_FIT_RATIO): the bank drives the feedforward.
+        self.irregular = False
         self.periods_s: tuple[float, ...] = ()
         self.vest_bias = False
         #: Samples in a row the vehicle estimator's innovation gate refused.
@@ -263,7 +269,7 @@ class AtSea:
                 self.best.set_omegas(bank.omegas_rad_s)
         bank = feedforward_bank(self.coeffs, self.bank_peak_s, self.bank_n, *BANK_BAND, self.weights,
                                     float(self.params["ES_AW_RATE"]))
-        self.law.bank = bank
+        self.law.bank = bank if self.irregular else None
 
     @staticmethod
     def _omegas(periods_s: tuple[float, ...]) -> tuple[float, ...]:
@@ -347,6 +353,9 @@ class AtSea:
         if not self.ident.poll(sample.t_s) or self.ident.accepted is None:
             return None
         est = self.ident.accepted
+        self.irregular = est.fit_ratio > BANK_FIT_RATIO
+        if self.law is not None and self.bank_n and self.periods_s:
+            self._follow_bank(self.periods_s[0])
         # the strongest first (identify_periods' order); insignificant ones dropped, the strongest always kept
         floor = self.params["PRD_MIN_AMP_M"]
         floor = max(floor, MIN_RELATIVE_AMPLITUDE * est.amplitudes_m[0])

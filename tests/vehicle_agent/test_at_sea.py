@@ -179,9 +179,9 @@ def _write(tmp_path: Path) -> Path:
 
 @dataclass(frozen=True)
 class _TwoSineCage(CageMotion):
-    """The thesis's sine (0.5 m, 20 s) plus a second one (0.15 m) at 1.3 times its frequency."""
+    """The thesis's sine (0.5 m, 20 s) plus a second one (0.25 m) at 1.3 times its frequency."""
 
-    amplitude2_m: float = 0.15
+    amplitude2_m: float = 0.25
     period2_s: float = 20.0 / 1.3
 
     def depth_m(self, t_s: float) -> float:
@@ -194,11 +194,11 @@ class _TwoSineCage(CageMotion):
 
 @pytest.mark.parametrize("bank", [1, 0])
 def test_the_feedforward_bank_follows_a_two_sine_cage(bank: int) -> None:
-    """A cage of two sines (20 s and 1.3 times its frequency; the internal model at 20 s, CAGE_ID off): with the
-    feedforward bank (FF_BANK) the truth follows it within 1 mm over the last 40 s of 200 s; the single-frequency
-    feedforward cannot (over 1 cm RMS)."""
+    """A cage of two sines (20 s and 1.3 times its frequency: irregular, one identified peak fits it badly): with
+    the feedforward bank (FF_BANK) the truth follows it within 1 mm over the last 40 s of 200 s; the
+    single-frequency feedforward cannot (over 1 cm RMS)."""
     tr = run_scenario(Scenario(name="two-sine", path=None, duration_s=200.0, initial_depth_m=3.0,
-                               cage=_TwoSineCage(), params={"CAGE_ID": 0, "CAGE_PERIOD_S": 20.0, "FF_BANK": bank}))
+                               cage=_TwoSineCage(), params={"CAGE_PERIOD_S": 20.0, "FF_BANK": bank}))
     m = tr.t_s >= 160.0
     e = tr.depth_m[m] - tr.cage_m[m]
     if bank:
