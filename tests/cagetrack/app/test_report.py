@@ -18,12 +18,17 @@ CAGETRACK = Path(sys.executable).with_name("cagetrack")
 
 @pytest.mark.slow
 def test_report_has_a_row_and_a_plot_for_every_bundled_scenario(tmp_path):
-    """Each scenario appears in the table and has a real PNG; the options table is there."""
+    """Each scenario of the thesis's controller appears in the table and has a real PNG (the at-sea ones, the
+    product's, do not: docs/at-sea.md reports them); the options table is there."""
     md_path = build_report(tmp_path, with_envelope=False)
     md = md_path.read_text()
     assert md_path.name == REPORT_NAME
     for path in list_scenarios():
-        name = load_scenario(path).name
+        sc = load_scenario(path)
+        name = sc.name
+        if sc.controller != "thesis":
+            assert f"[{name}]" not in md and not (tmp_path / "img" / f"{name}.png").exists()
+            continue
         assert f"| [{name}](#{name}) |" in md
         png = tmp_path / "img" / f"{name}.png"
         assert png.read_bytes()[:8] == PNG_MAGIC
