@@ -72,8 +72,10 @@ AT_SEA_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("CAGE_NFREQ", "-", 1, 4, 1, "frequencies of the cage's internal model (the identified spectrum's "
               "strongest peaks; measured on JONSWAP seas, 2 or 3 follow the sea no better than 1 and switch "
               "more often)", integer=True),
-    ParamSpec("FF_BANK", "bool", 0, 1, 1, "product law: the feedforward follows the cage estimated on a bank of "
-              "FF_BANK_N frequencies over the identified peak's band (the internal model keeps the peak)",
+    ParamSpec("FF_BANK", "bool", 0, 1, 0, "product law: the feedforward follows the cage estimated on a bank of "
+              "FF_BANK_N frequencies over the identified peak's band (the internal model keeps the peak); off by "
+              "default: it helps a JONSWAP cage designed at Tp (16..23 % of heave std, against 25..30 %) but the "
+              "Monte Carlo over sea-states.toml measured worse with it (66 % of missions within 10 cm, against 71 %)",
               integer=True),
     ParamSpec("FF_BANK_N", "-", 1, 15, 5, "frequencies of the feedforward bank (evenly from 0.8 to 2 times the "
               "identified peak's)", integer=True),
