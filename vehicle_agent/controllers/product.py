@@ -43,7 +43,8 @@ import numpy as np
 import scipy.linalg
 
 from cagetrack.errors import DesignError, OutOfRangeError, require_finite, require_finite_array
-from cagetrack.vehicle import LinearModel, VehicleCoefficients, full_model, mass_matrices
+from cagetrack.vehicle import LinearModel, VehicleCoefficients, bias_input_matrix, full_model
+from vehicle_agent.estimators.cage import exosystem
 
 
 @dataclass(frozen=True)
@@ -89,22 +90,8 @@ def cage_exosystem(omegas_rad_s: tuple[float, ...]) -> tuple[np.ndarray, np.ndar
     S : ndarray, shape (1 + 2K, 1 + 2K)
     Q : ndarray, shape (1 + 2K,)
     """
-    n = 1 + 2 * len(omegas_rad_s)
-    S = np.zeros((n, n))
-    Q = np.zeros(n)
-    Q[0] = 1.0
-    for i, w in enumerate(omegas_rad_s):
-        j = 1 + 2 * i
-        S[j, j + 1] = -w  # c' = -w s
-        S[j + 1, j] = w   # s' = w c
-        Q[j] = 1.0
-    return S, Q
-
-
-def bias_input(coeffs: VehicleCoefficients) -> np.ndarray:
-    """``M^-1 [e1 e2]``: state derivative per N of heave force and per N m of pitch moment, shape (4, 2)."""
-    M, _, _ = mass_matrices(coeffs)
-    return np.asarray(np.linalg.solve(M, np.eye(4)[:, :2]))
+    S, Q = exosystem(omegas_rad_s)  # the cage estimator's convention, so its state is the law's
+    return S, Q.ravel()
 
 
 def solve_francis(Ad: np.ndarray, Bd: np.ndarray, C: np.ndarray, Sd: np.ndarray, Q: np.ndarray,
@@ -234,7 +221,7 @@ def design_product(coeffs: VehicleCoefficients, omegas_rad_s: tuple[float, ...],
     Ad, Bd2 = model.discretize(dt_s)
     Bd = np.asarray(Bd2).ravel()
     Cz = np.asarray(model.C).ravel()
-    Bb = bias_input(coeffs)
+    Bb = bias_input_matrix(coeffs)
     Bbd = np.asarray(ct.c2d(ct.ss(model.A, Bb, model.C, np.zeros((1, 2))), dt_s, method="zoh").B)
     S, Q = cage_exosystem(omegas)
     Sd = scipy.linalg.expm(S * dt_s)
