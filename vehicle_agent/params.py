@@ -182,9 +182,9 @@ AT_SEA_PARAMS = frozenset({*(s.name for s in AT_SEA_SPECS), *(s.name for s in PR
 CAGE_PARAMS = frozenset({"CAGE_PERIOD_S", "SP_STALE_S"})
 
 #: The thesis's experiment: both improvements off, and every at-sea capability off (the thesis's exact controller).
-THESIS_OVERRIDES: dict[str, float] = {"ES_ANTIWINDUP": 0, "ES_BUMPLESS": 0, "TRK_LAW": 0,
-                                      **{s.name: 0 for s in AT_SEA_SPECS
-                                         if s.name not in ("TRK_LAW", "CAGE_NFREQ", "FF_BANK_N")}}
+#: The at-sea capabilities' on/off switches (the law's choice and the bool specs; not the counts they take).
+AT_SEA_SWITCHES: tuple[str, ...] = tuple(s.name for s in AT_SEA_SPECS if s.unit in ("bool", "enum"))
+THESIS_OVERRIDES: dict[str, float] = {"ES_ANTIWINDUP": 0, "ES_BUMPLESS": 0, **{name: 0 for name in AT_SEA_SWITCHES}}
 
 #: What a scenario's ``[control] controller`` selects (its ``[params]`` then apply on top): the product's
 #: defaults, or the thesis's exact controller.

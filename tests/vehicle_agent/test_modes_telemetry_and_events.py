@@ -16,12 +16,12 @@ from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import SensorSample, VehicleContext
 from vehicle_agent.core import VehicleCore
 from vehicle_agent.modes.surface import SurfaceMode
-from vehicle_agent.params import AT_SEA_SPECS
+from vehicle_agent.params import AT_SEA_SWITCHES
 from vehicle_agent.params import default_params as _default_params
 
 DT = 0.125
 #: These tests read the thesis's laws (Appendix E, eq 18): the at-sea capabilities off, the product's options on.
-AT_SEA_OFF = {s.name: 0 for s in AT_SEA_SPECS if s.name != "CAGE_NFREQ"}
+AT_SEA_OFF = {name: 0 for name in AT_SEA_SWITCHES}
 
 
 def default_params(**overrides: float):  # type: ignore[no-untyped-def]
