@@ -32,6 +32,7 @@ from vehicle_agent.estimators.cage import CageEstimator, CageIdentifier, transit
 from vehicle_agent.estimators.vehicle import DEPTH_SD_M, PITCH_RATE_SD_RAD_S, PITCH_SD_RAD, VehicleEstimator
 from vehicle_agent.params import (
     AT_SEA_PARAMS,
+    AT_SEA_SWITCHES,
     CAGE_PARAMS,
     ES_CONTROLLER_PARAMS,
     ES_DESIGN_PARAMS,
@@ -196,7 +197,7 @@ class AtSea:
     @staticmethod
     def wanted(params: ParamStore) -> bool:
         """Whether any at-sea capability is on."""
-        return any(params[n] for n in ("TRK_LAW", "EST_ENABLE", "EST_BIAS", "CAGE_ID", "LAT_COMP", "HANDOFF_PHASE"))
+        return any(params[n] for n in AT_SEA_SWITCHES)
 
     def configure(self, params: ParamStore) -> None:
         """(Re)build from the parameters; an estimator whose switch stays on keeps its state.
