@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import socket
 import time
 
 import pytest
@@ -9,6 +10,15 @@ from pymavlink import mavutil
 
 from cagetrack import messages as mm
 from gcs.station.launch import free_port, start_system, transport_string
+
+
+def accepts_tcp(port: int) -> bool:
+    """Whether something accepts TCP connections on loopback ``port`` (a router listening)."""
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+            return True
+    except OSError:
+        return False
 
 
 def sent_by(msg, sysid: int, compid: int):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -14,17 +13,11 @@ from cagetrack.app.simulate import run_scenario
 from gcs.station.demo import read_trace
 from gcs.station.launch import free_port, start_system
 from tests.conftest import wait_until
+from tests.protocol.conftest import accepts_tcp
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _accepts(port: int) -> bool:
-    """Whether something accepts TCP connections on loopback ``port``."""
-    try:
-        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-            return True
-    except OSError:
-        return False
 
 
 @pytest.mark.timeout(240)
@@ -37,7 +30,7 @@ def test_sea_trial_lockstep_through_a_zenoh_router(tmp_path, systems):
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         # the router is up once it accepts TCP on its port (the clients fail if they come first)
-        wait_until(lambda: router.poll() is not None or _accepts(port), 60.0, "the router to listen")
+        wait_until(lambda: router.poll() is not None or accepts_tcp(port), 60.0, "the router to listen")
         assert router.poll() is None, router.stderr.read()
         system = start_system(f"zenoh:tcp/127.0.0.1:{port}?listen=0", tmp_path, "sea-trial")
         systems.append(system)

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import re
-import socket
 import subprocess
 import sys
 import threading
@@ -32,17 +31,12 @@ from cagetrack.modes import Mode
 from cagetrack.scenario import SCENARIO_DIR
 from gcs.station.demo import read_trace
 from gcs.station.launch import free_port, start_system, stop_processes
+from tests.protocol.conftest import accepts_tcp
 
 ROOT = Path(__file__).resolve().parents[2]
 ROLES = ["router", "vehicle", "gcs", "sim", "injector"]
 
 
-def _accepts(port: int) -> bool:
-    try:
-        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-            return True
-    except OSError:
-        return False
 
 
 class Router:
@@ -59,7 +53,7 @@ class Router:
             env={**__import__("os").environ, CERTS_ENV: str(certs), "PYTHONUNBUFFERED": "1"})
         fh.close()
         end = time.monotonic() + 60
-        while not _accepts(self.port):
+        while not accepts_tcp(self.port):
             assert self.proc.poll() is None and time.monotonic() < end, log.read_text()
             time.sleep(0.1)
 
