@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 import tomllib
 from collections.abc import Callable
@@ -9,6 +10,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
+from cagetrack.scenario import find_scenario
 
 REPO = Path(__file__).resolve().parent.parent
 SHARED_REFERENCE = REPO.parent / "shared" / "reference" / "aries_thesis.toml"
@@ -133,3 +136,11 @@ class TlogTail:
         reached = wait_until(lambda: [t for t in (self.vehicle_time_s(sysid),) if t >= t_s], timeout_s,
                              f"vehicle {sysid}'s time in {self.path.name} to reach {t_s:.3f} s")
         return reached[0]
+
+
+def short_sea_trial(tmp_path: Path, seconds: float = 20.0) -> Path:
+    """The sea-trial scenario cut to ``seconds`` (a copy in tmp_path)."""
+    text = find_scenario("sea-trial").read_text()
+    path = tmp_path / "sea-trial-short.toml"
+    path.write_text(re.sub(r"(?m)^duration_s = .*$", f"duration_s = {seconds}", text))
+    return path

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import fcntl
+import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cagetrack.errors import CagetrackError
 from cagetrack.metrics import TextEvent, at_planes_limit, handoff_time_s
 from cagetrack.scenario import load_scenario
 from cagetrack.trace import Trace
-from gcs.station.launch import free_port_at, start_system, transport_string
+from gcs.station.launch import UDP_SPAN, free_port_at, start_system, transport_string
 
 
 @dataclass
@@ -48,17 +53,59 @@ def signing_args(out: Path) -> tuple[tuple[str, ...], tuple[str, ...], tuple[str
             ("--signing-key", str(key_path), "--state-dir", str(out / "state" / "sim")), sg.key_id(key))
 
 
+def _new_dir(parent: Path, name: str) -> Path:
+    """``parent/name``, or ``name-2``, ``name-3``.. if taken: two demos in one second keep apart."""
+    parent.mkdir(parents=True, exist_ok=True)
+    for n in range(1, 1000):
+        path = parent / (name if n == 1 else f"{name}-{n}")
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+    raise CagetrackError(f"no free run folder {parent / name}-N")
+
+
+@contextmanager
+def claim_port(port: int, span: int) -> Iterator[bool]:
+    """Whether ``port`` .. ``port+span-1`` are this demo's for as long as the block runs.
+
+    A free-port check alone races: two demos started together both see the default port
+    free, and UDP's SO_REUSEADDR lets both ground stations bind it, so one hears the
+    other's vehicle and neither flies. A lock file per port, held until the demo ends,
+    lets only one demo take it; the others fall back to free ports.
+    """
+    lock_path = Path(tempfile.gettempdir()) / f"cagetrack-demo-port-{port}.lock"
+    with open(lock_path, "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            yield False
+            return
+        try:
+            yield free_port_at(port, span) is not None
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path("runs"),
              scenario: str = "sea-trial", signing: bool = False) -> DemoResult:
     """Start the three processes, fly the scenario, stop them, summarise.
 
     ``signing``: every link MAVLink 2 signed with a key made for the run (``docs/security.md``).
     """
+    port = 7447 if transport == "zenoh" else 14550
+    with claim_port(port, UDP_SPAN if transport == "udp" else 1) as ours:
+        return _fly(transport, realtime, runs, scenario, signing, port, ours)
+
+
+def _fly(transport: str, realtime: bool, runs: Path, scenario: str, signing: bool, port: int,
+         ours: bool) -> DemoResult:
+    """:func:`run_demo` once the default port is known to be ours (``ours``) or not."""
     sc = load_scenario(scenario)
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    out = runs / f"demo-{stamp}"
-    port = 7447 if transport == "zenoh" else 14550
-    busy = free_port_at(port, 11 if transport == "udp" else 1) is None
+    out = _new_dir(runs, f"demo-{stamp}")
+    busy = not ours
     conn = transport_string(transport, None if busy else port)
     t0 = time.monotonic()
     # the ground station also records its Rerun dashboard (flight.rrd beside flight.tlog)
@@ -88,6 +135,9 @@ def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path
     if not system.trace_path.exists():
         return DemoResult(f"{sc.name}: no trace", [], notes, 1)
     tr = read_trace(system.trace_path)
+    if len(tr) == 0:
+        notes.append("the sim bridge flew no step: see the logs above (is another process on the ports?)")
+        return DemoResult(f"{sc.name}: no step flown over {conn}", [], notes, 1)
     # the sim bridge does not know the controller's flag: saturated is the planes at their limit
     saturated = at_planes_limit(tr.planes_rad, sc.planes_limit_rad)
     m = tr.metrics(saturated=saturated, handoff_s=handoff_from_events(system.events()))

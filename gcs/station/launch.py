@@ -21,6 +21,9 @@ from pathlib import Path
 from cagetrack.errors import CagetrackError
 from gcs.recordings.tlog import numbered
 
+UDP_SPAN = 13
+"""Ports a ``udp:HOST:P`` system takes: the ground link on P .. the control link on P+12."""
+
 
 def free_port(span: int = 1) -> int:
     """A loopback port p such that p .. p+span-1 were free a moment ago (TCP and UDP)."""
@@ -56,7 +59,7 @@ def free_port_at(port: int, span: int = 1) -> int | None:
 def transport_string(kind: str, port: int | None = None) -> str:
     """``udp`` or ``zenoh`` as a connection string on loopback (free ports if ``port`` is None)."""
     if kind == "udp":
-        return f"udp:127.0.0.1:{port or free_port(13)}"  # ground .. control (P+12)
+        return f"udp:127.0.0.1:{port or free_port(UDP_SPAN)}"
     if kind == "zenoh":
         return f"zenoh:tcp/127.0.0.1:{port or free_port()}"
     raise CagetrackError(f"unknown transport {kind!r}: udp or zenoh")

@@ -19,19 +19,11 @@ from pymavlink.dialects.v20 import common as mavlink
 from cagetrack import signing as sg
 from cagetrack.app.simulate import run_scenario
 from cagetrack.link import key as zkey
-from cagetrack.scenario import find_scenario
 from gcs.station.demo import read_trace
 from gcs.station.launch import free_port, start_system, transport_string
+from tests.conftest import short_sea_trial
 
 OTHER_KEY = bytes(range(101, 133))
-
-
-def short_sea_trial(tmp_path: Path, seconds: float = 20.0) -> Path:
-    """The sea-trial scenario cut to ``seconds`` (a copy in tmp_path)."""
-    text = find_scenario("sea-trial").read_text()
-    path = tmp_path / "sea-trial-short.toml"
-    path.write_text(re.sub(r"(?m)^duration_s = .*$", f"duration_s = {seconds}", text))
-    return path
 
 
 class Stranger:

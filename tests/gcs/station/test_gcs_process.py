@@ -13,7 +13,7 @@ from pymavlink import mavutil
 
 from cagetrack.mission import MISSION_DIR
 from gcs.station.launch import start_system, transport_string
-from tests.conftest import wait_until
+from tests.conftest import short_sea_trial, wait_until
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -103,3 +103,18 @@ def test_demo_ctrl_c_stops_every_process(tmp_path):
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
+
+
+@pytest.mark.timeout(240)
+def test_two_demos_started_together_both_fly(tmp_path):
+    """Two demos started at once on one machine both fly every step: one takes the default port, the other free ones."""
+    scenario = short_sea_trial(tmp_path, 15.0)
+    cmd = [sys.executable, "-m", "cagetrack.app", "demo", "--transport", "udp", "--runs", str(tmp_path / "runs"),
+           "--scenario", str(scenario)]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=200) for p in procs]
+    for p, (stdout, stderr) in zip(procs, outs, strict=True):
+        assert p.returncode == 0, stdout + stderr
+        assert "120 of 120" in stdout
+    assert len(list((tmp_path / "runs").glob("demo-*/flight.tlog"))) == 2
