@@ -137,7 +137,10 @@ def test_web_viewer_shows_two_flying_vehicles(tmp_path, chromium):
         deadline = time.monotonic() + 240
         rows: Counter = Counter()
         while time.monotonic() < deadline:
-            rows = viewer_rows(browser, seen)
+            try:
+                rows = viewer_rows(browser, seen)
+            except TimeoutError:  # a loaded machine's page answers a save late: ask again within the deadline
+                continue
             if all(rows[f"/vehicles/{s}/depth/vehicle"] >= 40 for s in SYSIDS):
                 break
             time.sleep(1.0)
