@@ -291,13 +291,7 @@ def _gains(coeffs: VehicleCoefficients, dt_s: float, np_: int, q_depth: float, r
         raise DesignError(f"preview LQ: no stabilising DARE solution ({exc})") from exc
     k_x = np.asarray(k_x_2d).ravel()
     P = np.asarray(P)
-    A_c = model.A - np.outer(model.B, k_x)
-    scale = 1.0 / (r_planes + float(model.B @ P @ model.B))
-    k_inc = np.empty(np_)
-    v = P @ (-np.eye(n)[:, 3])
-    for j in range(np_):
-        k_inc[j] = scale * float(model.B @ v)
-        v = A_c.T @ v
+    k_inc = preview_increment_gains(model.A, model.B, k_x, P, r_planes, -np.eye(n)[:, 3], np_)
     K = np.concatenate([k_x, k_inc])
     # u = -k_x (x - x_eq with z - r_k) - sum_j k_inc_j (r_{k+j} - r_{k+j-1}): regroup per r_{k+m}
     ref = np.empty(np_ + 1)
@@ -308,6 +302,47 @@ def _gains(coeffs: VehicleCoefficients, dt_s: float, np_: int, q_depth: float, r
         arr.setflags(write=False)  # cached and shared: read-only
     return PreviewGains(model=model, preview_steps=np_, state_gain=k_x, increment_gain=k_inc, ref_gain=ref, K=K,
                         A_aug=A, B_aug=B, q_depth=q_depth, r_planes=r_planes, dt_s=dt_s)
+
+
+def preview_increment_gains(A: np.ndarray, B: np.ndarray, K: np.ndarray, P: np.ndarray, r: float,
+                            E: np.ndarray, preview_steps: int) -> np.ndarray:
+    """The preview gains of an LQ law ``u = -K x``, ``K``, ``P`` from the DARE on ``(A, B)``, in closed form.
+
+    The classic preview-LQ result: a known future input ``d_{k+j}`` entering as ``x+ = A x + B u + E d_k``
+    (here the reference's increments) adds ``-sum_j k_j d_{k+j}`` to the law, ``k_j = (r + B'PB)^-1 B'
+    (A_c')^j P E`` with ``A_c = A - B K``: the augmented DARE with a shift register of the ``d`` (nilpotent,
+    cost-free) has the plant's own DARE as its plant block (tests/cagetrack/test_oracle.py checks it against
+    one DARE on the augmented plant). Used by the oracle on the truth and by the product law on its design
+    (``vehicle_agent.controllers.product``) on predicted cage depths.
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+    B : ndarray, shape (n,)
+    K : ndarray, shape (n,)
+        The LQ gain.
+    P : ndarray, shape (n, n)
+        The DARE's solution.
+    r : float
+        The input's weight.
+    E : ndarray, shape (n,)
+        How the previewed signal enters the state.
+    preview_steps : int
+        Np >= 0.
+
+    Returns
+    -------
+    ndarray, shape (Np,)
+        ``k_j``, j = 0..Np-1, on ``d_{k+j}`` (for the oracle's increments, ``r_{k+j+1} - r_{k+j}``).
+    """
+    A_c = A - np.outer(B, K)
+    scale = 1.0 / (r + float(B @ P @ B))
+    k = np.empty(preview_steps)
+    v = P @ E
+    for j in range(preview_steps):
+        k[j] = scale * float(B @ v)
+        v = A_c.T @ v
+    return k
 
 
 @dataclass(frozen=True)
@@ -526,4 +561,5 @@ def heave_std_m(run: OracleRun, window_s: float) -> float:
 
 __all__ = ["APPROACH_BAND_M", "APPROACH_R_PLANES", "DEFAULT_PREVIEW_S", "DEFAULT_Q_DEPTH", "DEFAULT_WINDOW_S",
            "MAX_PREVIEW_S", "R_PLANES_LADDER", "OracleRun", "PreviewGains", "TruthModel", "fly_constrained",
-           "fly_oracle", "heave_std_m", "preview_lq_gains", "truth_model"]
+           "fly_oracle", "heave_std_m", "preview_increment_gains", "preview_lq_gains",
+           "truth_model"]

@@ -29,6 +29,7 @@ from vehicle_agent.controllers.product import (
 )
 from vehicle_agent.controllers.sliding_mode import SlidingModeController, SlidingModeGains
 from vehicle_agent.estimators.cage import CageEstimator, CageIdentifier, transition
+from vehicle_agent.estimators.cage_predictor import GRID_DT_S, CagePredictor
 from vehicle_agent.estimators.vehicle import DEPTH_SD_M, PITCH_RATE_SD_RAD_S, PITCH_SD_RAD, VehicleEstimator
 from vehicle_agent.params import (
     AT_SEA_PARAMS,
@@ -64,9 +65,10 @@ def error_space_design(coeffs: VehicleCoefficients, cage_period_s: float, poles:
 
 @functools.lru_cache(maxsize=DESIGN_CACHE_SIZE)
 def product_design(coeffs: VehicleCoefficients, periods_s: tuple[float, ...], weights: ProductWeights,
-                   aw_rate_rad_s: float, dt_s: float = CONTROL_DT_S) -> ProductDesign:
+                   aw_rate_rad_s: float, dt_s: float = CONTROL_DT_S, preview_steps: int = 0) -> ProductDesign:
     """:func:`design_product` for the cage periods ``periods_s``, memoised (arrays read-only, shared)."""
-    design = design_product(coeffs, tuple(2.0 * math.pi / p for p in periods_s), dt_s, weights, aw_rate_rad_s)
+    design = design_product(coeffs, tuple(2.0 * math.pi / p for p in periods_s), dt_s, weights, aw_rate_rad_s,
+                            preview_steps)
     for array in design.arrays():
         array.flags.writeable = False
     return design
@@ -87,6 +89,12 @@ def feedforward_bank(coeffs: VehicleCoefficients, peak_period_s: float, n: int, 
     for array in (bank.Q, bank.Pi, bank.Gamma):
         array.flags.writeable = False
     return bank
+
+
+#: The AR predictor runs up to this much (s) past its newest grid sample beyond the preview's horizon: the age of the
+#: newest reading when the planes act (the link's latency, 0.7 s in at-sea-link, up to 1 s in sea-states.toml, plus a
+#: lost reading or two). Readings older than that: the cage estimator's own model is carried forward instead.
+PREDICTOR_LATENCY_S = 2.0
 
 
 #: The feedforward bank spans this band of the identified peak frequency. Measured on JONSWAP seas (Tp 12..25 s,
@@ -181,6 +189,9 @@ class AtSea:
         self.cest: CageEstimator | None = None
         self.ident: CageIdentifier | None = None
         self.law: ProductController | None = None
+        #: The cage's AR predictor (PRV_ENABLE), and the steps the law previews.
+        self.predictor: CagePredictor | None = None
+        self.preview_steps = 0
         #: The feedforward bank's cage estimator (FF_BANK) and the peak period it is set for.
         self.best: CageEstimator | None = None
         self.bank_peak_s: float | None = None
@@ -214,6 +225,8 @@ class AtSea:
                                       planes_rad=params["PRD_PLANES_RAD"], integral_m_s=params["PRD_IM_M_S"],
                                       oscillator_m_s=params["PRD_IM_M_S"])
         self.limit_rad = min(params["PLANES_LIM_RAD"], self.coeffs.planes_limit_rad)
+        preview = bool(params["PRV_ENABLE"]) and self.product
+        self.preview_steps = int(round(params["PRV_HORIZON_S"] / CONTROL_DT_S)) if preview else 0
         periods = self.periods_s if params["CAGE_ID"] and self.periods_s else (float(params["CAGE_PERIOD_S"]),)
         law = None
         if self.product:
@@ -242,6 +255,14 @@ class AtSea:
         omegas = self._omegas(periods)
         if self.cest is not None and not np.array_equal(np.asarray(omegas), self.cest.omegas_rad_s):
             self.cest.set_omegas(omegas)
+        if preview and self.cest is not None:
+            order, window = int(params["PRV_AR_ORDER"]), float(params["PRV_AR_WINDOW_S"])
+            if self.predictor is None or (self.predictor.order, self.predictor.window_s) != (order, window):
+                # the recursion runs the horizon past the instant the planes act, and that instant is up to the
+                # readings' latency past the newest reading (PREDICTOR_LATENCY_S; older readings: the fallback)
+                self.predictor = CagePredictor(order, window, max_ahead_s=params["PRV_HORIZON_S"] + PREDICTOR_LATENCY_S)
+        else:
+            self.predictor = None
         self.bank_n = int(params["FF_BANK_N"]) if params["FF_BANK"] and self.product else 0
         if self.bank_n:
             if self.best is None or len(self.best.omegas_rad_s) != self.bank_n:
@@ -278,7 +299,8 @@ class AtSea:
 
     def _design(self, periods_s: tuple[float, ...]) -> ProductDesign:
         key = tuple(round(p / PERIOD_RESOLUTION_S) * PERIOD_RESOLUTION_S for p in periods_s)
-        return product_design(self.coeffs, key, self.weights, float(self.params["ES_AW_RATE"]))
+        return product_design(self.coeffs, key, self.weights, float(self.params["ES_AW_RATE"]), CONTROL_DT_S,
+                              self.preview_steps)
 
     # --- the step ---------------------------------------------------------------------------
 
@@ -291,6 +313,9 @@ class AtSea:
             self.ident = CageIdentifier(n_peaks=self.nfreq)
         if self.best is not None:
             self.best = self._new_bank_estimator(tuple(self.best.omegas_rad_s))
+        if self.predictor is not None:
+            p = self.predictor
+            self.predictor = CagePredictor(p.order, p.window_s, max_ahead_s=p.ahead_steps * GRID_DT_S)
         self.latest_stamp_s = None
         for depth_m, stamp_s in history:
             self.on_setpoint(depth_m, stamp_s)
@@ -306,6 +331,8 @@ class AtSea:
         self.latest_stamp_s = stamp_s
         if self.cest is not None:
             self.cest.update(depth_m, stamp_s)
+            if self.predictor is not None:  # the filter's depth on the predictor's grid, up to this stamp
+                self.predictor.record(self.cest.depth_at, stamp_s)
         if self.best is not None:
             self.best.update(depth_m, stamp_s)
         if self.ident is not None:
@@ -331,6 +358,8 @@ class AtSea:
         c = self.best
         if c is not None and c.initialised and c.t_s is not None and sample.t_s > c.t_s:
             c.predict_to(sample.t_s)
+        if self.predictor is not None:
+            self.predictor.poll(sample.t_s)
         if self.ident is not None:
             return self._follow_identification(sample)
         return None
@@ -401,10 +430,25 @@ class AtSea:
             return None
         # LAT_COMP: predicted to the instant the planes act; else the newest reading taken as now
         at = t_s if self.lat_comp or self.latest_stamp_s is None else self.latest_stamp_s
+        w = self._at(c, at)
         if self.law is not None:
             # FF_BANK: the law's feedforward reads the bank's cage at the same instant
             self.law.w_bank = self._at(self.best, at) if self.law.bank is not None else None
-        return self._at(c, at)
+            self.law.preview = self._preview(at, w)
+        return w
+
+    def _preview(self, at: float, w: np.ndarray | None) -> np.ndarray | None:
+        """The cage at ``at`` and the law's preview steps after it (PRV_ENABLE): the AR predictor's, else (not
+        fitted yet, or the readings too old for it) the cage estimator's own model carried forward."""
+        if self.predictor is None or not self.preview_steps or w is None or self.cest is None:
+            return None
+        tau = CONTROL_DT_S * np.arange(self.preview_steps + 1)
+        r = self.predictor.predict(at + tau)
+        if r is not None:
+            return r
+        omegas = self.cest.omegas_rad_s
+        phase = np.outer(tau, omegas)
+        return np.asarray(w[0] + np.cos(phase) @ w[1::2] - np.sin(phase) @ w[2::2])
 
     @staticmethod
     def _at(c: CageEstimator | None, at: float) -> np.ndarray | None:

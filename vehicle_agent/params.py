@@ -79,6 +79,10 @@ AT_SEA_SPECS: tuple[ParamSpec, ...] = (
               integer=True),
     ParamSpec("FF_BANK_N", "-", 1, 15, 5, "frequencies of the feedforward bank (evenly from 0.8 to 2 times the "
               "identified peak's)", integer=True),
+    ParamSpec("PRV_ENABLE", "bool", 0, 1, 1, "product law: predict the cage PRV_HORIZON_S ahead with an "
+              "autoregressive model fitted online to the cage filter's own history, and preview the prediction "
+              "(preview LQ on the law's own DARE) instead of the Francis feedforward on the identified peak",
+              integer=True),
     ParamSpec("LAT_COMP", "bool", 0, 1, 1, "predict the cage from time-stamped setpoints to the instant the "
               "planes act (else the newest setpoint, as the thesis)", integer=True),
     ParamSpec("HANDOFF_PHASE", "bool", 0, 1, 1, "start cage tracking from the cage's estimated phase "
@@ -102,6 +106,13 @@ PRODUCT_SPECS: tuple[ParamSpec, ...] = (
               "feedforward needs at most this share of the planes limit; beyond, the reference is scaled down to fit"),
     ParamSpec("PRD_MIN_AMP_M", "m", 0.0, 1.0, 0.02, "identified cage frequencies with a smaller amplitude are "
               "dropped from the internal model"),
+    ParamSpec("PRV_HORIZON_S", "s", 0.125, 10.0, 5.0, "cage preview: how far ahead the law looks at the predicted "
+              "cage (its preview gains are about 5 % of the first at 3 s and gone by 5 s; measured, 3 s made the "
+              "sea-trial handoff 18.6 s instead of 8.3 s)"),
+    ParamSpec("PRV_AR_ORDER", "-", 4, 60, 60, "cage preview: order of the autoregressive predictor (samples 0.25 s "
+              "apart it looks back: 60, 15 s, about one peak period of the longest sea)", integer=True),
+    ParamSpec("PRV_AR_WINDOW_S", "s", 60.0, 600.0, 180.0, "cage preview: the record the autoregressive model is "
+              "fitted on (refitted every 2 s)"),
     ParamSpec("FF_BANK_Q", "m^2/s", 1e-7, 1.0, 3e-4, "feedforward bank: random-walk intensity of each oscillator"),
     ParamSpec("CEST_SD_M", "m", 0.001, 1.0, 0.005, "cage estimator: standard deviation of a relayed cage reading"),
 )

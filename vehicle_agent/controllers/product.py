@@ -43,6 +43,7 @@ import numpy as np
 import scipy.linalg
 
 from cagetrack.errors import DesignError, OutOfRangeError, require_finite, require_finite_array
+from cagetrack.oracle import preview_increment_gains
 from cagetrack.vehicle import LinearModel, VehicleCoefficients, bias_input_matrix, full_model
 from vehicle_agent.estimators.cage import exosystem
 
@@ -158,6 +159,10 @@ class ProductDesign:
     L_aw : ndarray, shape (1 + 2K,)
     poles : ndarray, shape (5 + 2K,)
         Eigenvalues (z-plane) of the plant and internal model under ``[Kx Kxi]``.
+    k_preview : ndarray, shape (Np,)
+        The preview gains (:func:`cagetrack.oracle.preview_increment_gains` on the same DARE): what the cage's
+        predicted increment ``r_{k+j+1} - r_{k+j}`` adds to the planes now, ``u -= k_preview[j] (...)``;
+        empty without preview.
     """
 
     omegas_rad_s: tuple[float, ...]
@@ -177,15 +182,17 @@ class ProductDesign:
     Kxi: np.ndarray
     L_aw: np.ndarray
     poles: np.ndarray
+    k_preview: np.ndarray
 
     def arrays(self) -> tuple[np.ndarray, ...]:
         """Every array of the design (to make a shared one read-only)."""
         return (self.Ad, self.Bd, self.Bbd, self.Sd, self.Q, self.Pi, self.Gamma, self.Pi_b, self.Gamma_b,
-                self.Sim, self.Bim, self.Kx, self.Kxi, self.L_aw, self.poles)
+                self.Sim, self.Bim, self.Kx, self.Kxi, self.L_aw, self.poles, self.k_preview)
 
 
 def design_product(coeffs: VehicleCoefficients, omegas_rad_s: tuple[float, ...], dt_s: float = 0.125,
-                   weights: ProductWeights | None = None, aw_rate_rad_s: float = 0.4) -> ProductDesign:
+                   weights: ProductWeights | None = None, aw_rate_rad_s: float = 0.4,
+                   preview_steps: int = 0) -> ProductDesign:
     """Design the product law for a cage of frequencies ``omegas_rad_s``.
 
     Parameters
@@ -198,6 +205,8 @@ def design_product(coeffs: VehicleCoefficients, omegas_rad_s: tuple[float, ...],
     weights : ProductWeights, optional
     aw_rate_rad_s : float
         Anti-windup: the saturated internal model's decay rate.
+    preview_steps : int
+        Np >= 0: the cage's predicted increments the law previews (0: none, the Francis feedforward alone).
 
     Returns
     -------
@@ -241,11 +250,19 @@ def design_product(coeffs: VehicleCoefficients, omegas_rad_s: tuple[float, ...],
     qi = np.full(ni, 1.0 / w8.oscillator_m_s**2)
     qi[0] = 1.0 / w8.integral_m_s**2
     try:
-        K, _, poles = ct.dlqr(Aa, Ba, np.diag(np.concatenate([qx, qi])), np.array([[1.0 / w8.planes_rad**2]]))
+        K, P, poles = ct.dlqr(Aa, Ba, np.diag(np.concatenate([qx, qi])), np.array([[1.0 / w8.planes_rad**2]]))
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise DesignError(f"LQR design failed: {exc}") from exc
     K = np.asarray(K).ravel()
     Kx, Kxi = K[:n], K[n:]
+    if isinstance(preview_steps, bool) or int(preview_steps) != preview_steps or preview_steps < 0:
+        raise OutOfRangeError(f"preview_steps must be a non-negative integer, got {preview_steps!r}")
+    # Preview on the same DARE: the cage's increment r_{k+1} - r_k enters the tracking error z - r as -1
+    # (the internal model integrates that error, so it is previewed too).
+    e_z = np.zeros(n + ni)
+    e_z[3] = -1.0
+    k_preview = preview_increment_gains(Aa, Ba.ravel(), K, np.asarray(P), 1.0 / w8.planes_rad**2, e_z,
+                                        int(preview_steps))
     # anti-windup: saturated, xi[k+1] = (Sim + L Kxi) xi + ...; place it (dual problem) at a stable rate
     z_aw = math.exp(-aw_rate_rad_s * dt_s)
     aw_poles = [z_aw ** (1.0 + 0.1 * i) for i in range(ni)]
@@ -254,7 +271,7 @@ def design_product(coeffs: VehicleCoefficients, omegas_rad_s: tuple[float, ...],
     except ValueError as exc:
         raise DesignError(f"anti-windup placement failed: {exc}") from exc
     return ProductDesign(omegas, float(dt_s), Ad, Bd, Bbd, Sd, Q, Pi, Gamma, Pi_b, Gamma_b, Sim, Bim, Kx, Kxi,
-                         -G, np.asarray(poles))
+                         -G, np.asarray(poles), k_preview)
 
 
 def design_model_of(design: ProductDesign) -> LinearModel:
@@ -379,6 +396,10 @@ class ProductController:
         #: instant the planes act, set before each update by the owner of the bank's estimator.
         self.bank: FeedforwardBank | None = None
         self.w_bank: np.ndarray | None = None
+        #: The cage's predicted depths at the instant the planes act and the design's ``Np`` steps after it,
+        #: shape (Np + 1,), set before each update by the owner of the cage predictor (None: no preview, the
+        #: Francis feedforward on the cage state). It takes precedence over the bank.
+        self.preview: np.ndarray | None = None
 
     def reset(self) -> None:
         """Internal model back to zero; the next update engages afresh."""
@@ -388,6 +409,14 @@ class ProductController:
     def command(self, x_hat: np.ndarray, bias_hat: np.ndarray, w_hat: np.ndarray) -> tuple[float, float, float]:
         """(feedforward, state feedback, internal model) parts of the planes command, unsaturated."""
         d = self.design
+        r = self._governed_preview(w_hat)
+        if r is not None:
+            # Preview: the plant state about the bias trim and the depth about the cage now; the cage's
+            # predicted increments through the preview gains of the same DARE (the oracle's law, on the design).
+            uff = float(d.Gamma_b @ bias_hat) - float(d.k_preview @ np.diff(r))
+            dx = x_hat - d.Pi_b @ bias_hat
+            dx[3] = max(-self.fb_clip_m, min(self.fb_clip_m, float(dx[3] - r[0])))
+            return uff, -float(d.Kx @ dx), -float(d.Kxi @ self.xi)
         Gamma, Pi = d.Gamma, d.Pi
         if self.bank is not None and self.w_bank is not None:
             Gamma, Pi, w_hat = self.bank.Gamma, self.bank.Pi, self._governed_bank()
@@ -413,6 +442,17 @@ class ProductController:
         w = w_hat.copy()
         w[1:] *= self.scale
         return w
+
+    def _governed_preview(self, w_hat: np.ndarray) -> np.ndarray | None:
+        """The predicted cage (None: no preview), its motion about the cage's mean scaled by the governor's
+        factor of this update (``w_hat[0]``, the mean, is never scaled)."""
+        r = self.preview
+        if r is None or r.size != self.design.k_preview.size + 1 or r.size < 2:
+            return None
+        if self.scale == 1.0:
+            return r
+        m = float(w_hat[0])
+        return m + self.scale * (r - m)
 
     def _governed_bank(self) -> np.ndarray:
         """The bank's state scaled by the governor's factor of this update (the design's ``scale``)."""
@@ -483,7 +523,10 @@ class ProductController:
         limit = self.planes_limit_rad
         planes = max(-limit, min(limit, raw))
         r = float(d.Q @ w_hat)
-        if self.bank is not None and self.w_bank is not None:
+        r_preview = self._governed_preview(w_hat)
+        if r_preview is not None:
+            r = float(r_preview[0])
+        elif self.bank is not None and self.w_bank is not None:
             r = float(self.bank.Q @ self._governed_bank())
         e = float(x_hat[3]) - r
         if depth_m is not None:
