@@ -331,8 +331,10 @@ class AtSea:
         self.latest_stamp_s = stamp_s
         if self.cest is not None:
             self.cest.update(depth_m, stamp_s)
-            if self.predictor is not None:  # the filter's depth on the predictor's grid, up to this stamp
-                self.predictor.record(self.cest.depth_at, stamp_s)
+            if self.predictor is not None:
+                # the reading itself (the filter's gate refuses an irregular sea's fast wave groups after a model
+                # switch; the predictor has a gate of its own)
+                self.predictor.record(depth_m, stamp_s)
         if self.best is not None:
             self.best.update(depth_m, stamp_s)
         if self.ident is not None:

@@ -70,8 +70,8 @@ def test_pole_set_parameter_selects_by_index():
 def test_thesis_overrides_turn_both_improvements_off():
     """The thesis flew neither anti-windup nor bumpless handover nor any at-sea capability; the product has all on
     but the feedforward bank (off by default: measured worse over the Monte Carlo)."""
-    switches = ("ES_ANTIWINDUP", "ES_BUMPLESS", "TRK_LAW", "EST_ENABLE", "EST_BIAS", "CAGE_ID", "FF_BANK", "LAT_COMP",
-                "HANDOFF_PHASE")
+    switches = ("ES_ANTIWINDUP", "ES_BUMPLESS", "TRK_LAW", "EST_ENABLE", "EST_BIAS", "CAGE_ID", "FF_BANK", "PRV_ENABLE",
+                "LAT_COMP", "HANDOFF_PHASE")
     assert set(THESIS_OVERRIDES) == set(switches)
     product, thesis = default_params(), default_params(**THESIS_OVERRIDES)
     assert all(product[name] == (0 if name == "FF_BANK" else 1) for name in switches)

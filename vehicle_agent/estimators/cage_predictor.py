@@ -18,7 +18,6 @@ times worse on the same sea beyond a second. On a sine both are exact to a fract
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 
@@ -30,6 +29,12 @@ GRID_DT_S = 0.25
 #: The fitted AR's predicted deviation from the record's mean is clipped to this many times the record's largest:
 #: an ill-fitted recursion (a record with a jump in it) cannot ask the planes for a cage the record never had.
 PREDICTION_CLIP = 1.5
+#: A reading further from the fitted record's mean than GATE_SPREAD times the record's largest deviation plus
+#: GATE_FLOOR_M is refused (a garbage reading within the depth limits must not stay in the record for a window);
+#: REINIT_AFTER refusals in a row start the record afresh (the cage's mean really moved).
+GATE_SPREAD = 3.0
+GATE_FLOOR_M = 0.3
+REINIT_AFTER = 5
 #: Relative ridge on the normal equations (times their mean diagonal): a clean sine's embedding has rank 2, and
 #: the least-squares solution must still be unique and well conditioned.
 RIDGE = 1e-6
@@ -78,6 +83,9 @@ class CagePredictor:
         #: The grid instant of the newest sample (None before the first).
         self.last_grid_s: float | None = None
         self._last_fit_s: float | None = None
+        #: The previous recorded reading: its stamp and the filter's depth there.
+        self._prev_stamp_s: float | None = None
+        self._prev_m = 0.0
         #: The fitted AR: its intercept (m) and coefficients (newest lag first), shape (p,); the record's mean
         #: and its largest deviation from it (m).
         self.intercept_m = 0.0
@@ -89,6 +97,9 @@ class CagePredictor:
         self._ahead: np.ndarray | None = None
         self._ahead_const = np.zeros(self.ahead_steps)
         self.fits = 0
+        #: Readings the gate refused (:data:`GATE_SPREAD`), and those in a row now.
+        self.refused = 0
+        self._refused_in_a_row = 0
         # The least-squares normal equations of y_t on (1, y_{t-1}, ..., y_{t-p}) over the record, kept up to
         # date sample by sample (a rank-one update in, one out): a fit is then a (p + 1)-square solve, with no
         # large matrix product (whose threaded BLAS costs milliseconds on a loaded two-core machine).
@@ -104,7 +115,7 @@ class CagePredictor:
         return self._ahead is not None
 
     def history(self, last: int | None = None) -> np.ndarray:
-        """The grid record (its ``last`` newest samples), oldest first, shape (M,)."""
+        """The grid record (its ``last`` newest samples) less :attr:`offset_m`, oldest first, shape (M,)."""
         n = self._count if last is None else min(last, self._count)
         start = (self._head - n) % self.capacity
         if start + n <= self.capacity:
@@ -115,6 +126,7 @@ class CagePredictor:
         """Forget the record and the fit."""
         self._count = self._head = 0
         self.last_grid_s = None
+        self._prev_stamp_s = None
         self._last_fit_s = None
         self.coefficients = None
         self._ahead = None
@@ -122,37 +134,58 @@ class CagePredictor:
         self._rhs[:] = 0.0
         self._sum = 0.0
 
-    def record(self, depth_at: Callable[[float], float], stamp_s: float) -> int:
-        """Sample the cage filter at each grid instant up to ``stamp_s`` not yet sampled.
+    def record(self, depth_m: float, stamp_s: float) -> int:
+        """Take the cage filter's depth at a reading's stamp; fill the grid instants up to it not yet sampled.
+
+        A grid instant between two recorded stamps is their linear interpolation (a lost reading is bridged by
+        its neighbours; 0.125 s either side of a 20 s sea, a tenth of a per cent of its heave). Readings stamped
+        no later than the previous one are ignored.
 
         Parameters
         ----------
-        depth_at : callable float -> float
-            The filter's depth at an instant (``CageEstimator.depth_at``), after the reading stamped
-            ``stamp_s`` was applied.
+        depth_m : float
+            The filter's depth at ``stamp_s`` (``CageEstimator.depth_at(stamp_s)``), after the reading stamped
+            ``stamp_s`` was applied: the reading, weighed against its noise.
         stamp_s : float
-            The newest reading's stamp.
+            The reading's stamp.
 
         Returns
         -------
         int
             Grid samples added. A gap longer than the window starts the record afresh.
         """
-        require_finite(stamp_s=stamp_s)
-        if self.last_grid_s is None:
-            first = math.floor(stamp_s / GRID_DT_S) * GRID_DT_S
-            self.offset_m = float(depth_at(first))
-            self._push(self.offset_m)
+        require_finite(depth_m=depth_m, stamp_s=stamp_s)
+        if self._ahead is not None and abs(depth_m - self.mean_m) > GATE_SPREAD * self.spread_m + GATE_FLOOR_M:
+            self.refused += 1
+            self._refused_in_a_row += 1
+            if self._refused_in_a_row < REINIT_AFTER:
+                return 0
+            self.reset()
+        self._refused_in_a_row = 0
+        if self.last_grid_s is None or self._prev_stamp_s is None:
+            first = math.ceil(stamp_s / GRID_DT_S - 1e-9) * GRID_DT_S
+            self.offset_m = float(depth_m)
+            self._prev_stamp_s, self._prev_m = float(stamp_s), float(depth_m)
+            if first > stamp_s + 1e-9:  # the first grid instant comes with the next reading
+                self.last_grid_s = first - GRID_DT_S
+                return 0
+            self._push(float(depth_m))
             self.last_grid_s = first
             return 1
+        if stamp_s <= self._prev_stamp_s:
+            return 0
         if stamp_s - self.last_grid_s > self.window_s:
             self.reset()
-            return self.record(depth_at, stamp_s)
+            return self.record(depth_m, stamp_s)
         added = 0
+        s0, y0 = self._prev_stamp_s, self._prev_m
         while self.last_grid_s + GRID_DT_S <= stamp_s + 1e-9:
-            self.last_grid_s += GRID_DT_S
-            self._push(float(depth_at(self.last_grid_s)))
+            tau = self.last_grid_s + GRID_DT_S
+            share = min(1.0, max(0.0, (tau - s0) / (stamp_s - s0)))
+            self._push(y0 + share * (float(depth_m) - y0))
+            self.last_grid_s = tau
             added += 1
+        self._prev_stamp_s, self._prev_m = float(stamp_s), float(depth_m)
         return added
 
     def _push(self, depth_m: float) -> None:

@@ -6,10 +6,14 @@ from __future__ import annotations
 
 import math
 
+import control as ct
 import numpy as np
 import pytest
 
+from cagetrack.app.simulate import run_scenario
+from cagetrack.cage import JonswapCage
 from cagetrack.errors import DesignError
+from cagetrack.scenario import Scenario
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.plant import LinearPlant
 from vehicle_agent.controllers.product import ProductController, ProductWeights, design_product
@@ -145,3 +149,50 @@ def test_weights_must_be_positive() -> None:
     """A zero LQR weight scale is refused."""
     with pytest.raises(ValueError):
         ProductWeights(depth_m=0.0)
+
+
+@pytest.mark.parametrize("period_s", [8.0, 20.0, 60.0])
+def test_preview_gains_are_the_augmented_dare_and_its_loop_is_stable(period_s: float) -> None:
+    """The law's preview gains (closed form) are the gains one DARE gives on the plant and internal model stacked
+    with a shift register of the cage's future increments, and that augmented closed loop has every eigenvalue
+    inside the unit circle."""
+    np_ = 40
+    d = design_product(ARIES, (2 * math.pi / period_s,), DT, preview_steps=np_)
+    w8 = ProductWeights()
+    n, ni = 4, d.Sim.shape[0]
+    cz = np.array([0.0, 0.0, 0.0, 1.0])
+    m = n + ni + np_
+    A = np.zeros((m, m))
+    A[:n, :n] = d.Ad
+    A[n:n + ni, :n] = np.outer(d.Bim, cz)
+    A[n:n + ni, n:n + ni] = d.Sim
+    A[3, n + ni] = -1.0  # z_{k+1} - r_{k+1} = (Ad x)_z - r_k - (r_{k+1} - r_k)
+    A[n + ni:-1, n + ni + 1:] = np.eye(np_ - 1)  # the increments shift along; the last one is unknown (zero)
+    B = np.zeros(m)
+    B[:n] = d.Bd
+    q = np.zeros(m)
+    q[2], q[3] = 1.0 / w8.pitch_rad**2, 1.0 / w8.depth_m**2
+    q[n:n + ni] = 1.0 / w8.oscillator_m_s**2
+    q[n] = 1.0 / w8.integral_m_s**2
+    K, _, _ = ct.dlqr(A, B.reshape(-1, 1), np.diag(q), np.array([[1.0 / w8.planes_rad**2]]))
+    K = np.asarray(K).ravel()
+    scale = np.max(np.abs(K[:n + ni]))
+    assert np.max(np.abs(K[:n + ni] - np.r_[d.Kx, d.Kxi])) < 1e-6 * scale
+    assert np.max(np.abs(K[n + ni:] - d.k_preview)) < 1e-6 * np.max(np.abs(d.k_preview))
+    assert np.abs(np.linalg.eigvals(A - np.outer(B, K))).max() < 1.0
+
+
+@pytest.mark.parametrize("tp_s", [15.0, 20.0])
+def test_the_preview_brings_a_jonswap_cage_under_a_fifth_of_its_heave(tp_s: float) -> None:
+    """On a JONSWAP cage (Hs 0.5 m, seed 1, the truth = the design, no noise) the truth's RMS error over the last
+    60 s of 200 s is under 20 % of the cage's heave standard deviation with the product's defaults (the AR
+    preview), and under half of what the same law makes with the preview off (the Francis feedforward)."""
+    pct = {}
+    for preview in (1, 0):
+        tr = run_scenario(Scenario(name="jonswap", path=None, duration_s=200.0, initial_depth_m=3.0,
+                                   cage=JonswapCage(3.0, 0.5, tp_s, seed=1),
+                                   params={"CAGE_PERIOD_S": tp_s, "PRV_ENABLE": preview}))
+        m = tr.t_s >= tr.t_s[-1] - 60.0 + 1e-9
+        pct[preview] = 100 * np.sqrt(np.mean((tr.depth_m[m] - tr.cage_m[m]) ** 2)) / np.std(tr.cage_m[m])
+    assert pct[1] < 20.0, pct
+    assert pct[1] < 0.5 * pct[0], pct
