@@ -15,6 +15,8 @@ Cases (``--cases``, comma separated; all by default):
 * ``link``: ``at-sea-link`` (noise, 0.7 s latency, 30 % loss): RMS over the last 40 s (target <= 2 cm);
 * ``jonswap``: JONSWAP Tp 15 and 20 s x Hs 0.3 and 0.5 m, designed at Tp: RMS over the last 60 s of 200 s as a
   share of the cage's heave standard deviation there, the worst of the grid (target <= 20 %);
+* ``budget``: the JONSWAP error split, Tp 15 and 20 s, Hs 0.5 m: the cage predictor's error 1, 2 and 3 s ahead on
+  the mission's readings, the product without its preview (PRV_ENABLE 0), the oracle with a perfect 5 s preview;
 * ``oracle``: JONSWAP Tp 10, 15, 20, 25 s x Hs 0.5, 1.0 m: RMS over the oracle's (``cagetrack.oracle``, 3 s
   of perfect preview; its RMS floored at 1 mm in the ratio), one row per point (target <= 1.5);
 * ``handoff``: the sea-trial mission, noise-free: time after the 40 s handoff until |e| stays under 1 cm
@@ -45,6 +47,7 @@ from cagetrack.app import montecarlo as mc
 from cagetrack.app.envelope import authority_bound_m, max_tracked_amplitude_m
 from cagetrack.app.simulate import Trace, run_scenario
 from cagetrack.cage import CageMotion, JonswapCage
+from cagetrack.oracle import fly_oracle
 from cagetrack.scenario import Scenario, load_scenario
 
 WHO = ("thesis", "product")
@@ -241,7 +244,77 @@ def case_montecarlo(quick: bool, jobs: int, runs: int) -> list[Row]:
                 summary["product"]["within_10cm_share"] >= 0.99)]
 
 
-CASES = ("period", "noise", "bias", "link", "jonswap", "oracle", "handoff", "envelope", "montecarlo")
+def predictor_error_pct(sc: Scenario, horizons_s: tuple[float, ...]) -> list[float]:
+    """The product's cage predictor (its defaults) fed this mission's cage readings (8 Hz, clean, none lost) through
+    a cage estimator at Tp: RMS error of the cage ``h`` s past the newest reading over the last 60 s of the
+    mission, as % of the heave std there (what the law's preview is given, against the truth)."""
+    import math
+
+    from vehicle_agent.estimators.cage import CageEstimator
+    from vehicle_agent.estimators.cage_predictor import CagePredictor
+
+    dt = sc.dt_s
+    tp = float(sc.params["CAGE_PERIOD_S"])
+    est, pred = CageEstimator((2 * math.pi / tp,), reading_sd_m=0.005), CagePredictor(max_ahead_s=7.0)
+    errors: list[list[float]] = [[] for _ in horizons_s]
+    for k in range(sc.steps):
+        t = k * dt
+        y = sc.cage.depth_m(t)
+        est.predict_to(t)
+        est.update(y, t)
+        pred.record(y, t)
+        pred.poll(t)
+        if t >= sc.duration_s - 60.0 and (ahead := pred.predict(np.array([t + h for h in horizons_s]))) is not None:
+            for e, h, a in zip(errors, horizons_s, ahead, strict=True):
+                e.append(float(a) - sc.cage.depth_m(t + h))
+    sd = float(np.std([sc.cage.depth_m(k * dt) for k in range(sc.steps) if k * dt >= sc.duration_s - 60.0]))
+    return [100 * float(np.sqrt(np.mean(np.square(e)))) / sd for e in errors]
+
+
+def fly_with_perfect_prediction(sc: Scenario) -> Trace:
+    """The product flown with its cage predictor replaced by the true cage (in process, for the budget only): what
+    is left is the law's and the estimators' share; the rest of the product's error is prediction."""
+    from vehicle_agent.estimators.cage_predictor import CagePredictor
+
+    real = CagePredictor.predict
+
+    def truth(self: CagePredictor, times_s: np.ndarray) -> np.ndarray | None:
+        if real(self, times_s) is None:  # not fitted yet: as the product (its fallback) would be
+            return None
+        return np.array([sc.cage.depth_m(float(t)) for t in times_s])
+
+    CagePredictor.predict = truth  # type: ignore[method-assign]
+    try:
+        return run_scenario(dataclasses.replace(sc, controller="product"))
+    finally:
+        CagePredictor.predict = real  # type: ignore[method-assign]
+
+
+def case_budget(quick: bool) -> list[Row]:
+    """The product's JONSWAP error split: what its predictor gets wrong 1 and 2 s ahead (the plant's lead), what the
+    same law makes without the preview, and the oracle's floor with a perfect 5 s preview."""
+    grid = [(15.0, 0.5)] if quick else [(15.0, 0.5), (20.0, 0.5)]
+    rows = []
+    for tp, hs in grid:
+        sc = jonswap_scenario(tp, hs)
+        product = pct_heave(run_scenario(dataclasses.replace(sc, controller="product")))
+        no_preview = pct_heave(run_scenario(dataclasses.replace(sc, controller="product",
+                                                                params={**sc.params, "PRV_ENABLE": 0})))
+        perfect = pct_heave(fly_with_perfect_prediction(sc))
+        p1, p2, p3 = predictor_error_pct(sc, (1.0, 2.0, 3.0))
+        o = fly_oracle(sc, preview_s=5.0)
+        judged = o.t_s >= o.t_s[-1] - 60.0 + 1e-9
+        o_pct = 100 * float(np.sqrt(np.mean(o.error_m[judged] ** 2))) / float(np.std(o.cage_m[judged]))
+        rows.append(Row(f"error budget, JONSWAP Tp {tp:g} s, Hs {hs:g} m",
+                        f"product / its law given the true cage ahead (control) / without preview; its predictor's "
+                        f"error 1 / 2 / 3 s ahead {p1:.1f} / {p2:.1f} / {p3:.1f} %; the oracle (perfect 5 s preview) "
+                        f"{o_pct:.1f} %", "-",
+                        f"{product:.1f} % / {perfect:.1f} % / {no_preview:.1f} % of heave std", "<= 20 %",
+                        product <= 20.0))
+    return rows
+
+
+CASES = ("period", "noise", "bias", "link", "jonswap", "budget", "oracle", "handoff", "envelope", "montecarlo")
 
 
 def tree_state() -> str:
