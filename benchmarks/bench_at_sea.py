@@ -23,8 +23,8 @@ Cases (``--cases``, comma separated; all by default):
   (target <= 5 s);
 * ``envelope``: the zero-error tracking envelope (``cagetrack.app.envelope``, designed at each T, from rest on
   the mean) as a share of the authority bound, the lowest over T = 12..60 s (target >= 95 % at every T);
-* ``montecarlo``: ``cagetrack montecarlo`` over the bundled ``sea-states.toml``: share of missions within 10 cm
-  for the whole last 60 s (target >= 99 %).
+* ``montecarlo``: ``cagetrack montecarlo`` over the bundled ``sea-states.toml`` (the operating limit) and
+  ``sea-states-full.toml`` (every sea): share of missions within 10 cm for the whole last 60 s (target >= 99 %).
 """
 
 from __future__ import annotations
@@ -228,20 +228,25 @@ def case_envelope(quick: bool, jobs: int) -> list[Row]:
                 min(ratio[("product", T)] for T in periods) >= 0.95)]
 
 
-def case_montecarlo(quick: bool, jobs: int, runs: int) -> list[Row]:
-    table = mc.load_table()
-    results = mc.run_montecarlo(table, runs, seed=0, jobs=jobs)
-    controllers = mc.CONTROLLERS
-    summary = mc.summarize(results, controllers)
+#: The bundled tables the Monte Carlo case runs: the operating limit (the default) and every sea, beyond it too.
+MC_TABLES = (("sea-states.toml", None), ("sea-states-full.toml", mc.DEFAULT_TABLE.with_name("sea-states-full.toml")))
 
-    def text(who: str) -> str:
-        s = summary[who]
-        return (f"{100 * s['within_10cm_share']:.1f} % (RMS median {cm(s['rms_m']['median'])}, "
-                f"p95 {cm(s['rms_m']['p95'])})")
-    oracle = f"; oracle {text(mc.ORACLE)}" if mc.ORACLE in summary else ""
-    return [Row(f"Monte Carlo, {runs} missions of sea-states.toml (seed 0)",
-                f"within 10 cm for the last 60 s{oracle}", text("thesis"), text("product"), ">= 99 %",
-                summary["product"]["within_10cm_share"] >= 0.99)]
+
+def case_montecarlo(quick: bool, jobs: int, runs: int) -> list[Row]:
+    rows = []
+    for name, path in MC_TABLES:
+        table = mc.load_table(path)
+        results = mc.run_montecarlo(table, runs, seed=0, jobs=jobs)
+        summary = mc.summarize(results, mc.CONTROLLERS)
+
+        def text(who: str, summary: dict = summary) -> str:  # type: ignore[type-arg]
+            s = summary[who]
+            return (f"{100 * s['within_10cm_share']:.1f} % (RMS median {cm(s['rms_m']['median'])}, "
+                    f"p95 {cm(s['rms_m']['p95'])})")
+        oracle = f"; oracle {text(mc.ORACLE)}" if mc.ORACLE in summary else ""
+        rows.append(Row(f"Monte Carlo, {runs} missions of {name} (seed 0)", f"within 10 cm for the last 60 s{oracle}",
+                        text("thesis"), text("product"), ">= 99 %", summary["product"]["within_10cm_share"] >= 0.99))
+    return rows
 
 
 def predictor_error_pct(sc: Scenario, horizons_s: tuple[float, ...]) -> list[float]:

@@ -2,8 +2,9 @@
 
 For each sea state (Tp, Hs) and seed, a mission scenario (the vehicle at the cage's mean depth, handoff
 at 40 s) is flown in process (:func:`cagetrack.app.simulate.run_scenario`) for ``--duration`` s with the
-product's defaults, with its feedforward bank off (FF_BANK 0: the feedforward on the internal model's
-single identified frequency) and with the thesis's controller; the oracle (:func:`cagetrack.oracle.fly_oracle`,
+product's defaults (the AR cage preview, PRV_ENABLE), with the preview off (PRV_ENABLE 0: the Francis
+feedforward on the internal model's single identified frequency), the same with the feedforward bank
+(FF_BANK 1) and with the thesis's controller; the oracle (:func:`cagetrack.oracle.fly_oracle`,
 perfect knowledge of the cage) with 0 and 3 s preview. Judged after ``--from`` s; the median over the
 seeds is printed (staying still: 100 %). Asserts nothing. Run with::
 
@@ -29,7 +30,8 @@ MEAN_M = 3.0
 #: The flown variants: (column title, controller, parameters on top).
 VARIANTS: tuple[tuple[str, str, dict[str, float]], ...] = (
     ("product", "product", {}),
-    ("FF_BANK 0", "product", {"FF_BANK": 0}),
+    ("PRV_ENABLE 0", "product", {"PRV_ENABLE": 0}),
+    ("PRV 0, FF_BANK 1", "product", {"PRV_ENABLE": 0, "FF_BANK": 1}),
     ("thesis", "thesis", {}),
 )
 

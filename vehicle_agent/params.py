@@ -75,7 +75,8 @@ AT_SEA_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("FF_BANK", "bool", 0, 1, 0, "product law: the feedforward follows the cage estimated on a bank of "
               "FF_BANK_N frequencies over the identified peak's band (the internal model keeps the peak); off by "
               "default: it helps a JONSWAP cage designed at Tp (16..23 % of heave std, against 25..30 %) but the "
-              "Monte Carlo over sea-states.toml measured worse with it (66 % of missions within 10 cm, against 71 %)",
+              "Monte Carlo over sea-states.toml measured worse with it (66 % of missions within 10 cm, against 71 %); "
+              "while PRV_ENABLE previews the predicted cage, the preview takes precedence",
               integer=True),
     ParamSpec("FF_BANK_N", "-", 1, 15, 5, "frequencies of the feedforward bank (evenly from 0.8 to 2 times the "
               "identified peak's)", integer=True),

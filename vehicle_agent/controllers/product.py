@@ -17,6 +17,10 @@ Design (all from the *design* coefficients, with python-control):
   what the feedforward and the estimates leave when the truth differs from the design;
 - feedback ``u = u_ff - Kx (x - Pi w - Pi_b b) - Kxi xi``, ``[Kx Kxi]`` from ``ct.dlqr`` on
   the plant stacked with the internal model (in the error coordinates ``x - Pi w``);
+- preview (when the owner sets :attr:`ProductController.preview`, the cage predicted over the next ``Np``
+  steps): ``u = Gamma_b b - Kx (x - Pi_b b - r_0 e_z) - Kxi xi - sum_j k_j (r_{j+1} - r_j)``, the preview
+  gains ``k_j`` of the same DARE in closed form (:func:`cagetrack.oracle.preview_increment_gains`, the
+  oracle's law): the predicted trajectory instead of the Francis feedforward on the identified peak;
 - anti-windup, saturated: no integration of the error, and back-calculation of the internal
   model's own push into the limit only, ``xi += L (u_im,target - u_im)``, ``L`` placing
   ``eig(Sim + L Kxi)`` at ``exp(-aw_rate dt)`` (spread slightly to be distinct).

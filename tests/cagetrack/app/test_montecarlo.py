@@ -214,7 +214,7 @@ def test_cli_refuses_a_missing_or_invalid_table_and_too_few_runs(tmp_path):
     assert res.exit_code == 2 and "not found" in res.output
     bad = tmp_path / "bad.toml"
     bad.write_text(SHORT.replace("setpoint_loss =", "setpoint_los =").replace(
-        "hs_m = { uniform = [0.1, 1.0] }", "hs_m = { uniform = [0.1, 30.0] }").replace(
+        "hs_m = { uniform = [0.1, 0.5] }", "hs_m = { uniform = [0.1, 30.0] }").replace(
         "window_s = 60.0", "window_s = { uniform = [40.0, 60.0] }"))
     res = invoke("montecarlo", str(bad), "--runs", "1")
     assert res.exit_code == 2
