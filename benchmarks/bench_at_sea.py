@@ -23,6 +23,7 @@ Cases (``--cases``, comma separated; all by default):
   (target <= 5 s);
 * ``envelope``: the zero-error tracking envelope (``cagetrack.app.envelope``, designed at each T, from rest on
   the mean) as a share of the authority bound, the lowest over T = 12..60 s (target >= 95 % at every T);
+* ``speed``: CPU time of one ``at-sea-link`` mission in process, the product with and without its preview;
 * ``montecarlo``: ``cagetrack montecarlo`` over the bundled ``sea-states.toml`` (the operating limit) and
   ``sea-states-full.toml`` (every sea): share of missions within 10 cm for the whole last 60 s (target >= 99 %).
 """
@@ -319,7 +320,27 @@ def case_budget(quick: bool) -> list[Row]:
     return rows
 
 
-CASES = ("period", "noise", "bias", "link", "jonswap", "budget", "oracle", "handoff", "envelope", "montecarlo")
+def case_speed(quick: bool) -> list[Row]:
+    """CPU time of one in-process ``at-sea-link`` mission (150 s), median of 5, the product with and without its
+    preview (PRV_ENABLE 0), measured in the same run."""
+    import statistics
+
+    sc = load_scenario("at-sea-link")
+    got = {}
+    for preview in (1, 0):
+        times = []
+        for _ in range(3 if quick else 5):
+            t0 = time.process_time()
+            run_scenario(dataclasses.replace(sc, params={**sc.params, "PRV_ENABLE": preview}))
+            times.append(time.process_time() - t0)
+        got[preview] = statistics.median(times)
+    ratio = got[1] / got[0]
+    return [Row("per-mission cost (at-sea-link, 150 s in process, CPU time)", "median; product / without preview",
+                "-", f"{got[1]:.2f} s / {got[0]:.2f} s ({ratio:.2f}x)", "<= 2x without it", ratio <= 2.0)]
+
+
+CASES = ("period", "noise", "bias", "link", "jonswap", "budget", "oracle", "handoff", "envelope", "montecarlo",
+         "speed")
 
 
 def tree_state() -> str:

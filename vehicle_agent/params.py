@@ -81,7 +81,7 @@ AT_SEA_SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("FF_BANK_N", "-", 1, 15, 5, "frequencies of the feedforward bank (evenly from 0.8 to 2 times the "
               "identified peak's)", integer=True),
     ParamSpec("PRV_ENABLE", "bool", 0, 1, 1, "product law: predict the cage PRV_HORIZON_S ahead with an "
-              "autoregressive model fitted online to the cage filter's own history, and preview the prediction "
+              "autoregressive model fitted online to the relayed cage readings, and preview the prediction "
               "(preview LQ on the law's own DARE) instead of the Francis feedforward on the identified peak",
               integer=True),
     ParamSpec("LAT_COMP", "bool", 0, 1, 1, "predict the cage from time-stamped setpoints to the instant the "

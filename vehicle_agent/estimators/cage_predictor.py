@@ -1,18 +1,20 @@
-"""The cage a few seconds ahead: an autoregressive model fitted online to the cage filter's own history.
+"""The cage a few seconds ahead: an autoregressive model fitted online to the relayed cage readings.
 
 Wave prediction over a few seconds is classically done with an AR model of the recent record (the sea's
 spectrum is narrow-band: a short linear recursion of the past carries its phase forward). Here the record is
-the cage estimator's filtered depth (:class:`vehicle_agent.estimators.cage.CageEstimator`, which takes each
-relayed reading at its own stamp, fills lost ones and weighs noisy ones) on a uniform grid of
-:data:`GRID_DT_S`; the AR(p) of the de-meaned record is fitted by ridge-regularised least squares every
-``every_s`` over the last ``window_s``, and the cage at any instant up to a few seconds past the newest reading
-is its recursion, interpolated linearly between grid points. Pure: no I/O, no clock; the same readings give the
-same prediction to the last bit.
+the relayed cage readings, each at its own stamp, on a uniform grid of :data:`GRID_DT_S` (a lost reading
+bridged linearly by its neighbours; a reading far outside the record refused). The record is the readings, not
+the cage estimator's filtered depth: after a model switch that filter's gate refused a fast wave group's readings
+and its own extrapolation went into the record, which the AR then predicted 40 cm off. The AR(p) of the record,
+with a constant, is fitted by ridge-regularised least squares every ``every_s`` over the last ``window_s``, and
+the cage at any instant up to a few seconds past the newest reading is its recursion, interpolated linearly
+between grid points. Pure: no I/O, no clock; the same readings give the same prediction to the last bit.
 
-Measured (``tests/vehicle_agent/estimators/test_cage_predictor.py``; JONSWAP Hs 0.5 m, clean readings, the
-defaults, error RMS as a share of the heave sd): 1 s past the newest reading about 1 to 2 % at Tp 15 and 20 s,
-2 s 4 to 8 %, 3 s 9 to 20 %; the single identified oscillator (the cage estimator's own extrapolation) is many
-times worse on the same sea beyond a second. On a sine both are exact to a fraction of a millimetre.
+Measured (``tests/vehicle_agent/estimators/test_cage_predictor.py``, ``benchmarks/bench_at_sea.py --cases budget``;
+JONSWAP Hs 0.5 m, clean 8 Hz readings, the defaults, error RMS as a share of the heave sd): 1 s past the newest
+reading 1.1 % at Tp 15 s and 0.7 % at Tp 20 s, 2 s 5.8 % and 3.4 %, 3 s 15 % and 10 %; the single oscillator
+at the true peak carried forward makes about 24 % and 47 % 1 and 2 s ahead. With 0.7 s latency and 30 % of the
+readings lost, 1 s past now (1.7 s past the newest reading) about 6 %. A 0.5 m sine within 1 mm 3 s ahead.
 """
 
 from __future__ import annotations
