@@ -8,11 +8,19 @@ sensor's LOCAL_POSITION_NED; the frames of the sea-trial run) in real time from 
 sender process over loopback UDP, the vehicles spread over each 125 ms step as unsynchronised
 vehicles are (``--burst``: all at the same instant, the worst case for the socket buffer).
 A run counts, per vehicle, the frames sent and the frames the ground station wrote to its
-``.tlog``; "nothing dropped" means equal for every vehicle.
-N doubles until frames are dropped; the figure is the largest N with none dropped (and the
-first N that drops, bisected). Prints figures; asserts nothing. Run with::
+``.tlog``; "nothing dropped" means equal for every vehicle. The ground station's CPU (user +
+system, from /proc) is printed as a share of one core, per vehicle and per frame.
 
-    .venv/bin/python benchmarks/bench_gcs.py [--seconds 10] [--max 512] [--view record] [--burst]
+By default the fleets of 32, 64, 128 and 253 vehicles (MAVLink's 255 system ids less the
+ground station's, 255, and the cage sensor's, 100) are flown, spread and burst, beside
+pymavlink's bare decode rate of the same frames measured in the same run (``parse_buffer``
+in this process: the floor any Python ground station pays per frame). ``--search`` instead
+doubles N until frames are dropped and bisects to the largest N with none dropped.
+``--repo DIR`` runs the ground station of another checkout (the figure before a change).
+Prints figures; asserts nothing. Run with::
+
+    .venv/bin/python benchmarks/bench_gcs.py [--seconds 10] [--fleets 32,64,128,253] [--view record]
+    .venv/bin/python benchmarks/bench_gcs.py --search [--burst] [--max 512]
 
 The sender is synthetic (recorded frames, not N vehicle agents and sim bridges: those would
 measure the 2-core machine, not the ground station). Cage frames are attributed to a vehicle
@@ -53,17 +61,20 @@ def steps_of(sysid: int, trace) -> list[list[bytes]]:
     return steps
 
 
-def run(n: int, seconds: float, view: str, trace, burst: bool = False) -> dict:
+def run(n: int, seconds: float, view: str, trace, burst: bool = False, repo: Path = REPO) -> dict:
     """One run with ``n`` vehicles for ``seconds`` of real time; returns sent/recorded counts."""
     port = _free_port()
     out = Path(tempfile.mkdtemp(prefix="bench-gcs-"))
     gcs = subprocess.Popen([sys.executable, "-m", "cagetrack.app",
                             "gcs", "record", "--listen", f"udpin:127.0.0.1:{port}",
-                            "--out-dir", str(out), "--view", view], cwd=REPO, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.PIPE, text=True)
+                            "--out-dir", str(out), "--view", view], cwd=repo, stdout=subprocess.DEVNULL,
+                           stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(repo)))
     assert "recording to" in gcs.stderr.readline()
-    # vehicles' system ids 1..n, skipping the cage's (100) and ground station's (255)
-    sysids = [s for s in range(1, n + 200) if s not in (100, 255)][:n]
+    # vehicles' system ids 1..n, skipping the cage's (100) and ground station's (255): MAVLink's
+    # ids 1..255 leave 253 for vehicles
+    sysids = [s for s in range(1, 255) if s != 100][:n]
+    if len(sysids) < n:
+        raise SystemExit(f"{n} vehicles: MAVLink has {len(sysids)} system ids left for vehicles (1..254 but 100)")
     streams = {s: steps_of(s, trace) for s in sysids}
     sent: Counter = Counter()
     k_steps = int(seconds * 8)
@@ -100,7 +111,25 @@ def run(n: int, seconds: float, view: str, trace, burst: bool = False) -> dict:
     out.rmdir()
     return {"n": n, "sent": sum(sent.values()), "recorded": sum(got.values()),
             "dropped": dropped_vehicle + dropped_cage, "frames_per_s": sum(sent.values()) / wall,
-            "gcs_cpu_share": cpu / wall, "sender_late_steps": late}
+            "gcs_cpu_share": cpu / wall, "cpu_us_per_frame": cpu / max(1, sum(got.values())) * 1e6,
+            "sender_late_steps": late}
+
+
+def bare_decode_rate(trace, n_frames: int = 20000) -> float:
+    """pymavlink's own decode of the benchmark's frames (frames/s): ``parse_buffer`` of each datagram, nothing else."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    frames = [raw for step in steps_of(1, trace) for raw in step]
+    frames = (frames * (n_frames // len(frames) + 1))[:n_frames]
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    best = 0.0
+    for _ in range(3):  # the best of three: the machine is shared
+        t0 = time.perf_counter()
+        for raw in frames:
+            parser.parse_buffer(raw)
+        best = max(best, n_frames / (time.perf_counter() - t0))
+    return best
 
 
 def _cpu_s(pid: int) -> float:
@@ -118,28 +147,43 @@ def _free_port() -> int:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="real time per run")
-    ap.add_argument("--max", type=int, default=512, help="largest fleet tried")
+    ap.add_argument("--fleets", default="32,64,128,253", help="fleet sizes flown, spread and burst")
+    ap.add_argument("--search", action="store_true", help="search the largest fleet with nothing dropped instead")
+    ap.add_argument("--max", type=int, default=512, help="largest fleet tried (--search)")
     ap.add_argument("--view", default="record", help="dashboard view of the ground station (record)")
     ap.add_argument("--burst", action="store_true",
-                    help="every vehicle sends its step at the same instant (worst case; default: spread over the step)")
+                    help="--search only: every vehicle sends its step at the same instant (default: spread)")
+    ap.add_argument("--repo", type=Path, default=REPO, help="the checkout whose ground station runs")
     args = ap.parse_args()
     trace = run_scenario("sea-trial")
+    bare = bare_decode_rate(trace)
     print(f"python {platform.python_version()}, {os.cpu_count()} cores, {args.seconds:.0f} s per run, "
-          f"dashboard view {args.view!r}, vehicles {'in phase (burst)' if args.burst else 'spread over the step'}")
-    print(f"{'vehicles':>8} {'frames/s':>9} {'sent':>8} {'recorded':>9} {'dropped':>8} {'gcs cpu':>8} "
-          f"{'sender late':>11}")
+          f"dashboard view {args.view!r}, ground station from {args.repo}")
+    print(f"bare pymavlink decode (parse_buffer, same frames, this run): {bare:,.0f} frames/s "
+          f"({1e6 / bare:.1f} us a frame)")
+    print(f"{'vehicles':>8} {'sending':>7} {'frames/s':>9} {'sent':>8} {'recorded':>9} {'dropped':>8} "
+          f"{'gcs cpu':>8} {'cpu/vehicle':>11} {'us/frame':>8} {'x bare':>6} {'sender late':>11}")
     results = {}
 
-    def one(n: int) -> dict:
-        r = run(n, args.seconds, args.view, trace, args.burst)
+    def one(n: int, burst: bool) -> dict:
+        r = run(n, args.seconds, args.view, trace, burst, args.repo)
         results[n] = r
-        print(f"{n:>8} {r['frames_per_s']:>9.0f} {r['sent']:>8} {r['recorded']:>9} {r['dropped']:>8} "
-              f"{r['gcs_cpu_share'] * 100:>7.0f}% {r['sender_late_steps']:>11}", flush=True)
+        print(f"{n:>8} {'burst' if burst else 'spread':>7} {r['frames_per_s']:>9.0f} {r['sent']:>8} "
+              f"{r['recorded']:>9} {r['dropped']:>8} {r['gcs_cpu_share'] * 100:>7.0f}% "
+              f"{r['gcs_cpu_share'] * 100 / n:>10.2f}% {r['cpu_us_per_frame']:>8.1f} "
+              f"{r['cpu_us_per_frame'] * bare / 1e6:>6.1f} {r['sender_late_steps']:>11}", flush=True)
         return r
 
+    if not args.search:
+        for n in (int(x) for x in args.fleets.split(",")):
+            for burst in (False, True):
+                one(n, burst)
+        print("cpu/vehicle: the ground station's CPU as a share of one core, divided by the fleet; "
+              "x bare: its CPU per frame over pymavlink's bare decode of one frame")
+        return
     n, good, bad = 1, 0, None
     while n <= args.max:
-        if one(n)["dropped"] == 0 and one_more_ok(results[n]):
+        if one(n, args.burst)["dropped"] == 0 and one_more_ok(results[n]):
             good = n
             n *= 2
         else:
@@ -149,7 +193,7 @@ def main() -> None:
         lo, hi = good, bad
         while hi - lo > max(1, lo // 8):
             mid = (lo + hi) // 2
-            if one(mid)["dropped"] == 0 and one_more_ok(results[mid]):
+            if one(mid, args.burst)["dropped"] == 0 and one_more_ok(results[mid]):
                 lo = mid
             else:
                 hi = mid

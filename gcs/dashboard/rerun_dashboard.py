@@ -27,6 +27,7 @@ Three ways to view, the recording (``.rrd``) is always written:
 from __future__ import annotations
 
 import logging
+import math
 import os
 import shutil
 import socket
@@ -39,6 +40,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
+import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -76,12 +78,42 @@ CHANNEL_PATHS: dict[str, tuple[str, str, tuple[int, int, int]]] = {
     "errors_comm": ("link/errors_comm", "frames dropped by the vehicle", (120, 40, 120)),
 }
 LIMIT_PATHS = ("planes/limit_hi", "planes/limit_lo")
+#: Most vehicles given a column each in the layout; past it, a fleet overview and the first FLEET_DETAIL's columns.
+COLUMNS_MAX = 8
+FLEET_DETAIL = 4
+#: Longest time a reading waits before it is sent to rerun (s): each series is one ``send_columns``
+#: call per interval. Range: 0 (every :meth:`Dashboard.log` call sends at once) .. 10 s.
+FLUSH_S = 1.0
+FLUSH_S_RANGE = (0.0, 10.0)
+#: Most ``send_columns`` calls a second (one per series and flush): a fleet's flushes spread out
+#: beyond it (253 vehicles, ~3,300 series: one every ~3 s) rather than take the ground station's core.
+CALLS_PER_S = 1000.0
+#: Longest one flush step may take (s) when :meth:`Dashboard.log` finds a flush due; the rest follows.
+FLUSH_BUDGET_S = 0.02
 
 
 def blueprint(sysids: Iterable[int]) -> rrb.Blueprint:
-    """The layout: one column per vehicle (depth, error, planes, attitude, mode, link, events)."""
-    columns: list[Any] = []
-    for s in sorted(sysids):
+    """The layout: one column per vehicle (depth, error, planes, attitude, mode, link, events).
+
+    Past :data:`COLUMNS_MAX` vehicles a column each is neither readable nor cheap (rerun logs
+    every view of a blueprint: 255 columns are ~2,000 views); the layout is then the whole
+    fleet's depth, tracking error and link health in three plots, and the first vehicles'
+    columns beside them.
+    """
+    sysids = sorted(sysids)
+    fleet: list[Any] = []
+    if len(sysids) > COLUMNS_MAX:
+        fleet = [rrb.Vertical(
+            rrb.TimeSeriesView(origin="vehicles", contents="+ vehicles/*/depth/vehicle",
+                               name=f"fleet of {len(sysids)}: depth (m, down)"),
+            rrb.TimeSeriesView(origin="vehicles", contents="+ vehicles/*/error/tracking",
+                               name="fleet: tracking error (m)"),
+            rrb.TimeSeriesView(origin="vehicles", contents="+ vehicles/*/link/loss_pct",
+                               name="fleet: packet loss %"),
+            name="fleet")]
+        sysids = sysids[:FLEET_DETAIL]
+    columns: list[Any] = list(fleet)
+    for s in sysids:
         root = f"vehicles/{s}"
         columns.append(rrb.Vertical(
             rrb.TimeSeriesView(origin=f"{root}/depth", name=f"vehicle {s}: depth vs cage (m, down)"),
@@ -99,6 +131,12 @@ def blueprint(sysids: Iterable[int]) -> rrb.Blueprint:
     return rrb.Blueprint(rrb.Horizontal(*columns), rrb.BlueprintPanel(state="collapsed"),
                          rrb.SelectionPanel(state="collapsed"),
                          rrb.TimePanel(state="collapsed", timeline=VEHICLE_TIMELINE, play_state="following"))
+
+
+def _time_columns(t_s: list[float], t_wall: list[float]) -> list[rr.TimeColumn]:
+    """Both timelines of a batch of rows (numpy arrays: rerun converts a list element by element)."""
+    return [rr.TimeColumn(VEHICLE_TIMELINE, duration=np.asarray(t_s, dtype=np.float64)),
+            rr.TimeColumn(WALL_TIMELINE, timestamp=np.asarray(t_wall, dtype=np.float64))]
 
 
 def spawn_viewer(port: int, timeout_s: float = 15.0) -> subprocess.Popen:
@@ -155,7 +193,10 @@ class Dashboard:
     """
 
     def __init__(self, rrd_path: Path, view: str = "record", grpc_port: int = 9876, web_port: int = 9090,
-                 recording_id: str | None = None) -> None:
+                 recording_id: str | None = None, flush_s: float = FLUSH_S) -> None:
+        if not (math.isfinite(flush_s) and FLUSH_S_RANGE[0] <= flush_s <= FLUSH_S_RANGE[1]):
+            raise CagetrackError(f"dashboard flush interval {flush_s!r} s is outside "
+                                 f"{FLUSH_S_RANGE[0]:g}..{FLUSH_S_RANGE[1]:g} s")
         if view not in VIEWS:
             raise CagetrackError(f"unknown dashboard view {view!r}; use one of {', '.join(VIEWS)}")
         rrd_path = Path(rrd_path)
@@ -182,13 +223,24 @@ class Dashboard:
             rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=self.grpc_url)
             self.web_url = f"http://127.0.0.1:{web_port}/?url={quote(self.grpc_url, safe='')}"
         self.sysids: list[int] = []
+        self._known: set[int] = set()
         self.planes_limit_rad: dict[int, float] = {}
+        self.flush_s = flush_s
+        self._next_flush = time.monotonic() + flush_s
+        # (sysid, channel) -> (vehicle times s, wall times s, values): rows gathered until the next flush
+        self._columns: dict[tuple[int, str], tuple[list[float], list[float], list[float]]] = {}
+        self._events: dict[int, tuple[list[float], list[float], list[str], list[str]]] = {}
+        #: rows queued and not yet sent to rerun
+        self.pending_rows = 0
+        self._layout_stale = False
+        self._calls = 0  # rerun calls of the flush round under way
         self.rec.send_blueprint(blueprint([]))
 
     def add_vehicle(self, sysid: int) -> None:
         """Declare a vehicle's series (names, colours, limit lines) and resend the layout."""
-        if sysid in self.sysids:
+        if sysid in self._known:
             return
+        self._known.add(sysid)
         self.sysids.append(sysid)
         root = f"vehicles/{sysid}"
         for channel, (path, name, colour) in CHANNEL_PATHS.items():
@@ -199,34 +251,99 @@ class Dashboard:
         for path, name in zip(LIMIT_PATHS, ("+0.4 rad limit", "-0.4 rad limit"), strict=True):
             self.rec.log(f"{root}/{path}", rr.SeriesLines(colors=[[230, 60, 60]], names=[name], widths=[1.0]),
                          static=True)
-        self.rec.send_blueprint(blueprint(self.sysids))
+        self._layout_stale = True  # sent with the next flush: a fleet appearing at once costs one layout
 
     def log(self, readings: Iterable[Reading], t_wall: float | None = None) -> None:
-        """Log readings (from :meth:`gcs.dashboard.telemetry.Fleet.feed`)."""
+        """Queue readings (from :meth:`gcs.dashboard.telemetry.Fleet.feed`) for the next :meth:`flush`.
+
+        Nothing is sent to rerun here: each series gathers its rows and goes out as one
+        ``send_columns`` call per flush interval (``flush_s``), since rerun's per-call cost
+        (~100 us of Python and Arrow work) is what bounded the fleet a ground station takes.
+        """
         t_wall = time.time() if t_wall is None else t_wall
         for r in readings:
-            if r.sysid not in self.sysids:
-                self.add_vehicle(r.sysid)
-            self.rec.set_time(VEHICLE_TIMELINE, duration=r.t_s)
-            self.rec.set_time(WALL_TIMELINE, timestamp=t_wall)
-            root = f"vehicles/{r.sysid}"
-            if r.channel == "planes_limit_rad":
-                self.planes_limit_rad[r.sysid] = float(r.value)
+            sysid = r.sysid
+            if sysid not in self._known:
+                self.add_vehicle(sysid)
+            channel = r.channel
+            if channel == "planes_limit_rad":
+                self.planes_limit_rad[sysid] = float(r.value)
                 continue
-            if r.channel == "event":
-                self.rec.log(f"{root}/events", rr.TextLog(str(r.value), level=r.level))
+            if channel == "event":
+                ev = self._events.get(sysid)
+                if ev is None:
+                    ev = self._events[sysid] = ([], [], [], [])
+                ev[0].append(r.t_s)
+                ev[1].append(t_wall)
+                ev[2].append(str(r.value))
+                ev[3].append(r.level)
+                self.pending_rows += 1
                 continue
-            entry = CHANNEL_PATHS.get(r.channel)
-            if entry is None:
-                continue
-            self.rec.log(f"{root}/{entry[0]}", rr.Scalars(float(r.value)))
-            if r.channel == "planes_rad":
-                lim = self.planes_limit_rad.get(r.sysid, PLANES_LIMIT_DEFAULT_RAD)
-                self.rec.log(f"{root}/{LIMIT_PATHS[0]}", rr.Scalars(lim))
-                self.rec.log(f"{root}/{LIMIT_PATHS[1]}", rr.Scalars(-lim))
+            col = self._columns.get((sysid, channel))
+            if col is None:
+                if channel not in CHANNEL_PATHS:
+                    continue
+                col = self._columns[(sysid, channel)] = ([], [], [])
+            col[0].append(r.t_s)
+            col[1].append(t_wall)
+            col[2].append(float(r.value))
+            self.pending_rows += 1
+        if self.flush_s <= 0.0:
+            self.flush()
+        elif time.monotonic() >= self._next_flush:
+            self.flush(budget_s=FLUSH_BUDGET_S)
+
+    def due_in_s(self) -> float:
+        """Seconds until the next flush is due (0 if it is, or if one is under way)."""
+        return max(0.0, self._next_flush - time.monotonic())
+
+    def flush(self, budget_s: float = math.inf) -> int:
+        """Send queued rows to rerun, one ``send_columns`` per series; the number of rows sent.
+
+        ``budget_s``: stop after about this much time (the series left go first next time),
+        so a fleet's flush never holds the receive loop long enough to overflow its socket.
+        The next flush is due ``flush_s`` after this one ends, or later for a big fleet:
+        at most ``CALLS_PER_S`` rerun calls a second, since each costs ~100 us whatever it holds.
+        """
+        t0 = time.monotonic()
+        if self._layout_stale:
+            self._layout_stale = False
+            self.rec.send_blueprint(blueprint(self.sysids))
+        sent = 0
+        columns, events = self._columns, self._events
+        while columns and time.monotonic() - t0 < budget_s:
+            (sysid, channel), (t_s, t_wall, values) = next(iter(columns.items()))
+            del columns[(sysid, channel)]
+            root = f"vehicles/{sysid}"
+            times = _time_columns(t_s, t_wall)
+            v = np.asarray(values, dtype=np.float64)
+            self.rec.send_columns(f"{root}/{CHANNEL_PATHS[channel][0]}", indexes=times,
+                                  columns=rr.Scalars.columns(scalars=v))
+            if channel == "planes_rad":  # the limit lines share the planes' rows (and their time columns)
+                lim = np.full(v.shape, self.planes_limit_rad.get(sysid, PLANES_LIMIT_DEFAULT_RAD))
+                self.rec.send_columns(f"{root}/{LIMIT_PATHS[0]}", indexes=times,
+                                      columns=rr.Scalars.columns(scalars=lim))
+                self.rec.send_columns(f"{root}/{LIMIT_PATHS[1]}", indexes=times,
+                                      columns=rr.Scalars.columns(scalars=-lim))
+                self._calls += 2
+            self._calls += 1
+            sent += v.size
+        while events and not columns and time.monotonic() - t0 < budget_s:
+            sysid, (t_s, t_wall, texts, levels) = next(iter(events.items()))
+            del events[sysid]
+            self.rec.send_columns(f"vehicles/{sysid}/events", indexes=_time_columns(t_s, t_wall),
+                                  columns=rr.TextLog.columns(text=texts, level=levels))
+            self._calls += 1
+            sent += len(texts)
+        self.pending_rows -= sent
+        if not columns and not events:  # this round is done: the next one after the interval
+            self._next_flush = time.monotonic() + max(self.flush_s, self._calls / CALLS_PER_S)
+            self._calls = 0
+        return sent
 
     def close(self) -> None:
         """Flush the recording to disk and stop serving (a viewer that went away loses nothing on disk)."""
+        self.flush()
         try:
             self.rec.flush(timeout_sec=10.0)
         except RuntimeError as exc:  # the gRPC peer (spawned viewer) is gone; the FileSink still flushed

@@ -38,7 +38,7 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 from cagetrack import messages as mm
 from cagetrack.modes import Mode
@@ -67,9 +67,8 @@ SEVERITY_NAMES = {0: "CRITICAL", 1: "CRITICAL", 2: "CRITICAL", 3: "ERROR", 4: "W
                   7: "DEBUG"}
 
 
-@dataclass(frozen=True)
-class Reading:
-    """One decoded quantity of one vehicle.
+class Reading(NamedTuple):
+    """One decoded quantity of one vehicle (a named tuple: built per frame, so as cheap as Python makes it).
 
     Attributes
     ----------

@@ -105,7 +105,8 @@ def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port
     last_status = 0.0
     try:
         while not stopping["flag"] and time.monotonic() < t_end:
-            link.recv(0.2)  # every frame goes to the recorder through on_frame
+            # one loop, one thread: drain the socket, then send the dashboard's rows when due
+            link.pump(min(0.2, rec.tick()))  # every frame goes to the recorder through on_frame
             if show_status and time.monotonic() - last_status > 2.0:
                 last_status = time.monotonic()
                 console.print(status_table(rec.fleet))

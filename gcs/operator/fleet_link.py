@@ -16,6 +16,7 @@ received must verify (:meth:`cagetrack.signing.SigningState.check`), the others 
 from __future__ import annotations
 
 import os
+import select
 import socket
 import time
 from collections import deque
@@ -30,6 +31,8 @@ from cagetrack.messages import GCS_COMPID, GCS_SYSID
 
 #: The environment variable naming the key file every operator command signs with.
 KEY_ENV = "CAGETRACK_SIGNING_KEY"
+#: Receive buffer asked for (the kernel grants up to net.core.rmem_max, doubled for its bookkeeping).
+RCVBUF_BYTES = 1 << 23
 
 
 def parse_udpin(conn: str) -> tuple[str, int]:
@@ -56,13 +59,16 @@ class FleetLink:
         self._init_common(on_frame)
         host, port = parse_udpin(conn)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        # a burst of a whole fleet's step (255 vehicles: ~2,000 datagrams) must fit while the loop is busy
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RCVBUF_BYTES)
         try:
             self.sock.bind((host, port))
         except OSError as exc:
             self.sock.close()
             raise CagetrackError(f"cannot listen on {conn}: {exc}") from exc
-        self.sock.settimeout(0.05)
+        self.sock.setblocking(False)  # waits go through the poller: one poll, then drain without blocking
+        self._poller = select.poll()
+        self._poller.register(self.sock, select.POLLIN)
 
     def _init_common(self, on_frame: Any) -> None:
         self.addr: dict[int, Any] = {}  # vehicle sysid -> where to answer it
@@ -83,13 +89,12 @@ class FleetLink:
 
     def _next_datagram(self, timeout_s: float) -> tuple[bytes, Any] | None:
         """One datagram and its sender's address, or None after ``timeout_s``."""
-        self.sock.settimeout(max(0.001, timeout_s))
-        try:
-            return self.sock.recvfrom(65535)
-        except (TimeoutError, BlockingIOError):
+        got = self._poll_datagram()
+        if got is not None:
+            return got
+        if not self._poller.poll(max(1, int(timeout_s * 1000))):
             return None
-        except OSError:
-            return b"", None  # ICMP port unreachable from an earlier send: the vehicle is not up (yet)
+        return self._poll_datagram()
 
     def _send_bytes(self, sysid: int, buf: bytes) -> None:
         addr = self.addr.get(sysid)
@@ -108,33 +113,75 @@ class FleetLink:
             got = self._next_datagram(left)
             if got is None:
                 return None
-            data, addr = got
-            if not data:
-                continue
-            try:
-                msgs = self.parser.parse_buffer(data) or []
-            except Exception:  # pymavlink raises on some corrupt input even in robust mode
-                msgs = []
-                self.bad_frames += 1
-            # a frame never spans datagrams: reset so garbage cannot poison the next one
+            self._take(got[0], got[1], True)
+        return self.pending.popleft()
+
+    def pump(self, timeout_s: float, limit: int = 4096) -> int:
+        """Wait up to ``timeout_s`` for a datagram, then take every one waiting (at most ``limit``).
+
+        The recorder's loop: each frame goes to ``on_frame`` and nowhere else (nothing is
+        queued for :meth:`recv`), so one thread drains the socket in bursts and memory stays
+        flat. Returns the number of datagrams taken.
+        """
+        got = self._next_datagram(timeout_s)
+        n = 0
+        while got is not None:
+            self._take(got[0], got[1], False)
+            n += 1
+            if n >= limit:
+                break
+            got = self._poll_datagram()
+        return n
+
+    def _poll_datagram(self) -> tuple[bytes, Any] | None:
+        """A datagram already waiting, or None (never blocks)."""
+        try:
+            return self.sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            return None
+        except OSError:
+            return b"", None  # ICMP port unreachable from an earlier send: the vehicle is not up (yet)
+
+    def _decode(self, data: bytes) -> list[Any]:
+        """The frames of one datagram; a lone MAVLink 2 frame (what vehicles send) is decoded directly."""
+        n = len(data)
+        if n > 11 and data[0] == 0xFD and n == data[1] + (25 if data[2] & 1 else 12):
+            # one whole frame: pymavlink's decode (CRC, unpack) without its byte-wise parser state
+            return [self.parser.decode(bytearray(data))]
+        msgs = self.parser.parse_buffer(data) or []
+        # a frame never spans datagrams: reset so garbage cannot poison the next one
+        self.parser.buf = bytearray()
+        self.parser.buf_index = 0
+        self.parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+        return msgs
+
+    def _take(self, data: bytes, addr: Any, keep: bool) -> None:
+        """Decode one datagram: count it, learn the sender's address, hand each frame on (and queue it if ``keep``)."""
+        if not data:
+            return
+        try:
+            msgs = self._decode(data)
+        except Exception:  # bad CRC, unknown id; pymavlink raises on some corrupt input even in robust mode
+            self.bad_frames += 1
             self.parser.buf = bytearray()
             self.parser.buf_index = 0
             self.parser.expected_length = mavlink.HEADER_LEN_V1 + 2
-            for m in msgs:
-                if m.get_type() in ("BAD_DATA", "UNKNOWN"):
-                    self.bad_frames += 1
-                    continue
-                if self.signing is not None and (refusal := self.signing.check(m.get_msgbuf())) is not None:
-                    self.refused[refusal[0]] += 1
-                    continue
-                self.rx_frames += 1
-                src = m.get_srcSystem()
-                if src != GCS_SYSID:
-                    self.addr[src] = addr
-                if self.on_frame is not None:
-                    self.on_frame(m, False)
+            return
+        for m in msgs:
+            if m.get_type() in ("BAD_DATA", "UNKNOWN"):
+                self.bad_frames += 1
+                continue
+            if self.signing is not None and (refusal := self.signing.check(m.get_msgbuf())) is not None:
+                self.refused[refusal[0]] += 1
+                continue
+            self.rx_frames += 1
+            src = m.get_srcSystem()
+            if src != GCS_SYSID:
+                self.addr[src] = addr
+            if self.on_frame is not None:
+                self.on_frame(m, False)
+            if keep:
                 self.pending.append(m)
-        return self.pending.popleft()
 
     def send(self, msg: Any, sysid: int) -> None:
         """Send ``msg`` to vehicle ``sysid`` (CagetrackError if it has never been heard)."""
@@ -200,6 +247,14 @@ class ZenohFleetLink(FleetLink):
 
         try:
             return self._q.get(timeout=max(0.001, timeout_s))
+        except queue.Empty:
+            return None
+
+    def _poll_datagram(self) -> tuple[bytes, Any] | None:
+        import queue
+
+        try:
+            return self._q.get_nowait()
         except queue.Empty:
             return None
 

@@ -13,9 +13,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from gcs.dashboard.rerun_dashboard import Dashboard
+from gcs.dashboard.rerun_dashboard import FLUSH_BUDGET_S, Dashboard
+from gcs.dashboard.rerun_dashboard import FLUSH_S as DASHBOARD_FLUSH_S
 from gcs.dashboard.telemetry import Fleet
 from gcs.recordings.tlog import TlogWriter, new_tlog_path
+
+
+_NOT_RECORDED = frozenset(("BAD_DATA", "UNKNOWN", "SETUP_SIGNING"))  # SETUP_SIGNING's bytes are the key
 
 
 class Recorder:
@@ -29,6 +33,9 @@ class Recorder:
         File-name prefix.
     view : {"record", "serve", "spawn"} or None
         Dashboard view (see :mod:`gcs.dashboard.rerun_dashboard`); None: no dashboard, only the ``.tlog``.
+    dashboard_flush_s : float
+        Longest time (s) a reading waits before the dashboard sends it (one ``send_columns``
+        per series and interval; :data:`gcs.dashboard.rerun_dashboard.FLUSH_S`).
     log_frames : bool
         Write frames to the ``.tlog`` here; False when the links write it themselves
         (``cagetrack.link.Link.tlog = recorder.tlog``).
@@ -36,7 +43,7 @@ class Recorder:
 
     def __init__(self, out_dir: Path = Path("runs"), prefix: str = "gcs", view: str | None = "record",
                  grpc_port: int = 9876, web_port: int = 9090, log_frames: bool = True,
-                 rrd_path: Path | None = None) -> None:
+                 rrd_path: Path | None = None, dashboard_flush_s: float = DASHBOARD_FLUSH_S) -> None:
         self.tlog: TlogWriter | None = TlogWriter(directory=Path(out_dir), prefix=prefix) if log_frames else None
         self.fleet = Fleet()
         self.dashboard: Dashboard | None = None
@@ -45,7 +52,7 @@ class Recorder:
                 rrd_path = self.tlog.path.with_suffix(".rrd") if self.tlog else \
                     new_tlog_path(Path(out_dir), prefix, ".rrd")
             try:
-                self.dashboard = Dashboard(Path(rrd_path), view, grpc_port, web_port)
+                self.dashboard = Dashboard(Path(rrd_path), view, grpc_port, web_port, flush_s=dashboard_flush_s)
             except Exception:
                 if self.tlog is not None:
                     self.tlog.close()
@@ -64,13 +71,21 @@ class Recorder:
         ``vehicle`` attributes a cage-sensor frame to the vehicle whose cage it is.
         """
         t_wall = time.time() if t_wall is None else t_wall
-        if msg.get_type() in ("BAD_DATA", "UNKNOWN", "SETUP_SIGNING"):  # SETUP_SIGNING's bytes are the key
+        if msg.get_type() in _NOT_RECORDED:
             return
         if self.tlog is not None:
-            self.tlog.write_frame(bytes(msg.get_msgbuf()), int(t_wall * 1e6))
+            self.tlog.write_frame(msg.get_msgbuf(), int(t_wall * 1e6))
         readings = self.fleet.feed(msg, t_wall, vehicle)
         if self.dashboard is not None and readings:
             self.dashboard.log(readings, t_wall)
+
+    def tick(self) -> float:
+        """Send the dashboard's queued rows if their flush is due; seconds until the next one is (inf: none)."""
+        if self.dashboard is None:
+            return float("inf")
+        if self.dashboard.due_in_s() <= 0.0:
+            self.dashboard.flush(budget_s=FLUSH_BUDGET_S)
+        return self.dashboard.due_in_s()
 
     def close(self) -> None:
         """Flush and close both files."""

@@ -6,9 +6,12 @@ MAVLink frame. Records are written whole under a lock, so frames from several li
 never interleave. Reading a log back is :func:`cagetrack.recording.read_frames` (re-exported
 here as ``read_tlog``) and :func:`cagetrack.recording.read_tlogs`.
 
-Durability: a background thread flushes the file to the OS (and fsyncs it, outside the
-lock, so the link threads never wait for the disk) every ``flush_s / 2`` (0.25 s by
-default), so a crash or SIGKILL loses at most the last half second. A new writer always
+Writes go in blocks: records gather in memory (one ``bytearray``) and reach the file in one
+``write`` when the block fills (``BLOCK_BYTES``) or at the flush deadline. Durability: a
+background thread moves the block to the OS (and fsyncs it, outside the lock, so the link
+threads never wait for the disk) every ``flush_s / 2`` (0.25 s by default), so a crash or
+SIGKILL loses at most the last half second (``tests/gcs/recordings/test_record.py`` kills a
+recording ground station and checks it). A new writer always
 opens a new file (exclusive create, a numbered suffix when the name is taken), so a ground
 station restarted mid-mission never overwrites what was recorded before.
 """
@@ -16,6 +19,7 @@ station restarted mid-mission never overwrites what was recorded before.
 from __future__ import annotations
 
 import os
+import struct
 import threading
 import time
 from pathlib import Path
@@ -24,6 +28,9 @@ from cagetrack.errors import CagetrackError
 from cagetrack.recording import read_frames as read_tlog  # the one reader; re-exported
 
 FLUSH_S = 0.5
+#: Records are written to the file in blocks of about this size (bytes), or sooner at the flush deadline.
+BLOCK_BYTES = 1 << 16
+_STAMP = struct.Struct(">Q")  # a record's 8-byte big-endian microseconds
 
 
 def new_tlog_path(directory: Path, prefix: str = "gcs", suffix: str = ".tlog") -> Path:
@@ -84,8 +91,11 @@ class TlogWriter:
                     raise CagetrackError(f"{self.path} exists; telemetry logs are never overwritten: "
                                          "choose another name, or give a directory (--out-dir)") from None
                 self.path = new_tlog_path(self.path.parent, prefix)  # lost a race: take the next name
+        if not (0.0 < flush_s <= 60.0):
+            raise CagetrackError(f"tlog flush interval {flush_s!r} s is outside (0, 60] s")
         self.flush_s = flush_s
         self.records = 0
+        self._block = bytearray()
         self._lock = threading.Lock()
         self._dirty = False
         self._closed = False
@@ -99,20 +109,38 @@ class TlogWriter:
         with self._lock:
             if self._closed:
                 return
-            self._fh.write(record)
+            self._block += record
             self.records += 1
             self._dirty = True
+            if len(self._block) >= BLOCK_BYTES:
+                self._write_block()
 
-    def write_frame(self, frame: bytes, t_us: int | None = None) -> None:
+    def write_frame(self, frame: bytes | bytearray, t_us: int | None = None) -> None:
         """Append a raw MAVLink frame stamped ``t_us`` (now if omitted)."""
         t = int(time.time() * 1e6) if t_us is None else int(t_us)
-        self.write(t.to_bytes(8, "big") + bytes(frame))
+        with self._lock:
+            if self._closed:
+                return
+            block = self._block
+            block += _STAMP.pack(t)
+            block += frame
+            self.records += 1
+            self._dirty = True
+            if len(block) >= BLOCK_BYTES:
+                self._write_block()
+
+    def _write_block(self) -> None:
+        """The gathered records to the file, in one write (the lock held: records stay whole)."""
+        if self._block:
+            self._fh.write(self._block)
+            self._block = bytearray()
 
     def flush(self) -> None:
         """Push everything written so far to the OS, then to disk."""
         with self._lock:
             if self._closed:
                 return
+            self._write_block()
             self._fh.flush()
             self._dirty = False
             fd = self._fh.fileno()
@@ -133,6 +161,7 @@ class TlogWriter:
         with self._lock:
             if self._closed:
                 return
+            self._write_block()
             self._fh.flush()
             os.fsync(self._fh.fileno())
             self._fh.close()
@@ -145,4 +174,4 @@ class TlogWriter:
         self.close()
 
 
-__all__ = ["FLUSH_S", "TlogWriter", "new_tlog_path", "numbered", "read_tlog"]
+__all__ = ["BLOCK_BYTES", "FLUSH_S", "TlogWriter", "new_tlog_path", "numbered", "read_tlog"]
