@@ -50,19 +50,35 @@ from gcs.recordings.tlog import read_tlog  # noqa: E402
 from tests.gcs.trace_frames import trace_frames  # noqa: E402
 
 
-def steps_of(sysid: int, trace) -> list[list[bytes]]:
-    """The frames of each 8 Hz step of one vehicle (ending with its cage sensor's frame)."""
+_STEPS: dict[tuple[int, int], list[list[bytes]]] = {}
+
+
+def steps_of(sysid: int, trace, max_steps: int | None = None) -> list[list[bytes]]:
+    """The frames of each 8 Hz step of one vehicle (ending with its cage sensor's frame), the first ``max_steps``."""
+    key = (sysid, max_steps or 0)
+    if key in _STEPS:  # encoded once per run of the benchmark (pymavlink's encoder is slow)
+        return _STEPS[key]
     steps, cur = [], []
     for raw, msg in trace_frames(trace, sysid):
         cur.append(raw)
         if msg.get_srcSystem() == 100:
             steps.append(cur)
             cur = []
+            if max_steps is not None and len(steps) >= max_steps:
+                break
+    _STEPS[key] = steps
     return steps
 
 
 def run(n: int, seconds: float, view: str, trace, burst: bool = False, repo: Path = REPO) -> dict:
     """One run with ``n`` vehicles for ``seconds`` of real time; returns sent/recorded counts."""
+    # vehicles' system ids 1..n, skipping the cage's (100) and ground station's (255): MAVLink's
+    # ids 1..255 leave 253 for vehicles
+    sysids = [s for s in range(1, 255) if s != 100][:n]
+    if len(sysids) < n:
+        raise SystemExit(f"{n} vehicles: MAVLink has {len(sysids)} system ids left for vehicles (1..254 but 100)")
+    k_steps = int(seconds * 8)
+    streams = {s: steps_of(s, trace, k_steps) for s in sysids}
     port = _free_port()
     out = Path(tempfile.mkdtemp(prefix="bench-gcs-"))
     gcs = subprocess.Popen([sys.executable, "-m", "cagetrack.app",
@@ -70,14 +86,7 @@ def run(n: int, seconds: float, view: str, trace, burst: bool = False, repo: Pat
                             "--out-dir", str(out), "--view", view], cwd=repo, stdout=subprocess.DEVNULL,
                            stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=str(repo)))
     assert "recording to" in gcs.stderr.readline()
-    # vehicles' system ids 1..n, skipping the cage's (100) and ground station's (255): MAVLink's
-    # ids 1..255 leave 253 for vehicles
-    sysids = [s for s in range(1, 255) if s != 100][:n]
-    if len(sysids) < n:
-        raise SystemExit(f"{n} vehicles: MAVLink has {len(sysids)} system ids left for vehicles (1..254 but 100)")
-    streams = {s: steps_of(s, trace) for s in sysids}
     sent: Counter = Counter()
-    k_steps = int(seconds * 8)
     late = 0
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         t0 = time.monotonic()
@@ -119,7 +128,7 @@ def bare_decode_rate(trace, n_frames: int = 20000) -> float:
     """pymavlink's own decode of the benchmark's frames (frames/s): ``parse_buffer`` of each datagram, nothing else."""
     from pymavlink.dialects.v20 import common as mavlink
 
-    frames = [raw for step in steps_of(1, trace) for raw in step]
+    frames = [raw for step in steps_of(1, trace, 400) for raw in step]
     frames = (frames * (n_frames // len(frames) + 1))[:n_frames]
     parser = mavlink.MAVLink(None)
     parser.robust_parsing = True

@@ -209,12 +209,14 @@ def demo(
     scenario: str = typer.Option("sea-trial", "--scenario", help="scenario to fly"),
     signing: bool = typer.Option(False, "--signing", help="fly signed: a new key for the run, every link "
                                  "MAVLink 2 signed (docs/security.md)"),
+    vehicles: int = typer.Option(1, "--vehicles", help="fly a fleet: N agents, each with its own sim bridge, "
+                                 "against one ground station and dashboard (zenoh)"),
 ) -> None:
     """The main job: the three processes on loopback fly the sea-trial mission over MAVLink."""
     from gcs.station.demo import run_demo
 
     try:
-        result = run_demo(transport, realtime, runs, scenario, signing)
+        result = run_demo(transport, realtime, runs, scenario, signing, vehicles)
     except CagetrackError as exc:
         fail(str(exc))
         return

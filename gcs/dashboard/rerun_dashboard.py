@@ -88,6 +88,8 @@ FLUSH_S_RANGE = (0.0, 10.0)
 #: Most ``send_columns`` calls a second (one per series and flush): a fleet's flushes spread out
 #: beyond it (253 vehicles, ~3,300 series: one every ~3 s) rather than take the ground station's core.
 CALLS_PER_S = 1000.0
+#: Most of the ground station's time the dashboard's flushes may take; past it they come less often.
+DASHBOARD_SHARE = 0.25
 #: Longest one flush step may take (s) when :meth:`Dashboard.log` finds a flush due; the rest follows.
 FLUSH_BUDGET_S = 0.02
 
@@ -233,15 +235,24 @@ class Dashboard:
         #: rows queued and not yet sent to rerun
         self.pending_rows = 0
         self._layout_stale = False
+        #: Flush from :meth:`log` when due; False when the owner's loop calls :meth:`flush` itself
+        #: (in slices, between reads of its socket: :meth:`gcs.recordings.recorder.Recorder.tick`).
+        self.auto_flush = True
         self._calls = 0  # rerun calls of the flush round under way
+        self._round_s = 0.0  # time spent in the flush round under way
+        self._styles: list[int] = []  # vehicles whose series styles are still to be sent
         self.rec.send_blueprint(blueprint([]))
 
     def add_vehicle(self, sysid: int) -> None:
-        """Declare a vehicle's series (names, colours, limit lines) and resend the layout."""
+        """Declare a vehicle's series (names, colours, limit lines) and resend the layout, both with the next flush."""
         if sysid in self._known:
             return
         self._known.add(sysid)
         self.sysids.append(sysid)
+        self._styles.append(sysid)  # ~20 static logs: sent within the flush budget, not on the frame's path
+        self._layout_stale = True  # sent with the next flush: a fleet appearing at once costs one layout
+
+    def _send_styles(self, sysid: int) -> None:
         root = f"vehicles/{sysid}"
         for channel, (path, name, colour) in CHANNEL_PATHS.items():
             style = rr.SeriesLines(colors=[colour], names=[name])
@@ -251,7 +262,6 @@ class Dashboard:
         for path, name in zip(LIMIT_PATHS, ("+0.4 rad limit", "-0.4 rad limit"), strict=True):
             self.rec.log(f"{root}/{path}", rr.SeriesLines(colors=[[230, 60, 60]], names=[name], widths=[1.0]),
                          static=True)
-        self._layout_stale = True  # sent with the next flush: a fleet appearing at once costs one layout
 
     def log(self, readings: Iterable[Reading], t_wall: float | None = None) -> None:
         """Queue readings (from :meth:`gcs.dashboard.telemetry.Fleet.feed`) for the next :meth:`flush`.
@@ -290,8 +300,8 @@ class Dashboard:
             self.pending_rows += 1
         if self.flush_s <= 0.0:
             self.flush()
-        elif time.monotonic() >= self._next_flush:
-            self.flush(budget_s=FLUSH_BUDGET_S)
+        elif self.auto_flush and time.monotonic() >= self._next_flush:
+            self.flush()
 
     def due_in_s(self) -> float:
         """Seconds until the next flush is due (0 if it is, or if one is under way)."""
@@ -306,7 +316,9 @@ class Dashboard:
         at most ``CALLS_PER_S`` rerun calls a second, since each costs ~100 us whatever it holds.
         """
         t0 = time.monotonic()
-        if self._layout_stale:
+        while self._styles and time.monotonic() - t0 < budget_s:
+            self._send_styles(self._styles.pop(0))
+        if self._layout_stale and not self._styles:
             self._layout_stale = False
             self.rec.send_blueprint(blueprint(self.sysids))
         sent = 0
@@ -336,9 +348,14 @@ class Dashboard:
             self._calls += 1
             sent += len(texts)
         self.pending_rows -= sent
-        if not columns and not events:  # this round is done: the next one after the interval
-            self._next_flush = time.monotonic() + max(self.flush_s, self._calls / CALLS_PER_S)
+        now = time.monotonic()
+        self._round_s += now - t0
+        if not columns and not events and not self._styles:
+            # this round is done: the next one after the interval, or later if the rounds take more
+            # than DASHBOARD_SHARE of the time (a big fleet on a busy machine: fewer, bigger batches)
+            self._next_flush = now + max(self.flush_s, self._calls / CALLS_PER_S, self._round_s / DASHBOARD_SHARE)
             self._calls = 0
+            self._round_s = 0.0
         return sent
 
     def close(self) -> None:

@@ -67,13 +67,17 @@ def status_table(fleet, now: float | None = None) -> Table:
 
 
 def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port: int, web_port: int,
-            duration_s: float, show_status: bool) -> None:
-    from gcs.operator.fleet_link import open_fleet_link
-    from gcs.recordings.recorder import Recorder
+            duration_s: float, show_status: bool, vehicles: str | None = None, relay: bool = False) -> None:
+    from gcs.operator.fleet_link import open_fleet_link, parse_vehicles
+    from gcs.recordings.recorder import Recorder, relay_cage
 
     _check_loopback_udp(listen)
+    if relay and not listen.startswith("zenoh:"):
+        fail("--relay needs a zenoh: link", "over Zenoh each cage sensor's key names its vehicle; over UDP the "
+             "cage sensors of a fleet share one port and cannot be told apart")
     try:
-        link = open_fleet_link(listen)
+        share = parse_vehicles(vehicles) if vehicles else None
+        link = open_fleet_link(listen, vehicles=share, cage=True)
     except CagetrackError as exc:
         fail(str(exc), "is another ground station already bound to that port? stop it or choose another port")
         return
@@ -87,7 +91,14 @@ def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port
         link.close()
         fail(f"cannot open the recording in {out_dir}: {exc}", "check the directory exists and is writable")
         return
-    link.on_frame = lambda msg, _outgoing: rec.frame(msg)
+    if share is None:
+        link.on_frame = lambda msg, _outgoing: rec.frame(msg)
+    else:  # over UDP every sender reaches the socket: keep this station's share (and the cage sensors)
+        link.on_frame = lambda msg, _outgoing: rec.frame(msg) if msg.get_srcSystem() in share or \
+            msg.get_srcSystem() == 100 or _outgoing else None
+    relayer = relay_cage(link) if relay else None
+    link.on_cage = (lambda msg, vehicle: (rec.frame(msg, vehicle), relayer(msg, vehicle))) if relayer else \
+        (lambda msg, vehicle: rec.frame(msg, vehicle))
     stopping = {"flag": False}
 
     def _stop(_signum: int, _frame: object) -> None:
@@ -107,6 +118,8 @@ def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port
         while not stopping["flag"] and time.monotonic() < t_end:
             # one loop, one thread: drain the socket, then send the dashboard's rows when due
             link.pump(min(0.2, rec.tick()))  # every frame goes to the recorder through on_frame
+            if relayer is not None:
+                relayer(None, None)  # the 1 Hz ground heartbeat to every vehicle heard
             if show_status and time.monotonic() - last_status > 2.0:
                 last_status = time.monotonic()
                 console.print(status_table(rec.fleet))
@@ -127,9 +140,14 @@ def record(
     web_port: int = typer.Option(9090, "--web-port", help="web viewer HTTP port (serve)"),
     duration_s: float = typer.Option(0.0, "--duration", help="stop after this many seconds (0: until Ctrl-C)"),
     status: bool = typer.Option(False, "--status/--no-status", help="print the vehicle table every 2 s"),
+    vehicles: str | None = typer.Option(None, "--vehicles", help="record only these vehicles (e.g. 1-126 or "
+                                        "1,3,5): over Zenoh a key expression each, so ground stations "
+                                        "share a fleet through a router (docs/protocol.md)"),
+    relay: bool = typer.Option(False, "--relay", help="also be the fleet's ground station: relay each cage "
+                               "sensor to its vehicle as setpoints, heartbeat every vehicle (zenoh: only)"),
 ) -> None:
     """Record every frame from the vehicles (.tlog) and the dashboard (.rrd) until Ctrl-C."""
-    _record(listen, out_dir, prefix, view, grpc_port, web_port, duration_s, status)
+    _record(listen, out_dir, prefix, view, grpc_port, web_port, duration_s, status, vehicles, relay)
 
 
 @operator_app.command()

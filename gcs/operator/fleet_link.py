@@ -76,6 +76,7 @@ class FleetLink:
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
         self.on_frame = on_frame
+        self.on_cage: Any = None  # (msg, vehicle): a cage-sensor frame whose vehicle the transport names
         self.pending: deque = deque()
         self.bad_frames = 0
         self.rx_frames = 0
@@ -116,7 +117,7 @@ class FleetLink:
             self._take(got[0], got[1], True)
         return self.pending.popleft()
 
-    def pump(self, timeout_s: float, limit: int = 4096) -> int:
+    def pump(self, timeout_s: float, limit: int = 1024) -> int:
         """Wait up to ``timeout_s`` for a datagram, then take every one waiting (at most ``limit``).
 
         The recorder's loop: each frame goes to ``on_frame`` and nowhere else (nothing is
@@ -175,6 +176,10 @@ class FleetLink:
                 self.refused[refusal[0]] += 1
                 continue
             self.rx_frames += 1
+            if type(addr) is tuple and addr[0] == "cage":  # noqa: E721 (a UDP address is a tuple of str too)
+                if self.on_cage is not None:
+                    self.on_cage(m, addr[1])
+                continue
             src = m.get_srcSystem()
             if src != GCS_SYSID:
                 self.addr[src] = addr
@@ -183,9 +188,10 @@ class FleetLink:
             if keep:
                 self.pending.append(m)
 
-    def send(self, msg: Any, sysid: int) -> None:
-        """Send ``msg`` to vehicle ``sysid`` (CagetrackError if it has never been heard)."""
-        if sysid not in self.addr:
+    def send(self, msg: Any, sysid: int, heard_only: bool = True) -> None:
+        """Send ``msg`` to vehicle ``sysid`` (CagetrackError if it has never been heard, unless not ``heard_only``:
+        over Zenoh a vehicle's key is known before it speaks)."""
+        if heard_only and sysid not in self.addr:
             heard = ", ".join(str(s) for s in sorted(self.addr)) or "none"
             raise CagetrackError(f"vehicle {sysid} has not been heard on this link (heard: {heard})")
         buf = msg.pack(self.tx)
@@ -211,15 +217,52 @@ class FleetLink:
         self.sock.close()
 
 
+def parse_vehicles(spec: str) -> frozenset[int]:
+    """The system ids of ``1-126``, ``1,3,5`` or ``1-10,20`` (a share of a fleet); CagetrackError otherwise."""
+    out: set[int] = set()
+    for part in spec.split(","):
+        lo, sep, hi = part.strip().partition("-")
+        try:
+            a, b = int(lo), int(hi) if sep else int(lo)
+        except ValueError:
+            raise CagetrackError(f"bad vehicle list {spec!r}: expected ids and ranges, e.g. 1-126 or 1,3,5") from None
+        if not 1 <= a <= b <= 254 or _holds_cage(a, b):
+            raise CagetrackError(f"bad vehicle range {part!r} in {spec!r}: vehicle ids are 1..254 without "
+                                 "100 (the cage sensor) and 255 (the ground station)")
+        out.update(range(a, b + 1))
+    return frozenset(out)
+
+
+def _holds_cage(a: int, b: int) -> bool:
+    """Whether ``a..b`` holds the cage sensor's system id (never a vehicle)."""
+    from cagetrack.messages import CAGE_SYSID
+
+    return a <= CAGE_SYSID <= b
+
+
+def fleet_keys(vehicles: frozenset[int] | None, direction: str) -> list[str]:
+    """Zenoh key expressions of the vehicles' streams in ``direction``: one per vehicle, or ``*`` for all."""
+    if vehicles is None:
+        return [f"cagetrack/*/mavlink/{direction}"]
+    return [f"cagetrack/{s}/mavlink/{direction}" for s in sorted(vehicles)]
+
+
 class ZenohFleetLink(FleetLink):
     """The same over Zenoh: every vehicle's ``cagetrack/<sysid>/mavlink/veh2gcs``, answers on its ``gcs2veh``.
 
     ``zenoh:ENDPOINT[?listen=0|1]``: by default a peer listening on the endpoint (as the
     ground station is); ``?listen=0`` connects as a client to a listening ground station or
     a router, so an operator command can run beside a recording ground station.
+
+    ``vehicles``: subscribe to these vehicles' keys only (one key expression each), so that
+    several ground stations share a fleet through a router, each taking its part: the router
+    sends a station only the samples its key expressions match. ``cage``: also take each
+    vehicle's ``cage2gcs`` (the cage sensor, attributed to the vehicle its key names) and hand
+    those frames to ``on_cage(msg, vehicle)``.
     """
 
-    def __init__(self, conn: str, on_frame: Any = None) -> None:
+    def __init__(self, conn: str, on_frame: Any = None, vehicles: frozenset[int] | None = None,
+                 cage: bool = False) -> None:
         import queue
 
         from cagetrack.link import ZenohSession, parse
@@ -234,13 +277,22 @@ class ZenohFleetLink(FleetLink):
 
         def on_sample(sample: Any) -> None:
             parts = str(sample.key_expr).split("/")
-            self._q.put((bytes(sample.payload.to_bytes()), parts[1] if len(parts) > 1 else None))
+            who: Any = parts[1] if len(parts) > 1 else None
+            if len(parts) > 3 and parts[3] == "cage2gcs" and parts[1].isdigit():
+                who = ("cage", int(parts[1]))  # the cage sensor's frame: its key names the vehicle
+            self._q.put((bytes(sample.payload.to_bytes()), who))
 
+        keys = fleet_keys(vehicles, "veh2gcs") + (fleet_keys(vehicles, "cage2gcs") if cage else [])
+        self.subs: list[Any] = []
         try:
-            self.sub = self.zs.session.declare_subscriber("cagetrack/*/mavlink/veh2gcs", on_sample)
+            for k in keys:
+                self.subs.append(self.zs.session.declare_subscriber(k, on_sample))
         except Exception as exc:
+            for sub in self.subs:
+                sub.undeclare()
             self.zs.release()
             raise CagetrackError(f"cannot subscribe on {conn}: {exc}") from exc
+        self.sub = self.subs[0]
 
     def _next_datagram(self, timeout_s: float) -> tuple[bytes, Any] | None:
         import queue
@@ -269,7 +321,8 @@ class ZenohFleetLink(FleetLink):
     def close(self) -> None:
         """Undeclare and release the session."""
         try:
-            self.sub.undeclare()
+            for sub in self.subs:
+                sub.undeclare()
             for p in self._pubs.values():
                 p.undeclare()
         except Exception:  # the session may already be closing
@@ -277,14 +330,17 @@ class ZenohFleetLink(FleetLink):
         self.zs.release()
 
 
-def open_fleet_link(conn: str, on_frame: Any = None, signed: bool = True) -> FleetLink:
+def open_fleet_link(conn: str, on_frame: Any = None, signed: bool = True, vehicles: frozenset[int] | None = None,
+                    cage: bool = False) -> FleetLink:
     """A :class:`FleetLink` (``udpin:``/``udp:``) or :class:`ZenohFleetLink` (``zenoh:``).
 
     ``signed``: sign with the key file ``$CAGETRACK_SIGNING_KEY`` names, if it names one.
+    ``vehicles``, ``cage``: over Zenoh, subscribe to these vehicles only, and to their cage
+    sensors (see :class:`ZenohFleetLink`); over UDP every sender reaches the socket (the caller filters).
     """
     key_path = os.environ.get(KEY_ENV) if signed else None
     state = sg.SigningState(sg.read_key_file(Path(key_path))) if key_path else None  # before binding: a bad key fails
-    link = ZenohFleetLink(conn, on_frame) if conn.startswith("zenoh:") else FleetLink(conn, on_frame)
+    link = ZenohFleetLink(conn, on_frame, vehicles, cage) if conn.startswith("zenoh:") else FleetLink(conn, on_frame)
     if state is not None:
         link.enable_signing(state)
     return link

@@ -83,6 +83,7 @@ class Recorder:
         """Send the dashboard's queued rows if their flush is due; seconds until the next one is (inf: none)."""
         if self.dashboard is None:
             return float("inf")
+        self.dashboard.auto_flush = False  # from now on this loop flushes, in slices
         if self.dashboard.due_in_s() <= 0.0:
             self.dashboard.flush(budget_s=FLUSH_BUDGET_S)
         return self.dashboard.due_in_s()
@@ -93,3 +94,40 @@ class Recorder:
             self.tlog.close()
         if self.dashboard is not None:
             self.dashboard.close()
+
+
+def relay_cage(link: Any) -> Any:
+    """A fleet ground station's relay over ``link`` (a :class:`gcs.operator.fleet_link.ZenohFleetLink`).
+
+    Returns ``relay(msg, vehicle)``: a cage sensor's frame for ``vehicle`` goes out as that
+    vehicle's setpoint (:class:`gcs.station.relay.CageRelay`, one per vehicle, as ``gcs run``
+    relays for its one vehicle); ``relay(None, None)`` sends the 1 Hz ground heartbeat (and a
+    TIMESYNC, for the link latency) to every vehicle heard, as ``gcs run`` does.
+    """
+    import logging
+
+    from cagetrack import messages as mm
+    from cagetrack.node import Every
+    from gcs.station.relay import CageRelay
+
+    log = logging.getLogger("gcs")
+    relays: dict[int, CageRelay] = {}
+    beat = Every(1.0)
+
+    def relay(msg: Any, vehicle: int | None) -> None:
+        if msg is None or vehicle is None:
+            if beat.due():
+                hb = mm.heartbeat_other(mm.mav.MAV_TYPE_GCS)
+                for sysid in sorted(set(link.addr) - {mm.CAGE_SYSID}):
+                    link.send(hb, sysid)
+                    link.send(mm.mav.MAVLink_timesync_message(0, time.time_ns()), sysid)
+            return
+        r = relays.get(vehicle)
+        if r is None:
+            def send(m: Any, sysid: int = vehicle) -> None:
+                link.send(m, sysid, heard_only=False)  # over Zenoh a vehicle's key is known before it speaks
+
+            r = relays[vehicle] = CageRelay(vehicle, send, lambda why: log.warning("%s", why))
+        r.feed(msg)
+
+    return relay

@@ -10,6 +10,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from cagetrack.errors import CagetrackError
 from cagetrack.metrics import TextEvent, at_planes_limit, handoff_time_s
 from cagetrack.scenario import load_scenario
@@ -89,11 +91,19 @@ def claim_port(port: int, span: int) -> Iterator[bool]:
 
 
 def run_demo(transport: str = "zenoh", realtime: bool = False, runs: Path = Path("runs"),
-             scenario: str = "sea-trial", signing: bool = False) -> DemoResult:
+             scenario: str = "sea-trial", signing: bool = False, vehicles: int = 1) -> DemoResult:
     """Start the three processes, fly the scenario, stop them, summarise.
 
     ``signing``: every link MAVLink 2 signed with a key made for the run (``docs/security.md``).
+    ``vehicles`` > 1: a fleet (:func:`run_fleet_demo`), over Zenoh.
     """
+    if vehicles != 1:
+        if signing:
+            raise CagetrackError("a fleet demo flies unsigned (--signing is for one vehicle)")
+        if transport != "zenoh":
+            raise CagetrackError("a fleet demo flies over zenoh: each vehicle its own key expressions "
+                                 "(--transport zenoh)")
+        return run_fleet_demo(vehicles, realtime, runs, scenario)
     port = 7447 if transport == "zenoh" else 14550
     with claim_port(port, UDP_SPAN if transport == "udp" else 1) as ours:
         return _fly(transport, realtime, runs, scenario, signing, port, ours)
@@ -154,3 +164,56 @@ def _fly(transport: str, realtime: bool, runs: Path, scenario: str, signing: boo
     if interrupted:
         notes.append("interrupted: every process stopped")
     return DemoResult(title, rows, notes, 0 if sim_code == 0 else 1)
+
+
+def run_fleet_demo(n: int, realtime: bool = False, runs: Path = Path("runs"),
+                   scenario: str = "sea-trial") -> DemoResult:
+    """``n`` vehicles (an agent and its own sim bridge each) against one ground station and dashboard.
+
+    The ground station (``gcs record --relay``) records every vehicle to one ``.tlog`` and one
+    ``.rrd`` and relays each vehicle's cage sensor to it as setpoints. Summarised per vehicle
+    from its sim bridge's trace (the truth): steps flown, tracking error, late steps.
+    """
+    from gcs.station.launch import start_fleet
+
+    if not 2 <= n <= 253:
+        raise CagetrackError(f"--vehicles {n}: a fleet is 2..253 vehicles (MAVLink's ids less the cage's "
+                             "and the ground station's)")
+    sc = load_scenario(scenario)
+    with claim_port(7447, 1) as ours:
+        out = _new_dir(runs, f"fleet-{time.strftime('%Y%m%d-%H%M%S')}")
+        conn = transport_string("zenoh", 7447 if ours else None)
+        t0 = time.monotonic()
+        fleet = start_fleet(n, out, scenario, realtime, conn, new_session=False)
+        interrupted = False
+        codes: dict[int, int] = {}
+        try:
+            codes = fleet.wait_sims(sc.duration_s * (1.5 if realtime else 1.0) + 60.0 + 10.0 * n)
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            time.sleep(0.5)  # the last telemetry lands in the log
+            fleet.close()
+        wall = time.monotonic() - t0
+    rows: list[tuple[str, str]] = [("transport", conn), ("vehicles", str(n)),
+                                   ("wall time", f"{wall:.1f} s ({sc.duration_s / wall:.1f}x real time)")]
+    failed = interrupted
+    for s in fleet.sysids:
+        path = fleet.trace_path(s)
+        tr = read_trace(path) if path.exists() else None
+        if tr is None or len(tr) == 0:
+            rows.append((f"vehicle {s}", "no step flown"))
+            failed = True
+            continue
+        err = tr["depth_m"] - tr["cage_m"]
+        tail = err[tr["t_s"] >= sc.duration_s / 2]
+        late = f", {int(tr.late.sum())} late" if realtime else ""
+        rows.append((f"vehicle {s}", f"{len(tr)} of {sc.steps} steps{late}, tracking error rms "
+                                     f"{float(np.sqrt(np.mean(tail ** 2))) * 100:.1f} cm (second half)"))
+        failed |= codes.get(s, 1) != 0
+    notes = [f"logs, traces (trace-N.csv) and the ground station's .tlog and .rrd in {out}/"]
+    if interrupted:
+        notes.append("interrupted: every process stopped")
+    mode = "real time" if realtime else "lockstep"
+    return DemoResult(f"{sc.name}: a fleet of {n} over Zenoh, one ground station, {mode}", rows, notes,
+                      1 if failed else 0)

@@ -246,3 +246,92 @@ def start_system(transport: str, out_dir: Path, scenario: str = "sea-trial", rea
         system.close(1.0)
         raise
     return system
+
+
+@dataclass
+class FleetSystem:
+    """N vehicles (an agent and a sim bridge each) and the one ground station recording and relaying for all."""
+
+    transport: str
+    out_dir: Path
+    sysids: list[int]
+    procs: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    def trace_path(self, sysid: int) -> Path:
+        """Vehicle ``sysid``'s sim-bridge trace (its true depth, every step)."""
+        return self.out_dir / f"trace-{sysid}.csv"
+
+    def vehicle_log_path(self, sysid: int) -> Path:
+        return self.out_dir / f"vehicle-{sysid}.csv"
+
+    def log_path(self, name: str) -> Path:
+        return self.out_dir / f"{name}.log"
+
+    @property
+    def tlog_path(self) -> Path:
+        """The ground station's ``.tlog`` (``flight-<stamp>.tlog``; the ``.rrd`` beside it)."""
+        found = sorted(self.out_dir.glob("flight-*.tlog"))
+        if not found:
+            raise CagetrackError(f"the ground station wrote no .tlog in {self.out_dir} (see {self.log_path('gcs')})")
+        return found[0]
+
+    def wait_sims(self, timeout_s: float) -> dict[int, int]:
+        """Wait for every sim bridge to finish its scenario; their exit codes by vehicle."""
+        end = time.monotonic() + timeout_s
+        codes = {}
+        for s in self.sysids:
+            try:
+                codes[s] = self.procs[f"sim-{s}"].wait(timeout=max(0.1, end - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                raise CagetrackError(f"sim bridge {s} did not finish within {timeout_s:.0f} s "
+                                     f"(see {self.log_path(f'sim-{s}')})") from None
+        return codes
+
+    def close(self, grace_s: float = 10.0) -> dict[str, int]:
+        """Stop every child still running (SIGINT, then SIGKILL); their exit codes."""
+        return dict(zip(self.procs, stop_processes(list(self.procs.values()), grace_s), strict=True))
+
+
+def start_fleet(n: int, out_dir: Path, scenario: str = "sea-trial", realtime: bool = False,
+                transport: str | None = None, new_session: bool = True,
+                gcs_args: tuple[str, ...] = ()) -> FleetSystem:
+    """One ground station (``gcs record --relay``: the ``.tlog``, the dashboard, the cage relay) and
+    ``n`` vehicles, each an agent and its own sim bridge with its own system id (1..n, skipping the
+    cage sensor's 100), over Zenoh (``transport``: ``zenoh:tcp/127.0.0.1:P``, a free port if None).
+
+    Over Zenoh each vehicle's streams are its own key expressions (``cagetrack/<sysid>/...``), so
+    the vehicles need no ports of their own: the ground station listens, every other process is
+    a client of it. ``new_session``: as :func:`start_system`.
+    """
+    if not 1 <= n <= 253:
+        raise CagetrackError(f"a fleet of {n}: MAVLink leaves 1..253 vehicles (ids 1..254 but the cage sensor's 100)")
+    transport = transport or transport_string("zenoh")
+    if not transport.startswith("zenoh:"):
+        raise CagetrackError(f"a fleet flies over zenoh (each vehicle its own key expressions), not {transport!r}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    sysids = [s for s in range(1, 255) if s != 100][:n]
+    fleet = FleetSystem(transport, out_dir, sysids)
+    rt = ("--realtime",) if realtime else ()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+
+    def spawn(name: str, args: list[str]) -> None:
+        log = open(fleet.log_path(name), "w")
+        fleet.procs[name] = subprocess.Popen(args, stdout=subprocess.DEVNULL if name == "gcs" else log, stderr=log,
+                                             stdin=subprocess.DEVNULL, text=True, env=env,
+                                             start_new_session=new_session)
+        log.close()
+
+    try:
+        spawn("gcs", _cmd("gcs", "record", "--listen", transport, "--relay", "--out-dir", str(out_dir),
+                          "--prefix", "flight", *gcs_args))
+        _wait_listening(transport, fleet.procs["gcs"])
+        for s in sysids:
+            spawn(f"agent-{s}", _cmd("agent", "--link", transport, "--sysid", str(s), "--scenario", scenario, *rt,
+                                     "--log", str(fleet.vehicle_log_path(s))))
+        for s in sysids:
+            spawn(f"sim-{s}", _cmd("sim-bridge", scenario, "--link", transport, "--sysid", str(s),
+                                   "--trace", str(fleet.trace_path(s)), *rt))
+    except BaseException:
+        fleet.close(1.0)
+        raise
+    return fleet
