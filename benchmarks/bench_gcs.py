@@ -49,7 +49,6 @@ from cagetrack.app.simulate import run_scenario  # noqa: E402
 from gcs.recordings.tlog import read_tlog  # noqa: E402
 from tests.gcs.trace_frames import trace_frames  # noqa: E402
 
-
 _STEPS: dict[tuple[int, int], list[list[bytes]]] = {}
 
 

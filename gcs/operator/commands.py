@@ -91,14 +91,19 @@ def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port
         link.close()
         fail(f"cannot open the recording in {out_dir}: {exc}", "check the directory exists and is writable")
         return
-    if share is None:
-        link.on_frame = lambda msg, _outgoing: rec.frame(msg)
-    else:  # over UDP every sender reaches the socket: keep this station's share (and the cage sensors)
-        link.on_frame = lambda msg, _outgoing: rec.frame(msg) if msg.get_srcSystem() in share or \
-            msg.get_srcSystem() == 100 or _outgoing else None
+    def on_frame(msg: Any, outgoing: bool) -> None:
+        # over UDP every sender reaches the socket: keep this station's share (and the cage sensors)
+        if share is None or outgoing or msg.get_srcSystem() in share or msg.get_srcSystem() == 100:
+            rec.frame(msg)
+
+    def on_cage(msg: Any, vehicle: int) -> None:
+        rec.frame(msg, vehicle)
+        if relayer is not None:
+            relayer(msg, vehicle)
+
     relayer = relay_cage(link) if relay else None
-    link.on_cage = (lambda msg, vehicle: (rec.frame(msg, vehicle), relayer(msg, vehicle))) if relayer else \
-        (lambda msg, vehicle: rec.frame(msg, vehicle))
+    link.on_frame = on_frame
+    link.on_cage = on_cage
     stopping = {"flag": False}
 
     def _stop(_signum: int, _frame: object) -> None:

@@ -18,7 +18,6 @@ from gcs.dashboard.rerun_dashboard import FLUSH_S as DASHBOARD_FLUSH_S
 from gcs.dashboard.telemetry import Fleet
 from gcs.recordings.tlog import TlogWriter, new_tlog_path
 
-
 _NOT_RECORDED = frozenset(("BAD_DATA", "UNKNOWN", "SETUP_SIGNING"))  # SETUP_SIGNING's bytes are the key
 
 

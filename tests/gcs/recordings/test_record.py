@@ -142,3 +142,32 @@ def test_spawn_without_a_usable_display_fails_clearly(tmp_path, display):
     assert "--view serve" in res.stderr
     assert ("no display" in res.stderr) if display is None else ("viewer exited" in res.stderr)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_sigkill_loses_at_most_the_last_half_second(tmp_path, frames):
+    """SIGKILL mid-stream: every frame sent more than 0.5 s before the kill is in the .tlog, whole and in order."""
+    from gcs.recordings.tlog import BLOCK_BYTES, FLUSH_S
+
+    port = free_port()
+    proc = start_record(tmp_path, port)
+    stream = frames[:400]
+    # ~100 frames a second for 4 s: a few KiB, far under one write block, so only the flush
+    # deadline can have moved them to the OS before the kill
+    assert sum(8 + len(f) for f in stream) < BLOCK_BYTES
+    sent_at: list[float] = []
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        t0 = time.monotonic()
+        for i, raw in enumerate(stream):
+            time.sleep(max(0.0, t0 + i * 0.01 - time.monotonic()))
+            sock.sendto(raw, ("127.0.0.1", port))
+            sent_at.append(time.monotonic())
+    t_kill = time.monotonic()
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=10)
+    proc.stdout.close()
+    proc.stderr.close()
+    (tlog,) = list(tmp_path.glob("*.tlog"))
+    back = [bytes(m.get_msgbuf()) for _t, m in read_tlog(tlog)]
+    old = [raw for raw, t in zip(stream, sent_at, strict=True) if t < t_kill - FLUSH_S]
+    assert len(old) > 300
+    assert back[:len(old)] == old, f"{len(back)} frames on disk; {len(old)} were sent over {FLUSH_S} s before the kill"
