@@ -16,6 +16,10 @@ Timelines: ``vehicle_time`` (the vehicle's clock, from the messages' ``time_boot
 ``wall_time`` (arrival at the ground station). The blueprint (one column per vehicle) is sent
 from code whenever a vehicle appears, so the layout is right the first time.
 
+Rows are batched: each series gathers its readings and goes to rerun as one ``send_columns``
+call per flush interval (:data:`FLUSH_S`), since rerun's cost is per call, not per row; a
+fleet's flushes are sliced and spread out (:meth:`Dashboard.flush`, docs/performance.md).
+
 Three ways to view, the recording (``.rrd``) is always written:
 
 ``record``  only the ``.rrd`` file;
