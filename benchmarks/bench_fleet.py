@@ -10,7 +10,7 @@ until a run has a late step or a vehicle that did not fly every step; the figure
 largest N before it. Beside it, the same short scenario with one vehicle and ``gcs run`` (the
 single-vehicle demo) is the baseline. Prints figures; asserts nothing. Run with::
 
-    .venv/bin/python benchmarks/bench_fleet.py [--seconds 20] [--max 64]
+    .venv/bin/python benchmarks/bench_fleet.py [--seconds 20] [--max 64] [--beyond 3]
 
 On this 2-core machine every vehicle is two Python processes stepping at 8 Hz, so the bound is
 the machine's cores (and whatever else runs on them), not the ground station.
@@ -84,6 +84,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="scenario length of each run (real time, s)")
     ap.add_argument("--max", type=int, default=64, help="largest fleet tried")
+    ap.add_argument("--beyond", type=int, default=0, help="fly this many larger fleets after the first late step "
+                    "(the trend; the figure stays the largest fleet before it)")
     args = ap.parse_args()
     scenario = short_scenario(Path(tempfile.mkdtemp(prefix="bench-fleet-")), args.seconds)
     want = int(round(args.seconds * 8))
@@ -93,16 +95,21 @@ def main() -> None:
     print(f"baseline, one vehicle with `gcs run` (the single-vehicle demo): {b['min_steps']} steps, "
           f"{b['late']} late")
     print(f"{'vehicles':>8} {'steps (min)':>11} {'late steps':>10} {'worst reply ms':>14} {'wall s':>7}")
-    good, bad = 0, None
+    good, bad, extra = 0, None, args.beyond
     sizes = [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 253]
     for n in (s for s in sizes if s <= args.max):
         r = fleet_run(n, scenario, args.seconds)
         print(f"{n:>8} {r['min_steps']:>11} {r['late']:>10} {r['worst_reply_ms']:>14.1f} {r['wall_s']:>7.1f}",
               flush=True)
-        if r["late"] == 0 and r["min_steps"] >= want - 1:
-            good = n
+        ok = r["late"] == 0 and r["min_steps"] >= want - 1
+        if bad is None:
+            if ok:
+                good = n
+            else:
+                bad = n
         else:
-            bad = n
+            extra -= 1  # one more of the fleets flown past the first late step, for the trend
+        if bad is not None and extra <= 0:
             break
     print(f"largest fleet in real time with no late step: {good} vehicles"
           + (f" (a late step or a missed step at {bad})" if bad is not None else f" (not reached at {args.max})"))

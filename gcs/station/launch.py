@@ -292,6 +292,28 @@ class FleetSystem:
         return dict(zip(self.procs, stop_processes(list(self.procs.values()), grace_s), strict=True))
 
 
+def _wait_heard(fleet: FleetSystem, timeout_s: float) -> None:
+    """Return once the ground station's ``.tlog`` holds a heartbeat of every vehicle of ``fleet``."""
+    from cagetrack.recording import read_frames
+
+    end = time.monotonic() + timeout_s
+    heard: set[int] = set()
+    while time.monotonic() < end:
+        for name, p in fleet.procs.items():
+            if p.poll() is not None:
+                raise CagetrackError(f"{name} exited ({p.returncode}) while the fleet started: see "
+                                     f"{fleet.log_path(name)}")
+        found = sorted(fleet.out_dir.glob("flight-*.tlog"))
+        if found:
+            heard = {m.get_srcSystem() for _t, m in read_frames(found[0]) if m.get_type() == "HEARTBEAT"}
+            if heard >= set(fleet.sysids):
+                return
+        time.sleep(0.25)
+    missing = sorted(set(fleet.sysids) - heard)
+    raise CagetrackError(f"the ground station has not heard vehicles {missing} after {timeout_s:.0f} s "
+                         f"(see {fleet.log_path('gcs')} and the agents' logs)")
+
+
 def start_fleet(n: int, out_dir: Path, scenario: str = "sea-trial", realtime: bool = False,
                 transport: str | None = None, new_session: bool = True,
                 gcs_args: tuple[str, ...] = ()) -> FleetSystem:
@@ -328,6 +350,9 @@ def start_fleet(n: int, out_dir: Path, scenario: str = "sea-trial", realtime: bo
         for s in sysids:
             spawn(f"agent-{s}", _cmd("agent", "--link", transport, "--sysid", str(s), "--scenario", scenario, *rt,
                                      "--log", str(fleet.vehicle_log_path(s))))
+        # every agent heard by the ground station (its heartbeat in the .tlog) before any sim bridge
+        # steps: in real time a sim bridge does not wait, and a vehicle still starting misses steps
+        _wait_heard(fleet, 60.0 + 2.0 * n)
         for s in sysids:
             spawn(f"sim-{s}", _cmd("sim-bridge", scenario, "--link", transport, "--sysid", str(s),
                                    "--trace", str(fleet.trace_path(s)), *rt))
