@@ -84,6 +84,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="scenario length of each run (real time, s)")
     ap.add_argument("--max", type=int, default=64, help="largest fleet tried")
+    ap.add_argument("--sizes", default="1,2,3,4,6,8,12,16,24,32,48,64,96,128,192,253",
+                    help="fleet sizes flown, in order (e.g. 16,24,32 to resume)")
     ap.add_argument("--beyond", type=int, default=0, help="fly this many larger fleets after the first late step "
                     "(the trend; the figure stays the largest fleet before it)")
     args = ap.parse_args()
@@ -96,7 +98,7 @@ def main() -> None:
           f"{b['late']} late")
     print(f"{'vehicles':>8} {'steps (min)':>11} {'late steps':>10} {'worst reply ms':>14} {'wall s':>7}")
     good, bad, extra = 0, None, args.beyond
-    sizes = [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 192, 253]
+    sizes = [int(x) for x in args.sizes.split(",")]
     for n in (s for s in sizes if s <= args.max):
         r = fleet_run(n, scenario, args.seconds)
         print(f"{n:>8} {r['min_steps']:>11} {r['late']:>10} {r['worst_reply_ms']:>14.1f} {r['wall_s']:>7.1f}",
@@ -111,6 +113,9 @@ def main() -> None:
             extra -= 1  # one more of the fleets flown past the first late step, for the trend
         if bad is not None and extra <= 0:
             break
+    if good == 0 and bad is not None:
+        print(f"no fleet of those flown held real time: a late step or a missed step at {bad} vehicles")
+        return
     print(f"largest fleet in real time with no late step: {good} vehicles"
           + (f" (a late step or a missed step at {bad})" if bad is not None else f" (not reached at {args.max})"))
 
