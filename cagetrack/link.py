@@ -36,18 +36,29 @@ sample. Zenoh key expressions are per vehicle system id (:func:`key`)::
     cagetrack/<sysid>/mavlink/sim2ctl    sim bridge -> test operator (COMMAND_ACK)
 
 Received frames go into one :class:`Inbox` per process, tagged with the link's name, so a
-node's loop waits on one place with a timeout. The inbox holds one bounded queue per link
-(a frame that finds its link's queue full is dropped and counted) and hands out the links
-in a priority order (the agent: sensor link first), so a flood on one link can neither grow
-memory nor starve another. Frames that do not parse are counted per link and kind
-(:data:`BAD_KINDS`) and dropped in the reader thread: they never reach a node's loop, never
-stop a link, and cost a header check and at most one CRC each (a datagram's bytes before the
-first MAVLink start byte are skipped in one ``bytes.find``, not byte by byte in Python).
+node's loop waits on one place with a timeout. There is no reader thread: the thread that
+calls :meth:`Inbox.get` reads the links itself, one selector over the process's UDP sockets
+(and a wake pipe for the Zenoh links, whose callback, run directly in Zenoh's network thread,
+only appends the sample's bytes and wakes the selector), so a frame costs no thread handoff
+and no GIL switch on its way to the node's loop. Each :meth:`Inbox.get` first takes what is
+readable now on every link (a bounded number of datagrams per link), then hands out the
+frame of the most urgent link. The inbox holds one bounded queue per link (a frame that finds
+its link's queue full is dropped and counted) and hands out the links in a priority order
+(the agent: sensor link first), so a flood on one link can neither grow memory nor starve
+another. Frames that do not parse are counted per link and kind (:data:`BAD_KINDS`) and
+dropped as they are read: they never reach a node's handlers, never stop a link, and cost a
+header check and at most one CRC each (a datagram's bytes before the first MAVLink start byte
+are skipped in one ``bytes.find``, not byte by byte in Python).
+
+:meth:`Link.send_all` puts several frames in one datagram (one Zenoh sample), as MAVLink
+over UDP allows: the agent's telemetry of a step and the sim bridge's sensor step each cost
+one system call. A link with link faults configured (:attr:`Link.impair` with faults) sends
+each frame in its own datagram, so the faults act on frames as they always have.
 
 Signing (:meth:`Link.enable_signing`, :mod:`cagetrack.signing`): a link signs every frame it
 sends as its own link id, and a received frame whose CRC is good must then pass the verify-first
 check; the refused (unsigned, bad signature, replay, MAVLink 1) are counted per kind like the
-frames that do not parse, in the reader thread, and never queued. SETUP_SIGNING, whose bytes are
+frames that do not parse, as they are read, and never queued. SETUP_SIGNING, whose bytes are
 the key, is never written to the ``.tlog`` nor passed to ``on_send``.
 """
 
@@ -56,6 +67,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
+import selectors
 import socket
 import threading
 import time
@@ -89,7 +102,7 @@ def key(sysid: int, direction: str) -> str:
     return f"cagetrack/{sysid}/mavlink/{direction}"
 
 
-@dataclass
+@dataclass(slots=True)
 class Received:
     """A frame from a link: the parsed message, the link's name, wall time of arrival."""
 
@@ -99,7 +112,7 @@ class Received:
 
 
 class Inbox:
-    """One bounded queue per link, served in a priority order.
+    """One bounded queue per link, served in a priority order; the links are read by the thread that waits.
 
     Parameters
     ----------
@@ -116,6 +129,12 @@ class Inbox:
         Per link: frames dropped because its queue was full.
     """
 
+    #: Datagrams (Zenoh samples) read per link per :meth:`get` before the queues are served: a flood on one
+    #: link costs the loop at most this much parsing per frame it hands out.
+    READ_BUDGET = 64
+    #: Seconds between the udpin links' peer-silence checks.
+    HOLD_CHECK_S = 0.1
+
     def __init__(self, priority: Sequence[str] = (), maxlen: int = 1024) -> None:
         if maxlen < 1:
             raise CagetrackError(f"inbox maxlen {maxlen} must be >= 1")
@@ -124,6 +143,97 @@ class Inbox:
         self._queues: dict[str, deque[Received]] = {name: deque() for name in self._order}
         self.dropped: dict[str, int] = dict.fromkeys(self._order, 0)
         self._cond = threading.Condition()
+        self._links: list[Link] = []  # attached links (read by _pump)
+        self._sel: selectors.BaseSelector | None = None  # created with the first link: a bare inbox needs no fds
+        self._wake_r = self._wake_w = -1
+        self._waiting = False  # a thread is (about to be) blocked in the selector: put() and Zenoh samples wake it
+        self._pumping = threading.Lock()
+        self._next_hold_check = 0.0
+
+    # --- the links read here --------------------------------------------------------------
+
+    def _selector(self) -> selectors.BaseSelector:
+        if self._sel is None:
+            self._sel = selectors.DefaultSelector()
+            self._wake_r, self._wake_w = os.pipe()
+            os.set_blocking(self._wake_r, False)
+            os.set_blocking(self._wake_w, False)
+            self._sel.register(self._wake_r, selectors.EVENT_READ, None)
+        return self._sel
+
+    def attach(self, link: Link, fileobj: Any = None) -> None:
+        """Read ``link`` in :meth:`get`: its socket ``fileobj`` when readable, its :meth:`Link._read_pending` always."""
+        sel = self._selector()
+        with self._cond:
+            self._links.append(link)
+        if fileobj is not None:
+            sel.register(fileobj, selectors.EVENT_READ, link)
+
+    def detach(self, link: Link, fileobj: Any = None) -> None:
+        """Stop reading ``link`` (its close)."""
+        with self._cond:
+            if link in self._links:
+                self._links.remove(link)
+        if fileobj is not None and self._sel is not None:
+            try:
+                self._sel.unregister(fileobj)
+            except (KeyError, ValueError):
+                pass
+        if not self._links and self._sel is not None:
+            self._sel.close()
+            os.close(self._wake_r)
+            os.close(self._wake_w)
+            self._sel = None
+
+    def wake(self) -> None:
+        """Wake a :meth:`get` blocked in the selector (from any thread; a no-op when nobody waits)."""
+        if self._waiting and self._wake_w >= 0:
+            try:
+                os.write(self._wake_w, b"\0")
+            except (BlockingIOError, OSError):
+                pass  # the pipe is full (a wake is pending anyway) or closing
+
+    def _pump(self, wait_s: float) -> None:
+        """Read every link: what is readable now, or wait up to ``wait_s`` for something to be."""
+        if self._sel is None or not self._pumping.acquire(blocking=False):
+            # no links here, or another thread reads them: wait for what it (or a put) queues
+            if wait_s > 0:
+                with self._cond:
+                    if not any(self._queues.values()):
+                        self._cond.wait(wait_s)
+            return
+        try:
+            sel = self._sel
+            links = self._links
+            if wait_s > 0:
+                self._waiting = True
+                # a put() or a Zenoh sample that came before _waiting was set woke nobody: do not block on it
+                if any(self._queues.values()) or any(lk._has_pending() for lk in links):
+                    wait_s = 0.0
+            events = sel.select(wait_s)
+            self._waiting = False
+            for key, _ in events:
+                link = key.data
+                if link is None:
+                    try:
+                        os.read(self._wake_r, 4096)
+                    except BlockingIOError:
+                        pass
+                else:
+                    link._read_ready(self.READ_BUDGET)
+            for link in links:
+                if link._has_pending():
+                    link._read_pending(self.READ_BUDGET)
+            now = time.monotonic()
+            if now >= self._next_hold_check:
+                self._next_hold_check = now + self.HOLD_CHECK_S
+                for link in links:
+                    link._idle(now)
+        finally:
+            self._waiting = False
+            self._pumping.release()
+
+    # --- the queues -----------------------------------------------------------------------
 
     def put(self, r: Received) -> bool:
         """Queue a frame; False (and counted) if its link's queue is full."""
@@ -138,7 +248,8 @@ class Inbox:
                 return False
             q.append(r)
             self._cond.notify()
-            return True
+        self.wake()  # (a frame put by another thread: the reader of the links is blocked in the selector)
+        return True
 
     def _pop(self) -> Received | None:
         for name in self._order:
@@ -148,19 +259,25 @@ class Inbox:
         return None
 
     def get(self, timeout_s: float) -> Received | None:
-        """The next frame of the most urgent link that has one, or None after ``timeout_s``."""
+        """The next frame of the most urgent link that has one, or None after ``timeout_s``.
+
+        The links are read first (what is readable now), so a frame that has just arrived on an urgent link
+        is handed out before a backlog of a less urgent one.
+        """
         end = None
-        with self._cond:
-            while True:
+        wait = 0.0
+        while True:
+            self._pump(wait)
+            with self._cond:
                 r = self._pop()
-                if r is not None or timeout_s <= 0:
-                    return r
-                now = time.monotonic()
-                if end is None:
-                    end = now + timeout_s
-                elif now >= end:
-                    return None
-                self._cond.wait(end - now)
+            if r is not None or timeout_s <= 0:
+                return r
+            now = time.monotonic()
+            if end is None:
+                end = now + timeout_s
+            wait = end - now
+            if wait <= 0:
+                return None
 
     def __len__(self) -> int:
         with self._cond:
@@ -184,6 +301,20 @@ BAD_KIND_LABELS = {"bad_prefix": "bad prefix (no MAVLink start byte)", "bad_crc"
                    "mavlink1": "MAVLink 1 (signing on)"}
 _V1, _V2 = mavlink.PROTOCOL_MARKER_V1, mavlink.PROTOCOL_MARKER_V2
 _V1_BYTE, _V2_BYTE = bytes([_V1]), bytes([_V2])
+
+
+#: Bytes of frames :meth:`Link.send_all` puts in one datagram at most (below a loopback or Ethernet MTU's payload).
+DATAGRAM_BYTES = 1200
+
+
+class _Discard:
+    """A pymavlink ``file`` that drops what it is given (:meth:`Link.send_all` takes the frame bytes itself)."""
+
+    def write(self, buf: bytes) -> None:
+        pass
+
+
+_COLLECT = _Discard()
 
 
 def _next_magic(data: bytes, start: int) -> int:
@@ -266,9 +397,43 @@ class Link:
             self.on_send(msg)
 
     def send_all(self, msgs: list[Any]) -> None:
-        """Send several messages (each its own frame)."""
-        for m in msgs:
-            self.send(m)
+        """Send several messages, each its own frame, together in as few datagrams as fit (:data:`DATAGRAM_BYTES`).
+
+        With link faults configured (:attr:`impair` with faults) each frame goes in its own datagram, so
+        that loss, duplication and reordering act on frames as they always have.
+        """
+        if len(msgs) < 2 or (self.impair is not None and self.impair.faults):
+            for m in msgs:
+                self.send(m)
+            return
+        bufs: list[bytes] = []
+        with self._lock:
+            tx = self.tx
+            tx.file = _COLLECT
+            try:
+                for m in msgs:
+                    tx.send(m)
+                    self.tx_frames += 1
+                    secret = is_setup_signing(m)
+                    if self.tlog is not None and not secret:
+                        self.tlog.write_frame(m.get_msgbuf())
+                    bufs.append(bytes(m.get_msgbuf()))
+            finally:
+                tx.file = self
+        if self.on_send is not None:
+            for m in msgs:
+                if not is_setup_signing(m):
+                    self.on_send(m)
+        out: list[bytes] = []
+        size = 0
+        for b in bufs:
+            if out and size + len(b) > DATAGRAM_BYTES:
+                self.write(b"".join(out))
+                out, size = [], 0
+            out.append(b)
+            size += len(b)
+        if out:
+            self.write(b"".join(out))
 
     def _transmit(self, data: bytes) -> None:
         raise NotImplementedError
@@ -285,6 +450,20 @@ class Link:
 
     def _on_valid(self, msgs: list[Any]) -> None:
         """Called before the frames of a datagram with at least one valid frame are queued."""
+
+    # the inbox's reading (Inbox._pump, in the thread that waits for frames)
+    def _read_ready(self, budget: int) -> None:
+        """The link's socket is readable: read up to ``budget`` datagrams."""
+
+    def _has_pending(self) -> bool:
+        """Whether samples received outside the selector (Zenoh) wait to be parsed."""
+        return False
+
+    def _read_pending(self, budget: int) -> None:
+        """Parse up to ``budget`` of those samples."""
+
+    def _idle(self, now: float) -> None:
+        """A periodic look at the link's own timers (udpin: the peer's silence)."""
 
     def _bad(self, kind: str, nbytes: int, reason: str) -> None:
         self.bad_frames += 1
@@ -372,7 +551,7 @@ class UdpLink(Link):
     def __init__(self, name: str, inbox: Inbox, sysid: int, compid: int, mode: str, host: str,
                  port: int, peer_filter: Any = None) -> None:
         super().__init__(name, inbox, sysid, compid)
-        self.peer_filter = peer_filter  # before the reader starts: the first datagram may be a stranger's
+        self.peer_filter = peer_filter  # before the first read: the first datagram may be a stranger's
         self.mode = mode
         self._peer_heard = -float("inf")
         self._connected = False  # udpin: the socket is connected to its live peer (see the module docstring)
@@ -388,25 +567,28 @@ class UdpLink(Link):
         else:
             self.sock.bind((host if host.startswith("127.") else "", 0))
             self.peer = (host, port)
-        self.sock.settimeout(0.2)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._reader, name=f"udp-{name}", daemon=True)
-        self._thread.start()
+        self.sock.setblocking(False)  # read by the inbox's selector (Inbox._pump), in the thread that waits
+        self._addr: Any = None
+        self._closed = False
+        inbox.attach(self, self.sock)
 
-    def _reader(self) -> None:
-        while not self._stop.is_set():
+    def _read_ready(self, budget: int) -> None:
+        recv, deliver = self.sock.recvfrom, self._deliver
+        for _ in range(budget):
             try:
-                data, addr = self.sock.recvfrom(65535)
-            except TimeoutError:
-                if self._connected and time.monotonic() - self._peer_heard > self.PEER_HOLD_S:
-                    self._disconnect()
-                continue
+                data, addr = recv(65535)
+            except BlockingIOError:
+                return
             except OSError:
-                if self._stop.is_set():
+                if self._closed:
                     return
                 continue  # e.g. ICMP port unreachable on Linux after a send: the peer is not up yet
             self._addr = addr
-            self._deliver(data)
+            deliver(data)
+
+    def _idle(self, now: float) -> None:
+        if self._connected and now - self._peer_heard > self.PEER_HOLD_S:
+            self._disconnect()
 
     def _on_valid(self, msgs: list[Any]) -> None:
         # Answer whoever sent the last *valid* frame: garbage must not steal the link, nor may a
@@ -446,8 +628,10 @@ class UdpLink(Link):
             log.debug("%s: send failed: %s", self.name, exc)
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=1.0)
+        if self._closed:
+            return
+        self._closed = True
+        self.inbox.detach(self, self.sock)
         self.sock.close()
 
 
@@ -473,6 +657,16 @@ def zenoh_tls(conf: Any, role: str, endpoints: Sequence[str]) -> bool:
     for k, v in settings.items():
         conf.insert_json5(f"transport/link/tls/{k}", json.dumps(v))
     return True
+
+
+def zenoh_callback(fn: Any) -> Any:
+    """``fn`` as a Zenoh subscriber callback called directly in Zenoh's network thread (no relay thread)."""
+    import zenoh
+
+    try:
+        return zenoh.handlers.Callback(fn, indirect=False)
+    except TypeError:  # a zenoh without the (unstable) option: its default relay thread
+        return fn
 
 
 class ZenohSession:
@@ -532,12 +726,41 @@ class ZenohLink(Link):
         self.zs = ZenohSession.get(endpoints, listen, role)
         self.pub = self.zs.session.declare_publisher(pub_key)
         # a one-way link's other side ("unused") is not declared: a router's ACL would refuse it
+        # Samples wait here, as bytes, for the inbox's reader (Inbox._pump); bounded like the inbox's queues
+        self._pending: deque[bytes] = deque()
+        self._pending_dropped = 0  # samples the callback found no room for (counted into the inbox's drops)
+        self._closed = False
+        inbox.attach(self)
+        # The callback runs in Zenoh's network thread (indirect=False: no extra Python thread between) and holds
+        # the GIL only to append the sample and wake the reader.
         self.sub = (None if sub_key.endswith("/unused") else
-                    self.zs.session.declare_subscriber(sub_key, self._on_sample))
+                    self.zs.session.declare_subscriber(sub_key, zenoh_callback(self._on_sample)))
         self.pub_key, self.sub_key = pub_key, sub_key
 
     def _on_sample(self, sample: Any) -> None:
-        self._deliver(bytes(sample.payload.to_bytes()))
+        pending = self._pending
+        if len(pending) >= self.inbox.maxlen:
+            self._pending_dropped += 1
+            return
+        pending.append(sample.payload.to_bytes())
+        if len(pending) == 1:
+            self.inbox.wake()
+
+    def _has_pending(self) -> bool:
+        return bool(self._pending) or self._pending_dropped > 0
+
+    def _read_pending(self, budget: int) -> None:
+        if self._pending_dropped:
+            n, self._pending_dropped = self._pending_dropped, 0
+            with self.inbox._cond:
+                self.inbox.dropped[self.name] = self.inbox.dropped.get(self.name, 0) + n
+        pending, deliver = self._pending, self._deliver
+        for _ in range(budget):
+            try:
+                data = pending.popleft()
+            except IndexError:
+                return
+            deliver(data)
 
     def _transmit(self, data: bytes) -> None:
         try:
@@ -546,6 +769,10 @@ class ZenohLink(Link):
             log.debug("%s: put failed: %s", self.name, exc)
 
     def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self.inbox.detach(self)
         try:
             if self.sub is not None:
                 self.sub.undeclare()

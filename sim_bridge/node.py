@@ -300,7 +300,7 @@ class SimNode:
         log.info("sim bridge: %s, %d steps, %s", sc.name, sc.steps,
                  "lockstep" if self.lockstep else "real time")
         planes = 0.0
-        t0 = time.monotonic()
+        t0 = first_done = time.monotonic()
         for k in range(sc.steps):
             if stop:
                 log.info("stopped (%s) at step %d", stop.reason, k)
@@ -354,6 +354,8 @@ class SimNode:
                     _, planes, self._applied_seq = self._latest
             for old in [u for u in self.replies if u <= t_us]:
                 del self.replies[old]
+            if k == 0:
+                first_done = time.monotonic()  # the steady state's start: the vehicle has answered once
             cage = sc.cage.depth_m(t)
             x = plant.x
             meas = plan.sent
@@ -365,9 +367,12 @@ class SimNode:
                               meas_depth_rate_m_s=meas.depth_rate_m_s, late=late, sp_to_planes_s=latency,
                               faults=" ".join(self._active_labels) or "none")
             plant.step(planes)
-        self.stepping_wall_s = time.monotonic() - t0
+        end = time.monotonic()
+        self.stepping_wall_s = end - t0
         log.info("scenario complete: %d steps, %d resends, %d late, stepping took %.3f s wall",
                  sc.steps, self.resends, self.late_steps, self.stepping_wall_s)
+        if sc.steps > 1:  # (the link benchmark's figure: start-up and the first step's wait left out)
+            log.info("the %d steps after the first took %.3f s wall", sc.steps - 1, end - first_done)
         if self.foreign:
             log.info("hil frames refused for their sender: %s", ", ".join(f"{k}={n}" for k, n in self.foreign.items()))
         return 0

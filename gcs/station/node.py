@@ -109,6 +109,7 @@ class GcsNode:
         self._texts = mm.StatusTextAssembler()
         self._heartbeat = Every(1.0)
         self.bad_frames = BadFrameMonitor(links, inbox)  # counted by the links, logged at most 1/s per kind
+        self._poll_bad = Every(0.1)
         self.upload: mission_client.MissionUpload | None = None
         self.cmdq: queue.Queue[str] = queue.Queue()
         if commands:
@@ -179,15 +180,17 @@ class GcsNode:
         for lk in self.links.values():
             if lk.impair is not None:
                 lk.impair.poll()
-        for _link, line in self.bad_frames.poll(time.monotonic()):
-            log.warning("%s", line)
-        if self._heartbeat.due():
+        now = time.monotonic()
+        if self._poll_bad.due(now):  # (the counts, not each frame: 10 looks a second say as much)
+            for _link, line in self.bad_frames.poll(now):
+                log.warning("%s", line)
+        if self._heartbeat.due(now):
             hb = mm.heartbeat_other(mav.MAV_TYPE_GCS)
             self.links["ground"].send(hb)
             self.links["cage"].send(hb)
             # link latency for the dashboard: the vehicle echoes ts1 (MAVLink time-sync protocol)
             self.links["ground"].send(mav.MAVLink_timesync_message(0, time.time_ns()))
-        while True:
+        while not self.cmdq.empty():
             try:
                 line = self.cmdq.get_nowait()
             except queue.Empty:

@@ -139,7 +139,7 @@ def test_a_live_udpin_peer_shuts_other_senders_out_and_a_silent_one_lets_them_in
             end = time.monotonic() + 10.0  # a guard; the hold is 0.5 s
             while link.bad_frames == 0 and time.monotonic() < end:
                 other.sendto(b"\x00garbage", ("127.0.0.1", port))
-                time.sleep(0.1)
+                inbox.get(0.1)  # the links are read by whoever waits on the inbox
             assert link.bad_frames > 0
     finally:
         link.close()
