@@ -65,8 +65,11 @@ def lockstep_speed(kind: str, out: Path) -> float:
             raise RuntimeError(f"sim bridge failed, see {system.log_path('sim')}")
     finally:
         system.close()
-    m = re.search(r"the (\d+) steps after the first took ([0-9.]+) s wall", system.log_path("sim").read_text())
-    assert m is not None, system.log_path("sim").read_text()[-2000:]
+    text = system.log_path("sim").read_text()
+    m = re.search(r"the (\d+) steps after the first took ([0-9.]+) s wall", text)
+    if m is None:  # a sim bridge from before that line (a "before" figure): every step, start-up included
+        m = re.search(r"scenario complete: (\d+) steps.*stepping took ([0-9.]+) s wall", text)
+    assert m is not None, text[-2000:]
     return int(m.group(1)) * DT_S / float(m.group(2))
 
 

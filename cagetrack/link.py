@@ -38,9 +38,9 @@ sample. Zenoh key expressions are per vehicle system id (:func:`key`)::
 Received frames go into one :class:`Inbox` per process, tagged with the link's name, so a
 node's loop waits on one place with a timeout. There is no reader thread: the thread that
 calls :meth:`Inbox.get` reads the links itself, one selector over the process's UDP sockets
-(and a wake pipe for the Zenoh links, whose callback, run directly in Zenoh's network thread,
-only appends the sample's bytes and wakes the selector), so a frame costs no thread handoff
-and no GIL switch on its way to the node's loop. Each :meth:`Inbox.get` first takes what is
+and a wake pipe for the Zenoh links (whose subscriber callback only appends the sample's
+bytes and wakes the selector), so a UDP frame costs no thread handoff on its way to the
+node's loop and a Zenoh sample one short one. Each :meth:`Inbox.get` first takes what is
 readable now on every link (a bounded number of datagrams per link), then hands out the
 frame of the most urgent link. The inbox holds one bounded queue per link (a frame that finds
 its link's queue full is dropped and counted) and hands out the links in a priority order
@@ -70,6 +70,7 @@ import logging
 import os
 import selectors
 import socket
+import sys
 import threading
 import time
 from collections import deque
@@ -91,6 +92,8 @@ DIRECTIONS = ("sim2veh", "veh2sim", "veh2gcs", "gcs2veh", "cage2gcs", "unused", 
 UDP_OFFSETS = {"ground": 0, "cage": 1, "hil": 10, "control": 12}
 DEFAULT_UDP = "udp:127.0.0.1:14550"
 DEFAULT_ZENOH = "zenoh:tcp/127.0.0.1:7447"
+#: Seconds a thread holds the GIL while another waits for it, in a process with a Zenoh session.
+GIL_SWITCH_S = 0.001
 #: Per node: the role whose certificate its Zenoh session presents (the router's ACL subject).
 NODE_ROLES = {"sim": "sim", "sim-control": "sim", "agent": "vehicle", "gcs": "gcs", "injector": "injector"}
 
@@ -659,16 +662,6 @@ def zenoh_tls(conf: Any, role: str, endpoints: Sequence[str]) -> bool:
     return True
 
 
-def zenoh_callback(fn: Any) -> Any:
-    """``fn`` as a Zenoh subscriber callback called directly in Zenoh's network thread (no relay thread)."""
-    import zenoh
-
-    try:
-        return zenoh.handlers.Callback(fn, indirect=False)
-    except TypeError:  # a zenoh without the (unstable) option: its default relay thread
-        return fn
-
-
 class ZenohSession:
     """One Zenoh peer session per process, shared by its links."""
 
@@ -688,6 +681,9 @@ class ZenohSession:
             conf.insert_json5("connect/endpoints", json.dumps(list(endpoints)))
         conf.insert_json5("scouting/multicast/enabled", "false")
         zenoh_tls(conf, role, endpoints)
+        # zenoh's callback thread and the node's loop share the GIL: a busy loop hands it over after this
+        # (Python's default, 5 ms, was the size of the p99 setpoint-to-planes latency)
+        sys.setswitchinterval(GIL_SWITCH_S)
         try:
             self.session = zenoh.open(conf)
         except Exception as exc:
@@ -731,10 +727,11 @@ class ZenohLink(Link):
         self._pending_dropped = 0  # samples the callback found no room for (counted into the inbox's drops)
         self._closed = False
         inbox.attach(self)
-        # The callback runs in Zenoh's network thread (indirect=False: no extra Python thread between) and holds
-        # the GIL only to append the sample and wake the reader.
+        # The callback (in zenoh's own Python thread: a callback run directly in its network thread would hold
+        # up, while it waits for the GIL, the routing a listening peer does for its clients) holds the GIL only
+        # to append the sample and wake the reader.
         self.sub = (None if sub_key.endswith("/unused") else
-                    self.zs.session.declare_subscriber(sub_key, zenoh_callback(self._on_sample)))
+                    self.zs.session.declare_subscriber(sub_key, self._on_sample))
         self.pub_key, self.sub_key = pub_key, sub_key
 
     def _on_sample(self, sample: Any) -> None:
