@@ -115,3 +115,53 @@ def test_unknown_id_frames_do_not_take_over_a_udpin_peer():
             assert data
     finally:
         link.close()
+
+
+def test_frames_sent_together_share_one_datagram_that_pymavlink_reads_whole():
+    """send_all puts a step's frames in one datagram (pymavlink parses all three from it); with a link fault
+    configured each frame travels alone, so the fault acts on frames."""
+    from cagetrack.faults import Fault
+    from cagetrack.impair import Impairment
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(5.0)
+        link = open_link("hil", parse(f"udpout:127.0.0.1:{rx.getsockname()[1]}"), Inbox(), 1, mm.SIM_COMPID)
+        try:
+            link.send_all(mm.hil_sensor_msgs(1.0, 3.0, 0.01, 0.0, 0.0))
+            data, _ = rx.recvfrom(65535)
+            msgs = mm.new_mav(255, 190).parse_buffer(data)
+            assert [m.get_type() for m in msgs] == list(mm.HIL_STEP_MESSAGES)
+            link.impair = Impairment([Fault("link_latency", 100.0, 1.0, link="hil", value=0.0)], lambda: 0.0)
+            link.send_all(mm.hil_sensor_msgs(1.125, 3.0, 0.01, 0.0, 0.0))
+            sizes = [len(mm.new_mav(255, 190).parse_buffer(rx.recvfrom(65535)[0])) for _ in range(3)]
+            assert sizes == [1, 1, 1]
+        finally:
+            link.close()
+
+
+def test_a_sensor_frame_is_handed_out_before_a_backlog_waiting_in_the_ground_socket():
+    """With 300 ground datagrams unread in the kernel and then one sensor datagram, the next frame the inbox hands
+    out is the sensor one: each wait reads every link before serving, and no reader thread is started."""
+    import threading
+
+    port = _free_port()
+    threads = threading.active_count()
+    inbox = Inbox(("hil", "ground"))
+    ground = open_link("ground", parse(f"udpin:127.0.0.1:{port}"), inbox, 1, 1)
+    hil = open_link("hil", parse(f"udpin:127.0.0.1:{port + 1}"), inbox, 1, 1)
+    try:
+        assert threading.active_count() == threads
+        enc = mm.new_mav(255, 190)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for i in range(300):
+                tx.sendto(bytes(mm.heartbeat_other(i % 100).pack(enc)), ("127.0.0.1", port))
+            tx.sendto(bytes(mm.heartbeat_other(7).pack(mm.new_mav(1, mm.SIM_COMPID))), ("127.0.0.1", port + 1))
+            time.sleep(0.2)  # all in the kernel's buffers before the first read
+            first = inbox.get(5.0)
+            assert first is not None and first.link == "hil"
+            got = 1 + sum(1 for _ in iter(lambda: inbox.get(0.5), None))
+            assert got == 301 and ground.rx_frames == 300
+    finally:
+        ground.close()
+        hil.close()
