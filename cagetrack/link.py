@@ -183,10 +183,11 @@ class Inbox:
             except (KeyError, ValueError):
                 pass
         if not self._links and self._sel is not None:
-            self._sel.close()
-            os.close(self._wake_r)
-            os.close(self._wake_w)
-            self._sel = None
+            sel, r, w = self._sel, self._wake_r, self._wake_w
+            self._sel, self._wake_r, self._wake_w = None, -1, -1  # (before the close: a late wake writes nowhere)
+            sel.close()
+            os.close(r)
+            os.close(w)
 
     def wake(self) -> None:
         """Wake a :meth:`get` blocked in the selector (from any thread; a no-op when nobody waits)."""
@@ -769,13 +770,13 @@ class ZenohLink(Link):
         if self._closed:
             return
         self._closed = True
-        self.inbox.detach(self)
         try:
             if self.sub is not None:
                 self.sub.undeclare()
             self.pub.undeclare()
         except Exception as exc:
             log.debug("%s: undeclare: %s", self.name, exc)
+        self.inbox.detach(self)  # (after the undeclare: no callback is left to wake the inbox)
         self.zs.release()
 
 

@@ -132,6 +132,7 @@ class SimNode:
             scenario.setpoint_latency_s, scenario.setpoint_loss, scenario.link_seed)
         self._cage_out: list[MAVLink_message] = []
         self.bad_frames = BadFrameMonitor(links, inbox)  # counted by the links, logged at most 1/s per kind
+        self._poll_bad = Every(0.1)
         # refused actuator replies and injections: each of a misbehaving vehicle's few is logged (a burst of 20),
         # a flood is one line a second with the count
         self._refusals = KindLimiter(1.0, burst=20)
@@ -179,9 +180,11 @@ class SimNode:
             self.signing.tick()
         for imp in self.impairments.values():
             imp.poll()
-        for _link, line in self.bad_frames.poll(time.monotonic()):
-            log.warning("%s", line)
-        if self._heartbeat.due():
+        now = time.monotonic()
+        if self._poll_bad.due(now):  # (the counters, 10 looks a second: not once per frame)
+            for _link, line in self.bad_frames.poll(now):
+                log.warning("%s", line)
+        if self._heartbeat.due(now):
             hb = mm.heartbeat_other(mav.MAV_TYPE_GENERIC)
             self.links["hil"].send(hb)
             self.links["cage"].send(hb)
@@ -311,8 +314,9 @@ class SimNode:
             reading = self.sensors.read(plant)
             plan = self.sensor_faults.plan(t, reading)
             self._stamp_step[mm.us(max(0.0, t + plan.shift_s))] = t_us
-            for old in [u for u in self._stamp_step if u < t_us - 60_000_000]:  # a minute is plenty
-                del self._stamp_step[old]
+            if k % 64 == 0:  # a minute is plenty (looked at every 8 s of steps: not the whole book each step)
+                for old in [u for u in self._stamp_step if u < t_us - 60_000_000]:
+                    del self._stamp_step[old]
             self._log_faults(plan)
             faulted = self._faulted(plan)
             cage_truth = sc.cage

@@ -171,6 +171,8 @@ class AgentNode:
     TEXT_BURST = 5
     #: Sensor steps waiting for their setpoint (lockstep has one; more is a sender gone wrong).
     MAX_PENDING = 64
+    #: Seconds between the loop's timer checks (heartbeats, failsafes, reports) while frames keep coming.
+    TICK_S = 0.005
 
     def __init__(self, links: dict[str, Link], inbox: Inbox, core: VehicleCore, lockstep: bool = True,
                  start_mode: Mode | None = None, sysid: int = mm.VEHICLE_SYSID,
@@ -318,6 +320,7 @@ class AgentNode:
     def run(self, stop: StopFlag) -> int:
         """Serve until stopped or the sim is dead; returns the exit code."""
         log.info("vehicle agent up (%s)", "lockstep" if self.lockstep else "real time")
+        next_tick = 0.0
         while not stop:
             r = self.inbox.get(0.05)
             if r is not None:
@@ -327,6 +330,12 @@ class AgentNode:
                     self._refused(r.msg, exc)
                 finally:
                     self._handling = None
+            now = time.monotonic()
+            # the timers once the frames read so far are handled (a step's frames come together), and at least
+            # every TICK_S while frames keep coming
+            if r is not None and len(self.inbox) and now < next_tick:
+                continue
+            next_tick = now + self.TICK_S
             self.periodic()
             self.report()
             now = time.monotonic()

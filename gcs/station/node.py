@@ -80,6 +80,8 @@ class GcsNode:
 
     MISSION_TIMEOUT_S = mission_client.TIMEOUT_S
     MISSION_RETRIES = mission_client.RETRIES
+    #: Seconds between the loop's timer checks (heartbeats, commands, uploads) while frames keep coming.
+    TICK_S = 0.005
 
     def __init__(self, links: dict[str, Link], inbox: Inbox, vehicle_sysid: int = mm.VEHICLE_SYSID,
                  out: TextIO | None = sys.stdout, events_path: Path | None = None,
@@ -149,11 +151,17 @@ class GcsNode:
     def run(self, stop: StopFlag) -> int:
         """Serve until stopped or the vehicle is dead; returns the exit code."""
         log.info("ground station up")
+        next_tick = 0.0
         try:
             while not stop:
                 r = self.inbox.get(0.05)
                 if r is not None:
                     self.handle(r.link, r.msg)
+                    # the timers once the frames read so far are handled (a telemetry set comes in one
+                    # datagram), and at least every TICK_S while frames keep coming
+                    if len(self.inbox) and time.monotonic() < next_tick:
+                        continue
+                next_tick = time.monotonic() + self.TICK_S
                 self.periodic(stop)
                 if self.last_vehicle_wall is not None and \
                         time.monotonic() - self.last_vehicle_wall > self.peer_timeout_s:
