@@ -132,6 +132,7 @@ class SimNode:
             scenario.setpoint_latency_s, scenario.setpoint_loss, scenario.link_seed)
         self._cage_out: list[MAVLink_message] = []
         self.bad_frames = BadFrameMonitor(links, inbox)  # counted by the links, logged at most 1/s per kind
+        self._poll_bad = Every(0.1)
         # refused actuator replies and injections: each of a misbehaving vehicle's few is logged (a burst of 20),
         # a flood is one line a second with the count
         self._refusals = KindLimiter(1.0, burst=20)
@@ -179,9 +180,11 @@ class SimNode:
             self.signing.tick()
         for imp in self.impairments.values():
             imp.poll()
-        for _link, line in self.bad_frames.poll(time.monotonic()):
-            log.warning("%s", line)
-        if self._heartbeat.due():
+        now = time.monotonic()
+        if self._poll_bad.due(now):  # (the counters, 10 looks a second: not once per frame)
+            for _link, line in self.bad_frames.poll(now):
+                log.warning("%s", line)
+        if self._heartbeat.due(now):
             hb = mm.heartbeat_other(mav.MAV_TYPE_GENERIC)
             self.links["hil"].send(hb)
             self.links["cage"].send(hb)
@@ -300,7 +303,7 @@ class SimNode:
         log.info("sim bridge: %s, %d steps, %s", sc.name, sc.steps,
                  "lockstep" if self.lockstep else "real time")
         planes = 0.0
-        t0 = time.monotonic()
+        t0 = first_done = time.monotonic()
         for k in range(sc.steps):
             if stop:
                 log.info("stopped (%s) at step %d", stop.reason, k)
@@ -311,8 +314,9 @@ class SimNode:
             reading = self.sensors.read(plant)
             plan = self.sensor_faults.plan(t, reading)
             self._stamp_step[mm.us(max(0.0, t + plan.shift_s))] = t_us
-            for old in [u for u in self._stamp_step if u < t_us - 60_000_000]:  # a minute is plenty
-                del self._stamp_step[old]
+            if k % 64 == 0:  # a minute is plenty (looked at every 8 s of steps: not the whole book each step)
+                for old in [u for u in self._stamp_step if u < t_us - 60_000_000]:
+                    del self._stamp_step[old]
             self._log_faults(plan)
             faulted = self._faulted(plan)
             cage_truth = sc.cage
@@ -354,6 +358,8 @@ class SimNode:
                     _, planes, self._applied_seq = self._latest
             for old in [u for u in self.replies if u <= t_us]:
                 del self.replies[old]
+            if k == 0:
+                first_done = time.monotonic()  # the steady state's start: the vehicle has answered once
             cage = sc.cage.depth_m(t)
             x = plant.x
             meas = plan.sent
@@ -365,9 +371,12 @@ class SimNode:
                               meas_depth_rate_m_s=meas.depth_rate_m_s, late=late, sp_to_planes_s=latency,
                               faults=" ".join(self._active_labels) or "none")
             plant.step(planes)
-        self.stepping_wall_s = time.monotonic() - t0
+        end = time.monotonic()
+        self.stepping_wall_s = end - t0
         log.info("scenario complete: %d steps, %d resends, %d late, stepping took %.3f s wall",
                  sc.steps, self.resends, self.late_steps, self.stepping_wall_s)
+        if sc.steps > 1:  # (the link benchmark's figure: start-up and the first step's wait left out)
+            log.info("the %d steps after the first took %.3f s wall", sc.steps - 1, end - first_done)
         if self.foreign:
             log.info("hil frames refused for their sender: %s", ", ".join(f"{k}={n}" for k, n in self.foreign.items()))
         return 0

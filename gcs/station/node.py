@@ -80,6 +80,8 @@ class GcsNode:
 
     MISSION_TIMEOUT_S = mission_client.TIMEOUT_S
     MISSION_RETRIES = mission_client.RETRIES
+    #: Seconds between the loop's timer checks (heartbeats, commands, uploads) while frames keep coming.
+    TICK_S = 0.005
 
     def __init__(self, links: dict[str, Link], inbox: Inbox, vehicle_sysid: int = mm.VEHICLE_SYSID,
                  out: TextIO | None = sys.stdout, events_path: Path | None = None,
@@ -109,6 +111,7 @@ class GcsNode:
         self._texts = mm.StatusTextAssembler()
         self._heartbeat = Every(1.0)
         self.bad_frames = BadFrameMonitor(links, inbox)  # counted by the links, logged at most 1/s per kind
+        self._poll_bad = Every(0.1)
         self.upload: mission_client.MissionUpload | None = None
         self.cmdq: queue.Queue[str] = queue.Queue()
         if commands:
@@ -148,11 +151,17 @@ class GcsNode:
     def run(self, stop: StopFlag) -> int:
         """Serve until stopped or the vehicle is dead; returns the exit code."""
         log.info("ground station up")
+        next_tick = 0.0
         try:
             while not stop:
                 r = self.inbox.get(0.05)
                 if r is not None:
                     self.handle(r.link, r.msg)
+                    # the timers once the frames read so far are handled (a telemetry set comes in one
+                    # datagram), and at least every TICK_S while frames keep coming
+                    if len(self.inbox) and time.monotonic() < next_tick:
+                        continue
+                next_tick = time.monotonic() + self.TICK_S
                 self.periodic(stop)
                 if self.last_vehicle_wall is not None and \
                         time.monotonic() - self.last_vehicle_wall > self.peer_timeout_s:
@@ -179,15 +188,17 @@ class GcsNode:
         for lk in self.links.values():
             if lk.impair is not None:
                 lk.impair.poll()
-        for _link, line in self.bad_frames.poll(time.monotonic()):
-            log.warning("%s", line)
-        if self._heartbeat.due():
+        now = time.monotonic()
+        if self._poll_bad.due(now):  # (the counts, not each frame: 10 looks a second say as much)
+            for _link, line in self.bad_frames.poll(now):
+                log.warning("%s", line)
+        if self._heartbeat.due(now):
             hb = mm.heartbeat_other(mav.MAV_TYPE_GCS)
             self.links["ground"].send(hb)
             self.links["cage"].send(hb)
             # link latency for the dashboard: the vehicle echoes ts1 (MAVLink time-sync protocol)
             self.links["ground"].send(mav.MAVLink_timesync_message(0, time.time_ns()))
-        while True:
+        while not self.cmdq.empty():
             try:
                 line = self.cmdq.get_nowait()
             except queue.Empty:
