@@ -28,7 +28,7 @@ from vehicle_agent.controllers.product import (
     design_product,
 )
 from vehicle_agent.controllers.sliding_mode import SlidingModeController, SlidingModeGains
-from vehicle_agent.estimators.cage import CageEstimator, CageIdentifier, transition
+from vehicle_agent.estimators.cage import IDENT_LAG_S, CageEstimator, CageIdentifier, transition
 from vehicle_agent.estimators.cage_predictor import GRID_DT_S, CagePredictor
 from vehicle_agent.estimators.vehicle import DEPTH_SD_M, PITCH_RATE_SD_RAD_S, PITCH_SD_RAD, VehicleEstimator
 from vehicle_agent.params import (
@@ -248,7 +248,7 @@ class AtSea:
             self.cest = None
         if params["CAGE_ID"]:
             if self.ident is None or self.ident.n_peaks != self.nfreq:
-                self.ident = CageIdentifier(n_peaks=self.nfreq)
+                self.ident = CageIdentifier(n_peaks=self.nfreq, lag_s=IDENT_LAG_S)
         else:
             self.ident = None
         self.periods_s = periods
@@ -310,7 +310,7 @@ class AtSea:
         if self.cest is not None:
             self.cest = CageEstimator(tuple(self.cest.omegas_rad_s), reading_sd_m=self.params["CEST_SD_M"])
         if self.ident is not None:
-            self.ident = CageIdentifier(n_peaks=self.nfreq)
+            self.ident = CageIdentifier(n_peaks=self.nfreq, lag_s=IDENT_LAG_S)
         if self.best is not None:
             self.best = self._new_bank_estimator(tuple(self.best.omegas_rad_s))
         if self.predictor is not None:

@@ -42,7 +42,9 @@ few seconds later.
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -83,6 +85,23 @@ FIT_MARGIN = 0.1
 CLEAN_FIT_RATIO = 0.35
 #: Most readings the periodogram is computed on (the fit uses all of them).
 PERIODOGRAM_POINTS = 360
+#: The vehicle's identification lag (s): a fit started (on a copy of the record) at a control step runs on a
+#: worker thread and its result is applied at the first step at least this long after, waiting for it there only
+#: if it is not done; so the result is a function of the readings and the step times alone, whatever the thread's
+#: speed. 1 s = 8 control steps: the fit's median cost is about 10 ms, its worst about 0.2 s under load.
+IDENT_LAG_S = 1.0
+
+_executor: ThreadPoolExecutor | None = None
+_executor_lock = threading.Lock()
+
+
+def _fit_executor() -> ThreadPoolExecutor:
+    """The one worker thread the deferred identifications share (created on first use)."""
+    global _executor
+    with _executor_lock:
+        if _executor is None:
+            _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cage-ident")
+        return _executor
 
 
 def convergence_time_s(period_s: float) -> float:
@@ -722,13 +741,27 @@ class CageIdentifier:
         Readings kept at most, default 2048 (33 kB).
     fit_margin : float
         Relative improvement of the residual a new set must bring, :data:`FIT_MARGIN`.
+    lag_s : float
+        Deferral (s) of :meth:`poll`'s identification, default 0 (in the call). When positive,
+        the fit due at ``t`` starts on a worker thread over a copy of the record up to ``t``
+        and its result is judged and applied by the first :meth:`poll` at ``t + lag_s`` or
+        later (waiting for the thread there if it is not done), so what is accepted, and when,
+        depends only on the readings and the poll times (:data:`IDENT_LAG_S`). At most one fit
+        is in flight: the next is due ``every_s`` after the previous started, once it is applied.
     """
 
     def __init__(self, n_peaks: int = 1, every_s: float = 2.0, window_s: float = 180.0,
                  min_period_s: float = 8.0, max_period_s: float = 60.0, rel_tol: float = 0.005,
-                 max_fit_ratio: float = 0.9, capacity: int = 2048, fit_margin: float = FIT_MARGIN) -> None:
+                 max_fit_ratio: float = 0.9, capacity: int = 2048, fit_margin: float = FIT_MARGIN,
+                 lag_s: float = 0.0) -> None:
         _require_positive(every_s=every_s, window_s=window_s, min_period_s=min_period_s,
                           max_period_s=max_period_s, rel_tol=rel_tol, max_fit_ratio=max_fit_ratio)
+        require_finite(lag_s=lag_s)
+        if lag_s < 0.0:
+            raise OutOfRangeError(f"lag_s must be >= 0, got {lag_s!r}")
+        self.lag_s = float(lag_s)
+        #: The fit in flight: (its record's end t_s, stamps, depths, its future), or None.
+        self._pending: tuple[float, np.ndarray, np.ndarray, Future[SpectrumEstimate | None]] | None = None
         if int(n_peaks) != n_peaks or n_peaks < 1 or int(capacity) != capacity or capacity < 16:
             raise OutOfRangeError("n_peaks must be a positive integer and capacity an integer >= 16")
         if min_period_s >= max_period_s:
@@ -757,6 +790,10 @@ class CageIdentifier:
         #: The estimate behind :attr:`periods_s`, and the latest estimate (accepted or not).
         self.accepted: SpectrumEstimate | None = None
         self.latest: SpectrumEstimate | None = None
+        #: Records judged (identifications completed), and the latest one's standard deviation (m) and span (s).
+        self.judged = 0
+        self.latest_sd_m = 0.0
+        self.latest_span_s = 0.0
         #: identify() calls made, and sets of periods accepted.
         self.identifications = 0
         self.acceptances = 0
@@ -803,15 +840,34 @@ class CageIdentifier:
         keep = (t >= t_s - self.window_s) & (t <= t_s)
         return t[keep], y[keep]
 
+    def _fit(self, t: np.ndarray, y: np.ndarray) -> SpectrumEstimate | None:
+        return identify_periods(t, y, self.n_peaks, self.min_period_s, self.max_period_s) if t.size else None
+
     def identify(self, t_s: float) -> bool:
-        """Re-identify over the last ``window_s`` before ``t_s``; True if a new set of periods
-        was accepted."""
+        """Re-identify over the last ``window_s`` before ``t_s``, in the call; True if a new set of
+        periods was accepted."""
         require_finite(t_s=t_s)
         self._last_identify_s = float(t_s)
         self.identifications += 1
         t, y = self.window(t_s)
-        est = identify_periods(t, y, self.n_peaks, self.min_period_s, self.max_period_s) if t.size else None
+        return self._judge(t, y, self._fit(t, y))
+
+    def _start(self, t_s: float) -> None:
+        """Start the fit over the record up to ``t_s`` on the worker thread (on copies: the buffer keeps filling)."""
+        self._last_identify_s = float(t_s)
+        self.identifications += 1
+        t, y = self.window(t_s)  # fancy-indexed: copies
+        n_peaks, lo, hi = self.n_peaks, self.min_period_s, self.max_period_s
+        # module-level lookup at run time (a test may slow the fit down)
+        fut = _fit_executor().submit(lambda: identify_periods(t, y, n_peaks, lo, hi) if t.size else None)
+        self._pending = (float(t_s), t, y, fut)
+
+    def _judge(self, t: np.ndarray, y: np.ndarray, est: SpectrumEstimate | None) -> bool:
+        """Accept ``est`` (fitted on the record ``t``, ``y``) or not, against the current periods."""
         self.latest = est
+        self.judged += 1
+        self.latest_sd_m = float(np.std(y)) if y.size else 0.0
+        self.latest_span_s = float(t[-1] - t[0]) if t.size else 0.0
         if est is None or not est.fit_ratio <= self.max_fit_ratio:
             return False
         if self.periods_s is not None:
@@ -835,6 +891,18 @@ class CageIdentifier:
         return True
 
     def poll(self, t_s: float) -> bool:
-        """Identify if due (see :meth:`due`); True if a new set of periods was accepted. O(1)
-        when not due: call it every control step."""
-        return self.identify(t_s) if self.due(t_s) else False
+        """Identify if due (see :meth:`due`), deferred by ``lag_s``; True if a new set of periods was
+        accepted (at this call). O(1) when nothing is due: call it every control step."""
+        if self.lag_s == 0.0:
+            return self.identify(t_s) if self.due(t_s) else False
+        require_finite(t_s=t_s)
+        accepted = False
+        if self._pending is not None:
+            started_s, t, y, fut = self._pending
+            if t_s - started_s < self.lag_s - 1e-9:
+                return False
+            self._pending = None
+            accepted = self._judge(t, y, fut.result())  # waits only if the thread is late
+        if self.due(t_s):
+            self._start(t_s)
+        return accepted
