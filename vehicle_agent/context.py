@@ -5,6 +5,7 @@ Pure data and controllers; no sockets and no clock (time comes in with each samp
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Iterable
@@ -16,7 +17,7 @@ import numpy as np
 from cagetrack.errors import OutOfRangeError, require_finite
 from cagetrack.events import Event as Event  # re-exported: the traces (shared layer) keep the events
 from cagetrack.params import ParamStore
-from cagetrack.vehicle import VehicleCoefficients, design_model
+from cagetrack.vehicle import VehicleCoefficients, design_model, full_model, planes_to_depth_gain
 from vehicle_agent.cage_target import CageTarget
 from vehicle_agent.controllers.error_space import ErrorSpaceController, ErrorSpaceDesign, design_error_space
 from vehicle_agent.controllers.product import (
@@ -101,6 +102,10 @@ PREDICTOR_LATENCY_S = 2.0
 #: seeds 1, 2): 0.8..2.0 beat 0.6..1.8, 0.7..1.4 and 0.8..1.3 (the identified peak lies low of the heave's
 #: energy, and the fast components are those the plant lags most).
 BANK_BAND = (0.8, 2.0)
+#: The stiff weight (PRD_STF_*) is judged only on a record at least this long (s): a short record's spread
+#: understates an irregular sea's (measured, JONSWAP Tp 20 s, Hs 1 m: 0.31 of its bound over 27 s, 0.42..0.46 over
+#: 95..180 s).
+STIFF_MIN_RECORD_S = 90.0
 #: The bank is re-set when the identified peak moves by more than this share (it wanders in an irregular sea).
 BANK_RESET_SHARE = 0.1
 #: The bank drives the feedforward only on an irregular cage: the identification's single-peak fit leaves more
@@ -198,6 +203,9 @@ class AtSea:
         #: The identification found the cage irregular (BANK_FIT_RATIO): the bank drives the feedforward.
         self.irregular = False
         self.periods_s: tuple[float, ...] = ()
+        #: The law carries the stiff weight (PRD_STF_*: a long-period, low-demand cage identified).
+        self.stiff = False
+        self._model = full_model(coeffs)
         self.vest_bias = False
         #: Samples in a row the vehicle estimator's innovation gate refused.
         self.gated_in_a_row = 0
@@ -224,6 +232,8 @@ class AtSea:
         self.weights = ProductWeights(depth_m=params["PRD_DEPTH_M"], pitch_rad=params["PRD_PITCH_RAD"],
                                       planes_rad=params["PRD_PLANES_RAD"], integral_m_s=params["PRD_IM_M_S"],
                                       oscillator_m_s=params["PRD_IM_M_S"])
+        # the stiff weight (long-period, low-demand cages): the law's depth weight only; scheduled on identification
+        self.stiff_weights = dataclasses.replace(self.weights, depth_m=params["PRD_STF_DEPTH_M"])
         self.limit_rad = min(params["PLANES_LIM_RAD"], self.coeffs.planes_limit_rad)
         preview = bool(params["PRV_ENABLE"]) and self.product
         self.preview_steps = int(round(params["PRV_HORIZON_S"] / CONTROL_DT_S)) if preview else 0
@@ -297,10 +307,21 @@ class AtSea:
     def _omegas(periods_s: tuple[float, ...]) -> tuple[float, ...]:
         return tuple(2.0 * math.pi / p for p in periods_s)
 
-    def _design(self, periods_s: tuple[float, ...]) -> ProductDesign:
+    def _design(self, periods_s: tuple[float, ...], stiff: bool | None = None) -> ProductDesign:
         key = tuple(round(p / PERIOD_RESOLUTION_S) * PERIOD_RESOLUTION_S for p in periods_s)
-        return product_design(self.coeffs, key, self.weights, float(self.params["ES_AW_RATE"]), CONTROL_DT_S,
-                              self.preview_steps)
+        stiff = self.stiff if stiff is None else stiff
+        return product_design(self.coeffs, key, self.stiff_weights if stiff else self.weights,
+                              float(self.params["ES_AW_RATE"]), CONTROL_DT_S, self.preview_steps)
+
+    def _wants_stiff(self, period_s: float, record_sd_m: float) -> bool:
+        """Whether the cage is a long-period, low-demand one: the identified peak period ``period_s`` at least
+        PRD_STF_MIN_T_S, and twice the record's standard deviation ``record_sd_m`` (an irregular sea's
+        significant amplitude Hs / 2; 1.4 x a sine's amplitude) at most PRD_STF_DEMAND of the planes'
+        authority bound at that period."""
+        if period_s < self.params["PRD_STF_MIN_T_S"]:
+            return False
+        bound_m = self.limit_rad * planes_to_depth_gain(self._model, period_s)
+        return 2.0 * record_sd_m <= self.params["PRD_STF_DEMAND"] * bound_m
 
     # --- the step ---------------------------------------------------------------------------
 
@@ -382,26 +403,36 @@ class AtSea:
 
     def _follow_identification(self, sample: SensorSample) -> str | None:
         assert self.ident is not None
-        if not self.ident.poll(sample.t_s) or self.ident.accepted is None:
-            return None
+        judged = self.ident.judged
+        accepted = self.ident.poll(sample.t_s)
         est = self.ident.accepted
-        self.irregular = est.fit_ratio > BANK_FIT_RATIO
-        if self.law is not None and self.bank_n and self.periods_s:
-            self._follow_bank(self.periods_s[0])
-        # the strongest first (identify_periods' order); insignificant ones dropped, the strongest always kept
-        floor = self.params["PRD_MIN_AMP_M"]
-        floor = max(floor, MIN_RELATIVE_AMPLITUDE * est.amplitudes_m[0])
-        periods = tuple(float(p) for i, (p, a) in enumerate(zip(est.periods_s, est.amplitudes_m, strict=True))
-                        if i == 0 or a >= floor)
-        kept: list[float] = []
-        for p in periods:  # a period within SEPARATION of a stronger one is the same peak for the internal model
-            if all(abs(p - q) > MIN_SEPARATION * q for q in kept):
-                kept.append(p)
-        key = tuple(round(p / PERIOD_RESOLUTION_S) * PERIOD_RESOLUTION_S for p in kept)
-        if key == self.periods_s:
+        if self.ident.judged == judged or est is None or not self.periods_s:
             return None
+        # the stiff weight, judged on every record (its demand settles as the record grows), only on a long one
+        stiff = (self.product and self.ident.latest_span_s >= STIFF_MIN_RECORD_S
+                 and self._wants_stiff(float(est.periods_s[0]), self.ident.latest_sd_m))
+        if not accepted:
+            if stiff == self.stiff:
+                return None
+            key = self.periods_s
+        else:
+            self.irregular = est.fit_ratio > BANK_FIT_RATIO
+            if self.law is not None and self.bank_n and self.periods_s:
+                self._follow_bank(self.periods_s[0])
+            # the strongest first (identify_periods' order); insignificant ones dropped, the strongest always kept
+            floor = self.params["PRD_MIN_AMP_M"]
+            floor = max(floor, MIN_RELATIVE_AMPLITUDE * est.amplitudes_m[0])
+            periods = tuple(float(p) for i, (p, a) in enumerate(zip(est.periods_s, est.amplitudes_m, strict=True))
+                            if i == 0 or a >= floor)
+            kept: list[float] = []
+            for p in periods:  # a period within SEPARATION of a stronger one is the same peak for the internal model
+                if all(abs(p - q) > MIN_SEPARATION * q for q in kept):
+                    kept.append(p)
+            key = tuple(round(p / PERIOD_RESOLUTION_S) * PERIOD_RESOLUTION_S for p in kept)
+            if key == self.periods_s and stiff == self.stiff:
+                return None
         try:
-            design = self._design(key) if self.law is not None else None
+            design = self._design(key, stiff) if self.law is not None else None
         except ValueError as exc:  # DesignError: keep flying the model we have
             return f"cage periods identified ({', '.join(f'{p:.2f}' for p in key)} s) but no design: {exc}"
         x, b = self.plant_state(sample)
@@ -409,13 +440,15 @@ class AtSea:
         if self.cest is not None:
             self.cest.set_omegas(self._omegas(key))
         self.periods_s = key
+        self.stiff = stiff
         if self.law is not None and w_old is not None:
             w_new = self.cage_state(sample.t_s)
             assert w_new is not None
             assert design is not None
             self.law.set_design(design, x, b, w_old, w_new)
         self._follow_bank(key[0])
-        return "cage periods identified: " + ", ".join(f"{p:.2f}" for p in key) + " s (internal model redesigned)"
+        return ("cage periods identified: " + ", ".join(f"{p:.2f}" for p in key) + " s (internal model redesigned"
+                + (", stiff weight)" if stiff else ")"))
 
     def plant_state(self, sample: SensorSample) -> tuple[np.ndarray, np.ndarray]:
         """(w, q, theta, z) and the bias (N, N m): estimated, or from the sample (heave from the depth rate)."""

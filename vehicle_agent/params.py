@@ -105,6 +105,17 @@ PRODUCT_SPECS: tuple[ParamSpec, ...] = (
               "from its reference clipped to this (a bounded approach from far, no saturated limit cycle)"),
     ParamSpec("PRD_FF_MAX", "-", 0.1, 1.0, 0.97, "product law: the cage's motion is followed in full while its "
               "feedforward needs at most this share of the planes limit; beyond, the reference is scaled down to fit"),
+    ParamSpec("PRD_STF_DEPTH_M", "m", 0.005, 5.0, 0.005, "product law on a long-period, low-demand cage "
+              "(PRD_STF_MIN_T_S, PRD_STF_DEMAND): the depth excursion weighed as acceptable instead of PRD_DEPTH_M "
+              "(measured: JONSWAP Tp 20..25 s, Hs 0.5..1 m 0.4..0.7 mm RMS, 1.4..4.6 mm with PRD_DEPTH_M)"),
+    ParamSpec("PRD_STF_MIN_T_S", "s", 8.0, 120.0, 18.0, "the stiff weight PRD_STF_DEPTH_M is used when the "
+              "identified peak period is at least this (shorter: the planes' authority binds; measured, the stiff "
+              "weight saturates a Tp 15 s, Hs 0.5 m sea)"),
+    ParamSpec("PRD_STF_DEMAND", "-", 0.0, 2.0, 0.35, "... and twice the cage record's standard deviation (Hs / 2) "
+              "is at most this share of the planes' authority bound at the identified peak period (the tracking "
+              "envelope's cages, at the bound, keep PRD_DEPTH_M; measured, JONSWAP Tp 20 s, Hs 1 m saturates "
+              "with the stiff weight at 0.42..0.46 of its bound, Tp 25 s, Hs 1 m is tracked at 0.22..0.29); "
+              "0 never stiff"),
     ParamSpec("PRD_MIN_AMP_M", "m", 0.0, 1.0, 0.02, "identified cage frequencies with a smaller amplitude are "
               "dropped from the internal model"),
     ParamSpec("PRV_HORIZON_S", "s", 0.125, 10.0, 5.0, "cage preview: how far ahead the law looks at the predicted "

@@ -4,6 +4,7 @@ frequency switch."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import control as ct
@@ -13,7 +14,7 @@ import pytest
 from cagetrack.app.simulate import run_scenario
 from cagetrack.cage import JonswapCage
 from cagetrack.errors import DesignError
-from cagetrack.scenario import Scenario
+from cagetrack.scenario import Scenario, load_scenario
 from cagetrack.vehicle import load_coefficients
 from sim_bridge.plant import LinearPlant
 from vehicle_agent.controllers.product import ProductController, ProductWeights, design_product
@@ -196,3 +197,53 @@ def test_the_preview_brings_a_jonswap_cage_under_a_fifth_of_its_heave(tp_s: floa
         pct[preview] = 100 * np.sqrt(np.mean((tr.depth_m[m] - tr.cage_m[m]) ** 2)) / np.std(tr.cage_m[m])
     assert pct[1] < 20.0, pct
     assert pct[1] < 0.5 * pct[0], pct
+
+
+def _default_weights(stiff: bool) -> ProductWeights:
+    """The product's weights from its parameters' defaults (the stiff depth weight if ``stiff``)."""
+    from vehicle_agent.params import PRODUCT_SPECS
+
+    d = {s.name: float(s.default) for s in PRODUCT_SPECS}
+    return ProductWeights(depth_m=d["PRD_STF_DEPTH_M" if stiff else "PRD_DEPTH_M"], pitch_rad=d["PRD_PITCH_RAD"],
+                          planes_rad=d["PRD_PLANES_RAD"], integral_m_s=d["PRD_IM_M_S"],
+                          oscillator_m_s=d["PRD_IM_M_S"])
+
+
+@pytest.mark.parametrize("nfreq", [1, 2, 3])
+def test_the_stiff_weight_loop_is_stable_at_every_period_of_the_identification_range(nfreq: int) -> None:
+    """With the stiff depth weight (PRD_STF_DEPTH_M) and the preview, every eigenvalue of plant + internal model
+    under the law's feedback is strictly inside the unit circle for frequency sets over 8..60 s."""
+    for periods in period_sets(nfreq):
+        d = design_product(ARIES, tuple(2 * math.pi / p for p in periods), DT, _default_weights(True),
+                           preview_steps=40)
+        radius = np.abs(np.linalg.eigvals(closed_loop(d))).max()
+        assert radius < 0.9995, (periods, radius)
+
+
+def _jonswap_rms_m(tp_s: float, hs_m: float, demand: float) -> tuple[float, bool]:
+    """The truth's RMS error (m, sim trace: true depth minus cage) over the last 60 s of a 200 s JONSWAP mission
+    flown by the product with PRD_STF_DEMAND ``demand``, and whether the stiff weight was switched in."""
+    base = load_scenario("at-sea-noise")  # the sea-trial mission, noise-free (benchmarks/bench_at_sea.py's)
+    sc = dataclasses.replace(base, noise={}, duration_s=200.0, cage=JonswapCage(3.0, hs_m, tp_s, seed=1),
+                             params={**base.params, "CAGE_PERIOD_S": tp_s, "PRD_STF_DEMAND": demand})
+    tr = run_scenario(sc)
+    tail = tr.t_s >= tr.t_s[-1] - 60.0
+    return float(np.sqrt(np.mean(tr.error_m[tail] ** 2))), any("stiff weight" in str(e) for e in tr.events)
+
+
+def test_a_long_period_low_demand_sea_gets_the_stiff_weight_and_tracks_tighter() -> None:
+    """On a JONSWAP Tp 25 s, Hs 0.5 m sea the scheduled stiff weight switches in and the true depth follows the cage
+    to under 1 mm RMS, less than half the error of the same mission never stiff (PRD_STF_DEMAND 0)."""
+    stiff_rms, switched = _jonswap_rms_m(25.0, 0.5, 0.35)
+    soft_rms, never = _jonswap_rms_m(25.0, 0.5, 0.0)
+    assert switched and not never
+    assert stiff_rms < 0.001
+    assert stiff_rms < 0.5 * soft_rms
+
+
+def test_a_high_demand_sea_keeps_the_soft_weight() -> None:
+    """A JONSWAP Tp 20 s, Hs 1 m sea (its significant amplitude over 0.4 of the planes' bound) never gets the stiff
+    weight, and the true depth stays within 3 cm RMS of the cage."""
+    rms, switched = _jonswap_rms_m(20.0, 1.0, 0.35)
+    assert not switched
+    assert rms < 0.03
