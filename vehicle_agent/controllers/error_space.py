@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import control as ct
 import numpy as np
@@ -245,23 +246,56 @@ class ErrorSpaceController:
         ErrorSpaceOutput
         """
         require_finite(q_rad_s=q_rad_s, theta_rad=theta_rad, depth_m=depth_m, command_m=command_m)
-        e = depth_m - command_m
-        k3, k4, k5 = self.design.feedback_gains
-        ufb = -k3 * q_rad_s - k4 * theta_rad - k5 * e
-        ucomp = float(self.xcom[0])
-        raw = ucomp + ufb
-        limit = self.planes_limit_rad
-        planes = max(-limit, min(limit, raw))
-        saturated = planes != raw
-        # abs(): the vehicle C code tests DepthError > 1.0 only (a deep vehicle never gates).
-        gate_open = abs(e) <= self.gate_m
+        xcom = self.xcom.reshape(1, 2)
+        planes, raw, ufb, gate, nxt = error_space_law(self, xcom, q_rad_s, theta_rad, depth_m, command_m)
+        gate_open = bool(gate)
         gate_changed = gate_open != self.gate_open and (self.gate_open is not None or gate_open)
         self.gate_open = gate_open
-        if not gate_open:
-            self.xcom = np.zeros(2)
-        else:
-            nxt = self.design.Ecd @ self.xcom + self.design.Fcd * e
-            if self.anti_windup:
-                nxt = nxt + self.aw_gain * (planes - raw)  # zero unless saturated
-            self.xcom = nxt
-        return ErrorSpaceOutput(planes, e, ucomp, ufb, saturated, gate_open, gate_changed)
+        self.xcom = nxt.reshape(2)
+        return ErrorSpaceOutput(float(planes), depth_m - command_m, float(xcom[0, 0]), float(ufb),
+                                bool(planes != raw), gate_open, gate_changed)
+
+    def update_batch(self, xcom: np.ndarray, q_rad_s: np.ndarray, theta_rad: np.ndarray, depth_m: np.ndarray,
+                     command_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`update` for m vehicles at once (the same law, :func:`error_space_law`); no state kept here.
+
+        Parameters
+        ----------
+        xcom : ndarray, shape (m, 2)
+            Each vehicle's compensator state.
+        q_rad_s, theta_rad, depth_m, command_m : ndarray, shape (m,)
+
+        Returns
+        -------
+        planes_rad : ndarray, shape (m,)
+        xcom_next : ndarray, shape (m, 2)
+        """
+        q, theta, z, cmd = (np.asarray(a, dtype=float) for a in (q_rad_s, theta_rad, depth_m, command_m))
+        require_finite_array("inputs", np.stack([q, theta, z, cmd]))
+        planes, _, _, _, nxt = error_space_law(self, np.asarray(xcom, dtype=float), q, theta, z, cmd)
+        return planes, nxt
+
+
+def error_space_law(c: ErrorSpaceController, xcom: np.ndarray, q_rad_s: Any, theta_rad: Any, depth_m: Any,
+                    command_m: Any) -> tuple[Any, Any, Any, Any, np.ndarray]:
+    """Appendix E mode 2, once for one vehicle (floats, ``xcom`` shape (1, 2)) and m vehicles (shape (m,) and
+    (m, 2)) alike: ``(planes_rad, raw_rad, ufb_rad, gate_open, xcom_next)``.
+
+    ``xcom @ Ecd.T`` for one row is bit for bit ``Ecd @ xcom`` (measured), so the single mission keeps its bits.
+    """
+    e = depth_m - command_m
+    k3, k4, k5 = c.design.feedback_gains
+    ufb = -k3 * q_rad_s - k4 * theta_rad - k5 * e
+    raw = xcom[:, 0] + ufb
+    limit = c.planes_limit_rad
+    planes = np.minimum(np.maximum(raw, -limit), limit)
+    # abs(): the vehicle C code tests DepthError > 1.0 only (a deep vehicle never gates).
+    gate_open = np.abs(e) <= c.gate_m
+    e_col = np.reshape(e, (-1, 1))
+    nxt = xcom @ c.design.Ecd.T + c.design.Fcd * e_col
+    if c.anti_windup:
+        nxt = nxt + c.aw_gain * np.reshape(planes - raw, (-1, 1))  # zero unless saturated
+    nxt = np.where(np.reshape(gate_open, (-1, 1)), nxt, 0.0)  # gate shut: the compensator held at zero
+    if np.ndim(e) == 0:
+        return planes[0], raw[0], ufb, gate_open, nxt
+    return planes, raw, ufb, gate_open, nxt

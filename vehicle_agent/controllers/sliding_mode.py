@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import control as ct
 import numpy as np
 
-from cagetrack.errors import DesignError, OutOfRangeError, require_finite
+from cagetrack.errors import DesignError, OutOfRangeError, require_finite, require_finite_array
 
 FT_PER_M = 3.28  # as in the vehicle C code (not 3.2808): the gains were tuned with it
 
@@ -96,13 +97,46 @@ class SlidingModeController:
     def update(self, q_rad_s: float, theta_rad: float, depth_m: float, command_m: float) -> SlidingModeOutput:
         """Planes command that regulates depth to ``command_m`` (q_com = theta_com = 0)."""
         require_finite(q_rad_s=q_rad_s, theta_rad=theta_rad, depth_m=depth_m, command_m=command_m)
-        g = self.gains
-        err_m = command_m - depth_m  # C code: DepthError = Depth_com - Depth
-        sigma = g.s[0] * (0.0 - q_rad_s) + g.s[1] * (0.0 - theta_rad) + g.s[2] * (FT_PER_M * err_m)
-        raw = g.gain * (g.k[0] * q_rad_s + g.k[1] * theta_rad + g.eta * math.tanh(sigma / g.phi))
-        limit = self.planes_limit_rad
-        planes = max(-limit, min(limit, raw))
-        return SlidingModeOutput(planes, sigma, depth_m - command_m, planes != raw)
+        planes, sigma, raw = sliding_mode_law(self.gains, self.planes_limit_rad, q_rad_s, theta_rad, depth_m,
+                                              command_m)
+        return SlidingModeOutput(float(planes), float(sigma), depth_m - command_m, bool(planes != raw))
+
+    def update_batch(self, q_rad_s: np.ndarray, theta_rad: np.ndarray, depth_m: np.ndarray,
+                     command_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`update` for m vehicles at once (the same law, :func:`sliding_mode_law`).
+
+        Parameters
+        ----------
+        q_rad_s, theta_rad, depth_m, command_m : ndarray, shape (m,)
+
+        Returns
+        -------
+        planes_rad, sigma : ndarray, shape (m,)
+        """
+        q, theta, z, cmd = (np.asarray(a, dtype=float) for a in (q_rad_s, theta_rad, depth_m, command_m))
+        require_finite_array("inputs", np.stack([q, theta, z, cmd]))
+        planes, sigma, _ = sliding_mode_law(self.gains, self.planes_limit_rad, q, theta, z, cmd)
+        return planes, sigma
+
+
+def sliding_mode_law(g: SlidingModeGains, limit_rad: float, q_rad_s: Any, theta_rad: Any, depth_m: Any,
+                     command_m: Any) -> tuple[Any, Any, Any]:
+    """Eq 18/19, once for a vehicle (floats) and for m vehicles (ndarrays of shape (m,)) alike.
+
+    Returns ``(planes_rad, sigma, raw_rad)`` (the command before the saturation). Floats take
+    :func:`math.tanh` and arrays :func:`numpy.tanh` (they can differ in the last bit; the single
+    mission keeps its results bit for bit).
+    """
+    err_m = command_m - depth_m  # C code: DepthError = Depth_com - Depth
+    sigma = g.s[0] * (0.0 - q_rad_s) + g.s[1] * (0.0 - theta_rad) + g.s[2] * (FT_PER_M * err_m)
+    tanh = np.tanh if isinstance(sigma, np.ndarray) else math.tanh
+    raw: Any = g.gain * (g.k[0] * q_rad_s + g.k[1] * theta_rad + g.eta * tanh(sigma / g.phi))
+    planes: Any
+    if isinstance(raw, np.ndarray):
+        planes = np.minimum(np.maximum(raw, -limit_rad), limit_rad)
+    else:
+        planes = max(-limit_rad, min(limit_rad, raw))
+    return planes, sigma, raw
 
 
 def design_sliding_surface(A: np.ndarray, B: np.ndarray, poles: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,56 @@
+"""The batch path (cagetrack.app.batch) against the single mission flown through the agent core."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cagetrack.app import montecarlo as mc
+from cagetrack.app.batch import BatchRefused, check_draws, fly_batch
+
+RUNS = 200
+
+
+def _table(duration_s: float = 150.0) -> mc.SeaStateTable:
+    """The bundled table with a perfect setpoint link (what the batch flies) and 150 s missions."""
+    t = mc.load_table()
+    d = dict(t.dists)
+    d["link"] = {k: mc.Dist("constant", (0.0,)) for k in ("setpoint_latency_s", "setpoint_loss")}
+    d["mission"] = {**d["mission"], "duration_s": mc.Dist("constant", (duration_s,))}
+    return dataclasses.replace(t, dists=d)
+
+
+def test_batch_equals_the_one_by_one_runs_to_a_nanometre(tmp_path: Path) -> None:
+    """200 drawn missions (sine and JONSWAP cages, noise, biases, coefficient errors) flown as arrays give the
+    truth's depth of each mission flown alone through the agent core to 1e-9 m."""
+    table = _table()
+    draws = [mc.draw_mission(table, 11, i) for i in range(RUNS)]
+    assert {d["cage.model"] for d in draws} == {"sine", "jonswap"}
+    assert any(d["sensors.noise_scale"] > 0.5 for d in draws)
+    batch = fly_batch(table, draws)
+    for i in range(RUNS):
+        _, sc = mc.mission_scenario(table, 11, i, tmp_path)
+        one = mc.fly(sc, "thesis")
+        np.testing.assert_array_equal(one.t_s, batch.t_s)
+        np.testing.assert_allclose(batch.depth_m[i], one.depth_m, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(batch.cage_m[i], one.cage_m, rtol=0, atol=1e-9)
+    # the missions really moved: tracking a moving cage, not resting at the surface
+    assert np.all(np.ptp(batch.depth_m[:, -480:], axis=1) > 0.05)
+
+
+def test_batch_refuses_a_setpoint_link_with_latency() -> None:
+    """A draw with setpoint latency (the bundled table's link) is refused, naming the key."""
+    table = mc.load_table()
+    draws = [mc.draw_mission(table, 1, i) for i in range(3)]
+    with pytest.raises(BatchRefused, match="link.setpoint_latency_s"):
+        fly_batch(table, draws)
+
+
+def test_batch_refuses_a_key_it_does_not_know() -> None:
+    """A draw key outside what the batch flies is refused by name, not ignored."""
+    draws = mc.draw_mission(_table(), 1, 0)
+    with pytest.raises(BatchRefused, match="cage.wobble"):
+        check_draws({**draws, "cage.wobble": 1.0})
