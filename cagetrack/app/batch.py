@@ -84,6 +84,21 @@ def check_draws(draws: Mapping[str, Any], index: int | None = None) -> None:
         raise BatchRefused(f"{where}cage.model = {draws.get('cage.model')!r}: the batch flies sine and jonswap")
 
 
+def table_refusal(table: Any) -> str | None:
+    """Why the batch cannot fly ``table``'s missions (a link with latency or loss, a cage model it does not fly),
+    or None; judged from the table's distributions before anything is drawn."""
+    for key, only in BATCH_ONLY_AT.items():
+        section, name = key.split(".")
+        dist = table.dists[section][name]
+        if dist.kind != "constant" or float(dist.values[0]) != only:
+            return (f"{key} = {dist.text()}: the batch flies only {key} = {only:g} (the stale-setpoint prediction "
+                    "and the setpoint-loss failsafe are not array-shaped yet); fly the table without --batch")
+    models = set(table.dists["cage"]["model"].values)
+    if not models <= {"sine", "jonswap"}:
+        return f"cage.model {', '.join(sorted(models))}: the batch flies sine and jonswap"
+    return None
+
+
 def _plants(table: Any, draws: Sequence[Mapping[str, Any]], dt_s: float) -> tuple[np.ndarray, ...]:
     """Each mission's ZOH plant: Ad (m, 4, 4), Bd (m, 4), the bias step (m, 4), U (m,)."""
     from cagetrack.app.montecarlo import truth_coefficients
@@ -92,8 +107,9 @@ def _plants(table: Any, draws: Sequence[Mapping[str, Any]], dt_s: float) -> tupl
     aug = np.zeros((m, 7, 7))
     U = np.empty(m)
     forcing = np.zeros((m, 2))
+    base = load_coefficients(table.truth)  # read once, not per mission
     for i, d in enumerate(draws):
-        c = truth_coefficients(table, d)
+        c = truth_coefficients(table, d, base)
         full = full_model(c)
         aug[i, :4, :4] = full.A
         aug[i, :4, 4] = full.B.ravel()
@@ -121,14 +137,45 @@ def _cages(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray) -> np.ndarray:
             drifting = 2.0 * math.pi / a * np.log1p(a * t_s / period) + phase
         steady = 2.0 * math.pi / period * t_s + phase
         cage[sine] = mean + amp * np.sin(np.where(a == 0.0, steady, drifting))
-    for i, d in enumerate(draws):
-        if d["cage.model"] == "jonswap":
-            jc = JonswapCage(mean_m=float(d["cage.mean_m"]), hs_m=float(d["cage.hs_m"]), tp_s=float(d["cage.tp_s"]),
-                             gamma=float(d["cage.gamma"]), seed=int(d["cage.seed"]),
-                             harmonics=int(d["cage.harmonics"]))
-            w, amp_i, ph = jc.omega_rad_s, jc.harmonic_amplitudes_m, jc._series[2]
-            cage[i] = jc.mean_m + np.cos(np.outer(t_s, w) + ph) @ amp_i
+    jonswap = [i for i, d in enumerate(draws) if d["cage.model"] == "jonswap"]
+    if jonswap:
+        seas = [JonswapCage(mean_m=float(draws[i]["cage.mean_m"]), hs_m=float(draws[i]["cage.hs_m"]),
+                            tp_s=float(draws[i]["cage.tp_s"]), gamma=float(draws[i]["cage.gamma"]),
+                            seed=int(draws[i]["cage.seed"]), harmonics=int(draws[i]["cage.harmonics"]))
+                for i in jonswap]
+        cage[jonswap] = np.array([[jc.mean_m] for jc in seas]) + _harmonic_sums(seas, t_s)
     return cage
+
+
+def _harmonic_sums(seas: Sequence[JonswapCage], t_s: np.ndarray) -> np.ndarray:
+    """``sum_i a_i cos(w_i t_k + phi_i)`` of each sea at ``t_k = k dt``, shape (len(seas), n): a chirp z-transform.
+
+    A sea's frequencies are ``w_i = w_0 + i dw`` (:class:`cagetrack.cage.JonswapCage`), so its sum is
+    ``Re(exp(j w_0 t_k) X_k)``, ``X_k = sum_i c_i W^(i k)``, ``c_i = a_i exp(j phi_i)``, ``W = exp(j dw dt)``;
+    Bluestein's ``i k = (i^2 + k^2 - (k - i)^2) / 2`` makes X a convolution, done by FFTs for all seas at once
+    (instead of harmonics x steps cosines). It agrees with the cage's own sum to about 1e-13 m (the test).
+    """
+    n = t_s.size
+    dt_s = float(t_s[1] - t_s[0]) if n > 1 else DT_S
+    h = max(jc.harmonics for jc in seas)
+    c = np.zeros((len(seas), h), dtype=complex)
+    w0, dw = np.empty(len(seas)), np.zeros(len(seas))
+    for r, jc in enumerate(seas):
+        w, a, phi = jc.omega_rad_s, jc.harmonic_amplitudes_m, jc._series[2]
+        c[r, : w.size] = a * np.exp(1j * phi)
+        w0[r] = w[0]
+        dw[r] = w[1] - w[0] if w.size > 1 else 0.0
+    theta = (dw * dt_s)[:, None]
+    size = 1 << int(math.ceil(math.log2(h + n - 1)))
+    i = np.arange(h)
+    k = np.arange(n)
+    u = np.zeros((len(seas), size), dtype=complex)
+    u[:, :h] = c * np.exp(0.5j * theta * i**2)
+    j = np.arange(size)
+    j = np.where(j < n, j, j - size)  # lags -(h - 1) .. n - 1, wrapped
+    v = np.exp(-0.5j * theta * j.astype(float) ** 2)
+    x = np.fft.ifft(np.fft.fft(u, axis=1) * np.fft.fft(v, axis=1), axis=1)[:, :n]
+    return np.asarray(np.real(np.exp(1j * (0.5 * theta * k**2 + w0[:, None] * t_s)) * x))
 
 
 def _noise(table: Any, draws: Sequence[Mapping[str, Any]], n: int) -> np.ndarray:
@@ -138,7 +185,9 @@ def _noise(table: Any, draws: Sequence[Mapping[str, Any]], n: int) -> np.ndarray
     for i, d in enumerate(draws):
         sigma = float(d["sensors.noise_scale"]) * sigma0
         if np.all(sigma > 0):
-            out[i] = np.random.default_rng(int(d["sensors.seed"])).normal(0.0, sigma, size=(n, 4))
+            # normal(0, s) is 0 + s * standard_normal (numpy's Generator), drawn in the same order
+            np.random.default_rng(int(d["sensors.seed"])).standard_normal(out=out[i])
+            out[i] *= sigma
         elif np.any(sigma > 0):
             raise BatchRefused("sensor noise on only some channels: fly it one by one")
     return out

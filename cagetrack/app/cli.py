@@ -357,6 +357,9 @@ def montecarlo(
     who: Annotated[str, typer.Option("--controllers", help="who flies each mission, comma separated: product, "
                                      "thesis, oracle (cagetrack.oracle: perfect 3 s preview, the same planes "
                                      "limit)")] = "product,thesis,oracle",
+    batch: Annotated[bool, typer.Option("--batch", help="fly the thesis's controller on arrays of missions "
+                                        "(cagetrack.app.batch; implies --controllers thesis; a table with setpoint "
+                                        "latency or loss is refused)")] = False,
 ) -> None:
     """Fly missions drawn from a sea-state table with the product's and the thesis's controller and the oracle, and
     print the distribution of their tracking figures (docs/at-sea.md, Monte Carlo)."""
@@ -374,7 +377,7 @@ def montecarlo(
         table = mc.load_table(config)
     except CagetrackError as exc:
         fail(str(exc), f"the bundled table documents the format: {mc.DEFAULT_TABLE}")
-    controllers = [c.strip() for c in who.split(",") if c.strip()]
+    controllers = ["thesis"] if batch else [c.strip() for c in who.split(",") if c.strip()]
     try:
         mc.check_controllers(controllers)
     except CagetrackError as exc:
@@ -383,7 +386,8 @@ def montecarlo(
                   TimeRemainingColumn(), console=err_console, transient=False) as progress:
         task = progress.add_task(f"flying {len(controllers)} controllers", total=runs)
         try:
-            results = mc.run_montecarlo(table, runs, seed, jobs, lambda _r: progress.advance(task), controllers)
+            results = mc.run_montecarlo(table, runs, seed, jobs, lambda _r: progress.advance(task), controllers,
+                                        batch)
         except CagetrackError as exc:
             fail(str(exc))
     doc = mc.result_doc(table, results, seed)

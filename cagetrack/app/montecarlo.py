@@ -361,9 +361,11 @@ def draw_mission(table: SeaStateTable, seed: int, index: int) -> dict[str, Any]:
     return got
 
 
-def truth_coefficients(table: SeaStateTable, draws: Mapping[str, Any]) -> VehicleCoefficients:
-    """The drawn truth: the table's vehicle with each scaled coefficient times its draw."""
-    base = load_coefficients(table.truth)
+def truth_coefficients(table: SeaStateTable, draws: Mapping[str, Any],
+                       base: VehicleCoefficients | None = None) -> VehicleCoefficients:
+    """The drawn truth: the table's vehicle (``base``, loaded from the table when None) with each scaled
+    coefficient times its draw."""
+    base = load_coefficients(table.truth) if base is None else base
     changes: dict[str, float | str] = {name: getattr(base, name) * float(draws[f"truth.{name}"])
                                        for name in table.scaled}
     return base.replace(name=f"{base.name} off the design (Monte Carlo)", **changes)
@@ -562,6 +564,23 @@ def fly_run(table: SeaStateTable, seed: int, index: int, controllers: Sequence[s
     return RunResult(index, draws, figures, errors)
 
 
+#: Missions flown per array in ``run_montecarlo(batch=True)`` (bounds the memory: the noise of 1,000 missions of
+#: 200 s is 77 MB).
+BATCH_CHUNK = 1000
+
+
+def fly_batch_runs(table: SeaStateTable, seed: int, first: int, end: int) -> list[RunResult]:
+    """Draw runs ``first`` to ``end - 1`` and fly them as arrays with the thesis's controller
+    (:func:`cagetrack.app.batch.fly_batch`; module level: the process pool pickles it)."""
+    from cagetrack.app.batch import fly_batch
+
+    draws = [draw_mission(table, seed, i) for i in range(first, end)]
+    f = fly_batch(table, draws)
+    return [RunResult(first + j, d, {"thesis": mission_figures(f.t_s, f.error_m[j], f.cage_m[j], table.handoff_s,
+                                                               table.window_s)})
+            for j, d in enumerate(draws)]
+
+
 def check_controllers(controllers: Sequence[str]) -> None:
     """Refuse an empty list, a repeated or an unknown name."""
     unknown = [c for c in controllers if c not in CONTROLLERS]
@@ -573,12 +592,14 @@ def check_controllers(controllers: Sequence[str]) -> None:
 
 def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
                    on_done: Callable[[RunResult], None] | None = None,
-                   controllers: Sequence[str] = CONTROLLERS) -> list[RunResult]:
+                   controllers: Sequence[str] = CONTROLLERS, batch: bool = False) -> list[RunResult]:
     """Fly ``runs`` drawn missions; the results in run order.
 
     ``jobs > 1`` flies them in that many processes (spawned, so no thread of the caller's, e.g. a progress bar,
     is forked). ``on_done`` is called after each run, in the order they finish. ``controllers``: who flies each
-    mission (of :data:`CONTROLLERS`).
+    mission (of :data:`CONTROLLERS`). ``batch``: the thesis's controller only, :data:`BATCH_CHUNK` missions at a
+    time as arrays (:mod:`cagetrack.app.batch`); a table it cannot fly is refused before anything flies
+    (:class:`cagetrack.app.batch.BatchRefused`).
     """
     if runs < 1:
         raise OutOfRangeError(f"runs must be at least 1, got {runs}")
@@ -588,6 +609,28 @@ def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
         raise OutOfRangeError(f"seed must be >= 0, got {seed}")
     check_controllers(controllers)
     done: list[RunResult] = []
+    if batch:
+        from cagetrack.app.batch import BatchRefused, table_refusal
+
+        if list(controllers) != ["thesis"]:
+            raise BatchRefused(f"the batch flies the thesis's controller only, not {', '.join(controllers)}")
+        if (why := table_refusal(table)) is not None:
+            raise BatchRefused(why)
+        cuts = [(lo, min(runs, lo + BATCH_CHUNK)) for lo in range(0, runs, BATCH_CHUNK)]
+        def take(chunk: list[RunResult]) -> None:
+            done.extend(chunk)
+            for r in chunk:
+                if on_done:
+                    on_done(r)
+
+        if jobs == 1 or len(cuts) == 1:
+            for lo, hi in cuts:
+                take(fly_batch_runs(table, seed, lo, hi))
+        else:
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+                for chunk in as_completed([pool.submit(fly_batch_runs, table, seed, lo, hi) for lo, hi in cuts]):
+                    take(chunk.result())
+        return sorted(done, key=lambda r: r.index)
     if jobs == 1:
         for i in range(runs):
             done.append(fly_run(table, seed, i, controllers))

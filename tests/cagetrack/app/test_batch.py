@@ -54,3 +54,48 @@ def test_batch_refuses_a_key_it_does_not_know() -> None:
     draws = mc.draw_mission(_table(), 1, 0)
     with pytest.raises(BatchRefused, match="cage.wobble"):
         check_draws({**draws, "cage.wobble": 1.0})
+
+
+def _perfect_link_table(tmp_path: Path) -> Path:
+    """The bundled table's text with a perfect setpoint link and 120 s missions, as a file."""
+    text = mc.DEFAULT_TABLE.read_text(encoding="utf-8")
+    text = text.replace("setpoint_latency_s = { uniform = [0.0, 1.0] }", "setpoint_latency_s = 0.0")
+    text = text.replace("setpoint_loss = { uniform = [0.0, 0.3] }", "setpoint_loss = 0.0")
+    text = text.replace("duration_s = 200.0", "duration_s = 120.0")
+    path = tmp_path / "perfect-link.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_montecarlo_batch_gives_the_one_by_one_figures(tmp_path: Path) -> None:
+    """``run_montecarlo(batch=True)`` over two processes scores every run as the one-by-one thesis runs do."""
+    table = mc.load_table(_perfect_link_table(tmp_path))
+    one = mc.run_montecarlo(table, 6, 3, controllers=["thesis"])
+    many = mc.run_montecarlo(table, 6, 3, jobs=2, controllers=["thesis"], batch=True)
+    assert [r.index for r in many] == list(range(6))
+    for a, b in zip(one, many, strict=True):
+        assert a.draws == b.draws
+        fa, fb = a.figures["thesis"], b.figures["thesis"]
+        assert fa is not None and fb is not None
+        assert fb.rms_m == pytest.approx(fa.rms_m, abs=1e-9)
+        assert fb.max_abs_m == pytest.approx(fa.max_abs_m, abs=1e-9)
+        assert (fb.within_10cm, fb.settle_10cm_s, fb.settle_1cm_s) == (fa.within_10cm, fa.settle_10cm_s,
+                                                                        fa.settle_1cm_s)
+
+
+def test_cli_montecarlo_batch_refuses_the_bundled_table_with_latency() -> None:
+    """``cagetrack montecarlo --batch`` on the bundled table (setpoint latency drawn) fails naming the key."""
+    from typer.testing import CliRunner
+
+    from cagetrack.app.cli import app
+
+    res = CliRunner().invoke(app, ["montecarlo", "--batch", "--runs", "2"])
+    assert res.exit_code != 0
+    assert "link.setpoint_latency_s" in res.output
+
+
+def test_batch_refuses_the_product_controller(tmp_path: Path) -> None:
+    """The batch flies the thesis's controller only: asking it for the product's is refused."""
+    table = mc.load_table(_perfect_link_table(tmp_path))
+    with pytest.raises(BatchRefused, match="thesis"):
+        mc.run_montecarlo(table, 2, 0, controllers=["product"], batch=True)
