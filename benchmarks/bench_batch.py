@@ -6,7 +6,7 @@ The batch (cagetrack.app.batch.fly_batch) flies ``--runs`` draws of the bundled 
 setpoint link (latency and loss 0: what the batch flies) and 150 s missions; the loop flies ``--loop`` of the same
 draws one by one through the agent core (cagetrack.app.montecarlo.fly, scenario file written and loaded each, as
 ``cagetrack montecarlo`` does) and its time is scaled to ``--runs`` (said so in the output). Wall times, median of
-``--repeat``; ``--jobs 2`` splits the batch over two processes (spawned), its pool start counted.
+``--repeat``; ``--jobs 2`` splits the batch's chunks over two processes (spawned), the pool's start counted.
 """
 
 from __future__ import annotations
@@ -14,13 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import statistics
-import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
-from pathlib import Path
-
-import numpy as np
 
 from cagetrack.app import montecarlo as mc
 from cagetrack.app.batch import fly_batch
@@ -34,30 +28,30 @@ def table() -> mc.SeaStateTable:
     return dataclasses.replace(t, dists=d)
 
 
-def _chunk(lo: int, hi: int) -> float:
-    t = table()
-    b = fly_batch(t, [mc.draw_mission(t, 1, i) for i in range(lo, hi)])
-    return float(np.sqrt(np.mean(b.error_m[:, -480:] ** 2)))
-
-
 def batched(runs: int, jobs: int) -> float:
+    """``run_montecarlo(batch=True)``: draws, arrays, figures (what ``cagetrack montecarlo --batch`` does)."""
+    t = table()
     t0 = time.perf_counter()
-    if jobs == 1:
-        _chunk(0, runs)
-    else:
-        cuts = np.linspace(0, runs, jobs + 1).astype(int)
-        with ProcessPoolExecutor(jobs, mp_context=get_context("spawn")) as pool:
-            list(pool.map(_chunk, cuts[:-1], cuts[1:]))
+    mc.run_montecarlo(t, runs, 1, jobs, controllers=["thesis"], batch=True)
     return time.perf_counter() - t0
 
 
-def loop(n: int) -> float:
+def arrays_only(runs: int) -> tuple[float, float]:
+    """(drawing ``runs`` missions, flying them with ``fly_batch``) in one process, chunks of 1000."""
     t = table()
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        for i in range(n):
-            _, sc = mc.mission_scenario(t, 1, i, Path(tmp))
-            mc.fly(sc, "thesis")
+    draws = [mc.draw_mission(t, 1, i) for i in range(runs)]
+    t1 = time.perf_counter()
+    for lo in range(0, runs, mc.BATCH_CHUNK):
+        fly_batch(t, draws[lo:lo + mc.BATCH_CHUNK])
+    return t1 - t0, time.perf_counter() - t1
+
+
+def loop(n: int) -> float:
+    """``run_montecarlo`` one by one (draw, scenario file, agent core, figures), thesis's controller."""
+    t = table()
+    t0 = time.perf_counter()
+    mc.run_montecarlo(t, n, 1, 1, controllers=["thesis"])
     return time.perf_counter() - t0
 
 
@@ -69,12 +63,15 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     a = ap.parse_args()
     per = statistics.median(loop(a.loop) for _ in range(a.repeat)) / a.loop
-    print(f"loop: {1e3 * per:.1f} ms a mission (median of {a.repeat} loops of {a.loop}); "
+    print(f"loop (run_montecarlo one by one): {1e3 * per:.1f} ms a mission (median of {a.repeat} loops of {a.loop}); "
           f"scaled to {a.runs}: {per * a.runs:.1f} s")
+    draw, fly = (statistics.median(v) for v in zip(*(arrays_only(a.runs) for _ in range(a.repeat)), strict=True))
+    print(f"of which: drawing {a.runs} missions {draw:.2f} s, flying them as arrays (fly_batch) {fly:.2f} s "
+          f"(median of {a.repeat}, one process)")
     for jobs in sorted({1, a.jobs}):
         wall = statistics.median(batched(a.runs, jobs) for _ in range(a.repeat))
-        print(f"batch, {jobs} process(es): {a.runs} missions of 150 s in {wall:.2f} s (median of {a.repeat}); "
-              f"{per * a.runs / wall:.0f}x the loop")
+        print(f"montecarlo --batch, {jobs} process(es): {a.runs} missions of 150 s in {wall:.2f} s (median of "
+              f"{a.repeat}; draws, arrays, figures); {per * a.runs / wall:.0f}x the loop")
 
 
 if __name__ == "__main__":
