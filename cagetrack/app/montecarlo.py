@@ -458,16 +458,21 @@ class Figures:
 
 def settle_after_s(t_s: np.ndarray, error_m: np.ndarray, start_s: float, band_m: float) -> float | None:
     """Time after ``start_s`` from which ``|error_m| < band_m`` to the end (0: always; None: never)."""
+    return settle_after_rows(t_s, np.asarray(error_m, dtype=float).reshape(1, -1), start_s, band_m)[0]
+
+
+def settle_after_rows(t_s: np.ndarray, error_m: np.ndarray, start_s: float, band_m: float) -> list[float | None]:
+    """:func:`settle_after_s` of each row of ``error_m``, shape (m, n) (``t_s`` shape (n,))."""
     after = t_s >= start_s - 1e-9
-    t, err = t_s[after], np.abs(error_m[after])
+    t, err = t_s[after], np.abs(error_m[:, after])
     if t.size == 0:
-        return None
-    outside = np.nonzero(err >= band_m)[0]
-    if outside.size == 0:
-        return float(t[0] - start_s) if t[0] > start_s else 0.0
-    if outside[-1] == t.size - 1:
-        return None
-    return float(t[outside[-1] + 1] - start_s)
+        return [None] * error_m.shape[0]
+    outside = err >= band_m
+    ever = outside.any(axis=1)
+    last = t.size - 1 - np.argmax(outside[:, ::-1], axis=1)  # the last step outside (where ``ever``)
+    always = float(t[0] - start_s) if t[0] > start_s else 0.0
+    return [always if not e else None if k == t.size - 1 else float(t[k + 1] - start_s)
+            for e, k in zip(ever.tolist(), last.tolist(), strict=True)]
 
 
 def mission_figures(t_s: np.ndarray, error_m: np.ndarray, cage_m: np.ndarray, handoff_s: float,
@@ -487,19 +492,27 @@ def mission_figures(t_s: np.ndarray, error_m: np.ndarray, cage_m: np.ndarray, ha
     if t.size == 0 or not t.shape == e.shape == c.shape:
         raise OutOfRangeError(f"t_s, error_m, cage_m must be non-empty and of one shape, got {t.shape}, "
                               f"{e.shape}, {c.shape}")
+    return mission_figures_rows(t, e.reshape(1, -1), c.reshape(1, -1), handoff_s, window_s)[0]
+
+
+def mission_figures_rows(t_s: np.ndarray, error_m: np.ndarray, cage_m: np.ndarray, handoff_s: float,
+                         window_s: float) -> list[Figures]:
+    """:func:`mission_figures` of m runs at once: ``t_s`` shape (n,), ``error_m`` and ``cage_m`` shape (m, n)."""
+    t, e, c = (np.asarray(a, dtype=float) for a in (t_s, error_m, cage_m))
+    if t.size == 0 or e.ndim != 2 or not e.shape == c.shape or e.shape[1] != t.size:
+        raise OutOfRangeError(f"t_s (n,), error_m and cage_m (m, n) of one n, got {t.shape}, {e.shape}, {c.shape}")
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(e)) and np.all(np.isfinite(c))):
         raise NonFiniteInputError("a trace with non-finite time, error or cage depth")
     last = t >= t[-1] - window_s + 1e-9
-    rms = float(np.sqrt(np.mean(e[last] ** 2)))
-    std = float(np.std(c[last]))
-    return Figures(
-        rms_m=rms,
-        rms_pct_heave_std=100.0 * rms / std if std > 0 else math.nan,
-        max_abs_m=float(np.max(np.abs(e[last]))),
-        within_10cm=bool(np.all(np.abs(e[last]) < WITHIN_M)),
-        settle_10cm_s=settle_after_s(t, e, handoff_s, WITHIN_M),
-        settle_1cm_s=settle_after_s(t, e, handoff_s, SETTLE_BAND_M),
-    )
+    rms = np.sqrt(np.mean(e[:, last] ** 2, axis=1))
+    std = np.std(c[:, last], axis=1)
+    big = np.max(np.abs(e[:, last]), axis=1)
+    within = np.all(np.abs(e[:, last]) < WITHIN_M, axis=1)
+    s10 = settle_after_rows(t, e, handoff_s, WITHIN_M)
+    s1 = settle_after_rows(t, e, handoff_s, SETTLE_BAND_M)
+    return [Figures(rms_m=float(rms[i]), rms_pct_heave_std=100.0 * float(rms[i]) / float(std[i]) if std[i] > 0
+                    else math.nan, max_abs_m=float(big[i]), within_10cm=bool(within[i]), settle_10cm_s=s10[i],
+                    settle_1cm_s=s1[i]) for i in range(e.shape[0])]
 
 
 # --- flying -----------------------------------------------------------------------------------------------------
@@ -576,9 +589,8 @@ def fly_batch_runs(table: SeaStateTable, seed: int, first: int, end: int) -> lis
 
     draws = [draw_mission(table, seed, i) for i in range(first, end)]
     f = fly_batch(table, draws)
-    return [RunResult(first + j, d, {"thesis": mission_figures(f.t_s, f.error_m[j], f.cage_m[j], table.handoff_s,
-                                                               table.window_s)})
-            for j, d in enumerate(draws)]
+    figures = mission_figures_rows(f.t_s, f.error_m, f.cage_m, table.handoff_s, table.window_s)
+    return [RunResult(first + j, d, {"thesis": fig}) for j, (d, fig) in enumerate(zip(draws, figures, strict=True))]
 
 
 def check_controllers(controllers: Sequence[str]) -> None:
