@@ -1,0 +1,78 @@
+"""Issue 14 item 4: 10,000 Monte Carlo missions of 150 s with the thesis's controller, batched vs one by one.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_batch.py [--runs 10000] [--loop 100] [--jobs 2] [--repeat 3]
+
+The batch (cagetrack.app.batch.fly_batch) flies ``--runs`` draws of the bundled sea-state table with a perfect
+setpoint link (latency and loss 0: what the batch flies) and 150 s missions; the loop flies ``--loop`` of the same
+draws one by one through the agent core (cagetrack.app.montecarlo.fly, scenario file written and loaded each, as
+``cagetrack montecarlo`` does) and its time is scaled to ``--runs`` (said so in the output). Wall times, median of
+``--repeat``; ``--jobs 2`` splits the batch's chunks over two processes (spawned), the pool's start counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import statistics
+import time
+
+from cagetrack.app import montecarlo as mc
+from cagetrack.app.batch import fly_batch
+
+
+def table() -> mc.SeaStateTable:
+    t = mc.load_table()
+    d = dict(t.dists)
+    d["link"] = {k: mc.Dist("constant", (0.0,)) for k in ("setpoint_latency_s", "setpoint_loss")}
+    d["mission"] = {**d["mission"], "duration_s": mc.Dist("constant", (150.0,))}
+    return dataclasses.replace(t, dists=d)
+
+
+def batched(runs: int, jobs: int) -> float:
+    """``run_montecarlo(batch=True)``: draws, arrays, figures (what ``cagetrack montecarlo --batch`` does)."""
+    t = table()
+    t0 = time.perf_counter()
+    mc.run_montecarlo(t, runs, 1, jobs, controllers=["thesis"], batch=True)
+    return time.perf_counter() - t0
+
+
+def arrays_only(runs: int) -> tuple[float, float]:
+    """(drawing ``runs`` missions, flying them with ``fly_batch``) in one process, chunks of 1000."""
+    t = table()
+    t0 = time.perf_counter()
+    draws = [mc.draw_mission(t, 1, i) for i in range(runs)]
+    t1 = time.perf_counter()
+    for lo in range(0, runs, mc.BATCH_CHUNK):
+        fly_batch(t, draws[lo:lo + mc.BATCH_CHUNK])
+    return t1 - t0, time.perf_counter() - t1
+
+
+def loop(n: int) -> float:
+    """``run_montecarlo`` one by one (draw, scenario file, agent core, figures), thesis's controller."""
+    t = table()
+    t0 = time.perf_counter()
+    mc.run_montecarlo(t, n, 1, 1, controllers=["thesis"])
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=10_000)
+    ap.add_argument("--loop", type=int, default=100)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3)
+    a = ap.parse_args()
+    per = statistics.median(loop(a.loop) for _ in range(a.repeat)) / a.loop
+    print(f"loop (run_montecarlo one by one): {1e3 * per:.1f} ms a mission (median of {a.repeat} loops of {a.loop}); "
+          f"scaled to {a.runs}: {per * a.runs:.1f} s")
+    draw, fly = (statistics.median(v) for v in zip(*(arrays_only(a.runs) for _ in range(a.repeat)), strict=True))
+    print(f"of which: drawing {a.runs} missions {draw:.2f} s, flying them as arrays (fly_batch) {fly:.2f} s "
+          f"(median of {a.repeat}, one process)")
+    for jobs in sorted({1, a.jobs}):
+        wall = statistics.median(batched(a.runs, jobs) for _ in range(a.repeat))
+        print(f"montecarlo --batch, {jobs} process(es): {a.runs} missions of 150 s in {wall:.2f} s (median of "
+              f"{a.repeat}; draws, arrays, figures); {per * a.runs / wall:.0f}x the loop")
+
+
+if __name__ == "__main__":
+    main()
