@@ -389,14 +389,19 @@ class Link:
         else:
             self._transmit(bytes(buf))
 
+    def _encode(self, msg: Any) -> bool:
+        """Encode ``msg`` into ``tx.file`` (under ``_lock``), count and record it; whether it is SETUP_SIGNING."""
+        self.tx.send(msg)
+        self.tx_frames += 1
+        secret = is_setup_signing(msg)  # its bytes carry the key: never recorded
+        if self.tlog is not None and not secret:
+            self.tlog.write_frame(msg.get_msgbuf())
+        return secret
+
     def send(self, msg: Any) -> None:
         """Encode ``msg`` with this node's identity and send it."""
         with self._lock:
-            self.tx.send(msg)
-            self.tx_frames += 1
-            secret = is_setup_signing(msg)  # its bytes carry the key: never recorded
-            if self.tlog is not None and not secret:
-                self.tlog.write_frame(msg.get_msgbuf())
+            secret = self._encode(msg)
         if self.on_send is not None and not secret:
             self.on_send(msg)
 
@@ -411,22 +416,18 @@ class Link:
                 self.send(m)
             return
         bufs: list[bytes] = []
+        secrets: list[bool] = []
         with self._lock:
-            tx = self.tx
-            tx.file = _COLLECT
+            self.tx.file = _COLLECT
             try:
                 for m in msgs:
-                    tx.send(m)
-                    self.tx_frames += 1
-                    secret = is_setup_signing(m)
-                    if self.tlog is not None and not secret:
-                        self.tlog.write_frame(m.get_msgbuf())
+                    secrets.append(self._encode(m))
                     bufs.append(bytes(m.get_msgbuf()))
             finally:
-                tx.file = self
+                self.tx.file = self
         if self.on_send is not None:
-            for m in msgs:
-                if not is_setup_signing(m):
+            for m, secret in zip(msgs, secrets, strict=True):
+                if not secret:
                     self.on_send(m)
         out: list[bytes] = []
         size = 0

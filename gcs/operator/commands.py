@@ -27,6 +27,7 @@ import typer
 from rich.table import Table
 
 from cagetrack.errors import CagetrackError
+from cagetrack.messages import CAGE_SYSID
 from gcs.console import console, err_console, fail
 
 operator_app = typer.Typer()
@@ -93,7 +94,7 @@ def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port
         return
     def on_frame(msg: Any, outgoing: bool) -> None:
         # over UDP every sender reaches the socket: keep this station's share (and the cage sensors)
-        if share is None or outgoing or msg.get_srcSystem() in share or msg.get_srcSystem() == 100:
+        if share is None or outgoing or msg.get_srcSystem() in share or msg.get_srcSystem() == CAGE_SYSID:
             rec.frame(msg)
 
     def on_cage(msg: Any, vehicle: int) -> None:

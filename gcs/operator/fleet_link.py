@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from cagetrack import signing as sg
 from cagetrack.errors import CagetrackError
-from cagetrack.messages import GCS_COMPID, GCS_SYSID
+from cagetrack.messages import CAGE_SYSID, GCS_COMPID, GCS_SYSID
 
 #: The environment variable naming the key file every operator command signs with.
 KEY_ENV = "CAGETRACK_SIGNING_KEY"
@@ -150,11 +150,14 @@ class FleetLink:
             # one whole frame: pymavlink's decode (CRC, unpack) without its byte-wise parser state
             return [self.parser.decode(bytearray(data))]
         msgs = self.parser.parse_buffer(data) or []
-        # a frame never spans datagrams: reset so garbage cannot poison the next one
+        self._reset_parser()
+        return msgs
+
+    def _reset_parser(self) -> None:
+        """A frame never spans datagrams: the parser starts afresh, so garbage cannot poison the next one."""
         self.parser.buf = bytearray()
         self.parser.buf_index = 0
         self.parser.expected_length = mavlink.HEADER_LEN_V1 + 2
-        return msgs
 
     def _take(self, data: bytes, addr: Any, keep: bool) -> None:
         """Decode one datagram: count it, learn the sender's address, hand each frame on (and queue it if ``keep``)."""
@@ -235,8 +238,6 @@ def parse_vehicles(spec: str) -> frozenset[int]:
 
 def _holds_cage(a: int, b: int) -> bool:
     """Whether ``a..b`` holds the cage sensor's system id (never a vehicle)."""
-    from cagetrack.messages import CAGE_SYSID
-
     return a <= CAGE_SYSID <= b
 
 

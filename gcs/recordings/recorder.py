@@ -107,9 +107,16 @@ def relay_cage(link: Any) -> Any:
 
     from cagetrack import messages as mm
     from cagetrack.node import Every
+    from cagetrack.ratelimit import KindLimiter, more_since
     from gcs.station.relay import CageRelay
 
     log = logging.getLogger("gcs")
+    limiter = KindLimiter(1.0, burst=5)  # a stranger's flood on the cage keys: a line a second, not one a frame
+
+    def warn(why: str) -> None:
+        if (before := limiter.allow("cage", time.monotonic())) is not None:
+            log.warning("%s%s", why, more_since(before))
+
     relays: dict[int, CageRelay] = {}
     beat = Every(1.0)
 
@@ -126,7 +133,7 @@ def relay_cage(link: Any) -> Any:
             def send(m: Any, sysid: int = vehicle) -> None:
                 link.send(m, sysid, heard_only=False)  # over Zenoh a vehicle's key is known before it speaks
 
-            r = relays[vehicle] = CageRelay(vehicle, send, lambda why: log.warning("%s", why))
+            r = relays[vehicle] = CageRelay(vehicle, send, warn)
         r.feed(msg)
 
     return relay

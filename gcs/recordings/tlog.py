@@ -74,6 +74,8 @@ class TlogWriter:
 
     def __init__(self, path: Path | None = None, directory: Path = Path("runs"), prefix: str = "gcs",
                  flush_s: float = FLUSH_S, if_exists: str = "refuse") -> None:
+        if not (0.0 < flush_s <= 60.0):
+            raise CagetrackError(f"tlog flush interval {flush_s!r} s is outside (0, 60] s")
         if path is not None and if_exists == "number":
             path = numbered(Path(path))  # a restarted ground station: the next free name, never overwrite
         explicit = path is not None
@@ -91,8 +93,6 @@ class TlogWriter:
                     raise CagetrackError(f"{self.path} exists; telemetry logs are never overwritten: "
                                          "choose another name, or give a directory (--out-dir)") from None
                 self.path = new_tlog_path(self.path.parent, prefix)  # lost a race: take the next name
-        if not (0.0 < flush_s <= 60.0):
-            raise CagetrackError(f"tlog flush interval {flush_s!r} s is outside (0, 60] s")
         self.flush_s = flush_s
         self.records = 0
         self._block = bytearray()
@@ -106,27 +106,23 @@ class TlogWriter:
     # one whole record per write(); cagetrack.link.Link.tlog calls write_frame
     def write(self, record: bytes) -> None:
         """Append one whole record (timestamp + frame); the background thread flushes it."""
-        with self._lock:
-            if self._closed:
-                return
-            self._block += record
-            self.records += 1
-            self._dirty = True
-            if len(self._block) >= BLOCK_BYTES:
-                self._write_block()
+        self._append(record)
 
     def write_frame(self, frame: bytes | bytearray, t_us: int | None = None) -> None:
         """Append a raw MAVLink frame stamped ``t_us`` (now if omitted)."""
         t = int(time.time() * 1e6) if t_us is None else int(t_us)
+        self._append(_STAMP.pack(t), frame)
+
+    def _append(self, *parts: bytes | bytearray) -> None:
+        """One record (its parts joined) to the block; the block to the file when it is full."""
         with self._lock:
             if self._closed:
                 return
-            block = self._block
-            block += _STAMP.pack(t)
-            block += frame
+            for part in parts:
+                self._block += part
             self.records += 1
             self._dirty = True
-            if len(block) >= BLOCK_BYTES:
+            if len(self._block) >= BLOCK_BYTES:
                 self._write_block()
 
     def _write_block(self) -> None:

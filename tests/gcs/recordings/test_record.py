@@ -171,3 +171,38 @@ def test_sigkill_loses_at_most_the_last_half_second(tmp_path, frames):
     old = [raw for raw, t in zip(stream, sent_at, strict=True) if t < t_kill - FLUSH_S]
     assert len(old) > 300
     assert back[:len(old)] == old, f"{len(back)} frames on disk; {len(old)} were sent over {FLUSH_S} s before the kill"
+
+
+def test_fleet_relay_refuses_a_strangers_cage_flood_with_a_few_log_lines(caplog):
+    """A flood of 1,000 cage readings from a stranger on a vehicle's cage key relays no setpoint and logs at most
+    the limiter's burst of lines, while the real cage sensor's next reading is relayed."""
+    import logging
+
+    from pymavlink.dialects.v20 import common as mavlink_dialect
+
+    from cagetrack import messages as mm
+    from gcs.recordings.recorder import relay_cage
+
+    class Sent:
+        addr: dict = {}
+
+        def __init__(self) -> None:
+            self.frames: list = []
+
+        def send(self, msg, sysid, heard_only=True) -> None:
+            self.frames.append((msg.get_type(), sysid))
+
+    def reading(sysid: int, compid: int):
+        mav = mavlink_dialect.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        msg = mavlink_dialect.MAVLink_local_position_ned_message(1000, 0.0, 0.0, 3.0, 0.0, 0.0, 0.1)
+        return mav.decode(bytearray(msg.pack(mav)))
+
+    link = Sent()
+    relay = relay_cage(link)
+    with caplog.at_level(logging.WARNING, logger="gcs"):
+        for _ in range(1000):
+            relay(reading(7, 1), 1)
+    assert link.frames == []
+    assert 1 <= len([r for r in caplog.records if "refused" in r.getMessage()]) <= 5
+    relay(reading(mm.CAGE_SYSID, mm.CAGE_COMPID), 1)
+    assert link.frames == [("SET_POSITION_TARGET_LOCAL_NED", 1)]
