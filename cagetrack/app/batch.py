@@ -22,10 +22,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.linalg
 
 from cagetrack.cage import JonswapCage
 from cagetrack.errors import CagetrackError
+from cagetrack.ident.output_error import zoh
 from cagetrack.mission import thesis_mission
 from cagetrack.vehicle import bias_input_matrix, full_model, load_coefficients
 from vehicle_agent.controllers.error_space import error_space_law
@@ -104,22 +104,22 @@ def _plants(table: Any, draws: Sequence[Mapping[str, Any]], dt_s: float) -> tupl
     from cagetrack.app.montecarlo import truth_coefficients
 
     m = len(draws)
-    aug = np.zeros((m, 7, 7))
+    As = np.zeros((m, 4, 4))
+    Bs = np.zeros((m, 4, 3))  # the planes, then the heave-force and pitch-moment biases
     U = np.empty(m)
     forcing = np.zeros((m, 2))
     base = load_coefficients(table.truth)  # read once, not per mission
     for i, d in enumerate(draws):
         c = truth_coefficients(table, d, base)
         full = full_model(c)
-        aug[i, :4, :4] = full.A
-        aug[i, :4, 4] = full.B.ravel()
-        aug[i, :4, 5:] = bias_input_matrix(c)
+        As[i] = full.A
+        Bs[i, :, 0] = full.B.ravel()
+        Bs[i, :, 1:] = bias_input_matrix(c)
         U[i] = c.U
         forcing[i] = (float(d["vehicle.heave_force_bias_N"]), float(d["vehicle.pitch_moment_bias_Nm"]))
-    # ZOH, as python-control's c2d does it: the exponential of the augmented matrix (stacked: one call)
-    phi = scipy.linalg.expm(aug * dt_s)
-    Ad, Bd = phi[:, :4, :4], phi[:, :4, 4]
-    bias = np.einsum("mij,mj->mi", phi[:, :4, 5:], forcing)
+    Ad, Bd_all = zoh(As, Bs, dt_s)  # the stack in one expm, as python-control's c2d does each
+    Bd = Bd_all[:, :, 0]
+    bias = np.einsum("mij,mj->mi", Bd_all[:, :, 1:], forcing)
     return np.ascontiguousarray(Ad), np.ascontiguousarray(Bd), bias, U
 
 

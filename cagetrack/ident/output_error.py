@@ -36,13 +36,16 @@ def continuous_model(base: VehicleCoefficients, p: np.ndarray, U: float) -> tupl
 
 
 def zoh(As: np.ndarray, Bs: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretisation: ``(Ad, Bd)``, shapes (n, n) and (n, m), from ``expm``."""
-    n, m = Bs.shape
-    big = np.zeros((n + m, n + m))
-    big[:n, :n] = As * dt
-    big[:n, n:] = Bs * dt
+    """Exact zero-order-hold discretisation: ``(Ad, Bd)``, shapes (..., n, n) and (..., n, m), from ``expm``.
+
+    ``As`` (..., n, n) and ``Bs`` (..., n, m): leading axes are a stack of models, discretised in one call.
+    """
+    n, m = Bs.shape[-2:]
+    big = np.zeros(Bs.shape[:-2] + (n + m, n + m))
+    big[..., :n, :n] = As * dt
+    big[..., :n, n:] = Bs * dt
     e = scipy.linalg.expm(big)
-    return e[:n, :n], e[:n, n:]
+    return e[..., :n, :n], e[..., :n, n:]
 
 
 def simulate_states(Ad: np.ndarray, Bd: np.ndarray, x0: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -294,7 +294,7 @@ class FleetSystem:
 
 def _wait_heard(fleet: FleetSystem, timeout_s: float) -> None:
     """Return once the ground station's ``.tlog`` holds a heartbeat of every vehicle of ``fleet``."""
-    from cagetrack.recording import read_frames
+    from cagetrack.recording import heartbeat_vehicles, read_frames
 
     end = time.monotonic() + timeout_s
     heard: set[int] = set()
@@ -305,7 +305,7 @@ def _wait_heard(fleet: FleetSystem, timeout_s: float) -> None:
                                      f"{fleet.log_path(name)}")
         found = sorted(fleet.out_dir.glob("flight-*.tlog"))
         if found:
-            heard = {m.get_srcSystem() for _t, m in read_frames(found[0]) if m.get_type() == "HEARTBEAT"}
+            heard = set(heartbeat_vehicles(read_frames(found[0])))
             if heard >= set(fleet.sysids):
                 return
         time.sleep(0.25)
