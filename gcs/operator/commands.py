@@ -78,6 +78,10 @@ def _record(listen: str, out_dir: Path, prefix: str, view: str | None, grpc_port
              "cage sensors of a fleet share one port and cannot be told apart")
     try:
         share = parse_vehicles(vehicles) if vehicles else None
+    except CagetrackError as exc:
+        fail(str(exc))  # the message gives the form (1-126 or 1,3,5)
+        return
+    try:
         link = open_fleet_link(listen, vehicles=share, cage=True)
     except CagetrackError as exc:
         fail(str(exc), "is another ground station already bound to that port? stop it or choose another port")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import os
 import tempfile
 import time
 from collections.abc import Iterator
@@ -78,7 +79,13 @@ def claim_port(port: int, span: int) -> Iterator[bool]:
     lets only one demo take it; the others fall back to free ports.
     """
     lock_path = Path(tempfile.gettempdir()) / f"cagetrack-demo-port-{port}.lock"
-    with open(lock_path, "a") as lock:
+    # O_NOFOLLOW: a link planted in the shared temp folder cannot make the demo create a file elsewhere
+    try:
+        fd = os.open(lock_path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o600)
+    except OSError:  # a link there, or another user's lock: not ours to take
+        yield False
+        return
+    with os.fdopen(fd, "r+b") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:

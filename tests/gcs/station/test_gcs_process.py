@@ -118,3 +118,33 @@ def test_two_demos_started_together_both_fly(tmp_path):
         assert p.returncode == 0, stdout + stderr
         assert "120 of 120" in stdout
     assert len(list((tmp_path / "runs").glob("demo-*/flight.tlog"))) == 2
+
+
+def test_demo_port_lock_planted_as_a_link_is_not_followed(tmp_path, monkeypatch):
+    """A symlink planted at the demo's lock path makes the demo give up the default port, and the file it points at
+    is never created."""
+    import tempfile
+
+    from gcs.station import demo
+
+    monkeypatch.setattr(tempfile, "gettempdir", lambda: str(tmp_path))
+    target = tmp_path / "elsewhere"
+    (tmp_path / "cagetrack-demo-port-14550.lock").symlink_to(target)
+    with demo.claim_port(14550, 13) as ours:
+        assert ours is False
+    assert not target.exists()
+
+
+@pytest.mark.parametrize("args, says", [(["gcs", "record", "--vehicles", "1-300", "--listen", "udpin:127.0.0.1:0"],
+                                         "vehicle ids are 1..254"),
+                                        (["gcs", "record", "--vehicles", "a,b", "--listen", "udpin:127.0.0.1:0"],
+                                         "bad vehicle list"),
+                                        (["demo", "--vehicles", "300"], "253")])
+def test_bad_fleet_sizes_and_vehicle_lists_are_refused_plainly(tmp_path, args, says):
+    """A vehicle list out of MAVLink's ids, not ids at all, or a fleet too big is refused with exit 2 and a message
+    naming the limit, before anything is listened on or started."""
+    out = subprocess.run([sys.executable, "-m", "cagetrack.app", *args, "--out-dir" if args[0] == "gcs" else "--runs",
+                          str(tmp_path)], capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert says in out.stderr
+    assert not list(tmp_path.iterdir())
