@@ -13,12 +13,15 @@ from hypothesis.stateful import RuleBasedStateMachine, initialize, invariant, ru
 from cagetrack.errors import CagetrackError, ModeChangeRefused, NonFiniteInputError, OutOfRangeError
 from cagetrack.mission import KINDS, MissionItem
 from cagetrack.modes import Mode
+from cagetrack.vehicle import load_coefficients
+from sim_bridge.plant import LinearPlant
 from vehicle_agent.cage_target import CageSetpoint
 from vehicle_agent.context import SensorSample
 from vehicle_agent.core import VehicleCore
 from vehicle_agent.params import SPECS, default_params
 
 SPEC = {s.name: s for s in SPECS}
+DT_S = 0.125
 
 
 def physical(lo: float, hi: float) -> st.SearchStrategy[float]:
@@ -156,23 +159,37 @@ class CoreMachine(RuleBasedStateMachine):
                         st.one_of(st.floats(-1e308, 1e308), st.floats(-12.0, 12.0))))
 @example(absurd=(1e308, -1e308))
 @example(absurd=(3.14159, 10.0))  # the edge of PHYSICAL_RANGE: taken, and the loop recovers
+@example(absurd=(0.25, 0.0))  # a plausible pitch the vehicle does not have: taken by the estimator, and outlived
 def test_one_absurd_sample_does_not_pin_the_planes(absurd: tuple[float, float]):
-    """After any one finite sample, however absurd, ordinary samples give a command that follows them again: the
-    controller state is finite and the planes respond to the depth error (not stuck at a limit)."""
+    """After any one finite pitch and pitch-rate reading, however absurd, the true vehicle flying on its true readings
+    again holds the cage's depth: the controller state is finite and the planes are not stuck at a limit.
+
+    Judged on the plant's truth, closed loop: open-loop "ordinary" samples (a depth that jumps with no pitch to move
+    it) are not what a vehicle reads, and the product's estimator rightly distrusts them.
+    """
+    plant = LinearPlant(load_coefficients("aries"), DT_S, 3.0)
     core = VehicleCore()
-    core.step(SensorSample(0.125, 3.0, 0.0, 0.0))
-    core.push_setpoint(CageSetpoint(3.0, 0.0, 0.125))
+    core.step(SensorSample(DT_S, 3.0, 0.0, 0.0))
+    core.push_setpoint(CageSetpoint(3.0, 0.0, DT_S))
     core.set_mode(Mode.CAGE_TRACKING, "property test")
+    planes_rad = 0.0
     try:  # refused as no vehicle's reading (vehicle_agent.context.PHYSICAL_RANGE), or taken: either way ...
-        core.step(SensorSample(0.25, 3.0, absurd[0], absurd[1]))
+        planes_rad = core.step(SensorSample(2 * DT_S, plant.depth_m, absurd[0], absurd[1])).planes_rad
     except ValueError:
         pass
-    planes = set()
-    for i in range(3, 40):  # ~5 s of ordinary samples, alternately 1 m above and below the cage
-        core.push_setpoint(CageSetpoint(3.0, 0.0, i * 0.125))
-        planes.add(core.step(SensorSample(i * 0.125, 3.0 + (-1) ** i, 0.0, 0.0)).planes_rad)
+    planes, error_m = [], []
+    for k in range(3, 3 + int(40.0 / DT_S)):  # 40 s on the truth's own readings
+        plant.step(planes_rad)
+        t_s = k * DT_S
+        core.push_setpoint(CageSetpoint(3.0, 0.0, t_s))
+        x = plant.x
+        planes_rad = core.step(SensorSample(t_s, plant.depth_m, float(x[2]), float(x[1]))).planes_rad
+        planes.append(planes_rad)
+        error_m.append(plant.depth_m - 3.0)
+    last = int(10.0 / DT_S)
     assert np.all(np.isfinite(core.ctx.es.xcom)), f"compensator state {core.ctx.es.xcom}"
-    assert len(planes) > 1, f"planes stuck at {planes}"
+    assert max(abs(e) for e in error_m[-last:]) < 0.05, f"true depth error {error_m[-last:]}"
+    assert not all(abs(p) >= core.ctx.params["PLANES_LIM_RAD"] for p in planes[-last:]), "planes stuck at a limit"
 
 
 CoreMachine.TestCase.settings = settings(max_examples=30, stateful_step_count=40, deadline=None,
