@@ -49,7 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.signal import find_peaks, lombscargle
+from scipy.signal import find_peaks
 
 from cagetrack.errors import OutOfRangeError, require_finite, require_finite_array
 
@@ -531,24 +531,106 @@ class SpectrumEstimate:
     points: int
 
 
-def _model(p: np.ndarray, t: np.ndarray, k: int) -> np.ndarray:
-    y = np.full(t.shape, p[0])
-    for i in range(k):
-        a, b, w = p[1 + 3 * i: 4 + 3 * i]
-        y += a * np.cos(w * t) + b * np.sin(w * t)
-    return y
+#: Columns of the periodogram's trigonometric block (see :func:`_periodogram`).
+_PERIODOGRAM_BLOCK = 16
 
 
-def _jacobian(p: np.ndarray, t: np.ndarray, k: int) -> np.ndarray:
-    jac = np.empty((t.size, 1 + 3 * k))
-    jac[:, 0] = 1.0
-    for i in range(k):
-        a, b, w = p[1 + 3 * i: 4 + 3 * i]
-        c, s = np.cos(w * t), np.sin(w * t)
-        jac[:, 1 + 3 * i] = c
-        jac[:, 2 + 3 * i] = s
-        jac[:, 3 + 3 * i] = t * (b * c - a * s)
-    return jac
+def _periodogram(t: np.ndarray, y: np.ndarray, start: float, step: float, n_freq: int) -> np.ndarray:
+    """Lomb-Scargle power (floating mean; scipy's ``lombscargle(..., floating_mean=True)``, 'power'
+    normalisation, equal weights) of ``y`` at the ``n_freq`` frequencies ``start + j step``.
+
+    The same formulas as scipy's, computed from sums instead of (N, F) arrays: the trigonometric
+    functions of ``(start + (B q + m) step) t`` by the angle-addition identities from those of the
+    B = :data:`_PERIODOGRAM_BLOCK` offsets ``m`` and of the block starts ``q``, so each sum over the
+    readings is a small matrix product ((Q, N) @ (N, B)); the sums of squares by the double angle;
+    the tau-shifted sums by the angle-addition identities again. Four times quicker; the power equals
+    scipy's to a few 1e-15 of its peak (it only picks the fit's start: its peaks' ranks are the same).
+
+    Parameters
+    ----------
+    t, y : ndarray, shape (N,)
+        Centred stamps (s) and de-meaned readings.
+    start, step : float
+        The grid (rad/s).
+    n_freq : int
+
+    Returns
+    -------
+    ndarray, shape (n_freq,)
+    """
+    n, b = t.size, _PERIODOGRAM_BLOCK
+    q = -(-n_freq // b)
+    pa = np.multiply.outer(t, start + step * np.arange(b))          # (N, B)
+    pb = np.multiply.outer(t, (step * b) * np.arange(q))            # (N, Q)
+    ca, sa, cb, sb = np.cos(pa), np.sin(pa), np.cos(pb), np.sin(pb)
+
+    def sums(ca: np.ndarray, sa: np.ndarray, cb: np.ndarray, sb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """sum_t cos(a + b), sum_t sin(a + b) for every (q, m), flattened to j = B q + m."""
+        cbt, sbt = cb.T, sb.T
+        return (cbt @ ca - sbt @ sa).ravel()[:n_freq], (cbt @ sa + sbt @ ca).ravel()[:n_freq]
+
+    inv = 1.0 / n
+    c, s = sums(ca, sa, cb, sb)
+    yc, ys = sums(ca, sa, cb * y[:, None], sb * y[:, None])
+    c2, s2 = sums(ca * ca - sa * sa, 2.0 * sa * ca, cb * cb - sb * sb, 2.0 * sb * cb)
+    c *= inv
+    s *= inv
+    yc *= inv
+    ys *= inv
+    mean_y = inv * float(y.sum())
+    cc_raw = 0.5 + (0.5 * inv) * c2  # mean cos^2 = (1 + mean cos 2x) / 2
+    cs_raw = (0.5 * inv) * s2
+    ss_raw = 1.0 - cc_raw
+    cc, ss, cs = cc_raw - c * c, ss_raw - s * s, cs_raw - c * s
+    tau = 0.5 * np.arctan2(2.0 * cs, cc - ss)
+    ct, st = np.cos(tau), np.sin(tau)
+    c_tau, s_tau = ct * c + st * s, ct * s - st * c
+    yc_tau = ct * yc + st * ys - mean_y * c_tau
+    ys_tau = ct * ys - st * yc - mean_y * s_tau
+    cc_tau = ct * ct * cc_raw + 2.0 * ct * st * cs_raw + st * st * ss_raw
+    ss_tau = 1.0 - cc_tau - s_tau * s_tau
+    cc_tau = cc_tau - c_tau * c_tau
+    eps = np.finfo(float).epsneg
+    cc_tau[cc_tau < eps] = eps
+    ss_tau[ss_tau < eps] = eps
+    return np.asarray((yc_tau * yc_tau / cc_tau + ys_tau * ys_tau / ss_tau) * (0.5 * n))
+
+
+class _SineModel:
+    """Mean + k sinusoids at times ``t`` (shape (N,)) and its Jacobian, for the fit.
+
+    The fit calls the residual and then the Jacobian at the same parameters: the cosines and sines
+    of the last frequencies are kept for the second call (the same values, computed once).
+    """
+
+    def __init__(self, t: np.ndarray, k: int) -> None:
+        self.t, self.k = t, k
+        self._w: np.ndarray | None = None
+        self._cs: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def _trig(self, p: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        w = p[3::3]
+        if self._w is None or not np.array_equal(w, self._w):
+            self._w = w.copy()
+            self._cs = [(np.cos(wi * self.t), np.sin(wi * self.t)) for wi in w]
+        return self._cs
+
+    def model(self, p: np.ndarray) -> np.ndarray:
+        y = np.full(self.t.shape, p[0])
+        for i, (c, s) in enumerate(self._trig(p)):
+            y += p[1 + 3 * i] * c + p[2 + 3 * i] * s
+        return y
+
+    def jacobian(self, p: np.ndarray) -> np.ndarray:
+        t = self.t
+        jac = np.empty((t.size, 1 + 3 * self.k))
+        jac[:, 0] = 1.0
+        for i, (c, s) in enumerate(self._trig(p)):
+            a, b = p[1 + 3 * i], p[2 + 3 * i]
+            jac[:, 1 + 3 * i] = c
+            jac[:, 2 + 3 * i] = s
+            jac[:, 3 + 3 * i] = t * (b * c - a * s)
+        return jac
 
 
 def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min_period_s: float = 8.0,
@@ -615,13 +697,14 @@ def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min
     step = resolution / OVERSAMPLING
     # The grid reaches one resolution beyond the band, so a peak at the band's edge is a
     # local maximum too (it is then started at the edge).
-    grid = np.arange(max(w_lo - resolution, 0.5 * w_lo), w_hi + resolution + step, step)
+    grid_start = max(w_lo - resolution, 0.5 * w_lo)
+    grid = np.arange(grid_start, w_hi + resolution + step, step)
     tc = t - 0.5 * (t[0] + t[-1])  # centred time: the fit's parameters stay uncorrelated
     y0 = y - float(np.mean(y))
     # The periodogram only starts the fit: every stride-th reading, at most PERIODOGRAM_POINTS
     # (0.5 s apart over 180 s, 16 per shortest period), costs a quarter of all 1440.
     stride = max(1, math.ceil(t.size / PERIODOGRAM_POINTS))
-    power = lombscargle(tc[::stride], y0[::stride], grid, floating_mean=True)
+    power = _periodogram(tc[::stride], y0[::stride], grid_start, step, grid.size)
     peaks, _ = find_peaks(power, distance=OVERSAMPLING)
     if peaks.size == 0:
         peaks = np.array([int(np.argmax(power))])
@@ -646,7 +729,8 @@ def identify_periods(t_s: np.ndarray, depth_m: np.ndarray, n_peaks: int = 1, min
     lo[3::3], hi[3::3] = w_lo, w_hi
     # Start strictly inside the bounds (least_squares requires it).
     p0[3::3] = np.clip(p0[3::3], w_lo * (1 + 1e-9), w_hi * (1 - 1e-9))
-    fit = least_squares(lambda p: _model(p, tc, k) - y, p0, jac=lambda p: _jacobian(p, tc, k),
+    sine = _SineModel(tc, k)
+    fit = least_squares(lambda p: sine.model(p) - y, p0, jac=sine.jacobian,
                         bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=MAX_FIT_EVALUATIONS,
                         tr_solver="lsmr")
     p = fit.x
