@@ -29,7 +29,7 @@ from vehicle_agent.controllers.product import (
     design_product,
 )
 from vehicle_agent.controllers.sliding_mode import SlidingModeController, SlidingModeGains
-from vehicle_agent.estimators.cage import IDENT_LAG_S, CageEstimator, CageIdentifier, transition
+from vehicle_agent.estimators.cage import IDENT_LAG_S, CageEstimator, CageIdentifier
 from vehicle_agent.estimators.cage_predictor import GRID_DT_S, CagePredictor
 from vehicle_agent.estimators.vehicle import DEPTH_SD_M, PITCH_RATE_SD_RAD_S, PITCH_SD_RAD, VehicleEstimator
 from vehicle_agent.params import (
@@ -172,7 +172,8 @@ INNOVATION_GATE_SIGMA = 6.0
 #: Gated samples in a row after which the estimator restarts from the sample (keeping its bias): then the
 #: filter, not the sensor, was wrong (the sensor failsafes judge the sensor).
 INNOVATION_REINIT_N = 5
-_SENSOR_VAR = np.array([DEPTH_SD_M, PITCH_SD_RAD, PITCH_RATE_SD_RAD_S]) ** 2
+#: The sensors' variances (depth, pitch, pitch rate), as floats.
+_SENSOR_VAR_F = tuple(float(v) for v in np.array([DEPTH_SD_M, PITCH_SD_RAD, PITCH_RATE_SD_RAD_S]) ** 2)
 
 
 class AtSea:
@@ -206,6 +207,8 @@ class AtSea:
         #: The law carries the stiff weight (PRD_STF_*: a long-period, low-demand cage identified).
         self.stiff = False
         self._model = full_model(coeffs)
+        #: planes_to_depth_gain of _model by period (s): judged again on every record with the same period.
+        self._gain_memo: dict[float, float] = {}
         self.vest_bias = False
         #: Samples in a row the vehicle estimator's innovation gate refused.
         self.gated_in_a_row = 0
@@ -320,7 +323,12 @@ class AtSea:
         authority bound at that period."""
         if period_s < self.params["PRD_STF_MIN_T_S"]:
             return False
-        bound_m = self.limit_rad * planes_to_depth_gain(self._model, period_s)
+        gain = self._gain_memo.get(period_s)
+        if gain is None:  # the accepted estimate's period: the same one until the next acceptance
+            if len(self._gain_memo) >= DESIGN_CACHE_SIZE:
+                self._gain_memo.clear()
+            gain = self._gain_memo[period_s] = planes_to_depth_gain(self._model, period_s)
+        bound_m = self.limit_rad * gain
         return 2.0 * record_sd_m <= self.params["PRD_STF_DEMAND"] * bound_m
 
     # --- the step ---------------------------------------------------------------------------
@@ -388,11 +396,13 @@ class AtSea:
         return None
 
     def _update_gated(self, v: VehicleEstimator, sample: SensorSample) -> None:
-        y = np.array([sample.depth_m, sample.pitch_rad, sample.pitch_rate_rad_s])
-        x = v.x_hat
-        prior = v.covariance.diagonal()
-        sd = np.sqrt(prior[[3, 2, 1]] + _SENSOR_VAR)
-        if np.all(np.abs(y - x[[3, 2, 1]]) <= INNOVATION_GATE_SIGMA * sd):
+        # float math on the three channels (the same IEEE operations as on arrays: sqrt is correctly rounded)
+        (z, theta, q), (p_z, p_theta, p_q) = v.measured_prior()
+        var_z, var_theta, var_q = _SENSOR_VAR_F
+        g = INNOVATION_GATE_SIGMA
+        if (abs(sample.depth_m - z) <= g * math.sqrt(p_z + var_z)
+                and abs(sample.pitch_rad - theta) <= g * math.sqrt(p_theta + var_theta)
+                and abs(sample.pitch_rate_rad_s - q) <= g * math.sqrt(p_q + var_q)):
             v.update(sample.depth_m, sample.pitch_rad, sample.pitch_rate_rad_s)
             self.gated_in_a_row = 0
             return
@@ -489,9 +499,7 @@ class AtSea:
     def _at(c: CageEstimator | None, at: float) -> np.ndarray | None:
         if c is None or not c.initialised or c.t_s is None:
             return None
-        if at == c.t_s:
-            return c.state
-        return np.asarray(transition(c.omegas_rad_s, at - c.t_s) @ c.state)
+        return c.state_at(at)
 
     def trim(self) -> tuple[float, float]:
         """(planes rad, pitch rad) that balance the estimated bias at rest in depth; zeros without EST_BIAS."""

@@ -259,6 +259,8 @@ class CageEstimator:
         self.reinitialisations = 0
         self._refused_in_a_row = 0
         self._newest_stamp_s: float | None = None
+        self._q_key: tuple[int, float, float] | None = None
+        self._q = np.zeros(0)
 
     # -- state ----------------------------------------------------------------------------
     @property
@@ -287,12 +289,14 @@ class CageEstimator:
         return self._P.copy()
 
     def _q_diag(self) -> np.ndarray:
-        q = np.full(self.n, self.harmonic_q_m2_s)
-        q[0] = self.mean_q_m2_s
-        return q
-
-    def _qd(self, tau_s: float) -> np.ndarray:
-        return np.diag(self._q_diag() * tau_s)
+        """The process-noise intensities, shape (n,): built again only when the model or an intensity changed
+        (read-only to the callers)."""
+        key = (self._w.size, self.mean_q_m2_s, self.harmonic_q_m2_s)
+        if self._q_key != key:
+            q = np.full(self.n, self.harmonic_q_m2_s)
+            q[0] = self.mean_q_m2_s
+            self._q_key, self._q = key, q
+        return self._q
 
     def _row(self, tau_s: float) -> np.ndarray:
         """``Q transition(tau)``, shape (n,), without building the matrix."""
@@ -324,7 +328,9 @@ class CageEstimator:
         if self.initialised:
             phi = _transition(self._w, tau)
             self._x = phi @ self._x
-            self._P = phi @ self._P @ phi.T + self._qd(tau)
+            p = phi @ self._P @ phi.T
+            p.flat[::self.n + 1] += self._q_diag() * tau  # + Qd(tau), diagonal
+            self._P = p
         self._t_s = float(t_s)
 
     def update(self, depth_m: float, stamp_s: float) -> bool:
@@ -360,7 +366,7 @@ class CageEstimator:
         # error and enters the reading as -h w: var(h w) = age q_sum.
         q_age = age * (self.mean_q_m2_s + self._w.size * self.harmonic_q_m2_s)
         in_order = self._newest_stamp_s is None or stamp_s >= self._newest_stamp_s
-        qh = np.zeros(self.n)
+        qh: np.ndarray | float = 0.0
         if in_order:
             # Exact: every reading used so far is older than this one, so the estimate knows
             # nothing of w and cov(state error, -h w) = -Qd(age) h.
@@ -389,7 +395,7 @@ class CageEstimator:
         self._refused_in_a_row = 0
         k = ph / s
         self._x = self._x + k * nu
-        p = self._P - s * np.outer(k, k)
+        p = self._P - s * (k[:, None] * k[None, :])  # np.outer's product, without its call
         self._P = 0.5 * (p + p.T)
         self._newest_stamp_s = stamp_s if in_order else self._newest_stamp_s
         self.readings_used += 1
@@ -417,6 +423,15 @@ class CageEstimator:
         require_finite(t_s=t_s)
         t0 = self._require_initialised()
         return float(self._row(t_s - t0) @ self._x)
+
+    def state_at(self, t_s: float) -> np.ndarray:
+        """The state ``w`` carried (no update) to ``t_s``, shape (n,): ``transition(tau) @ state``; a copy of the
+        state at :attr:`t_s` itself. Refused before the first reading."""
+        t0 = self._require_initialised()
+        if t_s == t0:
+            return self._x.copy()
+        require_finite(t_s=t_s)
+        return np.asarray(_transition(self._w, t_s - t0) @ self._x)
 
     def rate_at(self, t_s: float) -> float:
         """The model's cage depth rate at ``t_s`` (m/s). Refused before the first reading."""

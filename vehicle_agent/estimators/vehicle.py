@@ -255,6 +255,12 @@ class VehicleEstimator:
         """Error covariance of the full state (w, q, theta, z[, F, Mb]), shape (n, n): a copy."""
         return self._P.copy()
 
+    def measured_prior(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The estimate of the measured states (depth m, pitch rad, pitch rate rad/s) and their variances, as
+        floats (no copies of the state or the covariance: the innovation gate's inputs, every step)."""
+        x, P = self._x, self._P
+        return ((float(x[3]), float(x[2]), float(x[1])), (float(P[3, 3]), float(P[2, 2]), float(P[1, 1])))
+
     @property
     def steady(self) -> bool:
         """Whether the covariance has converged and the gain is frozen."""
