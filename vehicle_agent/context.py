@@ -125,6 +125,7 @@ PHYSICAL_RANGE: dict[str, tuple[float, float]] = {
     "pitch_rate_rad_s": (-10.0, 10.0),
     "depth_rate_m_s": (-20.0, 20.0),
 }
+_RANGES = tuple(PHYSICAL_RANGE[n] for n in ("depth_m", "pitch_rad", "pitch_rate_rad_s", "depth_rate_m_s"))
 
 
 @dataclass(frozen=True)
@@ -150,6 +151,15 @@ class SensorSample:
     depth_rate_m_s: float = 0.0
 
     def __post_init__(self) -> None:
+        # the common case in one expression: every value within its range (NaN and inf are not); else the
+        # checks one by one, which say what is wrong
+        (z_lo, z_hi), (th_lo, th_hi), (q_lo, q_hi), (zr_lo, zr_hi) = _RANGES
+        try:
+            if (math.isfinite(self.t_s) and z_lo <= self.depth_m <= z_hi and th_lo <= self.pitch_rad <= th_hi
+                    and q_lo <= self.pitch_rate_rad_s <= q_hi and zr_lo <= self.depth_rate_m_s <= zr_hi):
+                return
+        except TypeError:  # not a number: said below
+            pass
         require_finite(t_s=self.t_s, depth_m=self.depth_m, pitch_rad=self.pitch_rad,
                        pitch_rate_rad_s=self.pitch_rate_rad_s, depth_rate_m_s=self.depth_rate_m_s)
         # A finite but absurd reading (e.g. pitch 1e308) would overflow the controllers' states
@@ -209,6 +219,8 @@ class AtSea:
         self._model = full_model(coeffs)
         #: planes_to_depth_gain of _model by period (s): judged again on every record with the same period.
         self._gain_memo: dict[float, float] = {}
+        #: The preview's instants after ``at`` (s), by preview steps.
+        self._preview_tau: dict[int, np.ndarray] = {}
         self.vest_bias = False
         #: Samples in a row the vehicle estimator's innovation gate refused.
         self.gated_in_a_row = 0
@@ -487,7 +499,9 @@ class AtSea:
         fitted yet, or the readings too old for it) the cage estimator's own model carried forward."""
         if self.predictor is None or not self.preview_steps or w is None or self.cest is None:
             return None
-        tau = CONTROL_DT_S * np.arange(self.preview_steps + 1)
+        tau = self._preview_tau.get(self.preview_steps)
+        if tau is None:
+            tau = self._preview_tau[self.preview_steps] = CONTROL_DT_S * np.arange(self.preview_steps + 1)
         r = self.predictor.predict(at + tau)
         if r is not None:
             return r

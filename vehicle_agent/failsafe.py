@@ -511,6 +511,8 @@ def substitute(r: Reading, trusted: bool, last: _Trusted | None, blind: BlindAsc
     last trusted one, else 0) and any unusable attitude value replaced the same way.
     """
     if trusted and not holding:
+        if type(r) is SensorSample:  # already one (validated when made, and immutable): as it is
+            return r
         return SensorSample(r.t_s, r.depth_m, r.pitch_rad, r.pitch_rate_rad_s, r.depth_rate_m_s)
     if blind is not None and not trusted:
         depth = blind.depth_at(r.t_s)
