@@ -388,6 +388,8 @@ class ProductController:
             raise OutOfRangeError("planes_limit_rad, im_clip_m and fb_clip_m must be positive, ff_max in (0, 1]")
         self.fb_clip_m = fb_clip_m
         self.design = design
+        self._gains_of: ProductDesign | None = None
+        self._gains = np.zeros(0)
         self.planes_limit_rad = planes_limit_rad
         self.im_clip_m = im_clip_m
         self.ff_max = ff_max
@@ -435,7 +437,9 @@ class ProductController:
         """``w_hat``, its oscillators scaled so their feedforward fits ``ff_max`` of the limit (sets ``scale``)."""
         d = self.design
         amps = np.hypot(w_hat[1::2], w_hat[2::2])
-        gains = np.hypot(d.Gamma[1::2], d.Gamma[2::2])
+        if self._gains_of is not d:  # the oscillators' feedforward gains: the design's, computed once for it
+            self._gains_of, self._gains = d, np.hypot(d.Gamma[1::2], d.Gamma[2::2])
+        gains = self._gains
         need = float(gains @ amps)
         room = self.ff_max * self.planes_limit_rad - abs(float(d.Gamma_b @ bias_hat) + d.Gamma[0] * w_hat[0])
         self.scale = 1.0 if need <= room or need == 0.0 else max(0.0, room) / need

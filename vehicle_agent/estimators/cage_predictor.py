@@ -282,7 +282,7 @@ class CagePredictor:
         clip = PREDICTION_CLIP * self.spread_m
         mean = self.mean_m - self.offset_m
         future = self._ahead[:n_ahead] @ recent + self._ahead_const[:n_ahead] - mean
-        future = np.clip(future, -clip, clip) + mean
+        future = np.minimum(np.maximum(future, -clip), clip) + mean  # np.clip's values, without its wrapper
         back = int(min(self.order, max(1.0, math.ceil((self.last_grid_s - float(t[0])) / GRID_DT_S) + 1)))
         values = np.empty(back + n_ahead)
         values[:back] = recent[back - 1::-1]
