@@ -171,3 +171,21 @@ def test_surface_mode_announces_surfacing():
         plant.step(res.planes_rad)
     assert len(surfaced) == 1 and surfaced[0][1] < 0.2
     assert max(depths) <= 5.0 + 0.05 and depths[-1] < 0.2
+
+
+@pytest.mark.parametrize("field,value,error", [
+    ("t_s", math.nan, NonFiniteInputError), ("depth_m", math.inf, NonFiniteInputError),
+    ("pitch_rad", math.nan, NonFiniteInputError), ("depth_rate_m_s", -math.inf, NonFiniteInputError),
+    ("depth_m", 11_000.5, OutOfRangeError), ("pitch_rad", -3.2, OutOfRangeError),
+    ("pitch_rate_rad_s", 10.01, OutOfRangeError), ("depth_rate_m_s", 20.5, OutOfRangeError),
+    ("depth_m", "3", NonFiniteInputError),
+])
+def test_sensor_sample_refuses_what_no_vehicle_reads(field: str, value: object, error: type) -> None:
+    """A sensor sample with a non-finite, non-numeric or physically impossible value is refused, naming it."""
+    values: dict[str, object] = {"t_s": 1.0, "depth_m": 3.0, "pitch_rad": 0.1, "pitch_rate_rad_s": 0.0,
+                                 "depth_rate_m_s": 0.0}
+    SensorSample(**values)  # type: ignore[arg-type]
+    SensorSample(1.0, 11_000.0, math.pi, -10.0, 20.0)  # the edges are readings
+    values[field] = value
+    with pytest.raises(error, match=field):
+        SensorSample(**values)  # type: ignore[arg-type]

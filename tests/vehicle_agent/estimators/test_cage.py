@@ -423,3 +423,41 @@ def test_identifier_does_not_chatter_on_an_irregular_sea():
             ident.poll(t)
     assert held.periods_s is not None and held.acceptances <= 300 / 20
     assert held.acceptances < 0.5 * jumpy.acceptances
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_periodogram_is_scipys_lomb_scargle(seed: int) -> None:
+    """The identification's periodogram equals scipy's floating-mean Lomb-Scargle on irregular noisy stamps."""
+    from scipy.signal import lombscargle
+
+    from vehicle_agent.estimators.cage import _periodogram
+
+    rng = np.random.default_rng(seed)
+    t = np.sort(rng.uniform(0.0, 150.0, 300))
+    t -= 0.5 * (t[0] + t[-1])
+    y = 0.5 * np.sin(2 * math.pi / 17.0 * t + 1.0) + 0.2 * np.cos(2 * math.pi / 9.0 * t) + 0.05 * rng.standard_normal(t.size)
+    y -= y.mean()
+    start, step, n = 0.05, 2 * math.pi / 150.0 / 8, 157  # not a multiple of the block: the last block is cut
+    grid = start + step * np.arange(n)
+    truth = lombscargle(t, y, grid, floating_mean=True)
+    mine = _periodogram(t, y, start, step, n)
+    assert mine.shape == (n,)
+    np.testing.assert_allclose(mine, truth, rtol=0, atol=1e-12 * truth.max())
+    assert int(np.argmax(mine)) == int(np.argmax(truth))
+
+
+def test_state_at_is_the_transition_of_the_state() -> None:
+    """state_at carries the state by the exact transition, at the estimate's time it is the state itself."""
+    est = CageEstimator((2 * math.pi / 20.0,))
+    with pytest.raises(OutOfRangeError):
+        est.state_at(0.0)
+    for k in range(40):
+        est.predict_to(k * DT_S)
+        est.update(3.0 + 0.5 * math.sin(2 * math.pi / 20.0 * k * DT_S), k * DT_S)
+    assert est.t_s is not None
+    np.testing.assert_array_equal(est.state_at(est.t_s), est.state)
+    for tau in (0.7, -1.3):
+        at = est.t_s + tau
+        np.testing.assert_array_equal(est.state_at(at), transition(est.omegas_rad_s, at - est.t_s) @ est.state)
+    with pytest.raises(NonFiniteInputError):
+        est.state_at(math.nan)
