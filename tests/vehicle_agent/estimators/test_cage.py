@@ -435,7 +435,8 @@ def test_periodogram_is_scipys_lomb_scargle(seed: int) -> None:
     rng = np.random.default_rng(seed)
     t = np.sort(rng.uniform(0.0, 150.0, 300))
     t -= 0.5 * (t[0] + t[-1])
-    y = 0.5 * np.sin(2 * math.pi / 17.0 * t + 1.0) + 0.2 * np.cos(2 * math.pi / 9.0 * t) + 0.05 * rng.standard_normal(t.size)
+    y = (0.5 * np.sin(2 * math.pi / 17.0 * t + 1.0) + 0.2 * np.cos(2 * math.pi / 9.0 * t)
+         + 0.05 * rng.standard_normal(t.size))
     y -= y.mean()
     start, step, n = 0.05, 2 * math.pi / 150.0 / 8, 157  # not a multiple of the block: the last block is cut
     grid = start + step * np.arange(n)
