@@ -29,6 +29,10 @@ from vehicle_agent.step import StepRunner
 #: What the in-process loop does not know: it has no link whose latency it could time, and it
 #: applies no [[faults]] (the sim bridge does).
 UNKNOWN = frozenset({"sp_to_planes_s", "faults"})
+#: The columns run_scenario fills, in the order of its rows (pitch_rad = x[2], pitch_rate_rad_s = x[1], heave = x[0]).
+_ROW_COLUMNS = ("t_s", "depth_m", "command_m", "cage_m", "planes_rad", "error_m", "pitch_rad", "pitch_rate_rad_s",
+                "heave_m_s", "depth_rate_m_s", "xcom1", "xcom2", "meas_depth_m", "meas_pitch_rad",
+                "meas_pitch_rate_rad_s", "meas_depth_rate_m_s", "saturated", "mode")
 
 
 @dataclass(eq=False, kw_only=True)
@@ -51,10 +55,9 @@ def run_scenario(scenario: Scenario | str | Path) -> Trace:
     setpoints: SetpointDelay[CageSetpoint] = SetpointDelay(sc.setpoint_latency_s, sc.setpoint_loss, sc.link_seed)
     vehicle = StepRunner.for_scenario(sc, start_reason=f"scenario {sc.name} start")
     n = sc.steps
-    cols = trace.allocate_columns(n, UNKNOWN)
-    modes = cols["mode"]
-    saturated = cols["saturated"]
     events: list[Event] = []
+    # each step's values in a list, written to the columns at the end (one array store per column, not per value)
+    rows: list[tuple[object, ...]] = []
     for k in range(n):
         t = k * sc.dt_s
         r = sensors.read(plant)
@@ -68,23 +71,16 @@ def run_scenario(scenario: Scenario | str | Path) -> Trace:
         out = res.output
         # the test signal is the vehicle's: added to its command, clipped to its planes limit
         planes = stepped.planes_rad
-        cols["t_s"][k] = t
-        cols["depth_m"][k] = plant.depth_m
-        cols["command_m"][k] = out.command_m if out.command_m is not None else np.nan
-        cols["cage_m"][k] = cage_m
-        cols["planes_rad"][k] = planes
-        cols["error_m"][k] = plant.depth_m - cage_m
-        cols["pitch_rad"][k] = plant.x[2]
-        cols["pitch_rate_rad_s"][k] = plant.x[1]
-        cols["heave_m_s"][k] = plant.x[0]
-        cols["depth_rate_m_s"][k] = plant.depth_rate_m_s
-        cols["xcom1"][k] = out.xcom1 if out.xcom1 is not None else 0.0
-        cols["xcom2"][k] = out.xcom2 if out.xcom2 is not None else 0.0
-        cols["meas_depth_m"][k] = r.depth_m
-        cols["meas_pitch_rad"][k] = r.pitch_rad
-        cols["meas_pitch_rate_rad_s"][k] = r.pitch_rate_rad_s
-        cols["meas_depth_rate_m_s"][k] = r.depth_rate_m_s
-        saturated[k] = res.output.saturated
-        modes[k] = res.mode.label
+        x = plant.x
+        depth_m = plant.depth_m
+        rows.append((t, depth_m, out.command_m if out.command_m is not None else np.nan, cage_m, planes,
+                     depth_m - cage_m, x[2], x[1], x[0], plant.depth_rate_m_s,
+                     out.xcom1 if out.xcom1 is not None else 0.0, out.xcom2 if out.xcom2 is not None else 0.0,
+                     r.depth_m, r.pitch_rad, r.pitch_rate_rad_s, r.depth_rate_m_s, res.output.saturated,
+                     res.mode.label))
         plant.step(planes)
+    cols = trace.allocate_columns(n, UNKNOWN)
+    if rows:
+        for name, values in zip(_ROW_COLUMNS, zip(*rows, strict=True), strict=True):
+            cols[name][:] = values
     return Trace(scenario=sc, events=events, unknown=UNKNOWN, **cols)  # type: ignore[arg-type]
