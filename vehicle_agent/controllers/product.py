@@ -83,6 +83,15 @@ class ProductWeights:
             raise OutOfRangeError("every LQR weight scale must be positive")
 
 
+def _finite(name: str, values: np.ndarray) -> np.ndarray:
+    """``require_finite_array`` for the law's inputs, quicker on the float vectors the estimators hand it (a few
+    elements: Python's ``isfinite`` over them instead of numpy's ufunc and reduction); anything else, and any
+    non-finite value, goes to ``require_finite_array``, which refuses it as before."""
+    if type(values) is np.ndarray and values.dtype == np.float64 and all(map(math.isfinite, values.ravel().tolist())):
+        return values
+    return require_finite_array(name, values)
+
+
 def cage_exosystem(omegas_rad_s: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     """The cage's exosystem in continuous time: ``w' = S w``, depth ``r = Q w``.
 
@@ -517,9 +526,9 @@ class ProductController:
         -------
         ProductOutput
         """
-        x_hat = require_finite_array("x_hat", x_hat)
-        bias_hat = require_finite_array("bias_hat", bias_hat)
-        w_hat = require_finite_array("w_hat", w_hat)
+        x_hat = _finite("x_hat", x_hat)
+        bias_hat = _finite("bias_hat", bias_hat)
+        w_hat = _finite("w_hat", w_hat)
         d = self.design
         if w_hat.shape != d.Q.shape:
             raise OutOfRangeError(f"cage state of {w_hat.size} components for a design of {d.Q.size}")

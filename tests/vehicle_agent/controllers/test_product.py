@@ -247,3 +247,23 @@ def test_a_high_demand_sea_keeps_the_soft_weight() -> None:
     rms, switched = _jonswap_rms_m(20.0, 1.0, 0.35)
     assert not switched
     assert rms < 0.03
+
+
+def test_update_refuses_non_finite_estimates_and_takes_sequences():
+    """A NaN or infinite estimate (plant, bias or cage state) is refused, and the law's state is kept; plain
+    sequences are taken like arrays, giving the same command."""
+    from cagetrack.errors import NonFiniteInputError
+
+    d = design_product(ARIES, (2 * math.pi / 20.0,), DT)
+    x, b, w = np.array([0.0, 0.0, 0.0, 3.2]), np.zeros(2), np.array([3.0, 0.5, 0.0])
+    law = ProductController(d, 0.4)
+    for bad in ("x", "b", "w"):
+        for value in (math.nan, math.inf):
+            args = {"x": x.copy(), "b": b.copy(), "w": w.copy()}
+            args[bad][0] = value
+            xi = law.xi.copy()
+            with pytest.raises(NonFiniteInputError):
+                law.update(args["x"], args["b"], args["w"])
+            np.testing.assert_array_equal(law.xi, xi)
+    as_lists = ProductController(d, 0.4)
+    assert as_lists.update(list(x), list(b), list(w)).planes_rad == law.update(x, b, w).planes_rad
