@@ -428,7 +428,7 @@ class ProductController:
         if r is not None:
             # Preview: the plant state about the bias trim and the depth about the cage now; the cage's
             # predicted increments through the preview gains of the same DARE (the oracle's law, on the design).
-            uff = float(d.Gamma_b @ bias_hat) - float(d.k_preview @ np.diff(r))
+            uff = float(d.Gamma_b @ bias_hat) - float(d.k_preview @ (r[1:] - r[:-1]))  # np.diff's differences
             dx = x_hat - d.Pi_b @ bias_hat
             dx[3] = max(-self.fb_clip_m, min(self.fb_clip_m, float(dx[3] - r[0])))
             return uff, -float(d.Kx @ dx), -float(d.Kxi @ self.xi)

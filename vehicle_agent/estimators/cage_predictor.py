@@ -198,14 +198,14 @@ class CagePredictor:
             row = np.empty(p + 1)
             row[0] = 1.0
             row[1:] = old[-2::-1]
-            self._gram -= np.outer(row, row)
+            self._gram -= row[:, None] * row[None, :]  # np.outer's product, without its call
             self._rhs -= row * old[-1]
             self._sum -= float(old[0])
         if self._count >= p:
             row = np.empty(p + 1)
             row[0] = 1.0
             row[1:] = self.history(p)[::-1]
-            self._gram += np.outer(row, row)
+            self._gram += row[:, None] * row[None, :]
             self._rhs += row * y
         self._y[self._head] = y
         self._sum += y
