@@ -29,7 +29,7 @@ from vehicle_agent.controllers.product import (
     design_product,
 )
 from vehicle_agent.controllers.sliding_mode import SlidingModeController, SlidingModeGains
-from vehicle_agent.estimators.cage import IDENT_LAG_S, CageEstimator, CageIdentifier, transition
+from vehicle_agent.estimators.cage import IDENT_LAG_S, CageEstimator, CageIdentifier
 from vehicle_agent.estimators.cage_predictor import GRID_DT_S, CagePredictor
 from vehicle_agent.estimators.vehicle import DEPTH_SD_M, PITCH_RATE_SD_RAD_S, PITCH_SD_RAD, VehicleEstimator
 from vehicle_agent.params import (
@@ -125,6 +125,7 @@ PHYSICAL_RANGE: dict[str, tuple[float, float]] = {
     "pitch_rate_rad_s": (-10.0, 10.0),
     "depth_rate_m_s": (-20.0, 20.0),
 }
+_RANGES = tuple(PHYSICAL_RANGE[n] for n in ("depth_m", "pitch_rad", "pitch_rate_rad_s", "depth_rate_m_s"))
 
 
 @dataclass(frozen=True)
@@ -150,6 +151,15 @@ class SensorSample:
     depth_rate_m_s: float = 0.0
 
     def __post_init__(self) -> None:
+        # the common case in one expression: every value within its range (NaN and inf are not); else the
+        # checks one by one, which say what is wrong
+        (z_lo, z_hi), (th_lo, th_hi), (q_lo, q_hi), (zr_lo, zr_hi) = _RANGES
+        try:
+            if (math.isfinite(self.t_s) and z_lo <= self.depth_m <= z_hi and th_lo <= self.pitch_rad <= th_hi
+                    and q_lo <= self.pitch_rate_rad_s <= q_hi and zr_lo <= self.depth_rate_m_s <= zr_hi):
+                return
+        except TypeError:  # not a number: said below
+            pass
         require_finite(t_s=self.t_s, depth_m=self.depth_m, pitch_rad=self.pitch_rad,
                        pitch_rate_rad_s=self.pitch_rate_rad_s, depth_rate_m_s=self.depth_rate_m_s)
         # A finite but absurd reading (e.g. pitch 1e308) would overflow the controllers' states
@@ -172,7 +182,8 @@ INNOVATION_GATE_SIGMA = 6.0
 #: Gated samples in a row after which the estimator restarts from the sample (keeping its bias): then the
 #: filter, not the sensor, was wrong (the sensor failsafes judge the sensor).
 INNOVATION_REINIT_N = 5
-_SENSOR_VAR = np.array([DEPTH_SD_M, PITCH_SD_RAD, PITCH_RATE_SD_RAD_S]) ** 2
+#: The sensors' variances (depth, pitch, pitch rate), as floats.
+_SENSOR_VAR_F = tuple(float(v) for v in np.array([DEPTH_SD_M, PITCH_SD_RAD, PITCH_RATE_SD_RAD_S]) ** 2)
 
 
 class AtSea:
@@ -206,6 +217,10 @@ class AtSea:
         #: The law carries the stiff weight (PRD_STF_*: a long-period, low-demand cage identified).
         self.stiff = False
         self._model = full_model(coeffs)
+        #: planes_to_depth_gain of _model by period (s): judged again on every record with the same period.
+        self._gain_memo: dict[float, float] = {}
+        #: The preview's instants after ``at`` (s), by preview steps.
+        self._preview_tau: dict[int, np.ndarray] = {}
         self.vest_bias = False
         #: Samples in a row the vehicle estimator's innovation gate refused.
         self.gated_in_a_row = 0
@@ -320,7 +335,12 @@ class AtSea:
         authority bound at that period."""
         if period_s < self.params["PRD_STF_MIN_T_S"]:
             return False
-        bound_m = self.limit_rad * planes_to_depth_gain(self._model, period_s)
+        gain = self._gain_memo.get(period_s)
+        if gain is None:  # the accepted estimate's period: the same one until the next acceptance
+            if len(self._gain_memo) >= DESIGN_CACHE_SIZE:
+                self._gain_memo.clear()
+            gain = self._gain_memo[period_s] = planes_to_depth_gain(self._model, period_s)
+        bound_m = self.limit_rad * gain
         return 2.0 * record_sd_m <= self.params["PRD_STF_DEMAND"] * bound_m
 
     # --- the step ---------------------------------------------------------------------------
@@ -388,11 +408,13 @@ class AtSea:
         return None
 
     def _update_gated(self, v: VehicleEstimator, sample: SensorSample) -> None:
-        y = np.array([sample.depth_m, sample.pitch_rad, sample.pitch_rate_rad_s])
-        x = v.x_hat
-        prior = v.covariance.diagonal()
-        sd = np.sqrt(prior[[3, 2, 1]] + _SENSOR_VAR)
-        if np.all(np.abs(y - x[[3, 2, 1]]) <= INNOVATION_GATE_SIGMA * sd):
+        # float math on the three channels (the same IEEE operations as on arrays: sqrt is correctly rounded)
+        (z, theta, q), (p_z, p_theta, p_q) = v.measured_prior()
+        var_z, var_theta, var_q = _SENSOR_VAR_F
+        g = INNOVATION_GATE_SIGMA
+        if (abs(sample.depth_m - z) <= g * math.sqrt(p_z + var_z)
+                and abs(sample.pitch_rad - theta) <= g * math.sqrt(p_theta + var_theta)
+                and abs(sample.pitch_rate_rad_s - q) <= g * math.sqrt(p_q + var_q)):
             v.update(sample.depth_m, sample.pitch_rad, sample.pitch_rate_rad_s)
             self.gated_in_a_row = 0
             return
@@ -477,7 +499,9 @@ class AtSea:
         fitted yet, or the readings too old for it) the cage estimator's own model carried forward."""
         if self.predictor is None or not self.preview_steps or w is None or self.cest is None:
             return None
-        tau = CONTROL_DT_S * np.arange(self.preview_steps + 1)
+        tau = self._preview_tau.get(self.preview_steps)
+        if tau is None:
+            tau = self._preview_tau[self.preview_steps] = CONTROL_DT_S * np.arange(self.preview_steps + 1)
         r = self.predictor.predict(at + tau)
         if r is not None:
             return r
@@ -489,9 +513,7 @@ class AtSea:
     def _at(c: CageEstimator | None, at: float) -> np.ndarray | None:
         if c is None or not c.initialised or c.t_s is None:
             return None
-        if at == c.t_s:
-            return c.state
-        return np.asarray(transition(c.omegas_rad_s, at - c.t_s) @ c.state)
+        return c.state_at(at)
 
     def trim(self) -> tuple[float, float]:
         """(planes rad, pitch rad) that balance the estimated bias at rest in depth; zeros without EST_BIAS."""

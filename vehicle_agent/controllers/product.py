@@ -83,6 +83,15 @@ class ProductWeights:
             raise OutOfRangeError("every LQR weight scale must be positive")
 
 
+def _finite(name: str, values: np.ndarray) -> np.ndarray:
+    """``require_finite_array`` for the law's inputs, quicker on the float vectors the estimators hand it (a few
+    elements: Python's ``isfinite`` over them instead of numpy's ufunc and reduction); anything else, and any
+    non-finite value, goes to ``require_finite_array``, which refuses it as before."""
+    if type(values) is np.ndarray and values.dtype == np.float64 and all(map(math.isfinite, values.ravel().tolist())):
+        return values
+    return require_finite_array(name, values)
+
+
 def cage_exosystem(omegas_rad_s: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     """The cage's exosystem in continuous time: ``w' = S w``, depth ``r = Q w``.
 
@@ -388,6 +397,8 @@ class ProductController:
             raise OutOfRangeError("planes_limit_rad, im_clip_m and fb_clip_m must be positive, ff_max in (0, 1]")
         self.fb_clip_m = fb_clip_m
         self.design = design
+        self._gains_of: ProductDesign | None = None
+        self._gains = np.zeros(0)
         self.planes_limit_rad = planes_limit_rad
         self.im_clip_m = im_clip_m
         self.ff_max = ff_max
@@ -417,7 +428,7 @@ class ProductController:
         if r is not None:
             # Preview: the plant state about the bias trim and the depth about the cage now; the cage's
             # predicted increments through the preview gains of the same DARE (the oracle's law, on the design).
-            uff = float(d.Gamma_b @ bias_hat) - float(d.k_preview @ np.diff(r))
+            uff = float(d.Gamma_b @ bias_hat) - float(d.k_preview @ (r[1:] - r[:-1]))  # np.diff's differences
             dx = x_hat - d.Pi_b @ bias_hat
             dx[3] = max(-self.fb_clip_m, min(self.fb_clip_m, float(dx[3] - r[0])))
             return uff, -float(d.Kx @ dx), -float(d.Kxi @ self.xi)
@@ -435,7 +446,9 @@ class ProductController:
         """``w_hat``, its oscillators scaled so their feedforward fits ``ff_max`` of the limit (sets ``scale``)."""
         d = self.design
         amps = np.hypot(w_hat[1::2], w_hat[2::2])
-        gains = np.hypot(d.Gamma[1::2], d.Gamma[2::2])
+        if self._gains_of is not d:  # the oscillators' feedforward gains: the design's, computed once for it
+            self._gains_of, self._gains = d, np.hypot(d.Gamma[1::2], d.Gamma[2::2])
+        gains = self._gains
         need = float(gains @ amps)
         room = self.ff_max * self.planes_limit_rad - abs(float(d.Gamma_b @ bias_hat) + d.Gamma[0] * w_hat[0])
         self.scale = 1.0 if need <= room or need == 0.0 else max(0.0, room) / need
@@ -513,9 +526,9 @@ class ProductController:
         -------
         ProductOutput
         """
-        x_hat = require_finite_array("x_hat", x_hat)
-        bias_hat = require_finite_array("bias_hat", bias_hat)
-        w_hat = require_finite_array("w_hat", w_hat)
+        x_hat = _finite("x_hat", x_hat)
+        bias_hat = _finite("bias_hat", bias_hat)
+        w_hat = _finite("w_hat", w_hat)
         d = self.design
         if w_hat.shape != d.Q.shape:
             raise OutOfRangeError(f"cage state of {w_hat.size} components for a design of {d.Q.size}")
