@@ -242,7 +242,8 @@ def fly_batch(table: Any, draws: Sequence[Mapping[str, Any]]) -> BatchFlight:
         theta = x[:, 2] + noise[:, k, 1]
         q = x[:, 1] + noise[:, k, 2]
         if t >= handoff_s - 1e-9:  # the mission's own test (MissionMode.run): the compensator starts from zero
-            planes, _, _, _, xcom = error_space_law(es, xcom, q, theta, z, cage[:, k])
+            planes, _, _, _, nxt = error_space_law(es, (xcom[:, 0], xcom[:, 1]), q, theta, z, cage[:, k])
+            xcom = np.stack(nxt, axis=1)
         else:
             planes, _, _ = sliding_mode_law(smc.gains, smc.planes_limit_rad, q, theta, z, hold_m)
         x = np.einsum("mj,mji->mi", x, AdT) + Bd * planes[:, None] + bias

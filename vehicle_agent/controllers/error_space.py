@@ -208,6 +208,13 @@ class ErrorSpaceController:
         # Ackermann on the dual: eig(Ecd - L H) = {z_aw, z_aw}, H = [1 0] picks ucomp.
         z_aw = math.exp(-aw_rate_rad_s * design.dt_s)
         self.aw_gain = np.asarray(ct.acker(design.Ecd.T, np.array([[1.0], [0.0]]), [z_aw, z_aw])).ravel()
+        # the law's coefficients as Python floats (float arithmetic for one vehicle, see error_space_law)
+        k3, k4, k5 = (float(k) for k in design.feedback_gains)
+        self.gains = (k3, k4, k5)
+        (e11, e12), (e21, e22) = design.Ecd.tolist()
+        self.ecd = ((e11, e12), (e21, e22))
+        self.fcd = (float(design.Fcd[0]), float(design.Fcd[1]))
+        self.aw_pair = (float(self.aw_gain[0]), float(self.aw_gain[1]))
         self.xcom = np.zeros(2)
         self.gate_open: bool | None = None  # None until the first update after a reset
 
@@ -246,14 +253,15 @@ class ErrorSpaceController:
         ErrorSpaceOutput
         """
         require_finite(q_rad_s=q_rad_s, theta_rad=theta_rad, depth_m=depth_m, command_m=command_m)
-        xcom = self.xcom.reshape(1, 2)
-        planes, raw, ufb, gate, nxt = error_space_law(self, xcom, q_rad_s, theta_rad, depth_m, command_m)
+        ucomp = float(self.xcom[0])
+        xcom = (ucomp, float(self.xcom[1]))
+        planes, raw, ufb, gate, nxt = error_space_law(self, xcom, float(q_rad_s), float(theta_rad), float(depth_m),
+                                                      float(command_m))
         gate_open = bool(gate)
         gate_changed = gate_open != self.gate_open and (self.gate_open is not None or gate_open)
         self.gate_open = gate_open
-        self.xcom = nxt.reshape(2)
-        return ErrorSpaceOutput(float(planes), depth_m - command_m, float(xcom[0, 0]), float(ufb),
-                                bool(planes != raw), gate_open, gate_changed)
+        self.xcom = np.array(nxt)
+        return ErrorSpaceOutput(planes, depth_m - command_m, ucomp, ufb, planes != raw, gate_open, gate_changed)
 
     def update_batch(self, xcom: np.ndarray, q_rad_s: np.ndarray, theta_rad: np.ndarray, depth_m: np.ndarray,
                      command_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -272,30 +280,49 @@ class ErrorSpaceController:
         """
         q, theta, z, cmd = (np.asarray(a, dtype=float) for a in (q_rad_s, theta_rad, depth_m, command_m))
         require_finite_array("inputs", np.stack([q, theta, z, cmd]))
-        planes, _, _, _, nxt = error_space_law(self, np.asarray(xcom, dtype=float), q, theta, z, cmd)
-        return planes, nxt
+        x = np.asarray(xcom, dtype=float)
+        planes, _, _, _, nxt = error_space_law(self, (x[:, 0], x[:, 1]), q, theta, z, cmd)
+        return planes, np.stack(nxt, axis=1)
 
 
-def error_space_law(c: ErrorSpaceController, xcom: np.ndarray, q_rad_s: Any, theta_rad: Any, depth_m: Any,
-                    command_m: Any) -> tuple[Any, Any, Any, Any, np.ndarray]:
-    """Appendix E mode 2, once for one vehicle (floats, ``xcom`` shape (1, 2)) and m vehicles (shape (m,) and
-    (m, 2)) alike: ``(planes_rad, raw_rad, ufb_rad, gate_open, xcom_next)``.
+def _clip(v: Any, limit: float) -> Any:
+    """``v`` clipped to +-``limit``: Python's min/max for a float (a few times quicker than numpy's on a scalar)."""
+    if isinstance(v, float):
+        return min(max(v, -limit), limit)
+    return np.minimum(np.maximum(v, -limit), limit)
 
-    ``xcom @ Ecd.T`` for one row is bit for bit ``Ecd @ xcom`` (measured), so the single mission keeps its bits.
+
+def _held(gate_open: Any, v: Any) -> Any:
+    """``v`` where the gate is open, else 0 (the compensator held at zero)."""
+    if isinstance(v, float):
+        return v if gate_open else 0.0
+    return np.where(gate_open, v, 0.0)
+
+
+def error_space_law(c: ErrorSpaceController, xcom: Any, q_rad_s: Any, theta_rad: Any, depth_m: Any,
+                    command_m: Any) -> tuple[Any, Any, Any, Any, tuple[Any, Any]]:
+    """Appendix E mode 2, once for one vehicle and for m vehicles alike: ``(planes_rad, raw_rad, ufb_rad, gate_open,
+    (xcom1_next, xcom2_next))``.
+
+    ``xcom`` is the compensator's state as a pair ``(xcom1, xcom2)``: floats for one vehicle, arrays of shape (m,)
+    (e.g. the rows of a (2, m) array) for m; the inputs likewise floats or shape (m,). The 2x2 compensator is
+    written out element by element, so one vehicle costs Python float arithmetic (no numpy call on a scalar) and m
+    vehicles the same operations on arrays.
     """
+    x1, x2 = xcom
     e = depth_m - command_m
-    k3, k4, k5 = c.design.feedback_gains
+    k3, k4, k5 = c.gains
     ufb = -k3 * q_rad_s - k4 * theta_rad - k5 * e
-    raw = xcom[:, 0] + ufb
-    limit = c.planes_limit_rad
-    planes = np.minimum(np.maximum(raw, -limit), limit)
+    raw = x1 + ufb
+    planes = _clip(raw, c.planes_limit_rad)
     # abs(): the vehicle C code tests DepthError > 1.0 only (a deep vehicle never gates).
-    gate_open = np.abs(e) <= c.gate_m
-    e_col = np.reshape(e, (-1, 1))
-    nxt = xcom @ c.design.Ecd.T + c.design.Fcd * e_col
-    if c.anti_windup:
-        nxt = nxt + c.aw_gain * np.reshape(planes - raw, (-1, 1))  # zero unless saturated
-    nxt = np.where(np.reshape(gate_open, (-1, 1)), nxt, 0.0)  # gate shut: the compensator held at zero
-    if np.ndim(e) == 0:
-        return planes[0], raw[0], ufb, gate_open, nxt
-    return planes, raw, ufb, gate_open, nxt
+    gate_open = abs(e) <= c.gate_m
+    (e11, e12), (e21, e22) = c.ecd
+    f1, f2 = c.fcd
+    n1 = e11 * x1 + e12 * x2 + f1 * e
+    n2 = e21 * x1 + e22 * x2 + f2 * e
+    if c.anti_windup:  # zero unless saturated
+        l1, l2 = c.aw_pair
+        n1 = n1 + l1 * (planes - raw)
+        n2 = n2 + l2 * (planes - raw)
+    return planes, raw, ufb, gate_open, (_held(gate_open, n1), _held(gate_open, n2))
