@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 
@@ -74,7 +75,7 @@ class CageMotion:
         return self.amplitude_m * 2.0 * math.pi / self.period_at_s(t_s) * math.cos(self._phase(t_s))
 
 
-def jonswap_spectrum(omega_rad_s: np.ndarray, hs_m: float, tp_s: float, gamma: float = 3.3) -> np.ndarray:
+def jonswap_spectrum(omega_rad_s: np.ndarray, hs_m: Any, tp_s: Any, gamma: Any = 3.3) -> np.ndarray:
     """JONSWAP spectral density S(w) (m^2 s/rad), DNV-RP-C205 section 3.5.5.
 
     ``S(w) = A_g 5/16 Hs^2 wp^4 w^-5 exp(-5/4 (wp/w)^4) gamma^exp(-(w - wp)^2 / (2 s^2 wp^2))``
@@ -83,19 +84,41 @@ def jonswap_spectrum(omega_rad_s: np.ndarray, hs_m: float, tp_s: float, gamma: f
 
     Parameters
     ----------
-    omega_rad_s : ndarray, shape (n,)
-        Positive angular frequencies.
+    omega_rad_s : ndarray, shape (n,) or (m, n)
+        Positive angular frequencies (one sea's, or each of m seas' row).
+    hs_m, tp_s, gamma : float, or ndarray of shape (m, 1)
+        One sea, or m seas (one row each).
 
     Returns
     -------
-    ndarray, shape (n,)
+    ndarray, shape of ``omega_rad_s`` broadcast with the others
     """
     w = np.asarray(omega_rad_s, dtype=float)
     wp = 2.0 * np.pi / tp_s
     sigma = np.where(w <= wp, 0.07, 0.09)
     pm = 5.0 / 16.0 * hs_m**2 * wp**4 * w**-5.0 * np.exp(-1.25 * (wp / w) ** 4)
     peak = gamma ** np.exp(-((w - wp) ** 2) / (2.0 * sigma**2 * wp**2))
-    return np.asarray((1.0 - 0.287 * math.log(gamma)) * pm * peak, dtype=float)
+    norm = 1.0 - 0.287 * (math.log(gamma) if isinstance(gamma, float | int) else np.log(gamma))
+    return np.asarray(norm * pm * peak, dtype=float)
+
+
+def jonswap_harmonics(hs_m: Any, tp_s: Any, gamma: Any, harmonics: int) -> tuple[np.ndarray, np.ndarray]:
+    """The frequencies and amplitudes of :class:`JonswapCage`'s series, for one sea (floats: shapes
+    (harmonics,)) or m seas at once (ndarrays of shape (m,): shapes (m, harmonics)), by the same operations.
+
+    ``w_i = i dw`` for ``i`` from ``round(lo wp / dw)`` (at least 1), ``dw = (hi - lo) wp / harmonics`` across
+    :data:`JONSWAP_BAND` ``= (lo, hi)`` times the peak frequency ``wp = 2 pi / Tp``; ``a_i = sqrt(2 S(w_i) dw)``.
+    """
+    many = np.ndim(tp_s) > 0
+    if many:
+        hs_m, tp_s, gamma = (np.asarray(v, dtype=float)[:, None] for v in (hs_m, tp_s, gamma))
+    wp = 2.0 * math.pi / tp_s
+    lo, hi = JONSWAP_BAND
+    dw = (hi - lo) * wp / harmonics
+    first = np.maximum(1, np.rint(lo * wp / dw)) if many else max(1, int(round(lo * wp / dw)))
+    w = dw * (first + np.arange(harmonics)) if many else dw * np.arange(first, first + harmonics)
+    a = np.sqrt(2.0 * jonswap_spectrum(w, hs_m, tp_s, gamma) * dw)
+    return w, a
 
 
 @dataclass(frozen=True)
@@ -127,12 +150,7 @@ class JonswapCage:
     @cached_property
     def _series(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(w_i, a_i, phi_i), each shape (harmonics,)."""
-        wp = 2.0 * math.pi / self.tp_s
-        lo, hi = JONSWAP_BAND
-        dw = (hi - lo) * wp / self.harmonics
-        first = max(1, int(round(lo * wp / dw)))
-        w = dw * np.arange(first, first + self.harmonics)
-        a = np.sqrt(2.0 * jonswap_spectrum(w, self.hs_m, self.tp_s, self.gamma) * dw)
+        w, a = jonswap_harmonics(self.hs_m, self.tp_s, self.gamma, self.harmonics)
         phi = np.random.default_rng(self.seed).uniform(0.0, 2.0 * math.pi, self.harmonics)
         return w, a, phi
 

@@ -181,47 +181,101 @@ class LinearModel:
         return np.asarray(sysd.A), np.asarray(sysd.B)
 
 
-def mass_matrices(c: VehicleCoefficients) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+#: The coefficients eq 36 is built from (:class:`CoefficientRows` holds them for m vehicles).
+MODEL_FIELDS = ("U", "m", "Iyy", "Zw_dot", "Zq_dot", "Mw_dot", "Mq_dot", "Zw", "Zq", "Zdpl", "Mw", "Mq", "Mtheta",
+                "Mdpl")
+
+
+@dataclass(frozen=True)
+class CoefficientRows:
+    """The coefficients of eq 36 for m vehicles at once, each an ndarray of shape (m,) (the fields of
+    :data:`MODEL_FIELDS`, the units of :class:`VehicleCoefficients`); checked as it is (finite, positive speed,
+    total mass and inertia).
+
+    :func:`mass_matrices`, :func:`full_matrices` and :func:`bias_input_matrix` take it where they take one
+    :class:`VehicleCoefficients` and give stacks of shape (m, ...).
+    """
+
+    U: np.ndarray
+    m: np.ndarray
+    Iyy: np.ndarray
+    Zw_dot: np.ndarray
+    Zq_dot: np.ndarray
+    Mw_dot: np.ndarray
+    Mq_dot: np.ndarray
+    Zw: np.ndarray
+    Zq: np.ndarray
+    Zdpl: np.ndarray
+    Mw: np.ndarray
+    Mq: np.ndarray
+    Mtheta: np.ndarray
+    Mdpl: np.ndarray
+
+    def __post_init__(self) -> None:
+        rows = {f: np.asarray(getattr(self, f), dtype=float) for f in MODEL_FIELDS}
+        shapes = {a.shape for a in rows.values()}
+        if len(shapes) != 1 or len(next(iter(shapes))) != 1:
+            raise OutOfRangeError(f"coefficient rows must all be of one shape (m,), got {sorted(shapes)}")
+        for f, a in rows.items():
+            if not np.all(np.isfinite(a)):
+                raise OutOfRangeError(f"{f}: non-finite in rows {np.flatnonzero(~np.isfinite(a)).tolist()[:5]}")
+            object.__setattr__(self, f, a)
+        if np.any(rows["U"] <= 0) or np.any(rows["m"] <= 0) or np.any(rows["Iyy"] <= 0):
+            raise OutOfRangeError("U, m and Iyy must be positive in every row")
+        if np.any(rows["m"] - rows["Zw_dot"] <= 0) or np.any(rows["Iyy"] - rows["Mq_dot"] <= 0):
+            raise OutOfRangeError("total mass m - Zw_dot and inertia Iyy - Mq_dot must be positive in every row")
+
+    @classmethod
+    def scaled(cls, base: VehicleCoefficients, factors: dict[str, np.ndarray], rows: int) -> CoefficientRows:
+        """``rows`` copies of ``base`` with each named coefficient times its factor (shape (rows,))."""
+        unknown = set(factors) - set(MODEL_FIELDS)
+        if unknown:
+            raise OutOfRangeError(f"cannot scale {', '.join(sorted(unknown))}: not a coefficient of eq 36")
+        return cls(**{f: getattr(base, f) * np.asarray(factors[f], dtype=float) if f in factors
+                      else np.full(rows, float(getattr(base, f))) for f in MODEL_FIELDS})
+
+
+def mass_matrices(c: VehicleCoefficients | CoefficientRows) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """M, A and B of eq 36 (as coded in Appendix D), states (w, q, theta, z).
+
+    One vehicle (:class:`VehicleCoefficients`, floats) or m (:class:`CoefficientRows`, shape (m,) each): the same
+    entries, computed by the same operations, so a row of the stack is that vehicle's matrices bit for bit.
 
     Returns
     -------
-    M : ndarray, shape (4, 4)
-    A : ndarray, shape (4, 4)
-    B : ndarray, shape (4, 1)
+    M : ndarray, shape (4, 4) or (m, 4, 4)
+    A : ndarray, shape (4, 4) or (m, 4, 4)
+    B : ndarray, shape (4, 1) or (m, 4, 1)
     """
-    M = np.array(
-        [
-            [c.m - c.Zw_dot, -c.Zq_dot, 0.0, 0.0],
-            [-c.Mw_dot, c.Iyy - c.Mq_dot, 0.0, 0.0],
-            [0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    )
-    A = np.array(
-        [
-            [c.Zw, c.m * c.U + c.Zq, 0.0, 0.0],
-            [c.Mw, c.Mq, c.Mtheta, 0.0],
-            [0.0, 1.0, 0.0, 0.0],
-            [1.0, 0.0, -c.U, 0.0],
-        ]
-    )
-    B = np.array([[c.Zdpl], [c.Mdpl], [0.0], [0.0]])
+    lead = np.shape(c.m)
+    M = np.zeros((*lead, 4, 4))
+    A = np.zeros((*lead, 4, 4))
+    B = np.zeros((*lead, 4, 1))
+    M[..., 0, 0], M[..., 0, 1] = c.m - c.Zw_dot, -c.Zq_dot
+    M[..., 1, 0], M[..., 1, 1] = -c.Mw_dot, c.Iyy - c.Mq_dot
+    M[..., 2, 2] = M[..., 3, 3] = 1.0
+    A[..., 0, 0], A[..., 0, 1] = c.Zw, c.m * c.U + c.Zq
+    A[..., 1, 0], A[..., 1, 1], A[..., 1, 2] = c.Mw, c.Mq, c.Mtheta
+    A[..., 2, 1] = 1.0
+    A[..., 3, 0], A[..., 3, 2] = 1.0, -c.U
+    B[..., 0, 0], B[..., 1, 0] = c.Zdpl, c.Mdpl
     return M, A, B
+
+
+def full_matrices(c: VehicleCoefficients | CoefficientRows) -> tuple[np.ndarray, np.ndarray]:
+    """As = M^-1 A, Bs = M^-1 B (eq 51/52), states (w, q, theta, z): shapes (4, 4), (4, 1) for one vehicle,
+    (m, 4, 4), (m, 4, 1) for :class:`CoefficientRows` (numpy's solve takes a stack matrix by matrix)."""
+    M, A, B = mass_matrices(c)
+    return np.linalg.solve(M, A), np.linalg.solve(M, B)
 
 
 def full_model(c: VehicleCoefficients) -> LinearModel:
     """As = M^-1 A, Bs = M^-1 B (eq 51/52), states (w, q, theta, z)."""
-    M, A, B = mass_matrices(c)
-    return LinearModel(
-        A=np.linalg.solve(M, A),
-        B=np.linalg.solve(M, B),
-        C=np.array([[0.0, 0.0, 0.0, 1.0]]),
-        states=FULL_STATES,
-    )
+    As, Bs = full_matrices(c)
+    return LinearModel(A=As, B=Bs, C=np.array([[0.0, 0.0, 0.0, 1.0]]), states=FULL_STATES)
 
 
-def bias_input_matrix(c: VehicleCoefficients) -> np.ndarray:
+def bias_input_matrix(c: VehicleCoefficients | CoefficientRows) -> np.ndarray:
     """``M^-1 [e1 e2]``: the state derivative per newton of heave force and per N m of pitch moment.
 
     A steady buoyancy error or trim moment enters eq 36 as a force beside ``B delta``; the truth plant,
@@ -229,11 +283,11 @@ def bias_input_matrix(c: VehicleCoefficients) -> np.ndarray:
 
     Returns
     -------
-    ndarray, shape (4, 2)
+    ndarray, shape (4, 2) (or (m, 4, 2) for :class:`CoefficientRows`)
         Columns: heave force (N, positive down), pitch moment (N m, positive nose up).
     """
     M, _, _ = mass_matrices(c)
-    return np.asarray(np.linalg.solve(M, np.eye(4)[:, :2]))
+    return np.asarray(np.linalg.solve(M, np.broadcast_to(np.eye(4)[:, :2], (*M.shape[:-2], 4, 2))))
 
 
 def check_planes_lag(planes_lag_tau: float | None) -> float | None:

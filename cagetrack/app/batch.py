@@ -22,12 +22,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import scipy.fft
 
-from cagetrack.cage import JonswapCage
+from cagetrack.cage import JonswapCage, jonswap_harmonics
 from cagetrack.errors import CagetrackError
 from cagetrack.ident.output_error import zoh
 from cagetrack.mission import thesis_mission
-from cagetrack.vehicle import bias_input_matrix, full_model, load_coefficients
+from cagetrack.vehicle import CoefficientRows, bias_input_matrix, full_matrices, load_coefficients
 from vehicle_agent.controllers.error_space import error_space_law
 from vehicle_agent.controllers.sliding_mode import sliding_mode_law
 from vehicle_agent.core import VehicleCore
@@ -99,97 +100,119 @@ def table_refusal(table: Any) -> str | None:
     return None
 
 
-def _plants(table: Any, draws: Sequence[Mapping[str, Any]], dt_s: float) -> tuple[np.ndarray, ...]:
-    """Each mission's ZOH plant: Ad (m, 4, 4), Bd (m, 4), the bias step (m, 4), U (m,)."""
-    from cagetrack.app.montecarlo import truth_coefficients
+def _column(draws: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
+    """One draw key over the missions, shape (m,)."""
+    return np.array([d[key] for d in draws], dtype=float)
 
+
+def _plants(table: Any, draws: Sequence[Mapping[str, Any]], dt_s: float) -> tuple[np.ndarray, ...]:
+    """Each mission's ZOH plant: Ad (m, 4, 4), Bd (m, 4), the bias step (m, 4); all missions' models built at
+    once from their stacked coefficients (:class:`cagetrack.vehicle.CoefficientRows`: the single mission's
+    operations, row by row)."""
     m = len(draws)
-    As = np.zeros((m, 4, 4))
-    Bs = np.zeros((m, 4, 3))  # the planes, then the heave-force and pitch-moment biases
-    U = np.empty(m)
-    forcing = np.zeros((m, 2))
     base = load_coefficients(table.truth)  # read once, not per mission
-    for i, d in enumerate(draws):
-        c = truth_coefficients(table, d, base)
-        full = full_model(c)
-        As[i] = full.A
-        Bs[i, :, 0] = full.B.ravel()
-        Bs[i, :, 1:] = bias_input_matrix(c)
-        U[i] = c.U
-        forcing[i] = (float(d["vehicle.heave_force_bias_N"]), float(d["vehicle.pitch_moment_bias_Nm"]))
+    rows = CoefficientRows.scaled(base, {n: _column(draws, f"truth.{n}") for n in table.scaled}, m)
+    As, Bs_planes = full_matrices(rows)
+    Bs = np.concatenate([Bs_planes, bias_input_matrix(rows)], axis=2)  # the planes, then the two biases
+    forcing = np.stack([_column(draws, "vehicle.heave_force_bias_N"), _column(draws, "vehicle.pitch_moment_bias_Nm")],
+                       axis=1)
     Ad, Bd_all = zoh(As, Bs, dt_s)  # the stack in one expm, as python-control's c2d does each
     Bd = Bd_all[:, :, 0]
     bias = np.einsum("mij,mj->mi", Bd_all[:, :, 1:], forcing)
-    return np.ascontiguousarray(Ad), np.ascontiguousarray(Bd), bias, U
+    return np.ascontiguousarray(Ad), np.ascontiguousarray(Bd), bias
 
 
 def _cages(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray) -> np.ndarray:
     """Each mission's cage depth at every step, shape (m, n) (cagetrack.cage's models, on arrays)."""
     m = len(draws)
     cage = np.empty((m, t_s.size))
-    sine = [i for i, d in enumerate(draws) if d["cage.model"] == "sine"]
+    models = [d["cage.model"] for d in draws]
+    sine = [i for i, model in enumerate(models) if model == "sine"]
     if sine:
+        chosen = [draws[i] for i in sine]
         keys = ("mean_m", "amplitude_m", "period_s", "phase_rad", "period_drift_s_per_min")
-        mean, amp, period, phase, drift = (np.array([float(draws[i][f"cage.{k}"]) for i in sine])[:, None]
-                                           for k in keys)
+        mean, amp, period, phase, drift = (_column(chosen, f"cage.{k}")[:, None] for k in keys)
         a = drift / 60.0
         with np.errstate(divide="ignore", invalid="ignore"):
             drifting = 2.0 * math.pi / a * np.log1p(a * t_s / period) + phase
         steady = 2.0 * math.pi / period * t_s + phase
         cage[sine] = mean + amp * np.sin(np.where(a == 0.0, steady, drifting))
-    jonswap = [i for i, d in enumerate(draws) if d["cage.model"] == "jonswap"]
-    if jonswap:
-        seas = [JonswapCage(mean_m=float(draws[i]["cage.mean_m"]), hs_m=float(draws[i]["cage.hs_m"]),
-                            tp_s=float(draws[i]["cage.tp_s"]), gamma=float(draws[i]["cage.gamma"]),
-                            seed=int(draws[i]["cage.seed"]), harmonics=int(draws[i]["cage.harmonics"]))
-                for i in jonswap]
-        cage[jonswap] = np.array([[jc.mean_m] for jc in seas]) + _harmonic_sums(seas, t_s)
+    jonswap = [i for i, model in enumerate(models) if model == "jonswap"]
+    for h in sorted({int(draws[i]["cage.harmonics"]) for i in jonswap}):
+        rows = [i for i in jonswap if int(draws[i]["cage.harmonics"]) == h]
+        chosen = [draws[i] for i in rows]
+        hs, tp, gamma, mean = (_column(chosen, f"cage.{k}") for k in ("hs_m", "tp_s", "gamma", "mean_m"))
+        for row in zip(hs, tp, gamma, mean, strict=True):  # the checks JonswapCage makes of each
+            JonswapCage(mean_m=row[3], hs_m=row[0], tp_s=row[1], gamma=row[2], harmonics=h)
+        w, amp = jonswap_harmonics(hs, tp, gamma, h)
+        # each sea's phases from its own seed, as JonswapCage draws them
+        phi = np.array([np.random.Generator(np.random.PCG64(int(d["cage.seed"]))).uniform(0.0, 2.0 * math.pi, h)
+                        for d in chosen])
+        cage[rows] = mean[:, None] + _harmonic_sums(w, amp * np.exp(1j * phi), t_s)
     return cage
 
 
-def _harmonic_sums(seas: Sequence[JonswapCage], t_s: np.ndarray) -> np.ndarray:
-    """``sum_i a_i cos(w_i t_k + phi_i)`` of each sea at ``t_k = k dt``, shape (len(seas), n): a chirp z-transform.
+def _harmonic_sums(w: np.ndarray, c: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """``sum_i Re(c_i exp(j w_i t_k))`` of each sea at ``t_k = k dt``, shape (m, n): a chirp z-transform.
 
-    A sea's frequencies are ``w_i = w_0 + i dw`` (:class:`cagetrack.cage.JonswapCage`), so its sum is
-    ``Re(exp(j w_0 t_k) X_k)``, ``X_k = sum_i c_i W^(i k)``, ``c_i = a_i exp(j phi_i)``, ``W = exp(j dw dt)``;
-    Bluestein's ``i k = (i^2 + k^2 - (k - i)^2) / 2`` makes X a convolution, done by FFTs for all seas at once
-    (instead of harmonics x steps cosines). It agrees with the cage's own sum to about 1e-13 m (the test).
+    Parameters
+    ----------
+    w : ndarray, shape (m, h)
+        Each sea's frequencies, equally spaced: ``w_i = w_0 + i dw`` (:func:`cagetrack.cage.jonswap_harmonics`).
+    c : ndarray, shape (m, h)
+        ``a_i exp(j phi_i)``.
+    t_s : ndarray, shape (n,)
+
+    Each sum is ``Re(exp(j w_0 t_k) X_k)``, ``X_k = sum_i c_i W^(i k)``, ``W = exp(j dw dt)``; Bluestein's
+    ``i k = (i^2 + k^2 - (k - i)^2) / 2`` makes X a convolution with the chirp ``v_l = exp(-j dw dt l^2 / 2)``,
+    done by FFTs for all seas at once (instead of harmonics x steps cosines). ``v`` is even in ``l``, and
+    ``exp(j dw dt k^2 / 2)`` is its conjugate, so one chirp of n terms is all the exponentials there are
+    besides ``exp(j w_0 t_k)``. It agrees with the cage's own sum to about 1e-13 m (the test).
     """
+    m, h = w.shape
     n = t_s.size
     dt_s = float(t_s[1] - t_s[0]) if n > 1 else DT_S
-    h = max(jc.harmonics for jc in seas)
-    c = np.zeros((len(seas), h), dtype=complex)
-    w0, dw = np.empty(len(seas)), np.zeros(len(seas))
-    for r, jc in enumerate(seas):
-        w, a, phi = jc.omega_rad_s, jc.harmonic_amplitudes_m, jc._series[2]
-        c[r, : w.size] = a * np.exp(1j * phi)
-        w0[r] = w[0]
-        dw[r] = w[1] - w[0] if w.size > 1 else 0.0
-    theta = (dw * dt_s)[:, None]
-    size = 1 << int(math.ceil(math.log2(h + n - 1)))
-    i = np.arange(h)
-    k = np.arange(n)
-    u = np.zeros((len(seas), size), dtype=complex)
-    u[:, :h] = c * np.exp(0.5j * theta * i**2)
-    j = np.arange(size)
-    j = np.where(j < n, j, j - size)  # lags -(h - 1) .. n - 1, wrapped
-    v = np.exp(-0.5j * theta * j.astype(float) ** 2)
-    x = np.fft.ifft(np.fft.fft(u, axis=1) * np.fft.fft(v, axis=1), axis=1)[:, :n]
-    return np.asarray(np.real(np.exp(1j * (0.5 * theta * k**2 + w0[:, None] * t_s)) * x))
+    w0 = w[:, :1]
+    theta = (w[:, 1:2] - w0) * dt_s if h > 1 else np.zeros((m, 1))
+    k = np.arange(max(n, h), dtype=float)
+    v = np.exp(-0.5j * theta * k**2)  # the chirp at lags 0 .. max(n, h) - 1, shape (m, max(n, h))
+    size = scipy.fft.next_fast_len(n + h - 1)
+    u = np.zeros((m, size), dtype=complex)
+    u[:, :h] = c * np.conj(v[:, :h])
+    kern = np.zeros((m, size), dtype=complex)
+    kern[:, :n] = v[:, :n]
+    kern[:, size - h + 1:] = v[:, h - 1:0:-1]  # lags -(h - 1) .. -1, wrapped
+    x = scipy.fft.ifft(scipy.fft.fft(u, axis=1) * scipy.fft.fft(kern, axis=1), axis=1)[:, :n]
+    # exp(j w_0 t_k) for k = q B + b as exp(j w_0 q B dt) exp(j w_0 b dt): two short tables, one product each
+    b = int(math.isqrt(max(n - 1, 0))) + 1
+    q = -(-n // b)
+    rot = (np.exp(1j * w0 * (np.arange(q) * b * dt_s))[:, :, None]
+           * np.exp(1j * w0 * (np.arange(b) * dt_s))[:, None, :]).reshape(m, q * b)[:, :n]
+    return np.asarray(np.real(rot * np.conj(v[:, :n]) * x))
 
 
 def _noise(table: Any, draws: Sequence[Mapping[str, Any]], n: int) -> np.ndarray:
-    """Each mission's sensor noise, shape (m, n, 4): its own generator, drawn in the single mission's order."""
-    out = np.zeros((len(draws), n, 4))
+    """Each mission's sensor noise on depth, pitch and pitch rate (what the thesis's laws read), shape (3, n, m):
+    its own generator, drawn in the single mission's order (per step: depth, pitch, pitch rate, depth rate)."""
+    m = len(draws)
+    out = np.empty((3, n, m))
     sigma0 = np.array([float(table.const("sensors", k)) for k in CHANNELS])
-    for i, d in enumerate(draws):
-        sigma = float(d["sensors.noise_scale"]) * sigma0
-        if np.all(sigma > 0):
-            # normal(0, s) is 0 + s * standard_normal (numpy's Generator), drawn in the same order
-            np.random.default_rng(int(d["sensors.seed"])).standard_normal(out=out[i])
-            out[i] *= sigma
-        elif np.any(sigma > 0):
-            raise BatchRefused("sensor noise on only some channels: fly it one by one")
+    scale = _column(draws, "sensors.noise_scale")
+    sigma = scale[:, None] * sigma0  # (m, 4)
+    if np.any(np.any(sigma > 0, axis=1) & ~np.all(sigma > 0, axis=1)):
+        raise BatchRefused("sensor noise on only some channels: fly it one by one")
+    block = 32  # missions generated per block, then laid step by step (a cache-sized transpose)
+    buf = np.zeros((block, n, 4))
+    for lo in range(0, m, block):
+        hi = min(m, lo + block)
+        for i in range(lo, hi):
+            if sigma[i, 0] > 0:
+                # normal(0, s) is 0 + s * standard_normal (numpy's Generator), drawn in the same order
+                np.random.Generator(np.random.PCG64(int(draws[i]["sensors.seed"]))).standard_normal(out=buf[i - lo])
+            else:
+                buf[i - lo] = 0.0
+        out[:, :, lo:hi] = buf[: hi - lo, :, :3].transpose(2, 1, 0)
+    out *= sigma[:, :3].T[:, None, :]
     return out
 
 
@@ -226,24 +249,29 @@ def fly_batch(table: Any, draws: Sequence[Mapping[str, Any]]) -> BatchFlight:
     es, smc = core.ctx.es, core.ctx.smc
     plan = thesis_mission(3.0, table.handoff_s)
     handoff_s = plan[0].duration_s
-    Ad, Bd, bias, U = _plants(table, draws, DT_S)
+    Ad, Bd, bias = _plants(table, draws, DT_S)
     cage = _cages(draws, t_s)
-    noise = _noise(table, draws, n)
-    hold_m = np.array([float(d["cage.mean_m"]) for d in draws])
-    x = np.zeros((m, 4))
-    x[:, 3] = float(table.const("mission", "initial_depth_m"))
+    noise_z, noise_theta, noise_q = _noise(table, draws, n)
+    cage_by_step = np.ascontiguousarray(cage.T)  # (n, m): a step's row contiguous
+    hold_m = _column(draws, "cage.mean_m")
+    # the state as (4, m) and the plant as (4, 4, m): a step's products run along the missions, contiguous
+    Ad4 = np.ascontiguousarray(Ad.transpose(1, 2, 0))
+    Bd4 = np.ascontiguousarray(Bd.T)
+    bias4 = np.ascontiguousarray(bias.T)
+    x = np.zeros((4, m))
+    x[3] = float(table.const("mission", "initial_depth_m"))
     xcom = np.zeros((m, 2))
-    depth = np.empty((m, n))
-    AdT = Ad.transpose(0, 2, 1)
+    depth = np.empty((n, m))
     for k in range(n):
         t = k * DT_S
-        depth[:, k] = x[:, 3]
-        z = x[:, 3] + noise[:, k, 0]
-        theta = x[:, 2] + noise[:, k, 1]
-        q = x[:, 1] + noise[:, k, 2]
+        depth[k] = x[3]
+        z = x[3] + noise_z[k]
+        theta = x[2] + noise_theta[k]
+        q = x[1] + noise_q[k]
         if t >= handoff_s - 1e-9:  # the mission's own test (MissionMode.run): the compensator starts from zero
-            planes, _, _, _, xcom = error_space_law(es, xcom, q, theta, z, cage[:, k])
+            planes, _, _, _, xcom = error_space_law(es, xcom, q, theta, z, cage_by_step[k])
         else:
             planes, _, _ = sliding_mode_law(smc.gains, smc.planes_limit_rad, q, theta, z, hold_m)
-        x = np.einsum("mj,mji->mi", x, AdT) + Bd * planes[:, None] + bias
+        x = np.einsum("ijm,jm->im", Ad4, x) + Bd4 * planes + bias4
+    depth = np.ascontiguousarray(depth.T)
     return BatchFlight(t_s, depth, cage)

@@ -13,8 +13,9 @@ handoff too).
 
 Every figure is judged from the truth: ``error_m = depth_m - cage_m`` of the run's trace (:func:`mission_figures`).
 
-Reproducible: each key is drawn from its own generator seeded by (seed, run index, key), so the missions do not
-depend on ``jobs`` (processes) or on the order the runs finish in.
+Reproducible: each key is drawn from its own generator seeded by (seed, key), run i's value its i-th draw
+(reached by ``PCG64.advance``), so the missions do not depend on ``jobs`` (processes), on the batch's chunks or on
+the order the runs finish in.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import difflib
 import json
 import math
 import tempfile
+import threading
 import tomllib
 import zlib
 from collections.abc import Callable, Mapping, Sequence
@@ -131,14 +133,20 @@ class Dist:
     kind: str
     values: tuple[Any, ...]
 
-    def draw(self, rng: np.random.Generator) -> Any:
-        """One value (a constant draws nothing from ``rng``)."""
+    def values_at(self, u: np.ndarray) -> list[Any]:
+        """The values of standard uniform doubles ``u``, shape (r,) (each in [0, 1)): a uniform key's
+        ``low + (high - low) u``, a choice's ``values[int(u n)]``, a constant's value (``u`` unused).
+
+        One formula for one run and for many (numpy elementwise: the same bits in either), so a run's value
+        does not depend on how many runs are drawn with it.
+        """
         if self.kind == "uniform":
             lo, hi = self.values
-            return float(rng.uniform(lo, hi)) if hi > lo else float(lo)
+            return list((lo + (hi - lo) * u).tolist())
         if self.kind == "choice":
-            return self.values[int(rng.integers(len(self.values)))]
-        return self.values[0]
+            n = len(self.values)
+            return [self.values[i] for i in np.minimum((u * n).astype(np.int64), n - 1).tolist()]
+        return [self.values[0]] * len(u)
 
     def text(self) -> str:
         """As the table wrote it."""
@@ -324,14 +332,73 @@ def _resolve_ref(ref: str, table_path: Path) -> str:
 # --- drawing a mission ----------------------------------------------------------------------------------------
 
 
-def _rng(seed: int, index: int, name: str) -> np.random.Generator:
-    """The generator of one key of one run: independent of every other key, run and of the order of runs."""
-    return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(index, zlib.crc32(name.encode()))))
+#: Per (seed, key): the state of the key's generator before its first draw (:func:`_key_uniforms`).
+_BASE_STATES: dict[tuple[int, str], Any] = {}
+#: The bit generator the draws are made with, its state set from :data:`_BASE_STATES` each time (one per process;
+#: the lock keeps two threads from sharing it mid-draw).
+_SCRATCH = np.random.PCG64(0)
+_SCRATCH_LOCK = threading.Lock()
+
+
+def _key_uniforms(seed: int, name: str, first: int, end: int) -> np.ndarray:
+    """Runs ``first`` to ``end - 1``'s standard uniform doubles of key ``name``, shape (end - first,).
+
+    Each key has one generator per seed (PCG64 seeded by ``SeedSequence(seed, spawn_key=(crc32(name),))``), and
+    run i's value is its i-th double: a double takes exactly one 64-bit output, so ``PCG64.advance(first)``
+    reaches run ``first`` exactly, and one vector draw gives the runs after it. Run i's value does not depend
+    on which runs are drawn with it, nor on the order.
+    """
+    base = _BASE_STATES.get((seed, name))
+    if base is None:
+        ss = np.random.SeedSequence(entropy=seed, spawn_key=(zlib.crc32(name.encode()),))
+        base = _BASE_STATES.setdefault((seed, name), np.random.PCG64(ss).state)
+    with _SCRATCH_LOCK:
+        _SCRATCH.state = base
+        _SCRATCH.advance(first)
+        return np.random.Generator(_SCRATCH).random(end - first)
 
 
 #: Keys that are the table's, the same for every mission (not in a mission's draws).
 _PER_TABLE = frozenset({*(f"mission.{k}" for k in TABLE_SCHEMA["mission"]), "vehicle.truth",
                         "vehicle.coefficient_scale", *(f"sensors.{k}" for k in SENSOR_CHANNELS)})
+#: A drawn seed is ``int(u * SEED_RANGE)`` of one uniform double (exact: u has 53 bits).
+SEED_RANGE = 2**31
+
+
+def draw_missions(table: SeaStateTable, seed: int, first: int, end: int) -> list[dict[str, Any]]:
+    """The settings of runs ``first`` to ``end - 1`` (:func:`draw_mission` of each, each key drawn for all of
+    them at once)."""
+    if seed < 0 or first < 0 or end < first:
+        raise OutOfRangeError("seed and run indices must be >= 0 (and end >= first)")
+    r = end - first
+    cols: dict[str, list[Any]] = {}
+    for t, keys in table.dists.items():
+        for k, d in keys.items():
+            name = f"{t}.{k}"
+            if name not in _PER_TABLE:
+                cols[name] = d.values_at(_key_uniforms(seed, name, first, end) if d.kind != "constant"
+                                         else np.zeros(r))
+    models = cols["cage.model"]
+    scale = table.dists["vehicle"]["coefficient_scale"]
+    truth = {f"truth.{n}": scale.values_at(_key_uniforms(seed, f"vehicle.coefficient_scale.{n}", first, end))
+             for n in table.scaled}
+    seeds = {n: (_key_uniforms(seed, n, first, end) * SEED_RANGE).astype(np.int64).tolist()
+             for n in ("cage.seed", "sensors.seed", "link.seed")}
+    # the keys of the models a run does not fly are left out of its draws
+    unused = {m: {f"cage.{k}" for other in CAGE_MODELS if other != m for k in CAGE_MODEL_KEYS[other]}
+              for m in set(models)}
+    out = []
+    for j in range(r):
+        skip = unused[models[j]]
+        got = {name: col[j] for name, col in cols.items() if name not in skip}
+        if models[j] == "jonswap":
+            got["cage.seed"] = seeds["cage.seed"][j]
+        for name, col in truth.items():
+            got[name] = col[j]
+        got["sensors.seed"] = seeds["sensors.seed"][j]
+        got["link.seed"] = seeds["link.seed"][j]
+        out.append(got)
+    return out
 
 
 def draw_mission(table: SeaStateTable, seed: int, index: int) -> dict[str, Any]:
@@ -340,25 +407,13 @@ def draw_mission(table: SeaStateTable, seed: int, index: int) -> dict[str, Any]:
     Only what the mission flies and the table does not fix for every mission is returned (a sine cage's keys,
     not a jonswap's; not [mission], the sensors' standard deviations at scale 1, the vehicle's name);
     ``truth.NAME`` is each scaled coefficient's factor; ``cage.seed`` (jonswap), ``sensors.seed`` and
-    ``link.seed`` are drawn too.
+    ``link.seed`` are drawn too. Each key's values over the runs are one generator's successive draws
+    (:func:`_key_uniforms`): run ``index``'s is the same whether drawn alone or with others
+    (:func:`draw_missions`).
     """
     if seed < 0 or index < 0:
         raise OutOfRangeError("seed and run index must be >= 0")
-    got = {f"{t}.{k}": d.draw(_rng(seed, index, f"{t}.{k}")) for t, keys in table.dists.items() for k, d in
-           keys.items() if f"{t}.{k}" not in _PER_TABLE}
-    model = got["cage.model"]
-    for other in CAGE_MODELS:
-        if other != model:
-            for k in CAGE_MODEL_KEYS[other]:
-                got.pop(f"cage.{k}", None)
-    if model == "jonswap":
-        got["cage.seed"] = int(_rng(seed, index, "cage.seed").integers(2**31))
-    scale = table.dists["vehicle"]["coefficient_scale"]
-    for name in table.scaled:
-        got[f"truth.{name}"] = float(scale.draw(_rng(seed, index, f"vehicle.coefficient_scale.{name}")))
-    got["sensors.seed"] = int(_rng(seed, index, "sensors.seed").integers(2**31))
-    got["link.seed"] = int(_rng(seed, index, "link.seed").integers(2**31))
-    return got
+    return draw_missions(table, seed, index, index + 1)[0]
 
 
 def truth_coefficients(table: SeaStateTable, draws: Mapping[str, Any],
@@ -587,7 +642,7 @@ def fly_batch_runs(table: SeaStateTable, seed: int, first: int, end: int) -> lis
     (:func:`cagetrack.app.batch.fly_batch`; module level: the process pool pickles it)."""
     from cagetrack.app.batch import fly_batch
 
-    draws = [draw_mission(table, seed, i) for i in range(first, end)]
+    draws = draw_missions(table, seed, first, end)
     f = fly_batch(table, draws)
     figures = mission_figures_rows(f.t_s, f.error_m, f.cage_m, table.handoff_s, table.window_s)
     return [RunResult(first + j, d, {"thesis": fig}) for j, (d, fig) in enumerate(zip(draws, figures, strict=True))]
