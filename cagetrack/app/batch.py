@@ -133,10 +133,12 @@ def _cages(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray) -> np.ndarray:
         keys = ("mean_m", "amplitude_m", "period_s", "phase_rad", "period_drift_s_per_min")
         mean, amp, period, phase, drift = (_column(chosen, f"cage.{k}")[:, None] for k in keys)
         a = drift / 60.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            drifting = 2.0 * math.pi / a * np.log1p(a * t_s / period) + phase
-        steady = 2.0 * math.pi / period * t_s + phase
-        cage[sine] = mean + amp * np.sin(np.where(a == 0.0, steady, drifting))
+        # CageMotion's phase: drifting (a != 0) or steady, each computed only for its own rows
+        arg = np.empty((len(sine), t_s.size))
+        on = a[:, 0] != 0.0
+        arg[on] = 2.0 * math.pi / a[on] * np.log1p(a[on] * t_s / period[on]) + phase[on]
+        arg[~on] = 2.0 * math.pi / period[~on] * t_s + phase[~on]
+        cage[sine] = mean + amp * np.sin(arg)
     jonswap = [i for i, model in enumerate(models) if model == "jonswap"]
     for h in sorted({int(draws[i]["cage.harmonics"]) for i in jonswap}):
         rows = [i for i in jonswap if int(draws[i]["cage.harmonics"]) == h]
@@ -152,6 +154,27 @@ def _cages(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray) -> np.ndarray:
     return cage
 
 
+def _chirp(alpha: np.ndarray, beta: np.ndarray, n: int) -> np.ndarray:
+    """``exp(j (alpha k + beta k^2))`` for ``k = 0 .. n - 1``, shape (m, n) (``alpha``, ``beta`` shape (m, 1)).
+
+    With ``k = a + b`` (``a`` a multiple of ``B ~ sqrt(n)``, ``0 <= b < B``) it is ``exp(j (alpha a + beta a^2))
+    exp(j (alpha b + beta b^2)) exp(j 2 beta a)^b``: two tables of ``sqrt(n)`` exponentials and a running product
+    of at most B factors (relative error about B ulp, below the exponentials' own at these arguments) instead of
+    n complex exponentials.
+    """
+    m = alpha.shape[0]
+    blk = int(math.isqrt(max(n - 1, 0))) + 1
+    a = np.arange(-(-n // blk)) * float(blk)
+    b = np.arange(blk, dtype=float)
+    power = np.empty((m, a.size, blk), dtype=complex)
+    power[:, :, 0] = 1.0
+    power[:, :, 1:] = np.exp(2j * beta * a)[:, :, None]
+    np.cumprod(power, axis=2, out=power)
+    power *= np.exp(1j * (alpha * a + beta * a**2))[:, :, None]
+    power *= np.exp(1j * (alpha * b + beta * b**2))[:, None, :]
+    return power.reshape(m, a.size * blk)[:, :n]
+
+
 def _harmonic_sums(w: np.ndarray, c: np.ndarray, t_s: np.ndarray) -> np.ndarray:
     """``sum_i Re(c_i exp(j w_i t_k))`` of each sea at ``t_k = k dt``, shape (m, n): a chirp z-transform.
 
@@ -163,32 +186,29 @@ def _harmonic_sums(w: np.ndarray, c: np.ndarray, t_s: np.ndarray) -> np.ndarray:
         ``a_i exp(j phi_i)``.
     t_s : ndarray, shape (n,)
 
-    Each sum is ``Re(exp(j w_0 t_k) X_k)``, ``X_k = sum_i c_i W^(i k)``, ``W = exp(j dw dt)``; Bluestein's
-    ``i k = (i^2 + k^2 - (k - i)^2) / 2`` makes X a convolution with the chirp ``v_l = exp(-j dw dt l^2 / 2)``,
-    done by FFTs for all seas at once (instead of harmonics x steps cosines). ``v`` is even in ``l``, and
-    ``exp(j dw dt k^2 / 2)`` is its conjugate, so one chirp of n terms is all the exponentials there are
-    besides ``exp(j w_0 t_k)``. It agrees with the cage's own sum to about 1e-13 m (the test).
+    Each sum is ``Re(exp(j w_0 t_k) X_k)``, ``X_k = sum_i c_i W^(i k)``, ``W = exp(j theta)``, ``theta = dw dt``;
+    Bluestein's ``i k = (i^2 + k^2 - (k - i)^2) / 2`` makes X a convolution with the chirp
+    ``v_l = exp(-j theta l^2 / 2)`` (even in l), done by FFTs for all seas at once (instead of harmonics x steps
+    cosines), and ``exp(j w_0 t_k) exp(j theta k^2 / 2)`` is one more chirp (:func:`_chirp`). It agrees with the
+    cage's own sum to about 1e-13 m (the test).
     """
     m, h = w.shape
     n = t_s.size
     dt_s = float(t_s[1] - t_s[0]) if n > 1 else DT_S
     w0 = w[:, :1]
     theta = (w[:, 1:2] - w0) * dt_s if h > 1 else np.zeros((m, 1))
-    k = np.arange(max(n, h), dtype=float)
-    v = np.exp(-0.5j * theta * k**2)  # the chirp at lags 0 .. max(n, h) - 1, shape (m, max(n, h))
+    v = _chirp(np.zeros((m, 1)), -0.5 * theta, max(n, h))  # lags 0 .. max(n, h) - 1
     size = scipy.fft.next_fast_len(n + h - 1)
     u = np.zeros((m, size), dtype=complex)
     u[:, :h] = c * np.conj(v[:, :h])
     kern = np.zeros((m, size), dtype=complex)
     kern[:, :n] = v[:, :n]
     kern[:, size - h + 1:] = v[:, h - 1:0:-1]  # lags -(h - 1) .. -1, wrapped
-    x = scipy.fft.ifft(scipy.fft.fft(u, axis=1) * scipy.fft.fft(kern, axis=1), axis=1)[:, :n]
-    # exp(j w_0 t_k) for k = q B + b as exp(j w_0 q B dt) exp(j w_0 b dt): two short tables, one product each
-    b = int(math.isqrt(max(n - 1, 0))) + 1
-    q = -(-n // b)
-    rot = (np.exp(1j * w0 * (np.arange(q) * b * dt_s))[:, :, None]
-           * np.exp(1j * w0 * (np.arange(b) * dt_s))[:, None, :]).reshape(m, q * b)[:, :n]
-    return np.asarray(np.real(rot * np.conj(v[:, :n]) * x))
+    spec = scipy.fft.fft(u, axis=1, overwrite_x=True)
+    spec *= scipy.fft.fft(kern, axis=1, overwrite_x=True)
+    x = scipy.fft.ifft(spec, axis=1, overwrite_x=True)[:, :n]
+    out = _chirp(w0 * dt_s, 0.5 * theta, n)
+    return np.asarray(out.real * x.real - out.imag * x.imag)
 
 
 def _noise(table: Any, draws: Sequence[Mapping[str, Any]], n: int) -> np.ndarray:
@@ -211,8 +231,7 @@ def _noise(table: Any, draws: Sequence[Mapping[str, Any]], n: int) -> np.ndarray
                 np.random.Generator(np.random.PCG64(int(draws[i]["sensors.seed"]))).standard_normal(out=buf[i - lo])
             else:
                 buf[i - lo] = 0.0
-        out[:, :, lo:hi] = buf[: hi - lo, :, :3].transpose(2, 1, 0)
-    out *= sigma[:, :3].T[:, None, :]
+        np.multiply(buf[: hi - lo, :, :3].transpose(2, 1, 0), sigma[lo:hi, :3].T[:, None, :], out=out[:, :, lo:hi])
     return out
 
 
@@ -237,8 +256,15 @@ def fly_batch(table: Any, draws: Sequence[Mapping[str, Any]]) -> BatchFlight:
     """
     if not draws:
         raise BatchRefused("no missions to fly")
+    checked: set[frozenset[str]] = set()
     for i, d in enumerate(draws):
-        check_draws(d, i)
+        keys = frozenset(d)
+        if keys in checked:  # the same keys as a draw checked already: only the values that matter
+            if d["cage.model"] not in ("sine", "jonswap") or any(d[k] != v for k, v in BATCH_ONLY_AT.items()):
+                check_draws(d, i)
+        else:
+            check_draws(d, i)
+            checked.add(keys)
     n = int(round(table.duration_s / DT_S))
     t_s = np.arange(n) * DT_S
     m = len(draws)

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import itertools
 import json
 import math
 import tempfile
@@ -32,7 +33,8 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from importlib.resources import files
-from multiprocessing import get_context
+from multiprocessing import get_all_start_methods, get_context
+from multiprocessing.context import BaseContext
 from pathlib import Path
 from typing import Any
 
@@ -519,15 +521,21 @@ def settle_after_s(t_s: np.ndarray, error_m: np.ndarray, start_s: float, band_m:
 def settle_after_rows(t_s: np.ndarray, error_m: np.ndarray, start_s: float, band_m: float) -> list[float | None]:
     """:func:`settle_after_s` of each row of ``error_m``, shape (m, n) (``t_s`` shape (n,))."""
     after = t_s >= start_s - 1e-9
-    t, err = t_s[after], np.abs(error_m[:, after])
+    return _settle_rows(t_s[after], np.abs(error_m[:, after]), start_s, band_m)
+
+
+def _settle_rows(t: np.ndarray, abs_err: np.ndarray, start_s: float, band_m: float) -> list[float | None]:
+    """:func:`settle_after_rows` from the steps after ``start_s`` (``t`` (k,)) and ``|error_m|`` there (m, k)."""
     if t.size == 0:
-        return [None] * error_m.shape[0]
-    outside = err >= band_m
+        return [None] * abs_err.shape[0]
+    outside = abs_err >= band_m
     ever = outside.any(axis=1)
     last = t.size - 1 - np.argmax(outside[:, ::-1], axis=1)  # the last step outside (where ``ever``)
     always = float(t[0] - start_s) if t[0] > start_s else 0.0
-    return [always if not e else None if k == t.size - 1 else float(t[k + 1] - start_s)
-            for e, k in zip(ever.tolist(), last.tolist(), strict=True)]
+    end = t.size - 1
+    after = (t[np.minimum(last + 1, end)] - start_s).tolist()
+    return [always if not e else None if k == end else a
+            for e, k, a in zip(ever.tolist(), last.tolist(), after, strict=True)]
 
 
 def mission_figures(t_s: np.ndarray, error_m: np.ndarray, cage_m: np.ndarray, handoff_s: float,
@@ -559,15 +567,20 @@ def mission_figures_rows(t_s: np.ndarray, error_m: np.ndarray, cage_m: np.ndarra
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(e)) and np.all(np.isfinite(c))):
         raise NonFiniteInputError("a trace with non-finite time, error or cage depth")
     last = t >= t[-1] - window_s + 1e-9
+    after = t >= handoff_s - 1e-9
+    abs_after = np.abs(e[:, after])  # |e| once, for the window (inside it) and the settle times
+    window = abs_after[:, last[after]] if np.all(after[last]) else np.abs(e[:, last])
     rms = np.sqrt(np.mean(e[:, last] ** 2, axis=1))
     std = np.std(c[:, last], axis=1)
-    big = np.max(np.abs(e[:, last]), axis=1)
-    within = np.all(np.abs(e[:, last]) < WITHIN_M, axis=1)
-    s10 = settle_after_rows(t, e, handoff_s, WITHIN_M)
-    s1 = settle_after_rows(t, e, handoff_s, SETTLE_BAND_M)
-    return [Figures(rms_m=float(rms[i]), rms_pct_heave_std=100.0 * float(rms[i]) / float(std[i]) if std[i] > 0
-                    else math.nan, max_abs_m=float(big[i]), within_10cm=bool(within[i]), settle_10cm_s=s10[i],
-                    settle_1cm_s=s1[i]) for i in range(e.shape[0])]
+    big = np.max(window, axis=1)
+    within = np.all(window < WITHIN_M, axis=1)
+    s10 = _settle_rows(t[after], abs_after, handoff_s, WITHIN_M)
+    s1 = _settle_rows(t[after], abs_after, handoff_s, SETTLE_BAND_M)
+    pct = np.full(e.shape[0], math.nan)
+    np.divide(100.0 * rms, std, out=pct, where=std > 0)
+    return [Figures(rms_m=r, rms_pct_heave_std=p, max_abs_m=b, within_10cm=w, settle_10cm_s=a, settle_1cm_s=o)
+            for r, p, b, w, a, o in zip(rms.tolist(), pct.tolist(), big.tolist(), within.tolist(), s10, s1,
+                                        strict=True)]
 
 
 # --- flying -----------------------------------------------------------------------------------------------------
@@ -632,9 +645,9 @@ def fly_run(table: SeaStateTable, seed: int, index: int, controllers: Sequence[s
     return RunResult(index, draws, figures, errors)
 
 
-#: Missions flown per array in ``run_montecarlo(batch=True)`` (bounds the memory: the noise of 1,000 missions of
-#: 200 s is 77 MB).
-BATCH_CHUNK = 1000
+#: Missions flown per array in ``run_montecarlo(batch=True)``, at most (bounds the memory: the noise of 2,500
+#: missions of 200 s is 115 MB; larger arrays share each step's Python overhead among more missions).
+BATCH_CHUNK = 2500
 
 
 def fly_batch_runs(table: SeaStateTable, seed: int, first: int, end: int) -> list[RunResult]:
@@ -646,6 +659,17 @@ def fly_batch_runs(table: SeaStateTable, seed: int, first: int, end: int) -> lis
     f = fly_batch(table, draws)
     figures = mission_figures_rows(f.t_s, f.error_m, f.cage_m, table.handoff_s, table.window_s)
     return [RunResult(first + j, d, {"thesis": fig}) for j, (d, fig) in enumerate(zip(draws, figures, strict=True))]
+
+
+def _batch_context() -> BaseContext:
+    """The batch's processes: forked when the caller runs no other thread (nothing can be forked holding a
+    lock, and a forked child starts with numpy, scipy and the agent imported: about 2 s a spawned child would
+    spend), else from a fork server (a fresh process, preloaded with the batch once, then forked per child)."""
+    if threading.active_count() == 1 and "fork" in get_all_start_methods():
+        return get_context("fork")
+    ctx = get_context("forkserver")
+    ctx.set_forkserver_preload(["cagetrack.app.batch", "cagetrack.app.montecarlo"])
+    return ctx
 
 
 def check_controllers(controllers: Sequence[str]) -> None:
@@ -683,7 +707,11 @@ def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
             raise BatchRefused(f"the batch flies the thesis's controller only, not {', '.join(controllers)}")
         if (why := table_refusal(table)) is not None:
             raise BatchRefused(why)
-        cuts = [(lo, min(runs, lo + BATCH_CHUNK)) for lo in range(0, runs, BATCH_CHUNK)]
+        # as many chunks as processes (or more, each at most BATCH_CHUNK), equal in size so they end together
+        count = jobs * -(-runs // (jobs * BATCH_CHUNK)) if jobs > 1 else -(-runs // BATCH_CHUNK)
+        edges = [runs * i // count for i in range(count + 1)]
+        cuts = [(lo, hi) for lo, hi in itertools.pairwise(edges) if hi > lo]
+
         def take(chunk: list[RunResult]) -> None:
             done.extend(chunk)
             for r in chunk:
@@ -694,7 +722,7 @@ def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
             for lo, hi in cuts:
                 take(fly_batch_runs(table, seed, lo, hi))
         else:
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=_batch_context()) as pool:
                 for chunk in as_completed([pool.submit(fly_batch_runs, table, seed, lo, hi) for lo, hi in cuts]):
                     take(chunk.result())
         return sorted(done, key=lambda r: r.index)

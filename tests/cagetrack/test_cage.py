@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from cagetrack.cage import JONSWAP_BAND, CageMotion, JonswapCage, jonswap_spectrum
+from cagetrack.cage import JONSWAP_BAND, CageMotion, JonswapCage, jonswap_harmonics, jonswap_spectrum
 from cagetrack.errors import OutOfRangeError
 
 DT_S = 0.125
@@ -103,3 +103,16 @@ def test_jonswap_amplitude_bounds_the_heave():
     c = JonswapCage(3.0, 0.6, 12.0, seed=2)
     z = np.array([c.depth_m(t) for t in np.arange(0.0, 600.0, DT_S)])
     assert np.max(np.abs(z - 3.0)) <= c.amplitude_m
+
+
+def test_jonswap_harmonics_of_many_seas_are_each_seas_own_series():
+    """jonswap_harmonics for m seas at once gives each sea's frequencies and amplitudes as its own JonswapCage
+    has them (frequencies to the bit; amplitudes to 1e-15 relative, numpy's array log beside math.log)."""
+    rng = np.random.default_rng(2)
+    hs, tp, gamma = rng.uniform(0.1, 1.0, 40), rng.uniform(10.0, 25.0, 40), rng.uniform(1.0, 5.0, 40)
+    w, a = jonswap_harmonics(hs, tp, gamma, 200)
+    assert w.shape == a.shape == (40, 200)
+    for i in range(40):
+        sea = JonswapCage(hs_m=float(hs[i]), tp_s=float(tp[i]), gamma=float(gamma[i]), harmonics=200)
+        np.testing.assert_array_equal(w[i], sea.omega_rad_s)
+        np.testing.assert_allclose(a[i], sea.harmonic_amplitudes_m, rtol=1e-15, atol=0)

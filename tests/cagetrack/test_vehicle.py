@@ -10,7 +10,10 @@ import scipy.linalg
 
 from cagetrack.errors import CagetrackError, NonFiniteInputError, OutOfRangeError
 from cagetrack.vehicle import (
+    CoefficientRows,
+    bias_input_matrix,
     design_model,
+    full_matrices,
     full_model,
     load_coefficients,
     mass_matrices,
@@ -135,3 +138,29 @@ def test_save_and_load_round_trip(tmp_path, aries):
     path = tmp_path / "aries_copy.toml"
     save_coefficients(aries, path, source="test")
     assert load_coefficients(path) == aries
+
+
+def test_stacked_coefficients_give_each_vehicles_own_model_to_the_bit(aries):
+    """m vehicles built at once (CoefficientRows) give, row by row, the very matrices each vehicle's own
+    full_model and bias_input_matrix give."""
+    rng = np.random.default_rng(4)
+    names = ("Zw_dot", "Zq_dot", "Mw_dot", "Mq_dot", "Zw", "Zq", "Mw", "Mq", "Mtheta", "Zdpl", "Mdpl")
+    factors = {n: rng.uniform(0.8, 1.2, 50) for n in names}
+    rows = CoefficientRows.scaled(aries, factors, 50)
+    As, Bs = full_matrices(rows)
+    Bb = bias_input_matrix(rows)
+    assert As.shape == (50, 4, 4) and Bs.shape == (50, 4, 1) and Bb.shape == (50, 4, 2)
+    for i in range(50):
+        one = aries.replace(**{n: getattr(aries, n) * float(factors[n][i]) for n in names})
+        model = full_model(one)
+        np.testing.assert_array_equal(As[i], model.A)
+        np.testing.assert_array_equal(Bs[i], model.B)
+        np.testing.assert_array_equal(Bb[i], bias_input_matrix(one))
+
+
+def test_stacked_coefficients_refuse_a_row_without_mass_or_finite_values(aries):
+    """A row whose total mass is not positive, or a non-finite coefficient, is refused, naming the trouble."""
+    with pytest.raises(OutOfRangeError, match="total mass"):
+        CoefficientRows.scaled(aries, {"Zw_dot": np.array([1.0, -100.0])}, 2)
+    with pytest.raises(OutOfRangeError, match="Mq"):
+        CoefficientRows.scaled(aries, {"Mq": np.array([1.0, np.nan])}, 2)

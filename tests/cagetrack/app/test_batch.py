@@ -99,3 +99,24 @@ def test_batch_refuses_the_product_controller(tmp_path: Path) -> None:
     table = mc.load_table(_perfect_link_table(tmp_path))
     with pytest.raises(BatchRefused, match="thesis"):
         mc.run_montecarlo(table, 2, 0, controllers=["product"], batch=True)
+
+
+def test_batch_over_processes_from_a_fork_server_scores_as_one_process(tmp_path: Path) -> None:
+    """With another thread running (as the CLI's progress bar), the batch's two processes come from a fork
+    server, never forked from the caller, and score every run as one process does, in run order."""
+    import threading
+
+    from cagetrack.app.montecarlo import _batch_context
+
+    table = mc.load_table(_perfect_link_table(tmp_path))
+    stop = threading.Event()
+    waiter = threading.Thread(target=stop.wait)
+    waiter.start()
+    try:
+        assert _batch_context().get_start_method() == "forkserver"
+        many = mc.run_montecarlo(table, 5, 2, jobs=2, controllers=["thesis"], batch=True)
+    finally:
+        stop.set()
+        waiter.join()
+    one = mc.run_montecarlo(table, 5, 2, controllers=["thesis"], batch=True)
+    assert [r.as_json() for r in many] == [r.as_json() for r in one]
