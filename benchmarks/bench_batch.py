@@ -1,19 +1,29 @@
 """Issue 14 item 4: 10,000 Monte Carlo missions of 150 s with the thesis's controller, batched vs one by one.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_batch.py [--runs 10000] [--loop 100] [--jobs 2] [--repeat 3]
+        [--profile FILE]
 
 The batch (cagetrack.app.batch.fly_batch) flies ``--runs`` draws of the bundled sea-state table with a perfect
 setpoint link (latency and loss 0: what the batch flies) and 150 s missions; the loop flies ``--loop`` of the same
 draws one by one through the agent core (cagetrack.app.montecarlo.fly, scenario file written and loaded each, as
 ``cagetrack montecarlo`` does) and its time is scaled to ``--runs`` (said so in the output). Wall times, median of
-``--repeat``; ``--jobs 2`` splits the batch's chunks over two processes (spawned), the pool's start counted.
+``--repeat``, and the CPU time of this process and its children beside them; ``--jobs 2`` splits the batch's chunks
+over two processes, their start counted: forked (this process runs no other thread), and, as ``cagetrack
+montecarlo --batch`` gets them (its progress bar is a thread), from a fork server, whose start (a fresh interpreter
+importing the batch) the first call pays. ``--profile FILE``: cProfile of one in-process batch of ``--runs``, the
+top functions by own time printed, the stats written to FILE.
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
 import dataclasses
+import io
+import os
+import pstats
 import statistics
+import threading
 import time
 
 from cagetrack.app import montecarlo as mc
@@ -28,19 +38,21 @@ def table() -> mc.SeaStateTable:
     return dataclasses.replace(t, dists=d)
 
 
-def batched(runs: int, jobs: int) -> float:
-    """``run_montecarlo(batch=True)``: draws, arrays, figures (what ``cagetrack montecarlo --batch`` does)."""
+def batched(runs: int, jobs: int) -> tuple[float, float]:
+    """``run_montecarlo(batch=True)``: draws, arrays, figures (what ``cagetrack montecarlo --batch`` does).
+    (wall s, CPU s of this process and its children)."""
     t = table()
-    t0 = time.perf_counter()
+    c0, t0 = os.times(), time.perf_counter()
     mc.run_montecarlo(t, runs, 1, jobs, controllers=["thesis"], batch=True)
-    return time.perf_counter() - t0
+    wall, c1 = time.perf_counter() - t0, os.times()
+    return wall, sum(c1[:4]) - sum(c0[:4])
 
 
 def arrays_only(runs: int) -> tuple[float, float]:
-    """(drawing ``runs`` missions, flying them with ``fly_batch``) in one process, chunks of 1000."""
+    """(drawing ``runs`` missions, flying them with ``fly_batch``) in one process, chunks of BATCH_CHUNK."""
     t = table()
     t0 = time.perf_counter()
-    draws = [mc.draw_mission(t, 1, i) for i in range(runs)]
+    draws = mc.draw_missions(t, 1, 0, runs)
     t1 = time.perf_counter()
     for lo in range(0, runs, mc.BATCH_CHUNK):
         fly_batch(t, draws[lo:lo + mc.BATCH_CHUNK])
@@ -61,17 +73,43 @@ def main() -> None:
     ap.add_argument("--loop", type=int, default=100)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--profile", default=None, help="write a cProfile of one in-process batch here")
     a = ap.parse_args()
+    print(f"load average at the start: {os.getloadavg()[0]:.2f} (2 cores)")
     per = statistics.median(loop(a.loop) for _ in range(a.repeat)) / a.loop
     print(f"loop (run_montecarlo one by one): {1e3 * per:.1f} ms a mission (median of {a.repeat} loops of {a.loop}); "
           f"scaled to {a.runs}: {per * a.runs:.1f} s")
     draw, fly = (statistics.median(v) for v in zip(*(arrays_only(a.runs) for _ in range(a.repeat)), strict=True))
-    print(f"of which: drawing {a.runs} missions {draw:.2f} s, flying them as arrays (fly_batch) {fly:.2f} s "
+    print(f"of which: drawing {a.runs} missions {draw:.3f} s, flying them as arrays (fly_batch) {fly:.2f} s "
           f"(median of {a.repeat}, one process)")
     for jobs in sorted({1, a.jobs}):
-        wall = statistics.median(batched(a.runs, jobs) for _ in range(a.repeat))
-        print(f"montecarlo --batch, {jobs} process(es): {a.runs} missions of 150 s in {wall:.2f} s (median of "
-              f"{a.repeat}; draws, arrays, figures); {per * a.runs / wall:.0f}x the loop")
+        runs = [batched(a.runs, jobs) for _ in range(a.repeat)]
+        wall, cpu = statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
+        how = "" if jobs == 1 else ", forked"
+        print(f"montecarlo --batch, {jobs} process(es){how}: {a.runs} missions of 150 s in {wall:.2f} s (median of "
+              f"{a.repeat}; draws, arrays, figures; CPU {cpu:.2f} s); {per * a.runs / wall:.0f}x the loop")
+    if a.jobs > 1:
+        stop = threading.Event()
+        other = threading.Thread(target=stop.wait)  # a thread, as the CLI's progress bar: the fork server is used
+        other.start()
+        try:
+            runs = [batched(a.runs, a.jobs) for _ in range(a.repeat)]
+        finally:
+            stop.set()
+            other.join()
+        warm = statistics.median(r[0] for r in runs[1:]) if len(runs) > 1 else runs[0][0]
+        print(f"montecarlo --batch, {a.jobs} processes from a fork server: first call {runs[0][0]:.2f} s (the "
+              f"server's start included), then {warm:.2f} s (median of {max(1, len(runs) - 1)}); "
+              f"{per * a.runs / warm:.0f}x the loop")
+    if a.profile:
+        prof = cProfile.Profile()
+        prof.enable()
+        mc.run_montecarlo(table(), a.runs, 1, 1, controllers=["thesis"], batch=True)
+        prof.disable()
+        prof.dump_stats(a.profile)
+        out = io.StringIO()
+        pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(15)
+        print(out.getvalue())
 
 
 if __name__ == "__main__":

@@ -533,7 +533,7 @@ def _settle_rows(t: np.ndarray, abs_err: np.ndarray, start_s: float, band_m: flo
     last = t.size - 1 - np.argmax(outside[:, ::-1], axis=1)  # the last step outside (where ``ever``)
     always = float(t[0] - start_s) if t[0] > start_s else 0.0
     end = t.size - 1
-    after = (t[np.minimum(last + 1, end)] - start_s).tolist()
+    after: list[float] = list((t[np.minimum(last + 1, end)] - start_s).tolist())
     return [always if not e else None if k == end else a
             for e, k, a in zip(ever.tolist(), last.tolist(), after, strict=True)]
 
