@@ -528,7 +528,7 @@ def _settle_rows(t: np.ndarray, abs_err: np.ndarray, start_s: float, band_m: flo
     """:func:`settle_after_rows` from the steps after ``start_s`` (``t`` (k,)) and ``|error_m|`` there (m, k)."""
     if t.size == 0:
         return [None] * abs_err.shape[0]
-    outside = abs_err >= band_m
+    outside = np.asarray(abs_err >= band_m)
     ever = outside.any(axis=1)
     last = t.size - 1 - np.argmax(outside[:, ::-1], axis=1)  # the last step outside (where ``ever``)
     always = float(t[0] - start_s) if t[0] > start_s else 0.0
