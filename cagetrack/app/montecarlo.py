@@ -529,13 +529,13 @@ def _settle_rows(t: np.ndarray, abs_err: np.ndarray, start_s: float, band_m: flo
     if t.size == 0:
         return [None] * abs_err.shape[0]
     outside = np.asarray(abs_err >= band_m)
-    ever = outside.any(axis=1)
+    ever: list[bool] = list(np.any(outside, axis=1).tolist())
     last = t.size - 1 - np.argmax(outside[:, ::-1], axis=1)  # the last step outside (where ``ever``)
     always = float(t[0] - start_s) if t[0] > start_s else 0.0
     end = t.size - 1
     after: list[float] = list((t[np.minimum(last + 1, end)] - start_s).tolist())
     return [always if not e else None if k == end else a
-            for e, k, a in zip(ever.tolist(), last.tolist(), after, strict=True)]
+            for e, k, a in zip(ever, last.tolist(), after, strict=True)]
 
 
 def mission_figures(t_s: np.ndarray, error_m: np.ndarray, cage_m: np.ndarray, handoff_s: float,
