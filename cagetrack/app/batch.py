@@ -43,6 +43,8 @@ BATCH_KEYS = frozenset({"cage.model", "cage.mean_m", "cage.period_s", "cage.ampl
 BATCH_ONLY_AT = {"link.setpoint_latency_s": 0.0, "link.setpoint_loss": 0.0}
 CHANNELS = ("depth_m", "pitch_rad", "pitch_rate_rad_s", "depth_rate_m_s")
 DT_S = 0.125
+#: Missions a cage is computed for at once (its temporaries, 128 x 1,400 complex, stay in the cache).
+ROWS = 128
 
 
 class BatchRefused(CagetrackError):
@@ -133,12 +135,18 @@ def _cages(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray) -> np.ndarray:
         keys = ("mean_m", "amplitude_m", "period_s", "phase_rad", "period_drift_s_per_min")
         mean, amp, period, phase, drift = (_column(chosen, f"cage.{k}")[:, None] for k in keys)
         a = drift / 60.0
-        # CageMotion's phase: drifting (a != 0) or steady, each computed only for its own rows
-        arg = np.empty((len(sine), t_s.size))
-        on = a[:, 0] != 0.0
-        arg[on] = 2.0 * math.pi / a[on] * np.log1p(a[on] * t_s / period[on]) + phase[on]
-        arg[~on] = 2.0 * math.pi / period[~on] * t_s + phase[~on]
-        cage[sine] = mean + amp * np.sin(arg)
+        for lo in range(0, len(sine), ROWS):  # a block of rows at a time: its temporaries stay in the cache
+            sl = slice(lo, lo + ROWS)
+            # CageMotion's phase: drifting (a != 0) or steady, each computed only for its own rows
+            arg = np.empty((len(sine[sl]), t_s.size))
+            on = a[sl, 0] != 0.0
+            aa, pp = a[sl][on], period[sl][on]
+            arg[on] = 2.0 * math.pi / aa * np.log1p(aa * t_s / pp) + phase[sl][on]
+            arg[~on] = 2.0 * math.pi / period[sl][~on] * t_s + phase[sl][~on]
+            np.sin(arg, out=arg)
+            arg *= amp[sl]
+            arg += mean[sl]
+            cage[sine[sl]] = arg
     jonswap = [i for i, model in enumerate(models) if model == "jonswap"]
     for h in sorted({int(draws[i]["cage.harmonics"]) for i in jonswap}):
         rows = [i for i in jonswap if int(draws[i]["cage.harmonics"]) == h]
@@ -150,7 +158,10 @@ def _cages(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray) -> np.ndarray:
         # each sea's phases from its own seed, as JonswapCage draws them
         phi = np.array([np.random.Generator(np.random.PCG64(int(d["cage.seed"]))).uniform(0.0, 2.0 * math.pi, h)
                         for d in chosen])
-        cage[rows] = mean[:, None] + _harmonic_sums(w, amp * np.exp(1j * phi), t_s)
+        coef = amp * np.exp(1j * phi)
+        for lo in range(0, len(rows), ROWS):
+            sl = slice(lo, lo + ROWS)
+            cage[rows[sl]] = mean[sl, None] + _harmonic_sums(w[sl], coef[sl], t_s)
     return cage
 
 
