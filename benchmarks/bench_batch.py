@@ -9,8 +9,8 @@ draws one by one through the agent core (cagetrack.app.montecarlo.fly, scenario 
 ``cagetrack montecarlo`` does) and its time is scaled to ``--runs`` (said so in the output). Wall times, median of
 ``--repeat``, and the CPU time of this process and its children beside them; ``--jobs 2`` splits the batch's chunks
 over two processes, their start counted: forked (this process runs no other thread), and, as ``cagetrack
-montecarlo --batch`` gets them (its progress bar is a thread), from a fork server, whose start (a fresh interpreter
-importing the batch) the first call pays. ``--profile FILE``: cProfile of one in-process batch of ``--runs``, the
+montecarlo --batch`` gets them (its progress bar is a thread), spawned (each a fresh interpreter importing the
+batch, about 2 s). ``--profile FILE``: cProfile of one in-process batch of ``--runs``, the
 top functions by own time printed, the stats written to FILE.
 """
 
@@ -90,17 +90,17 @@ def main() -> None:
               f"{a.repeat}; draws, arrays, figures; CPU {cpu:.2f} s); {per * a.runs / wall:.0f}x the loop")
     if a.jobs > 1:
         stop = threading.Event()
-        other = threading.Thread(target=stop.wait)  # a thread, as the CLI's progress bar: the fork server is used
+        other = threading.Thread(target=stop.wait)  # a thread, as the CLI's progress bar: the processes are spawned
         other.start()
         try:
             runs = [batched(a.runs, a.jobs) for _ in range(a.repeat)]
         finally:
             stop.set()
             other.join()
-        warm = statistics.median(r[0] for r in runs[1:]) if len(runs) > 1 else runs[0][0]
-        print(f"montecarlo --batch, {a.jobs} processes from a fork server: first call {runs[0][0]:.2f} s (the "
-              f"server's start included), then {warm:.2f} s (median of {max(1, len(runs) - 1)}); "
-              f"{per * a.runs / warm:.0f}x the loop")
+        wall, cpu = statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
+        print(f"montecarlo --batch, {a.jobs} processes spawned (a thread running, as the CLI's progress bar): "
+              f"{a.runs} missions in {wall:.2f} s (median of {a.repeat}; their imports included; CPU {cpu:.2f} s); "
+              f"{per * a.runs / wall:.0f}x the loop")
     if a.profile:
         prof = cProfile.Profile()
         prof.enable()

@@ -663,13 +663,11 @@ def fly_batch_runs(table: SeaStateTable, seed: int, first: int, end: int) -> lis
 
 def _batch_context() -> BaseContext:
     """The batch's processes: forked when the caller runs no other thread (nothing can be forked holding a
-    lock, and a forked child starts with numpy, scipy and the agent imported: about 2 s a spawned child would
-    spend), else from a fork server (a fresh process, preloaded with the batch once, then forked per child)."""
+    lock, and a forked child starts with numpy, scipy and the agent imported: about 2 s a spawned child spends),
+    else spawned (a fresh interpreter each, as the one-by-one runs' pool)."""
     if threading.active_count() == 1 and "fork" in get_all_start_methods():
         return get_context("fork")
-    ctx = get_context("forkserver")
-    ctx.set_forkserver_preload(["cagetrack.app.batch", "cagetrack.app.montecarlo"])
-    return ctx
+    return get_context("spawn")
 
 
 def check_controllers(controllers: Sequence[str]) -> None:

@@ -101,9 +101,9 @@ def test_batch_refuses_the_product_controller(tmp_path: Path) -> None:
         mc.run_montecarlo(table, 2, 0, controllers=["product"], batch=True)
 
 
-def test_batch_over_processes_from_a_fork_server_scores_as_one_process(tmp_path: Path) -> None:
-    """With another thread running (as the CLI's progress bar), the batch's two processes come from a fork
-    server, never forked from the caller, and score every run as one process does, in run order."""
+def test_batch_over_spawned_processes_scores_as_one_process(tmp_path: Path) -> None:
+    """With another thread running (as the CLI's progress bar), the batch's two processes are spawned, never
+    forked from the caller, and score every run as one process does, in run order."""
     import threading
 
     from cagetrack.app.montecarlo import _batch_context
@@ -113,7 +113,7 @@ def test_batch_over_processes_from_a_fork_server_scores_as_one_process(tmp_path:
     waiter = threading.Thread(target=stop.wait)
     waiter.start()
     try:
-        assert _batch_context().get_start_method() == "forkserver"
+        assert _batch_context().get_start_method() == "spawn"
         many = mc.run_montecarlo(table, 5, 2, jobs=2, controllers=["thesis"], batch=True)
     finally:
         stop.set()
