@@ -20,6 +20,7 @@ the order the runs finish in.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import difflib
 import itertools
@@ -30,7 +31,7 @@ import threading
 import tomllib
 import zlib
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from importlib.resources import files
 from multiprocessing import get_all_start_methods, get_context
@@ -670,6 +671,48 @@ def _batch_context() -> BaseContext:
     return get_context("spawn")
 
 
+def _fly_shared(table: SeaStateTable, seed: int, cuts: Sequence[tuple[int, int]], jobs: int,
+                take: Callable[[list[RunResult]], None]) -> None:
+    """Fly the chunks ``cuts`` in this process and ``jobs - 1`` others: this one takes them from the front, each
+    other process from the back, handed its next the moment it hands one in (a spawned process, still
+    importing, takes none until it can fly). So a process that starts late costs nothing but its share."""
+    pending = collections.deque(cuts)
+    lock = threading.Lock()
+    handed: list[Future[list[RunResult]]] = []
+
+    with ProcessPoolExecutor(max_workers=jobs - 1, mp_context=_batch_context()) as pool:
+
+        def hand_out(_done: Future[list[RunResult]] | None = None) -> None:
+            with lock:
+                if not pending:
+                    return
+                lo, hi = pending.pop()
+                fut = pool.submit(fly_batch_runs, table, seed, lo, hi)
+                handed.append(fut)
+            fut.add_done_callback(hand_out)  # runs in the pool's thread when the chunk is back
+
+        for _ in range(jobs - 1):
+            hand_out()
+        taken = 0
+        while True:
+            with lock:
+                chunk = pending.popleft() if pending else None
+            if chunk is None:
+                break
+            take(fly_batch_runs(table, seed, *chunk))
+            while taken < len(handed) and handed[taken].done():  # the other processes' chunks, as they come
+                take(handed[taken].result())
+                taken += 1
+        while True:
+            with lock:
+                rest = handed[taken:]
+            if not rest:
+                break
+            for fut in rest:
+                take(fut.result())
+            taken += len(rest)
+
+
 def check_controllers(controllers: Sequence[str]) -> None:
     """Refuse an empty list, a repeated or an unknown name."""
     unknown = [c for c in controllers if c not in CONTROLLERS]
@@ -705,8 +748,8 @@ def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
             raise BatchRefused(f"the batch flies the thesis's controller only, not {', '.join(controllers)}")
         if (why := table_refusal(table)) is not None:
             raise BatchRefused(why)
-        # as many chunks as processes (or more, each at most BATCH_CHUNK), equal in size so they end together
-        count = jobs * -(-runs // (jobs * BATCH_CHUNK)) if jobs > 1 else -(-runs // BATCH_CHUNK)
+        # chunks of at most BATCH_CHUNK, at least four a process (so the processes end close together)
+        count = max(-(-runs // BATCH_CHUNK), 4 * jobs if jobs > 1 else 1)
         edges = [runs * i // count for i in range(count + 1)]
         cuts = [(lo, hi) for lo, hi in itertools.pairwise(edges) if hi > lo]
 
@@ -720,9 +763,7 @@ def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
             for lo, hi in cuts:
                 take(fly_batch_runs(table, seed, lo, hi))
         else:
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=_batch_context()) as pool:
-                for chunk in as_completed([pool.submit(fly_batch_runs, table, seed, lo, hi) for lo, hi in cuts]):
-                    take(chunk.result())
+            _fly_shared(table, seed, cuts, jobs, take)
         return sorted(done, key=lambda r: r.index)
     if jobs == 1:
         for i in range(runs):

@@ -103,7 +103,7 @@ def test_batch_refuses_the_product_controller(tmp_path: Path) -> None:
 
 def test_batch_over_spawned_processes_scores_as_one_process(tmp_path: Path) -> None:
     """With another thread running (as the CLI's progress bar), the batch's two processes are spawned, never
-    forked from the caller, and score every run as one process does, in run order."""
+    forked from the caller, and score every run as one process does (to 1e-12 m), in run order."""
     import threading
 
     from cagetrack.app.montecarlo import _batch_context
@@ -119,4 +119,12 @@ def test_batch_over_spawned_processes_scores_as_one_process(tmp_path: Path) -> N
         stop.set()
         waiter.join()
     one = mc.run_montecarlo(table, 5, 2, controllers=["thesis"], batch=True)
-    assert [r.as_json() for r in many] == [r.as_json() for r in one]
+    assert [r.index for r in many] == list(range(5))
+    for a, b in zip(one, many, strict=True):  # other chunks: the arrays' last bits may differ, nothing more
+        assert a.draws == b.draws
+        fa, fb = a.figures["thesis"], b.figures["thesis"]
+        assert fa is not None and fb is not None
+        assert fb.rms_m == pytest.approx(fa.rms_m, abs=1e-12)
+        assert fb.max_abs_m == pytest.approx(fa.max_abs_m, abs=1e-12)
+        assert (fb.within_10cm, fb.settle_10cm_s, fb.settle_1cm_s) == (fa.within_10cm, fa.settle_10cm_s,
+                                                                        fa.settle_1cm_s)
