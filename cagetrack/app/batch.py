@@ -1,8 +1,9 @@
 """Many Monte Carlo missions at once: the thesis's controller on array-shaped state (issue 14 item 4).
 
-:func:`fly_batch` flies m drawn missions (``cagetrack.app.montecarlo.draw_mission``) of the thesis's mission (depth
-hold to the cage mean for HANDOFF_S, then cage tracking) with the thesis's controller, every state an array of
-shape (m, ...): the truth's plant (its own coefficients per mission), the sensors' noise (each mission's own
+:func:`fly_batch` flies m drawn missions (``cagetrack.app.montecarlo.draw_missions``) of the thesis's mission
+(depth hold to the cage mean for HANDOFF_S, then cage tracking) with the thesis's controller, every state an array
+of shape (4, m) or (m, ...): the truth's plant (its own coefficients per mission, the models built at once from
+the stacked coefficients, :class:`cagetrack.vehicle.CoefficientRows`), the sensors' noise (each mission's own
 generator, drawn in the single mission's order), the cage, and the control laws. The laws are the agent's own:
 :func:`vehicle_agent.controllers.sliding_mode.sliding_mode_law` and
 :func:`vehicle_agent.controllers.error_space.error_space_law`, which the single mission calls with one row;

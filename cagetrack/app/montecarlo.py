@@ -729,9 +729,10 @@ def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
 
     ``jobs > 1`` flies them in that many processes (spawned, so no thread of the caller's, e.g. a progress bar,
     is forked). ``on_done`` is called after each run, in the order they finish. ``controllers``: who flies each
-    mission (of :data:`CONTROLLERS`). ``batch``: the thesis's controller only, :data:`BATCH_CHUNK` missions at a
-    time as arrays (:mod:`cagetrack.app.batch`); a table it cannot fly is refused before anything flies
-    (:class:`cagetrack.app.batch.BatchRefused`).
+    mission (of :data:`CONTROLLERS`). ``batch``: the thesis's controller only, at most :data:`BATCH_CHUNK`
+    missions at a time as arrays (:mod:`cagetrack.app.batch`), the chunks shared between this process and
+    ``jobs - 1`` others (:func:`_fly_shared`; forked or spawned, :func:`_batch_context`); a table it cannot fly
+    is refused before anything flies (:class:`cagetrack.app.batch.BatchRefused`).
     """
     if runs < 1:
         raise OutOfRangeError(f"runs must be at least 1, got {runs}")
