@@ -13,24 +13,29 @@ handoff too).
 
 Every figure is judged from the truth: ``error_m = depth_m - cage_m`` of the run's trace (:func:`mission_figures`).
 
-Reproducible: each key is drawn from its own generator seeded by (seed, run index, key), so the missions do not
-depend on ``jobs`` (processes) or on the order the runs finish in.
+Reproducible: each key is drawn from its own generator seeded by (seed, key), run i's value its i-th draw
+(reached by ``PCG64.advance``), so the missions do not depend on ``jobs`` (processes), on the batch's chunks or on
+the order the runs finish in.
 """
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import difflib
+import itertools
 import json
 import math
 import tempfile
+import threading
 import tomllib
 import zlib
 from collections.abc import Callable, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from importlib.resources import files
-from multiprocessing import get_context
+from multiprocessing import get_all_start_methods, get_context
+from multiprocessing.context import BaseContext
 from pathlib import Path
 from typing import Any
 
@@ -131,14 +136,20 @@ class Dist:
     kind: str
     values: tuple[Any, ...]
 
-    def draw(self, rng: np.random.Generator) -> Any:
-        """One value (a constant draws nothing from ``rng``)."""
+    def values_at(self, u: np.ndarray) -> list[Any]:
+        """The values of standard uniform doubles ``u``, shape (r,) (each in [0, 1)): a uniform key's
+        ``low + (high - low) u``, a choice's ``values[int(u n)]``, a constant's value (``u`` unused).
+
+        One formula for one run and for many (numpy elementwise: the same bits in either), so a run's value
+        does not depend on how many runs are drawn with it.
+        """
         if self.kind == "uniform":
             lo, hi = self.values
-            return float(rng.uniform(lo, hi)) if hi > lo else float(lo)
+            return list((lo + (hi - lo) * u).tolist())
         if self.kind == "choice":
-            return self.values[int(rng.integers(len(self.values)))]
-        return self.values[0]
+            n = len(self.values)
+            return [self.values[i] for i in np.minimum((u * n).astype(np.int64), n - 1).tolist()]
+        return [self.values[0]] * len(u)
 
     def text(self) -> str:
         """As the table wrote it."""
@@ -324,14 +335,73 @@ def _resolve_ref(ref: str, table_path: Path) -> str:
 # --- drawing a mission ----------------------------------------------------------------------------------------
 
 
-def _rng(seed: int, index: int, name: str) -> np.random.Generator:
-    """The generator of one key of one run: independent of every other key, run and of the order of runs."""
-    return np.random.default_rng(np.random.SeedSequence(entropy=seed, spawn_key=(index, zlib.crc32(name.encode()))))
+#: Per (seed, key): the state of the key's generator before its first draw (:func:`_key_uniforms`).
+_BASE_STATES: dict[tuple[int, str], Any] = {}
+#: The bit generator the draws are made with, its state set from :data:`_BASE_STATES` each time (one per process;
+#: the lock keeps two threads from sharing it mid-draw).
+_SCRATCH = np.random.PCG64(0)
+_SCRATCH_LOCK = threading.Lock()
+
+
+def _key_uniforms(seed: int, name: str, first: int, end: int) -> np.ndarray:
+    """Runs ``first`` to ``end - 1``'s standard uniform doubles of key ``name``, shape (end - first,).
+
+    Each key has one generator per seed (PCG64 seeded by ``SeedSequence(seed, spawn_key=(crc32(name),))``), and
+    run i's value is its i-th double: a double takes exactly one 64-bit output, so ``PCG64.advance(first)``
+    reaches run ``first`` exactly, and one vector draw gives the runs after it. Run i's value does not depend
+    on which runs are drawn with it, nor on the order.
+    """
+    base = _BASE_STATES.get((seed, name))
+    if base is None:
+        ss = np.random.SeedSequence(entropy=seed, spawn_key=(zlib.crc32(name.encode()),))
+        base = _BASE_STATES.setdefault((seed, name), np.random.PCG64(ss).state)
+    with _SCRATCH_LOCK:
+        _SCRATCH.state = base
+        _SCRATCH.advance(first)
+        return np.random.Generator(_SCRATCH).random(end - first)
 
 
 #: Keys that are the table's, the same for every mission (not in a mission's draws).
 _PER_TABLE = frozenset({*(f"mission.{k}" for k in TABLE_SCHEMA["mission"]), "vehicle.truth",
                         "vehicle.coefficient_scale", *(f"sensors.{k}" for k in SENSOR_CHANNELS)})
+#: A drawn seed is ``int(u * SEED_RANGE)`` of one uniform double (exact: u has 53 bits).
+SEED_RANGE = 2**31
+
+
+def draw_missions(table: SeaStateTable, seed: int, first: int, end: int) -> list[dict[str, Any]]:
+    """The settings of runs ``first`` to ``end - 1`` (:func:`draw_mission` of each, each key drawn for all of
+    them at once)."""
+    if seed < 0 or first < 0 or end < first:
+        raise OutOfRangeError("seed and run indices must be >= 0 (and end >= first)")
+    r = end - first
+    cols: dict[str, list[Any]] = {}
+    for t, keys in table.dists.items():
+        for k, d in keys.items():
+            name = f"{t}.{k}"
+            if name not in _PER_TABLE:
+                cols[name] = d.values_at(_key_uniforms(seed, name, first, end) if d.kind != "constant"
+                                         else np.zeros(r))
+    models = cols["cage.model"]
+    scale = table.dists["vehicle"]["coefficient_scale"]
+    truth = {f"truth.{n}": scale.values_at(_key_uniforms(seed, f"vehicle.coefficient_scale.{n}", first, end))
+             for n in table.scaled}
+    seeds = {n: (_key_uniforms(seed, n, first, end) * SEED_RANGE).astype(np.int64).tolist()
+             for n in ("cage.seed", "sensors.seed", "link.seed")}
+    # the keys of the models a run does not fly are left out of its draws
+    unused = {m: {f"cage.{k}" for other in CAGE_MODELS if other != m for k in CAGE_MODEL_KEYS[other]}
+              for m in set(models)}
+    out = []
+    for j in range(r):
+        skip = unused[models[j]]
+        got = {name: col[j] for name, col in cols.items() if name not in skip}
+        if models[j] == "jonswap":
+            got["cage.seed"] = seeds["cage.seed"][j]
+        for name, col in truth.items():
+            got[name] = col[j]
+        got["sensors.seed"] = seeds["sensors.seed"][j]
+        got["link.seed"] = seeds["link.seed"][j]
+        out.append(got)
+    return out
 
 
 def draw_mission(table: SeaStateTable, seed: int, index: int) -> dict[str, Any]:
@@ -340,25 +410,13 @@ def draw_mission(table: SeaStateTable, seed: int, index: int) -> dict[str, Any]:
     Only what the mission flies and the table does not fix for every mission is returned (a sine cage's keys,
     not a jonswap's; not [mission], the sensors' standard deviations at scale 1, the vehicle's name);
     ``truth.NAME`` is each scaled coefficient's factor; ``cage.seed`` (jonswap), ``sensors.seed`` and
-    ``link.seed`` are drawn too.
+    ``link.seed`` are drawn too. Each key's values over the runs are one generator's successive draws
+    (:func:`_key_uniforms`): run ``index``'s is the same whether drawn alone or with others
+    (:func:`draw_missions`).
     """
     if seed < 0 or index < 0:
         raise OutOfRangeError("seed and run index must be >= 0")
-    got = {f"{t}.{k}": d.draw(_rng(seed, index, f"{t}.{k}")) for t, keys in table.dists.items() for k, d in
-           keys.items() if f"{t}.{k}" not in _PER_TABLE}
-    model = got["cage.model"]
-    for other in CAGE_MODELS:
-        if other != model:
-            for k in CAGE_MODEL_KEYS[other]:
-                got.pop(f"cage.{k}", None)
-    if model == "jonswap":
-        got["cage.seed"] = int(_rng(seed, index, "cage.seed").integers(2**31))
-    scale = table.dists["vehicle"]["coefficient_scale"]
-    for name in table.scaled:
-        got[f"truth.{name}"] = float(scale.draw(_rng(seed, index, f"vehicle.coefficient_scale.{name}")))
-    got["sensors.seed"] = int(_rng(seed, index, "sensors.seed").integers(2**31))
-    got["link.seed"] = int(_rng(seed, index, "link.seed").integers(2**31))
-    return got
+    return draw_missions(table, seed, index, index + 1)[0]
 
 
 def truth_coefficients(table: SeaStateTable, draws: Mapping[str, Any],
@@ -464,15 +522,21 @@ def settle_after_s(t_s: np.ndarray, error_m: np.ndarray, start_s: float, band_m:
 def settle_after_rows(t_s: np.ndarray, error_m: np.ndarray, start_s: float, band_m: float) -> list[float | None]:
     """:func:`settle_after_s` of each row of ``error_m``, shape (m, n) (``t_s`` shape (n,))."""
     after = t_s >= start_s - 1e-9
-    t, err = t_s[after], np.abs(error_m[:, after])
+    return _settle_rows(t_s[after], np.abs(error_m[:, after]), start_s, band_m)
+
+
+def _settle_rows(t: np.ndarray, abs_err: np.ndarray, start_s: float, band_m: float) -> list[float | None]:
+    """:func:`settle_after_rows` from the steps after ``start_s`` (``t`` (k,)) and ``|error_m|`` there (m, k)."""
     if t.size == 0:
-        return [None] * error_m.shape[0]
-    outside = err >= band_m
-    ever = outside.any(axis=1)
+        return [None] * abs_err.shape[0]
+    outside = np.asarray(abs_err >= band_m)
+    ever: list[bool] = list(np.any(outside, axis=1).tolist())
     last = t.size - 1 - np.argmax(outside[:, ::-1], axis=1)  # the last step outside (where ``ever``)
     always = float(t[0] - start_s) if t[0] > start_s else 0.0
-    return [always if not e else None if k == t.size - 1 else float(t[k + 1] - start_s)
-            for e, k in zip(ever.tolist(), last.tolist(), strict=True)]
+    end = t.size - 1
+    after: list[float] = list((t[np.minimum(last + 1, end)] - start_s).tolist())
+    return [always if not e else None if k == end else a
+            for e, k, a in zip(ever, last.tolist(), after, strict=True)]
 
 
 def mission_figures(t_s: np.ndarray, error_m: np.ndarray, cage_m: np.ndarray, handoff_s: float,
@@ -504,15 +568,20 @@ def mission_figures_rows(t_s: np.ndarray, error_m: np.ndarray, cage_m: np.ndarra
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(e)) and np.all(np.isfinite(c))):
         raise NonFiniteInputError("a trace with non-finite time, error or cage depth")
     last = t >= t[-1] - window_s + 1e-9
+    after = t >= handoff_s - 1e-9
+    abs_after = np.abs(e[:, after])  # |e| once, for the window (inside it) and the settle times
+    window = abs_after[:, last[after]] if np.all(after[last]) else np.abs(e[:, last])
     rms = np.sqrt(np.mean(e[:, last] ** 2, axis=1))
     std = np.std(c[:, last], axis=1)
-    big = np.max(np.abs(e[:, last]), axis=1)
-    within = np.all(np.abs(e[:, last]) < WITHIN_M, axis=1)
-    s10 = settle_after_rows(t, e, handoff_s, WITHIN_M)
-    s1 = settle_after_rows(t, e, handoff_s, SETTLE_BAND_M)
-    return [Figures(rms_m=float(rms[i]), rms_pct_heave_std=100.0 * float(rms[i]) / float(std[i]) if std[i] > 0
-                    else math.nan, max_abs_m=float(big[i]), within_10cm=bool(within[i]), settle_10cm_s=s10[i],
-                    settle_1cm_s=s1[i]) for i in range(e.shape[0])]
+    big = np.max(window, axis=1)
+    within = np.all(window < WITHIN_M, axis=1)
+    s10 = _settle_rows(t[after], abs_after, handoff_s, WITHIN_M)
+    s1 = _settle_rows(t[after], abs_after, handoff_s, SETTLE_BAND_M)
+    pct = np.full(e.shape[0], math.nan)
+    np.divide(100.0 * rms, std, out=pct, where=std > 0)
+    return [Figures(rms_m=r, rms_pct_heave_std=p, max_abs_m=b, within_10cm=w, settle_10cm_s=a, settle_1cm_s=o)
+            for r, p, b, w, a, o in zip(rms.tolist(), pct.tolist(), big.tolist(), within.tolist(), s10, s1,
+                                        strict=True)]
 
 
 # --- flying -----------------------------------------------------------------------------------------------------
@@ -577,9 +646,9 @@ def fly_run(table: SeaStateTable, seed: int, index: int, controllers: Sequence[s
     return RunResult(index, draws, figures, errors)
 
 
-#: Missions flown per array in ``run_montecarlo(batch=True)`` (bounds the memory: the noise of 1,000 missions of
-#: 200 s is 77 MB).
-BATCH_CHUNK = 1000
+#: Missions flown per array in ``run_montecarlo(batch=True)``, at most (bounds the memory: the noise of 2,500
+#: missions of 200 s is 115 MB; larger arrays share each step's Python overhead among more missions).
+BATCH_CHUNK = 2500
 
 
 def fly_batch_runs(table: SeaStateTable, seed: int, first: int, end: int) -> list[RunResult]:
@@ -587,10 +656,61 @@ def fly_batch_runs(table: SeaStateTable, seed: int, first: int, end: int) -> lis
     (:func:`cagetrack.app.batch.fly_batch`; module level: the process pool pickles it)."""
     from cagetrack.app.batch import fly_batch
 
-    draws = [draw_mission(table, seed, i) for i in range(first, end)]
+    draws = draw_missions(table, seed, first, end)
     f = fly_batch(table, draws)
     figures = mission_figures_rows(f.t_s, f.error_m, f.cage_m, table.handoff_s, table.window_s)
     return [RunResult(first + j, d, {"thesis": fig}) for j, (d, fig) in enumerate(zip(draws, figures, strict=True))]
+
+
+def _batch_context() -> BaseContext:
+    """The batch's processes: forked when the caller runs no other thread (nothing can be forked holding a
+    lock, and a forked child starts with numpy, scipy and the agent imported: about 2 s a spawned child spends),
+    else spawned (a fresh interpreter each, as the one-by-one runs' pool)."""
+    if threading.active_count() == 1 and "fork" in get_all_start_methods():
+        return get_context("fork")
+    return get_context("spawn")
+
+
+def _fly_shared(table: SeaStateTable, seed: int, cuts: Sequence[tuple[int, int]], jobs: int,
+                take: Callable[[list[RunResult]], None]) -> None:
+    """Fly the chunks ``cuts`` in this process and ``jobs - 1`` others: this one takes them from the front, each
+    other process from the back, handed its next the moment it hands one in (a spawned process, still
+    importing, takes none until it can fly). So a process that starts late costs nothing but its share."""
+    pending = collections.deque(cuts)
+    lock = threading.Lock()
+    handed: list[Future[list[RunResult]]] = []
+
+    with ProcessPoolExecutor(max_workers=jobs - 1, mp_context=_batch_context()) as pool:
+
+        def hand_out(_done: Future[list[RunResult]] | None = None) -> None:
+            with lock:
+                if not pending:
+                    return
+                lo, hi = pending.pop()
+                fut = pool.submit(fly_batch_runs, table, seed, lo, hi)
+                handed.append(fut)
+            fut.add_done_callback(hand_out)  # runs in the pool's thread when the chunk is back
+
+        for _ in range(jobs - 1):
+            hand_out()
+        taken = 0
+        while True:
+            with lock:
+                chunk = pending.popleft() if pending else None
+            if chunk is None:
+                break
+            take(fly_batch_runs(table, seed, *chunk))
+            while taken < len(handed) and handed[taken].done():  # the other processes' chunks, as they come
+                take(handed[taken].result())
+                taken += 1
+        while True:
+            with lock:
+                rest = handed[taken:]
+            if not rest:
+                break
+            for fut in rest:
+                take(fut.result())
+            taken += len(rest)
 
 
 def check_controllers(controllers: Sequence[str]) -> None:
@@ -609,9 +729,10 @@ def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
 
     ``jobs > 1`` flies them in that many processes (spawned, so no thread of the caller's, e.g. a progress bar,
     is forked). ``on_done`` is called after each run, in the order they finish. ``controllers``: who flies each
-    mission (of :data:`CONTROLLERS`). ``batch``: the thesis's controller only, :data:`BATCH_CHUNK` missions at a
-    time as arrays (:mod:`cagetrack.app.batch`); a table it cannot fly is refused before anything flies
-    (:class:`cagetrack.app.batch.BatchRefused`).
+    mission (of :data:`CONTROLLERS`). ``batch``: the thesis's controller only, at most :data:`BATCH_CHUNK`
+    missions at a time as arrays (:mod:`cagetrack.app.batch`), the chunks shared between this process and
+    ``jobs - 1`` others (:func:`_fly_shared`; forked or spawned, :func:`_batch_context`); a table it cannot fly
+    is refused before anything flies (:class:`cagetrack.app.batch.BatchRefused`).
     """
     if runs < 1:
         raise OutOfRangeError(f"runs must be at least 1, got {runs}")
@@ -628,7 +749,11 @@ def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
             raise BatchRefused(f"the batch flies the thesis's controller only, not {', '.join(controllers)}")
         if (why := table_refusal(table)) is not None:
             raise BatchRefused(why)
-        cuts = [(lo, min(runs, lo + BATCH_CHUNK)) for lo in range(0, runs, BATCH_CHUNK)]
+        # chunks of at most BATCH_CHUNK, at least four a process (so the processes end close together)
+        count = max(-(-runs // BATCH_CHUNK), 4 * jobs if jobs > 1 else 1)
+        edges = [runs * i // count for i in range(count + 1)]
+        cuts = [(lo, hi) for lo, hi in itertools.pairwise(edges) if hi > lo]
+
         def take(chunk: list[RunResult]) -> None:
             done.extend(chunk)
             for r in chunk:
@@ -639,9 +764,7 @@ def run_montecarlo(table: SeaStateTable, runs: int, seed: int, jobs: int = 1,
             for lo, hi in cuts:
                 take(fly_batch_runs(table, seed, lo, hi))
         else:
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-                for chunk in as_completed([pool.submit(fly_batch_runs, table, seed, lo, hi) for lo, hi in cuts]):
-                    take(chunk.result())
+            _fly_shared(table, seed, cuts, jobs, take)
         return sorted(done, key=lambda r: r.index)
     if jobs == 1:
         for i in range(runs):
