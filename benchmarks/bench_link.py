@@ -313,7 +313,10 @@ def realtime_latency(kind: str, scenario: Path, out: Path) -> tuple[np.ndarray, 
         system.close()
     tr = read_trace(system.trace_path)
     lat = tr["sp_to_planes_s"]
-    return lat[np.isfinite(lat)], int(tr["late"].sum()), int(tr["t_s"].size)
+    late = np.asarray(tr["late"], dtype=bool)
+    if late.any():  # which steps: the first ones (start-up) or in the run
+        print(f"         {kind} late steps at t = {', '.join(f'{t:.3f}' for t in tr['t_s'][late])} s", flush=True)
+    return lat[np.isfinite(lat)], int(late.sum()), int(tr["t_s"].size)
 
 
 def main() -> None:
@@ -323,6 +326,7 @@ def main() -> None:
     ap.add_argument("--skip-rt", action="store_true", help="lockstep only")
     ap.add_argument("--skip-lockstep", action="store_true", help="real time only")
     ap.add_argument("--transports", default="udp,zenoh")
+    ap.add_argument("--keep", type=Path, help="keep the runs' outputs (logs, traces) in this folder")
     ap.add_argument("--bare-role", choices=("sim", "gcs", "agent"), help=argparse.SUPPRESS)
     ap.add_argument("--bare-transport", help=argparse.SUPPRESS)
     ap.add_argument("--bare-port", type=int, help=argparse.SUPPRESS)
@@ -340,7 +344,8 @@ def main() -> None:
     kinds = args.transports.split(",")
     steps = load_scenario("sea-trial").steps
     with tempfile.TemporaryDirectory() as tmpdir:
-        tmp = Path(tmpdir)
+        tmp = Path(tmpdir) if args.keep is None else args.keep
+        tmp.mkdir(parents=True, exist_ok=True)
         if not args.skip_lockstep:
             print(f"lockstep, 150 s sea-trial mission ({steps} steps), median of {args.runs} runs; "
                   "bare: the same frames, plain pymavlink, no logic, runs alternating with the product's")

@@ -94,6 +94,10 @@ DEFAULT_UDP = "udp:127.0.0.1:14550"
 DEFAULT_ZENOH = "zenoh:tcp/127.0.0.1:7447"
 #: Seconds a thread holds the GIL while another waits for it, in a process with a Zenoh session.
 GIL_SWITCH_S = 0.001
+#: Zenoh directions of the control loop: the sensor step, the planes, the cage reading and the setpoints (with the
+#: ground's commands). Their publishers are express (each sample sent at once, never batched with others) at
+#: Zenoh's highest priority; the telemetry (veh2gcs) and the fault-injection control keep Zenoh's defaults.
+CONTROL_DIRECTIONS = frozenset({"sim2veh", "veh2sim", "cage2gcs", "gcs2veh"})
 #: Per node: the role whose certificate its Zenoh session presents (the router's ACL subject).
 NODE_ROLES = {"sim": "sim", "sim-control": "sim", "agent": "vehicle", "gcs": "gcs", "injector": "injector"}
 
@@ -715,6 +719,19 @@ class ZenohSession:
                 log.debug("zenoh close: %s", exc)
 
 
+def publisher_qos(pub_key: str) -> dict[str, Any]:
+    """The ``declare_publisher`` options of a stream (:data:`CONTROL_DIRECTIONS`).
+
+    A control sample finding the transport's queue full is dropped (``CongestionControl.DROP``, Zenoh's default
+    made explicit): the loop must not block on it, a newer step follows, and lockstep resends.
+    """
+    import zenoh
+
+    if pub_key.rpartition("/")[2] not in CONTROL_DIRECTIONS:
+        return {}
+    return {"express": True, "priority": zenoh.Priority.REAL_TIME, "congestion_control": zenoh.CongestionControl.DROP}
+
+
 class ZenohLink(Link):
     """Publishes frames on ``pub_key``, receives from ``sub_key``."""
 
@@ -722,18 +739,22 @@ class ZenohLink(Link):
                  listen: bool, pub_key: str, sub_key: str, role: str = "") -> None:
         super().__init__(name, inbox, sysid, compid)
         self.zs = ZenohSession.get(endpoints, listen, role)
-        self.pub = self.zs.session.declare_publisher(pub_key)
+        self.pub = self.zs.session.declare_publisher(pub_key, **publisher_qos(pub_key))
         # a one-way link's other side ("unused") is not declared: a router's ACL would refuse it
         # Samples wait here, as bytes, for the inbox's reader (Inbox._pump); bounded like the inbox's queues
         self._pending: deque[bytes] = deque()
         self._pending_dropped = 0  # samples the callback found no room for (counted into the inbox's drops)
         self._closed = False
         inbox.attach(self)
-        # The callback (in zenoh's own Python thread: a callback run directly in its network thread would hold
-        # up, while it waits for the GIL, the routing a listening peer does for its clients) holds the GIL only
-        # to append the sample and wake the reader.
+        # The callback holds the GIL only to append the sample and wake the reader. A client runs it directly in
+        # zenoh's network thread (one thread handoff fewer per sample: the sensor step and the planes); a
+        # listening peer in zenoh's own Python thread (in its network thread it would hold up, while it waits for
+        # the GIL, the routing the peer does for its clients: sim bridge <-> vehicle).
+        import zenoh
+
         self.sub = (None if sub_key.endswith("/unused") else
-                    self.zs.session.declare_subscriber(sub_key, self._on_sample))
+                    self.zs.session.declare_subscriber(sub_key,
+                                                       zenoh.handlers.Callback(self._on_sample, indirect=listen)))
         self.pub_key, self.sub_key = pub_key, sub_key
 
     def _on_sample(self, sample: Any) -> None:

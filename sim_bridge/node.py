@@ -36,6 +36,15 @@ logged at most once a second (the same limiter as the refused replies).
 
 Dead peer: in lockstep, when no reply comes for ``peer_timeout_s`` the run is aborted
 (partial trace written, exit code 3).
+
+Start in real time: the wall clock does not wait for a vehicle still starting, so before the first
+step the sim bridge waits (at most ``vehicle_wait_s``) until it has heard the vehicle on the ``hil``
+link (its heartbeat, sent there once a second: the path both ways works), sending its own heartbeats
+meanwhile (over UDP the vehicle answers whoever spoke last). Unheard, it flies anyway (a vehicle that
+never speaks is a test of its own: every step late). Lockstep needs no wait: the first step is resent.
+
+Garbage collection (:class:`cagetrack.node.IdleGc`): in the idle time once the step's reply is in,
+never in the middle of a step's frames.
 """
 
 from __future__ import annotations
@@ -52,7 +61,7 @@ from cagetrack.errors import CagetrackError
 from cagetrack.faults import Fault, InjectRefused, decode_inject
 from cagetrack.impair import Impairment
 from cagetrack.link import Inbox, Link
-from cagetrack.node import Every, StopFlag
+from cagetrack.node import Every, IdleGc, StopFlag, realtime_scheduling
 from cagetrack.ratelimit import BadFrameMonitor, KindLimiter, more_since
 from cagetrack.scenario import Scenario
 from cagetrack.setpoint_link import SetpointDelay
@@ -89,7 +98,8 @@ class SimNode:
 
     def __init__(self, links: dict[str, Link], inbox: Inbox, scenario: Scenario, lockstep: bool = True,
                  resend_s: float = 0.25, peer_timeout_s: float = 15.0, signing: sg.SigningState | None = None,
-                 state_dir: Path | None = None, vehicle_compid: int = mm.VEHICLE_COMPID) -> None:
+                 state_dir: Path | None = None, vehicle_compid: int = mm.VEHICLE_COMPID,
+                 vehicle_wait_s: float = 5.0) -> None:
         self.links = links
         self.state_dir = state_dir
         self.signing: sg.SigningState | None = None
@@ -100,6 +110,9 @@ class SimNode:
         self.lockstep = lockstep
         self.resend_s = resend_s
         self.peer_timeout_s = peer_timeout_s
+        self.vehicle_wait_s = vehicle_wait_s
+        self.vehicle_heard = False  # a frame from the vehicle on the hil link (real time's start waits for one)
+        self.gc = IdleGc()
         # the planes actuator (and its lag, if the scenario has one) is the plant's
         self.plant = LinearPlant(load_coefficients(scenario.truth), scenario.dt_s, scenario.initial_depth_m,
                                  scenario.planes_lag_tau, scenario.heave_force_bias_N,
@@ -152,7 +165,8 @@ class SimNode:
         while r is not None:
             m = r.msg
             kind = m.get_type()
-            if r.link == "hil" and (m.get_srcSystem(), m.get_srcComponent()) != self.vehicle_id:
+            vehicle = (m.get_srcSystem(), m.get_srcComponent()) == self.vehicle_id
+            if r.link == "hil" and not vehicle:
                 self._foreign(m)
             elif r.link == "hil" and kind == "HIL_ACTUATOR_CONTROLS":
                 try:
@@ -175,6 +189,8 @@ class SimNode:
                 self._command(r.link, m)
             elif r.link == "control" and kind == "SETUP_SIGNING":
                 self._setup_signing(m)
+            if r.link == "hil" and vehicle:
+                self.vehicle_heard = True
             r = self.inbox.get(0.0)
         if self.signing is not None:
             self.signing.tick()
@@ -297,11 +313,34 @@ class SimNode:
         """Whether a fault acts at this step (its reply may never come)."""
         return bool(plan.active) or any(f.active(self.t_s) for imp in self.impairments.values() for f in imp.faults)
 
+    def wait_vehicle(self, stop: StopFlag) -> bool:
+        """Real time's start: take frames (heartbeats sent meanwhile) until the vehicle is heard on ``hil``, at
+        most ``vehicle_wait_s``; whether it was."""
+        start = time.monotonic()
+        end = start + self.vehicle_wait_s
+        while not self.vehicle_heard and not stop and (now := time.monotonic()) < end:
+            self._pump(min(0.02, end - now))
+        if self.vehicle_heard:
+            log.info("vehicle heard on the hil link after %.2f s: stepping", time.monotonic() - start)
+        elif not stop:
+            log.warning("no frame from the vehicle on the hil link in %.0f s: stepping without it", self.vehicle_wait_s)
+        return self.vehicle_heard
+
     def run(self, stop: StopFlag) -> int:
         """Fly the scenario; returns 0 when complete, 3 on a dead vehicle, 130 when stopped."""
-        sc, plant = self.sc, self.plant
+        sc = self.sc
         log.info("sim bridge: %s, %d steps, %s", sc.name, sc.steps,
                  "lockstep" if self.lockstep else "real time")
+        if not self.lockstep:
+            self.wait_vehicle(stop)
+        self.gc.start()
+        try:
+            return self._fly(stop)
+        finally:
+            self.gc.stop()
+
+    def _fly(self, stop: StopFlag) -> int:
+        sc, plant = self.sc, self.plant
         planes = 0.0
         t0 = first_done = time.monotonic()
         for k in range(sc.steps):
@@ -342,10 +381,17 @@ class SimNode:
                         self.resends += 1
                         last_send = now
                     self._pump(0.02)
+                self.gc.idle()
             else:
                 deadline = t0 + (k + 1) * sc.dt_s
+                collected = False
                 while (now := time.monotonic()) < deadline and not stop:
                     self._pump(min(0.02, deadline - now))
+                    if not collected and t_us in self.replies:  # the step's reply is in: the rest is idle
+                        self.gc.idle()
+                        collected = True
+                if not collected:
+                    self.gc.idle()
             if t_us in self.replies:
                 planes, arrived, self._applied_seq = self.replies[t_us]
                 latency = arrived - wall_sent
@@ -396,6 +442,9 @@ def serve(transport: str, scenario: str, lockstep: bool = True, trace_path: Path
     stop.install()
     sc = load_scenario(scenario)
     signing = sg.load_or_provision(state_dir, signing_key)
+    # before the links open: Zenoh's threads, started with the session, are scheduled as the loop is
+    if not lockstep and (prio := realtime_scheduling()):
+        log.info("real time: SCHED_FIFO priority %d", prio)
     inbox = Inbox(("hil", "cage"))  # the vehicle's replies first
     links = open_links("sim", transport, inbox,
                        {"hil": (sysid, mm.SIM_COMPID), "cage": (mm.CAGE_SYSID, mm.CAGE_COMPID)},

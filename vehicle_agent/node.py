@@ -53,6 +53,9 @@ in ``--state-dir``, or set by the ground station's SETUP_SIGNING) every link sig
 its own link id, and refuses frames that are unsigned, do not verify, are replays or MAVLink 1; the
 key and the timestamps are kept in the state directory (saved every 10 s and at exit).
 
+Garbage collection (:class:`cagetrack.node.IdleGc`): once a step's planes and telemetry are sent, in the
+time before the next sensor step, never between a sensor step's arrival and its planes.
+
 Dead peer: the agent exits on its own when the HIL link has been silent for
 ``peer_timeout_s`` after the first sensor step (or ``startup_timeout_s`` before it). A
 lost ground link does not stop it: FS_GCS_ENABLE says what it does.
@@ -64,6 +67,7 @@ import logging
 import math
 import struct
 import time
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import NoReturn
@@ -77,7 +81,7 @@ from cagetrack.errors import CagetrackError, ModeChangeRefused, OutOfRangeError
 from cagetrack.link import Inbox, Link
 from cagetrack.mission import MissionItem
 from cagetrack.modes import Mode
-from cagetrack.node import Every, StopFlag
+from cagetrack.node import Every, IdleGc, StopFlag, realtime_scheduling
 from cagetrack.ratelimit import BadFrameMonitor, KindLimiter, more_since
 from cagetrack.setpoint_link import SetpointDelay
 from vehicle_agent.cage_target import CageSetpoint
@@ -241,6 +245,11 @@ class AgentNode:
         self._status = Every(1.0)
         self._poll_bad = Every(0.1)
         self._rate_base = (0, 0)  # (received, dropped) at the last SYS_STATUS
+        self.gc = IdleGc()
+        #: Wall seconds from the arrival of the datagram completing a sensor step to its planes sent (the agent's
+        #: share of the setpoint-to-planes latency; bounded: the last hour of steps at 8 Hz)
+        self.in_agent_s: deque[float] = deque(maxlen=28_800)
+        self._planes_wall = 0.0
 
     # --- outputs ------------------------------------------------------------------------
 
@@ -320,22 +329,36 @@ class AgentNode:
     def run(self, stop: StopFlag) -> int:
         """Serve until stopped or the sim is dead; returns the exit code."""
         log.info("vehicle agent up (%s)", "lockstep" if self.lockstep else "real time")
-        next_tick = 0.0
+        self.gc.start()
+        try:
+            return self._serve(stop)
+        finally:
+            self.gc.stop()
+
+    def _serve(self, stop: StopFlag) -> int:
+        busy_since: float | None = None  # when the loop last found frames queued after running the timers
         while not stop:
             r = self.inbox.get(0.05)
             if r is not None:
+                steps = self.steps
                 try:
                     self.handle(r.link, r.msg)
                 except CagetrackError as exc:  # a bad frame is reported, never fatal
                     self._refused(r.msg, exc)
                 finally:
                     self._handling = None
+                if self.steps != steps:  # the planes are sent: until the next sensor step the loop is idle
+                    self.in_agent_s.append(self._planes_wall - r.t_wall)
+                    self.gc.idle()
             now = time.monotonic()
-            # the timers once the frames read so far are handled (a step's frames come together), and at least
-            # every TICK_S while frames keep coming
-            if r is not None and len(self.inbox) and now < next_tick:
-                continue
-            next_tick = now + self.TICK_S
+            # the timers once the frames read so far are handled (a step's three frames come together: its planes
+            # go first), and at least every TICK_S while frames keep coming (a flood does not stop them)
+            if r is not None and len(self.inbox):
+                if busy_since is None:
+                    busy_since = now
+                if now - busy_since < self.TICK_S:
+                    continue
+            busy_since = None
             self.periodic()
             self.report()
             now = time.monotonic()
@@ -346,6 +369,11 @@ class AgentNode:
                 log.error("sim bridge silent for %.1f s: exiting", self.peer_timeout_s)
                 return 3
         log.info("stopping (%s) after %d steps", stop.reason, self.steps)
+        if self.in_agent_s:
+            q = sorted(self.in_agent_s)
+            log.info("sensor step in -> planes out, in the agent (last %d steps): median %.3f ms, p99 %.3f ms, "
+                     "max %.3f ms", len(q), 1e3 * q[len(q) // 2], 1e3 * q[min(len(q) - 1, int(0.99 * len(q)))],
+                     1e3 * q[-1])
         log.info("frames dropped: %s", self.drop_summary())
         if self.signing is not None:
             self.signing.save()
@@ -658,6 +686,7 @@ class AgentNode:
         self.last_t_us = t_us
         self.last_reply = (t_us, planes)
         self.links["hil"].send(mm.actuator_msg(t_us, planes))
+        self._planes_wall = time.time()  # (the clock of Received.t_wall)
         if self.onboard_log is not None:
             self.onboard_log.write(sensed, planes, res.mode, res.output.command_m)
         if self.setpoint_path is None:  # (with one, try_step drops what the step's reading made old)
@@ -1055,6 +1084,9 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
         mode = Mode.parse(start_mode)
     signing = sg.load_or_provision(state_dir, signing_key)
     onboard = OnboardLog(log_path) if log_path is not None else None
+    # before the links open: Zenoh's threads, started with the session, are scheduled as the loop is
+    if not lockstep and (prio := realtime_scheduling()):
+        log.info("real time: SCHED_FIFO priority %d", prio)
     inbox = Inbox(LINK_PRIORITY)
     ids = (sysid, mm.VEHICLE_COMPID)
     try:

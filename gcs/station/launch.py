@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cagetrack.errors import CagetrackError
+from cagetrack.node import RT_PRIORITY_DEFAULT, RT_PRIORITY_ENV
 from gcs.recordings.tlog import numbered
 
 UDP_SPAN = 13
@@ -217,11 +218,17 @@ def start_system(transport: str, out_dir: Path, scenario: str = "sea-trial", rea
 
     ``new_session`` puts each child in its own session so a test's Ctrl-C does not reach
     them (the demo passes False: one Ctrl-C stops all of them at once).
+
+    ``realtime``: the children get ``CAGETRACK_RT_PRIORITY`` (unless already set; 0 turns it off), so the ground
+    station's Zenoh threads run at real-time priority as the agent's and the sim bridge's loops do
+    (:func:`cagetrack.node.realtime_scheduling`); the sim bridge starts stepping once it hears the vehicle.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     system = System(transport, out_dir)
     rt = ("--realtime",) if realtime else ()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if realtime:  # the ground station's Zenoh routing too (the agent and the sim bridge default to it in real time)
+        env.setdefault(RT_PRIORITY_ENV, str(RT_PRIORITY_DEFAULT))
     try:
         def spawn(name: str, args: list[str], stdin: bool = False) -> None:
             log = open(system.log_path(name), "w")

@@ -49,7 +49,7 @@ from cagetrack.errors import CagetrackError
 from cagetrack.link import Inbox, Link
 from cagetrack.mission import MissionItem, find_mission, read_wpl
 from cagetrack.modes import Mode
-from cagetrack.node import Every, StopFlag
+from cagetrack.node import Every, IdleGc, StopFlag, normal_scheduling, realtime_scheduling
 from cagetrack.ratelimit import BadFrameMonitor, KindLimiter, more_since
 from gcs.operator import mission_client
 from gcs.station.relay import CageRelay
@@ -152,11 +152,15 @@ class GcsNode:
         """Serve until stopped or the vehicle is dead; returns the exit code."""
         log.info("ground station up")
         next_tick = 0.0
+        gc = IdleGc()  # collections when nothing is queued (a relayed setpoint never waits for one)
+        gc.start()
         try:
             while not stop:
                 r = self.inbox.get(0.05)
                 if r is not None:
                     self.handle(r.link, r.msg)
+                    if not len(self.inbox):
+                        gc.idle()
                     # the timers once the frames read so far are handled (a telemetry set comes in one
                     # datagram), and at least every TICK_S while frames keep coming
                     if len(self.inbox) and time.monotonic() < next_tick:
@@ -176,6 +180,7 @@ class GcsNode:
             log.info("stopping (%s): %d setpoints relayed", stop.reason, self.relayed)
             return 0
         finally:
+            gc.stop()
             if self.events_fh:
                 self.events_fh.close()
 
@@ -355,7 +360,16 @@ def serve(transport: str, sysid: int = mm.VEHICLE_SYSID, overrides: dict[str, st
     signing = sg.SigningState(sg.read_key_file(signing_key)) if signing_key is not None else None
     inbox = Inbox(LINK_PRIORITY)
     ids = (mm.GCS_SYSID, mm.GCS_COMPID)
-    links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides, peer_filters(sysid))
+    # CAGETRACK_RT_PRIORITY set (a real-time system's start): Zenoh's threads, started with the session, route
+    # the sim bridge <-> vehicle samples and run at that priority; this loop and the recorder's threads do not
+    prio = realtime_scheduling(default=None)
+    try:
+        links = open_links("gcs", transport, inbox, {"ground": ids, "cage": ids}, sysid, overrides,
+                           peer_filters(sysid))
+    finally:
+        if prio:
+            normal_scheduling()
+            log.info("zenoh's threads (if any) at SCHED_FIFO priority %d, the loop normally scheduled", prio)
     if signing is not None:
         for name, link in links.items():
             link.enable_signing(signing, sg.LINK_IDS[name])
