@@ -20,7 +20,9 @@ Three real processes on loopback each run (gcs.station.launch.start_system).
   the sim bridge sending the cage sensor reading (and the HIL sensor step) to the arrival
   of the planes command computed with it. The cage reading travels sim -> gcs -> vehicle
   as a setpoint, the planes vehicle -> sim; both ends are the sim bridge's clock. Printed:
-  median, p90, p99, max and the late steps (no reply by the step's deadline).
+  median, p90, p99, max and the late steps (no reply by the step's deadline), with their
+  mission times, and the machine's stalls during the run (:class:`StallProbe`: gaps over 20 ms
+  in a real-time thread's 1 ms sleep, on the mission's time, and the hypervisor's steal time).
 
 Usage: ``.venv/bin/python benchmarks/bench_link.py [--runs 3] [--rt-seconds 30] [--skip-rt]``
 """
@@ -302,20 +304,86 @@ def short_scenario(seconds: float, tmp: Path) -> Path:
     return path
 
 
+class StallProbe:
+    """A thread at SCHED_FIFO priority 5 (below the product's 10) sleeping 1 ms in a loop: every gap over
+    ``gap_s`` is a time nothing of ours could run (the machine itself stalled), with the hypervisor's steal
+    time (``/proc/stat``) that passed meanwhile."""
+
+    def __init__(self, gap_s: float = 0.020) -> None:
+        import threading
+
+        self.gap_s = gap_s
+        self.gaps: list[tuple[float, float]] = []  # (wall time.time() at the gap's end, gap s)
+        self.steal0 = self._steal()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    @staticmethod
+    def _steal() -> int:
+        try:
+            with open("/proc/stat") as f:
+                return int(f.readline().split()[8])
+        except (OSError, IndexError, ValueError):
+            return 0
+
+    def _run(self) -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))
+        except (OSError, AttributeError):
+            pass  # (normally scheduled: it then also sees the load's waits)
+        last = time.monotonic()
+        while not self._stop.is_set():
+            time.sleep(0.001)
+            now = time.monotonic()
+            if now - last > self.gap_s:
+                self.gaps.append((time.time(), now - last))
+            last = now
+
+    def stop(self) -> int:
+        """Stop; the steal ticks (1/100 s) that passed."""
+        self._stop.set()
+        self._thread.join(2)
+        return self._steal() - self.steal0
+
+
+def _mission_wall0(tlog: Path) -> float | None:
+    """Wall time of the mission's t = 0: the earliest (arrival - t) of the vehicle's ATTITUDE in the .tlog."""
+    from pymavlink import mavutil
+
+    if not tlog.exists():
+        return None
+    m = mavutil.mavlink_connection(str(tlog), dialect="common")
+    best = None
+    while (x := m.recv_match(type="ATTITUDE", blocking=False)) is not None:
+        w = x._timestamp - x.time_boot_ms / 1e3
+        best = w if best is None else min(best, w)
+    m.close()
+    return best
+
+
 def realtime_latency(kind: str, scenario: Path, out: Path) -> tuple[np.ndarray, int, int]:
     """Setpoint-to-planes latencies (s) of the steps answered in time, late steps, steps."""
     seconds = load_scenario(str(scenario)).duration_s
+    probe = StallProbe()
     system = start_system(transport_string(kind), out, str(scenario), realtime=True)
     try:
         if system.wait_sim(seconds + 120.0) != 0:
             raise RuntimeError(f"sim bridge failed, see {system.log_path('sim')}")
     finally:
         system.close()
+        steal = probe.stop()
     tr = read_trace(system.trace_path)
     lat = tr["sp_to_planes_s"]
     late = np.asarray(tr["late"], dtype=bool)
     if late.any():  # which steps: the first ones (start-up) or in the run
         print(f"         {kind} late steps at t = {', '.join(f'{t:.3f}' for t in tr['t_s'][late])} s", flush=True)
+    w0 = _mission_wall0(system.tlog_path)
+    if w0 is not None:
+        gaps = [(w - w0, g) for w, g in probe.gaps if w >= w0]
+        print(f"         {kind} machine stalls over {probe.gap_s * 1e3:.0f} ms (a FIFO probe thread's sleep): "
+              f"{', '.join(f'{g * 1e3:.0f} ms ending at t = {t:.2f} s' for t, g in gaps) or 'none'}; "
+              f"steal time {steal / 100:.2f} s", flush=True)
     return lat[np.isfinite(lat)], int(late.sum()), int(tr["t_s"].size)
 
 
