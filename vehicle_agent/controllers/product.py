@@ -484,8 +484,12 @@ class ProductController:
                    w_old: np.ndarray, w_new: np.ndarray) -> None:
         """Switch to ``design`` (new frequencies) without a jump in the planes command.
 
-        The internal model is re-initialised so that the new design's command at the present
-        estimates equals the old one's (least-norm ``xi`` solving ``Kxi' xi = u_old - u_ff' - u_fb'``).
+        The internal model is re-initialised so that the new design's planes at the present estimates equal
+        the old one's: the least-norm ``xi`` giving ``Kxi' xi = -u_im'``, ``u_im'`` the smallest push with
+        ``clip(u_ff' + u_fb' + u_im') = clip(u_old)``. Unsaturated, ``u_im' = u_old - u_ff' - u_fb'``; saturated,
+        only what keeps the planes at that limit: the old law's excess beyond the limit is not carried over
+        (a Monte Carlo mission switched from the stiff weight at 8 rad asked, and its internal model took
+        3.8 rad of it, which held the vehicle 2 m off the cage for 40 s with the planes free).
 
         Parameters
         ----------
@@ -497,12 +501,20 @@ class ProductController:
         w_new : ndarray, shape (1 + 2K_new,)
             The cage state in the new design's frequencies.
         """
+        limit = self.planes_limit_rad
         old = sum(self.command(x_hat, bias_hat, self.governed(w_old, bias_hat)))
         self.design = design
         self.reset()
         uff, ufb, _ = self.command(x_hat, bias_hat, self.governed(w_new, bias_hat))
+        rest = uff + ufb
+        if old >= limit:  # saturated high: push only up to the limit, none if the rest is there already
+            uim = max(0.0, limit - rest)
+        elif old <= -limit:
+            uim = min(0.0, -limit - rest)
+        else:
+            uim = old - rest
         k = design.Kxi
-        self.xi = -k * (old - uff - ufb) / float(k @ k)
+        self.xi = -k * uim / float(k @ k)
 
     def update(self, x_hat: np.ndarray, bias_hat: np.ndarray, w_hat: np.ndarray,
                depth_m: float | None = None) -> ProductOutput:

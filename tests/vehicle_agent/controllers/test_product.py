@@ -111,10 +111,12 @@ def test_repeated_frequency_is_refused() -> None:
 
 def test_frequency_switch_is_bumpless() -> None:
     """Switching the design from 20 s to 23 s (the cage estimator's bumpless map of the cage state) changes the
-    planes command at that instant by less than 1e-9 rad: the internal model is re-initialised to take it up."""
+    planes command at that instant by less than 1e-9 rad: the internal model is re-initialised to take it up.
+    The limit is 1 rad (wider than PLANES_LIM_RAD allows), so that the command, about 0.6 rad, is not saturated and
+    must be kept exactly (a saturated one: the next test)."""
     d20 = design_product(ARIES, (2 * math.pi / 20.0,), DT)
     d23 = design_product(ARIES, (2 * math.pi / 23.0,), DT)
-    law = ProductController(d20, 0.4)
+    law = ProductController(d20, 1.0)
     cage = CageEstimator((2 * math.pi / 20.0,), reading_sd_m=0.01)
     t = 0.0
     for k in range(400):  # a 0.3 m, 23 s cage read at 8 Hz
@@ -129,8 +131,29 @@ def test_frequency_switch_is_bumpless() -> None:
     w_new = cage.state
     law.set_design(d23, x, b, w_old, w_new)
     after = sum(law.command(x, b, law.governed(w_new, b)))
-    assert abs(before) > 0.01  # a command worth keeping
+    assert 0.01 < abs(before) < 1.0  # a command worth keeping, within the limit
     assert after == pytest.approx(before, abs=1e-9)
+
+
+@pytest.mark.parametrize("sign", [1.0, -1.0])
+def test_a_switch_while_saturated_keeps_the_planes_at_the_limit_and_not_the_excess(sign: float) -> None:
+    """Switching the design while the old law asks for several times the planes limit keeps the planes at that
+    limit, and the internal model takes only what the new law needs to stay there (none when its feedforward and
+    feedback are beyond it already), not the old law's excess: loaded with it, the free planes would hold the
+    vehicle off the cage while it unwinds."""
+    stiff = design_product(ARIES, (2 * math.pi / 26.8,), DT, ProductWeights(depth_m=0.005))
+    soft = design_product(ARIES, (2 * math.pi / 24.5,), DT, ProductWeights(depth_m=0.02))
+    law = ProductController(stiff, 0.4)
+    w = np.array([4.0, 0.0, 0.0])
+    b = np.zeros(2)
+    x = np.array([-sign * 0.05, 0.0, sign * 0.1, 4.0])  # a heave and pitch the stiff law answers with several rad
+    old = sum(law.command(x, b, law.governed(w, b)))
+    assert sign * old > 3 * 0.4
+    law.set_design(soft, x, b, w, w)
+    uff, ufb, uim = law.command(x, b, law.governed(w, b))
+    rest = uff + ufb
+    assert float(np.clip(rest + uim, -0.4, 0.4)) == pytest.approx(sign * 0.4, abs=1e-9)
+    assert abs(uim) <= max(0.0, 0.4 - sign * rest) + 1e-9
 
 
 def test_the_governor_scales_an_unreachable_cage_in_phase() -> None:
