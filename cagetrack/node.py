@@ -123,6 +123,14 @@ class IdleGc:
             gc.unfreeze()
             self.started = False
 
+    def __enter__(self) -> IdleGc:
+        """:meth:`start` for the ``with`` block (a loop's run), :meth:`stop` at its end however it ends."""
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
 
 #: Environment variable: the SCHED_FIFO priority (1..99) of a real-time process's loop; 0: normal scheduling.
 RT_PRIORITY_ENV = "CAGETRACK_RT_PRIORITY"

@@ -333,11 +333,8 @@ class SimNode:
                  "lockstep" if self.lockstep else "real time")
         if not self.lockstep:
             self.wait_vehicle(stop)
-        self.gc.start()
-        try:
+        with self.gc:
             return self._fly(stop)
-        finally:
-            self.gc.stop()
 
     def _fly(self, stop: StopFlag) -> int:
         sc, plant = self.sc, self.plant

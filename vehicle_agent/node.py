@@ -329,11 +329,8 @@ class AgentNode:
     def run(self, stop: StopFlag) -> int:
         """Serve until stopped or the sim is dead; returns the exit code."""
         log.info("vehicle agent up (%s)", "lockstep" if self.lockstep else "real time")
-        self.gc.start()
-        try:
+        with self.gc:
             return self._serve(stop)
-        finally:
-            self.gc.stop()
 
     def _serve(self, stop: StopFlag) -> int:
         busy_since: float | None = None  # when the loop last found frames queued after running the timers

@@ -67,20 +67,25 @@ def _perfect_link_table(tmp_path: Path) -> Path:
     return path
 
 
+def _assert_same_figures(one: list, many: list, abs_m: float) -> None:
+    """The thesis's figures of two runs of the same draws agree (distances to ``abs_m``, the rest exactly)."""
+    for a, b in zip(one, many, strict=True):
+        assert a.draws == b.draws
+        fa, fb = a.figures["thesis"], b.figures["thesis"]
+        assert fa is not None and fb is not None
+        assert fb.rms_m == pytest.approx(fa.rms_m, abs=abs_m)
+        assert fb.max_abs_m == pytest.approx(fa.max_abs_m, abs=abs_m)
+        assert (fb.within_10cm, fb.settle_10cm_s, fb.settle_1cm_s) == (fa.within_10cm, fa.settle_10cm_s,
+                                                                        fa.settle_1cm_s)
+
+
 def test_montecarlo_batch_gives_the_one_by_one_figures(tmp_path: Path) -> None:
     """``run_montecarlo(batch=True)`` over two processes scores every run as the one-by-one thesis runs do."""
     table = mc.load_table(_perfect_link_table(tmp_path))
     one = mc.run_montecarlo(table, 6, 3, controllers=["thesis"])
     many = mc.run_montecarlo(table, 6, 3, jobs=2, controllers=["thesis"], batch=True)
     assert [r.index for r in many] == list(range(6))
-    for a, b in zip(one, many, strict=True):
-        assert a.draws == b.draws
-        fa, fb = a.figures["thesis"], b.figures["thesis"]
-        assert fa is not None and fb is not None
-        assert fb.rms_m == pytest.approx(fa.rms_m, abs=1e-9)
-        assert fb.max_abs_m == pytest.approx(fa.max_abs_m, abs=1e-9)
-        assert (fb.within_10cm, fb.settle_10cm_s, fb.settle_1cm_s) == (fa.within_10cm, fa.settle_10cm_s,
-                                                                        fa.settle_1cm_s)
+    _assert_same_figures(one, many, 1e-9)
 
 
 def test_cli_montecarlo_batch_refuses_the_bundled_table_with_latency() -> None:
@@ -120,11 +125,4 @@ def test_batch_over_spawned_processes_scores_as_one_process(tmp_path: Path) -> N
         waiter.join()
     one = mc.run_montecarlo(table, 5, 2, controllers=["thesis"], batch=True)
     assert [r.index for r in many] == list(range(5))
-    for a, b in zip(one, many, strict=True):  # other chunks: the arrays' last bits may differ, nothing more
-        assert a.draws == b.draws
-        fa, fb = a.figures["thesis"], b.figures["thesis"]
-        assert fa is not None and fb is not None
-        assert fb.rms_m == pytest.approx(fa.rms_m, abs=1e-12)
-        assert fb.max_abs_m == pytest.approx(fa.max_abs_m, abs=1e-12)
-        assert (fb.within_10cm, fb.settle_10cm_s, fb.settle_1cm_s) == (fa.within_10cm, fa.settle_10cm_s,
-                                                                        fa.settle_1cm_s)
+    _assert_same_figures(one, many, 1e-12)  # other chunks: the arrays' last bits may differ, nothing more
