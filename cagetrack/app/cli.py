@@ -382,12 +382,19 @@ def montecarlo(
         mc.check_controllers(controllers)
     except CagetrackError as exc:
         fail(f"--controllers {who}: {exc}")
+    # The batch's bar is redrawn by hand, not by rich's refresh thread: with no other thread running, its other
+    # processes are forked with everything imported instead of spawned (~2 s of imports each).
     with Progress(TextColumn("[progress.description]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeRemainingColumn(), console=err_console, transient=False) as progress:
+                  TimeRemainingColumn(), console=err_console, transient=False, auto_refresh=not batch) as progress:
         task = progress.add_task(f"flying {len(controllers)} controllers", total=runs)
+
+        def advance(_r: mc.RunResult) -> None:
+            progress.advance(task)
+            if batch:
+                progress.refresh()
+
         try:
-            results = mc.run_montecarlo(table, runs, seed, jobs, lambda _r: progress.advance(task), controllers,
-                                        batch)
+            results = mc.run_montecarlo(table, runs, seed, jobs, advance, controllers, batch)
         except CagetrackError as exc:
             fail(str(exc))
     doc = mc.result_doc(table, results, seed)

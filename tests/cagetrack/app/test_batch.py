@@ -126,3 +126,24 @@ def test_batch_over_spawned_processes_scores_as_one_process(tmp_path: Path) -> N
     one = mc.run_montecarlo(table, 5, 2, controllers=["thesis"], batch=True)
     assert [r.index for r in many] == list(range(5))
     _assert_same_figures(one, many, 1e-12)  # other chunks: the arrays' last bits may differ, nothing more
+
+
+def test_cli_batch_over_two_processes_scores_as_the_one_by_one_runs(tmp_path: Path) -> None:
+    """``cagetrack montecarlo TABLE --batch --jobs 2`` as a real command (its progress bar redrawn by hand, so its
+    second process is forked) writes for every run the figures the one-by-one thesis runs give."""
+    import json
+    import subprocess
+    import sys
+
+    path = _perfect_link_table(tmp_path)
+    out = tmp_path / "mc.json"
+    subprocess.run([sys.executable, "-m", "cagetrack.app", "montecarlo", str(path), "--batch", "--runs", "8",
+                    "--jobs", "2", "--seed", "4", "--json", str(out)], check=True, capture_output=True, timeout=300)
+    doc = json.loads(out.read_text(encoding="utf-8"))
+    one = mc.run_montecarlo(mc.load_table(path), 8, 4, controllers=["thesis"])
+    assert [m["run"] for m in doc["missions"]] == list(range(8))
+    for m, r in zip(doc["missions"], one, strict=True):
+        fig = r.figures["thesis"]
+        assert fig is not None
+        assert m["figures"]["thesis"]["rms_m"] == pytest.approx(fig.rms_m, abs=1e-9)
+        assert m["figures"]["thesis"]["within_10cm"] == fig.within_10cm
