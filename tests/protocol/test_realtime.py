@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from cagetrack import ident
 from cagetrack.modes import Mode
 from gcs.station.demo import read_trace
 from gcs.station.launch import start_system, transport_string
@@ -85,17 +84,25 @@ def test_realtime_telemetry_and_mode_change(kind, tmp_path, systems):
     tr = read_trace(system.trace_path)
     assert tr["t_s"].size >= 160
     # Lateness is the sim bridge's wall-clock verdict (a loaded machine makes steps late); what must
-    # hold whatever the load: a late step holds the previous planes, and a step in time applies exactly
-    # the planes the vehicle computed for that step (its own log, stamped with the step's time).
+    # hold whatever the load: a step in time applies exactly the planes the vehicle computed for that step
+    # (its own log, stamped with the step's time), and a late step applies no planes the vehicle did not
+    # compute: it holds the previous planes, or takes the newest command the vehicle computed for an earlier
+    # step whose reply came after that step's deadline (the actuator's newest command, sim_bridge.node).
     late = tr["late"].astype(bool)
     assert not late.all()
-    held = np.flatnonzero(late[1:]) + 1
-    np.testing.assert_array_equal(tr["planes_rad"][held], tr["planes_rad"][held - 1])
-    onboard = ident.read_run_log(system.vehicle_log_path)
-    planes_at = dict(zip(np.round(onboard.t_s * 1e3).astype(int), onboard.planes_rad, strict=True))
+    # the vehicle's own log as written (in real time it steps on the newest sensor step: a burst of delayed
+    # steps is taken as one, so its stamps need not be evenly spaced)
+    onboard = np.genfromtxt(system.vehicle_log_path, delimiter=",", names=True, usecols=("t_s", "planes_rad"))
+    planes_at = dict(zip(np.round(onboard["t_s"] * 1e3).astype(int), onboard["planes_rad"], strict=True))
     on_time = np.round(tr["t_s"][~late] * 1e3).astype(int)
     assert set(on_time) <= set(planes_at)
     np.testing.assert_allclose(tr["planes_rad"][~late], [planes_at[t] for t in on_time], rtol=0, atol=1e-6)
+    steps_ms = np.round(tr["t_s"] * 1e3).astype(int)
+    for k in np.flatnonzero(late[1:]) + 1:
+        held = tr["planes_rad"][k] == tr["planes_rad"][k - 1]
+        earlier = [planes_at[t] for t in steps_ms[:k] if t in planes_at]
+        assert held or any(abs(tr["planes_rad"][k] - p) <= 1e-6 for p in earlier), \
+            f"late step {k} applied {tr['planes_rad'][k]} rad: neither held nor a command the vehicle computed"
 
 
 def first_event(system, pred, start: int = 0) -> dict | None:

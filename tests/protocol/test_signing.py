@@ -280,6 +280,14 @@ def test_mavproxy_signing_procedure_talks_to_a_signed_vehicle(tmp_path, systems)
             if msg is not None and msg.get_srcSystem() == 1 and msg._signed:
                 hb = msg
         assert hb is not None, "no signed heartbeat passed pymavlink's check"
+        # the vehicle flying: its start mode (AUTO) is entered at its first sensor step; a mode change before it is
+        # refused for want of data, and in real time the sim bridge first waits to hear the vehicle
+        end = time.monotonic() + 30
+        while time.monotonic() < end and mavutil.mode_string_v10(hb) != "AUTO":
+            msg = m.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
+            if msg is not None and msg.get_srcSystem() == 1 and msg._signed:
+                hb = msg
+        assert mavutil.mode_string_v10(hb) == "AUTO", "the vehicle never entered its start mode"
         m.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                                 2, 0, 0, 0, 0, 0)  # DEPTH_HOLD (ArduSub ALT_HOLD)
         ack = None

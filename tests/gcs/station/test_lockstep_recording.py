@@ -85,7 +85,10 @@ def test_tlog_holds_every_ground_message_of_the_protocol(tmp_path, systems):
     system = start_system(transport_string("udp"), tmp_path, "sea-trial", realtime=True,
                           gcs_args=("--dashboard", "record"))
     systems.append(system)
-    wait_until(lambda: any(e["event"] == "mode" for e in system.events()), 60.0, "the vehicle's first mode event")
+    # the start mode (MISSION) is entered at the vehicle's first sensor step: from then on it has data (a mode
+    # asked for before it is refused, "no sensor data yet": in real time the sim bridge first waits to hear it)
+    wait_until(lambda: any(e["event"] == "mode" and e["mode"] == "mission" for e in system.events()), 60.0,
+               "the vehicle's start mode")
     n_params = None
     # each command, then its answer observed in the gcs's events (never a fixed sleep)
     for line, answered in (
