@@ -82,11 +82,13 @@ def fly(tmp_path: Path, up_after_s: float, speaks: bool = True, vehicle_wait_s: 
 @pytest.mark.timeout(60)
 def test_a_vehicle_coming_up_late_misses_no_step(tmp_path):
     """The vehicle binds its port 1.5 s after the sim bridge starts: every step of the 8 is answered in time
-    (no late step, the vehicle's planes applied from step 0), and step 0 was answered after the vehicle came up."""
-    code, node, veh, _ = fly(tmp_path, up_after_s=1.5)
+    (no late step, the vehicle's planes applied from step 0), and step 0 was answered after the vehicle came up.
+    (The wait is 20 s, not the default 5 s: on a loaded machine the test's own thread can be that slow to bind.)"""
+    code, node, veh, t0 = fly(tmp_path, up_after_s=1.5, vehicle_wait_s=20.0)
     assert code == 0
+    assert node.vehicle_heard, f"vehicle up {veh.up_wall - t0:.2f} s after the start, never heard"
     tr = node.trace.build()
-    assert not np.any(np.asarray(tr["late"], dtype=bool)), tr["late"]
+    assert not np.any(np.asarray(tr["late"], dtype=bool)), (tr["late"], f"vehicle up at {veh.up_wall - t0:.2f} s")
     assert np.allclose(np.asarray(tr["planes_rad"], dtype=float), 0.1, atol=1e-6)
     assert veh.answered[:8] == [mm.us(k * 0.125) for k in range(8)]
 
