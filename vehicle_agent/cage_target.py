@@ -3,7 +3,9 @@
 Setpoints arrive from the ground station with the time they were measured. When the
 newest is older than the stale limit, the target is predicted with the controller's own
 internal model of the cage (a sinusoid of the design period): mean and phase are fitted by
-least squares to the last period of setpoints, then propagated. Pure: time comes in.
+least squares to the last period of setpoints (:func:`sine_fit_windows`, written for arrays: the
+Monte Carlo batch fits many missions' windows with it, the single vehicle its one), then
+propagated. Pure: time comes in.
 """
 
 from __future__ import annotations
@@ -28,6 +30,58 @@ class CageSetpoint:
 
     def __post_init__(self) -> None:
         require_finite(depth_m=self.depth_m, rate_m_s=self.rate_m_s, stamp_s=self.stamp_s)
+
+
+def sine_fit_windows(t_s: np.ndarray, z_m: np.ndarray, valid: np.ndarray, row: np.ndarray, lo: np.ndarray,
+                     hi: np.ndarray, period_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares ``mean + a cos(w t) + b sin(w t)`` (``w = 2 pi / period_s``) over windows of readings.
+
+    Window j is row ``row[j]``'s valid readings ``lo[j] .. hi[j]`` (``hi[j]`` valid: the newest). With fewer
+    than 3 readings, or spanning less than a quarter period, the fit holds the newest depth (``a = b = 0``).
+    The normal equations' sums are differences of running sums along the rows (so a row's many windows cost
+    one pass), solved per window.
+
+    Parameters
+    ----------
+    t_s, z_m : ndarray, shape (r, n)
+        The readings' stamps (non-decreasing along a row) and depths.
+    valid : ndarray of bool, shape (r, n)
+        Which readings exist (a lost one is False).
+    row, lo, hi : ndarray of int, shape (k,)
+        Each window's row, first and last index (``lo <= hi``).
+    period_s : float
+
+    Returns
+    -------
+    mean_m, a_m, b_m : ndarray, shape (k,)
+    """
+    omega = 2.0 * math.pi / period_s
+    n = t_s.shape[1]
+    v = valid.astype(float)
+    c = np.cos(omega * t_s)
+    sn = np.sin(omega * t_s)
+    zv = np.where(valid, z_m, 0.0)  # a lost reading's depth (even NaN) takes no part
+    running = np.zeros((v.shape[0], n + 1))
+    sums = np.empty((9, row.size))
+    for q, col in enumerate((v, c * v, sn * v, c * c * v, c * sn * v, sn * sn * v, zv, zv * c, zv * sn)):
+        np.cumsum(col, axis=1, out=running[:, 1:])
+        sums[q] = running[row, hi + 1] - running[row, lo]
+    # the first valid reading at or after each window's start: the window's span
+    first = np.where(valid, np.arange(n), n)
+    first = np.minimum.accumulate(first[:, ::-1], axis=1)[:, ::-1]
+    span_s = t_s[row, hi] - t_s[row, np.minimum(first[row, lo], n - 1)]
+    count = np.rint(sums[0])
+    fit = (count >= 3) & (span_s >= 0.25 * period_s)
+    mean = z_m[row, hi].astype(float)
+    a = np.zeros(row.size)
+    b = np.zeros(row.size)
+    if np.any(fit):
+        s = sums[:, fit]
+        gram = np.stack([np.stack([s[0], s[1], s[2]], -1), np.stack([s[1], s[3], s[4]], -1),
+                         np.stack([s[2], s[4], s[5]], -1)], -2)  # (k', 3, 3)
+        coef = np.linalg.solve(gram, np.stack([s[6], s[7], s[8]], -1)[:, :, None])[:, :, 0]
+        mean[fit], a[fit], b[fit] = coef[:, 0], coef[:, 1], coef[:, 2]
+    return mean, a, b
 
 
 class CagePredictor(Protocol):
@@ -111,18 +165,15 @@ class CageTarget:
         self._fit = None
 
     def _fitted(self) -> tuple[float, float, float]:
-        omega = 2.0 * math.pi / self.period_s
         if self._fit is None:
             newest = self._history[-1].stamp_s
             window = [s for s in self._history if newest - s.stamp_s <= self.period_s]
-            t = np.array([s.stamp_s for s in window])
-            z = np.array([s.depth_m for s in window])
-            if len(window) < 3 or np.ptp(t) < 0.25 * self.period_s:
-                self._fit = (float(z[-1]), 0.0, 0.0)  # too little history: hold the last depth
-            else:
-                H = np.column_stack([np.ones_like(t), np.cos(omega * t), np.sin(omega * t)])
-                coef, *_ = np.linalg.lstsq(H, z, rcond=None)
-                self._fit = (float(coef[0]), float(coef[1]), float(coef[2]))
+            t = np.array([[s.stamp_s for s in window]])
+            z = np.array([[s.depth_m for s in window]])
+            one = np.zeros(1, dtype=int)
+            mean, a, b = sine_fit_windows(t, z, np.ones(t.shape, dtype=bool), one, one, one + t.shape[1] - 1,
+                                          self.period_s)
+            self._fit = (float(mean[0]), float(a[0]), float(b[0]))
         return self._fit
 
     def _predict(self, t_s: float) -> float:
