@@ -1,17 +1,18 @@
 """Issue 14 item 4: 10,000 Monte Carlo missions of 150 s with the thesis's controller, batched vs one by one.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_batch.py [--runs 10000] [--loop 100] [--jobs 2] [--repeat 3]
-        [--profile FILE]
+        [--link perfect|bundled] [--profile FILE]
 
-The batch (cagetrack.app.batch.fly_batch) flies ``--runs`` draws of the bundled sea-state table with a perfect
-setpoint link (latency and loss 0: what the batch flies) and 150 s missions; the loop flies ``--loop`` of the same
-draws one by one through the agent core (cagetrack.app.montecarlo.fly, scenario file written and loaded each, as
-``cagetrack montecarlo`` does) and its time is scaled to ``--runs`` (said so in the output). Wall times, median of
-``--repeat``, and the CPU time of this process and its children beside them; ``--jobs 2`` splits the batch's chunks
-over two processes, their start counted: forked (this process runs no other thread), and, as ``cagetrack
-montecarlo --batch`` gets them (its progress bar is a thread), spawned (each a fresh interpreter importing the
-batch, about 2 s). ``--profile FILE``: cProfile of one in-process batch of ``--runs``, the
-top functions by own time printed, the stats written to FILE.
+The batch (cagetrack.app.batch.fly_batch) flies ``--runs`` draws of the bundled sea-state table with 150 s missions
+and, with ``--link perfect`` (the default, the figures of the first measurements), a perfect setpoint link (latency
+and loss 0), with ``--link bundled`` the table's own (latency 0 to 1 s, loss 0 to 30 %); the loop flies ``--loop``
+of the same draws one by one through the agent core (cagetrack.app.montecarlo.fly, scenario file written and loaded
+each, as ``cagetrack montecarlo`` does) and its time is scaled to ``--runs`` (said so in the output). Wall times,
+median of ``--repeat``, and the CPU time of this process and its children beside them; ``--jobs 2`` splits the
+batch's chunks over two processes, their start counted: forked (this process runs no other thread), and, as
+``cagetrack montecarlo --batch`` gets them (its progress bar is a thread), spawned (each a fresh interpreter
+importing the batch, about 2 s). ``--profile FILE``: cProfile of one in-process batch of ``--runs``, the top
+functions by own time printed, the stats written to FILE.
 """
 
 from __future__ import annotations
@@ -29,11 +30,14 @@ import time
 from cagetrack.app import montecarlo as mc
 from cagetrack.app.batch import fly_batch
 
+LINK = "perfect"  # --link
+
 
 def table() -> mc.SeaStateTable:
     t = mc.load_table()
     d = dict(t.dists)
-    d["link"] = {k: mc.Dist("constant", (0.0,)) for k in ("setpoint_latency_s", "setpoint_loss")}
+    if LINK == "perfect":
+        d["link"] = {k: mc.Dist("constant", (0.0,)) for k in ("setpoint_latency_s", "setpoint_loss")}
     d["mission"] = {**d["mission"], "duration_s": mc.Dist("constant", (150.0,))}
     return dataclasses.replace(t, dists=d)
 
@@ -73,9 +77,13 @@ def main() -> None:
     ap.add_argument("--loop", type=int, default=100)
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--link", choices=("perfect", "bundled"), default="perfect",
+                    help="the setpoint link: perfect, or the bundled table's latency and loss")
     ap.add_argument("--profile", default=None, help="write a cProfile of one in-process batch here")
     a = ap.parse_args()
-    print(f"load average at the start: {os.getloadavg()[0]:.2f} (2 cores)")
+    global LINK
+    LINK = a.link
+    print(f"load average at the start: {os.getloadavg()[0]:.2f} (2 cores); setpoint link: {a.link}")
     per = statistics.median(loop(a.loop) for _ in range(a.repeat)) / a.loop
     print(f"loop (run_montecarlo one by one): {1e3 * per:.1f} ms a mission (median of {a.repeat} loops of {a.loop}); "
           f"scaled to {a.runs}: {per * a.runs:.1f} s")

@@ -10,16 +10,21 @@ generator, drawn in the single mission's order), the cage, and the control laws.
 there is no second copy of them here.
 
 What the batch flies (:data:`BATCH_KEYS`): sine and JONSWAP cages (every cage key), buoyancy and trim biases,
-the truth's coefficient errors, sensor noise. What it refuses (:class:`BatchRefused`): a setpoint link with
-latency or loss (the stale-setpoint prediction and the setpoint-loss failsafe are not array-shaped yet), and
-any other controller than the thesis's.
+the truth's coefficient errors, sensor noise, and the setpoint link's latency and loss (each mission's own loss
+draws, as :class:`cagetrack.setpoint_link.SetpointDelay` makes them; the vehicle's target from the newest setpoint
+as :class:`vehicle_agent.cage_target.CageTarget` answers it, its stale prediction fitted by the same
+:func:`vehicle_agent.cage_target.sine_fit_windows`). A mission the arrays cannot fly exactly (a setpoint gap
+that reaches the setpoint-loss failsafe, no setpoint by the hand-off, a cage reading outside the depth limits
+the vehicle refuses) is named in :attr:`BatchFlight.unflown` and left to the one-by-one run
+(:func:`cagetrack.app.montecarlo.fly_batch_runs` flies it so). It refuses (:class:`BatchRefused`) any other
+controller than the thesis's and any draw key it does not know.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -30,6 +35,7 @@ from cagetrack.errors import CagetrackError
 from cagetrack.ident.output_error import zoh
 from cagetrack.mission import thesis_mission
 from cagetrack.vehicle import CoefficientRows, bias_input_matrix, full_matrices, load_coefficients
+from vehicle_agent.cage_target import sine_fit_windows
 from vehicle_agent.controllers.error_space import error_space_law
 from vehicle_agent.controllers.sliding_mode import sliding_mode_law
 from vehicle_agent.core import VehicleCore
@@ -39,9 +45,8 @@ from vehicle_agent.params import CONTROLLER_PRESETS, default_params
 BATCH_KEYS = frozenset({"cage.model", "cage.mean_m", "cage.period_s", "cage.amplitude_m", "cage.phase_rad",
                         "cage.period_drift_s_per_min", "cage.tp_s", "cage.hs_m", "cage.gamma", "cage.harmonics",
                         "cage.seed", "vehicle.heave_force_bias_N", "vehicle.pitch_moment_bias_Nm",
-                        "sensors.noise_scale", "sensors.seed", "link.seed"})
-#: Keys the batch flies only at this value (the link's impairments are not array-shaped yet).
-BATCH_ONLY_AT = {"link.setpoint_latency_s": 0.0, "link.setpoint_loss": 0.0}
+                        "sensors.noise_scale", "sensors.seed", "link.seed", "link.setpoint_latency_s",
+                        "link.setpoint_loss"})
 CHANNELS = ("depth_m", "pitch_rad", "pitch_rate_rad_s", "depth_rate_m_s")
 DT_S = 0.125
 #: Missions a cage is computed for at once (its temporaries, 128 x 1,400 complex, stay in the cache).
@@ -66,6 +71,8 @@ class BatchFlight:
     t_s: np.ndarray
     depth_m: np.ndarray
     cage_m: np.ndarray
+    #: Missions not flown here (their rows NaN), each with why: fly them one by one.
+    unflown: Mapping[int, str] = field(default_factory=dict)
 
     @property
     def error_m(self) -> np.ndarray:
@@ -76,27 +83,16 @@ class BatchFlight:
 def check_draws(draws: Mapping[str, Any], index: int | None = None) -> None:
     """Refuse a draw the batch cannot fly, saying which key and why (:class:`BatchRefused`)."""
     where = "" if index is None else f"run {index}: "
-    for key, value in draws.items():
-        if key in BATCH_ONLY_AT:
-            if float(value) != BATCH_ONLY_AT[key]:
-                raise BatchRefused(f"{where}{key} = {value:g}: the batch flies only {key} = "
-                                   f"{BATCH_ONLY_AT[key]:g} (the stale-setpoint prediction and the setpoint-loss "
-                                   "failsafe are not array-shaped yet); fly it one by one")
-        elif key not in BATCH_KEYS and not key.startswith("truth."):
+    for key in draws:
+        if key not in BATCH_KEYS and not key.startswith("truth."):
             raise BatchRefused(f"{where}{key}: a draw key the batch does not fly; fly it one by one")
     if draws.get("cage.model") not in ("sine", "jonswap"):
         raise BatchRefused(f"{where}cage.model = {draws.get('cage.model')!r}: the batch flies sine and jonswap")
 
 
 def table_refusal(table: Any) -> str | None:
-    """Why the batch cannot fly ``table``'s missions (a link with latency or loss, a cage model it does not fly),
-    or None; judged from the table's distributions before anything is drawn."""
-    for key, only in BATCH_ONLY_AT.items():
-        section, name = key.split(".")
-        dist = table.dists[section][name]
-        if dist.kind != "constant" or float(dist.values[0]) != only:
-            return (f"{key} = {dist.text()}: the batch flies only {key} = {only:g} (the stale-setpoint prediction "
-                    "and the setpoint-loss failsafe are not array-shaped yet); fly the table without --batch")
+    """Why the batch cannot fly ``table``'s missions (a cage model it does not fly), or None; judged from the
+    table's distributions before anything is drawn."""
     models = set(table.dists["cage"]["model"].values)
     if not models <= {"sine", "jonswap"}:
         return f"cage.model {', '.join(sorted(models))}: the batch flies sine and jonswap"
@@ -125,10 +121,13 @@ def _plants(table: Any, draws: Sequence[Mapping[str, Any]], dt_s: float) -> tupl
     return np.ascontiguousarray(Ad), np.ascontiguousarray(Bd), bias
 
 
-def _cages(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray) -> np.ndarray:
-    """Each mission's cage depth at every step, shape (m, n) (cagetrack.cage's models, on arrays)."""
+def _cages(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray, need_rate: np.ndarray
+           ) -> tuple[np.ndarray, np.ndarray]:
+    """Each mission's cage depth and depth rate at every step, each shape (m, n) (cagetrack.cage's models, on
+    arrays); the rate only for the missions ``need_rate`` (shape (m,)), 0 for the others."""
     m = len(draws)
     cage = np.empty((m, t_s.size))
+    rate = np.zeros((m, t_s.size))
     models = [d["cage.model"] for d in draws]
     sine = [i for i, model in enumerate(models) if model == "sine"]
     if sine:
@@ -144,6 +143,14 @@ def _cages(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray) -> np.ndarray:
             aa, pp = a[sl][on], period[sl][on]
             arg[on] = 2.0 * math.pi / aa * np.log1p(aa * t_s / pp) + phase[sl][on]
             arg[~on] = 2.0 * math.pi / period[sl][~on] * t_s + phase[sl][~on]
+            block = np.array(sine[sl])
+            if np.any(want := need_rate[block]):  # CageMotion.rate_m_s
+                cos = np.cos(arg[want])
+                drifting = on[want]
+                w = 2.0 * math.pi / period[sl][want]
+                amp_w = amp[sl][want] * w
+                drift_w = amp[sl][want] * 2.0 * math.pi / (period[sl][want] + drift[sl][want] * t_s / 60.0)
+                rate[block[want]] = np.where(drifting[:, None], drift_w, amp_w) * cos
             np.sin(arg, out=arg)
             arg *= amp[sl]
             arg += mean[sl]
@@ -163,7 +170,13 @@ def _cages(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray) -> np.ndarray:
         for lo in range(0, len(rows), ROWS):
             sl = slice(lo, lo + ROWS)
             cage[rows[sl]] = mean[sl, None] + _harmonic_sums(w[sl], coef[sl], t_s)
-    return cage
+        if np.any(want := need_rate[rows]):  # JonswapCage.rate_m_s: -sum a_i w_i sin(w_i t + phi_i)
+            chosen_rows = np.array(rows)[want]
+            w_r, c_r = w[want], 1j * w[want] * coef[want]
+            for lo in range(0, chosen_rows.size, ROWS):
+                sl = slice(lo, lo + ROWS)
+                rate[chosen_rows[sl]] = _harmonic_sums(w_r[sl], c_r[sl], t_s)
+    return cage, rate
 
 
 def _chirp(alpha: np.ndarray, beta: np.ndarray, n: int) -> np.ndarray:
@@ -247,6 +260,134 @@ def _noise(table: Any, draws: Sequence[Mapping[str, Any]], n: int) -> np.ndarray
     return out
 
 
+def _loss_draws(draws: Sequence[Mapping[str, Any]], n: int) -> np.ndarray:
+    """Which of each mission's n cage readings the link loses, shape (m, n): its own generator, one uniform
+    double a reading in order, as :class:`cagetrack.setpoint_link.SetpointDelay` draws them (none when the loss
+    is 0)."""
+    lost = np.zeros((len(draws), n), dtype=bool)
+    for i, d in enumerate(draws):
+        if (p := float(d["link.setpoint_loss"])) > 0.0:
+            lost[i] = np.random.default_rng(int(d["link.seed"])).random(n) < p
+    return lost
+
+
+def _targets(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray, cage: np.ndarray, rate: np.ndarray,
+             tracking: np.ndarray, params: Any) -> tuple[np.ndarray, dict[int, str]]:
+    """The cage target the vehicle tracks at each step, shape (n, m), and the missions the arrays cannot fly.
+
+    Each cage reading (stamp ``t_k``) crosses the link as :class:`cagetrack.setpoint_link.SetpointDelay` carries
+    it: lost, or released at the first step ``t_j`` with ``t_k + latency <= t_j + 1e-9``; the vehicle takes the
+    newest released at a step (the in-process loop's ``due[-1]``). The target is then
+    :meth:`vehicle_agent.cage_target.CageTarget.depth_at` of the newest: the reading itself at age 0, its
+    extrapolation up to SP_STALE_S, past it the sine of the design period fitted to the last period of readings
+    (:func:`vehicle_agent.cage_target.sine_fit_windows`). Only the ``tracking`` steps (shape (n,)) are asked.
+    """
+    m, n = cage.shape
+    stale_s, period_s = float(params["SP_STALE_S"]), float(params["CAGE_PERIOD_S"])
+    if max(16, int(4 * period_s * 8)) < int(period_s / DT_S) + 1:  # CageTarget's history bound (never, > 0.5 s)
+        raise BatchRefused(f"CAGE_PERIOD_S {period_s:g} s: a period of setpoints outgrows the cage target's history")
+    lo_m, hi_m = float(params["DEPTH_MIN_M"]), float(params["DEPTH_MAX_M"])
+    target = cage.T.copy()  # a perfect link's target is the cage itself (age 0); so fly the unflown, then dropped
+    unflown: dict[int, str] = {}
+    latency, loss = _column(draws, "link.setpoint_latency_s"), _column(draws, "link.setpoint_loss")
+    sub = np.flatnonzero((latency > 0.0) | (loss > 0.0))  # the missions whose link delays or loses readings
+    pushed_all = np.ones((m, n), dtype=bool)
+    gap = np.zeros(m, dtype=bool)
+    if sub.size:
+        pushed, newest = _deliveries(latency[sub], _loss_draws([draws[i] for i in sub.tolist()], n), t_s)
+        pushed_all[sub] = pushed
+        k_star = newest[:, tracking]  # (r, n_tracking): the newest setpoint at each tracking step
+        age = np.where(k_star >= 0, t_s[tracking][None, :] - t_s[np.maximum(k_star, 0)], np.inf)
+        gap[sub] = np.any(age > float(params["FS_SP_PREDICT_S"]) - 1e-6, axis=1)
+    outside = np.any((cage < lo_m) | (cage > hi_m), axis=1)  # a reading out of the limits, then: one pushed?
+    for i in np.flatnonzero(outside).tolist():
+        outside[i] = bool(np.any(pushed_all[i] & ((cage[i] < lo_m) | (cage[i] > hi_m))))
+    for i in np.flatnonzero(outside | gap).tolist():
+        unflown[i] = ("a cage setpoint outside the depth limits (the vehicle refuses it)" if outside[i] else
+                      "a setpoint gap that reaches FS_SP_PREDICT_S (the setpoint-loss failsafe), or no setpoint "
+                      "by the hand-off")
+    if not sub.size:
+        return target, unflown
+    keep = ~(outside | gap)[sub]
+    sub, pushed, ks, ag = sub[keep], pushed[keep], k_star[keep], age[keep]
+    if not sub.size:
+        return target, unflown
+    flat = (sub[:, None] * n + ks).ravel()  # (mission, newest reading) as one index into the (m, n) arrays
+    ag = ag.ravel()
+    out = np.take(cage, flat) + np.take(rate, flat) * ag  # extrapolated (CageTarget.depth_at)
+    fresh = ag <= 1e-9
+    out[fresh] = np.take(cage, flat[fresh])
+    stale = ag > stale_s
+    if np.any(stale):
+        key, where = np.unique(flat[stale], return_inverse=True)  # one fit a (mission, newest reading)
+        fr, fk = key // n, key % n
+        width = int(math.floor(period_s / DT_S))  # stamps (k* - k) dt <= period: k >= k* - width
+        # only the rows and the columns the windows reach
+        fit_rows, fr = np.unique(fr, return_inverse=True)
+        c0 = max(0, int(fk.min()) - width)
+        cols = slice(c0, int(fk.max()) + 1)
+        on_sub = np.searchsorted(sub, fit_rows)
+        mean, a, b = sine_fit_windows(np.broadcast_to(t_s[cols], (fit_rows.size, cols.stop - c0)),
+                                      cage[fit_rows, cols], pushed[on_sub, cols], fr,
+                                      np.maximum(fk - width, 0) - c0, fk - c0, period_s)
+        omega = 2.0 * math.pi / period_s
+        ts = np.broadcast_to(t_s[tracking][None, :], ks.shape).ravel()[stale]
+        out[stale] = mean[where] + a[where] * np.cos(omega * ts) + b[where] * np.sin(omega * ts)
+    target[np.ix_(tracking, sub)] = out.reshape(sub.size, -1).T
+    return target, unflown
+
+
+def _deliveries(latency: np.ndarray, lost: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """What the vehicle receives of r missions' cage readings (one a step, stamped ``t_s``), through each
+    mission's delay line (:class:`cagetrack.setpoint_link.SetpointDelay`: ``latency`` shape (r,), ``lost``
+    shape (r, n)): which readings it pushes (shape (r, n)) and the newest pushed by each step (shape (r, n);
+    -1: none yet)."""
+    r, n = lost.shape
+    pushed = np.empty((r, n), dtype=bool)
+    newest = np.empty((r, n), dtype=int)
+    # A latency clear of a step's edge (by far more than t_k + latency's rounding) delays every reading by the
+    # same d steps: released at k + d, one a step; only a latency within 1e-11 s of an edge takes the exact way.
+    d = np.maximum(np.ceil((latency - 1e-9) / DT_S), 0.0)
+    clear = (np.abs(latency - (d * DT_S + 1e-9)) > 1e-11) & (np.abs(latency - ((d - 1) * DT_S + 1e-9)) > 1e-11)
+    idx = np.arange(n)
+    for steps in np.unique(d[clear]).astype(int).tolist():
+        rows = np.flatnonzero(clear & (d == steps))
+        p = ~lost[rows] & (idx < n - steps)[None, :]
+        pushed[rows] = p
+        last = np.maximum.accumulate(np.where(p, idx, -1), axis=1)
+        newest[rows, :steps] = -1
+        newest[rows, steps:] = last[:, :n - steps] if steps < n else -1
+    if np.all(clear):
+        return pushed, newest
+    edge = np.flatnonzero(~clear)
+    pushed[edge], newest[edge] = _deliveries_exact(latency[edge], lost[edge], t_s)
+    return pushed, newest
+
+
+def _deliveries_exact(latency: np.ndarray, lost: np.ndarray, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_deliveries` comparison by comparison, as the delay line makes them."""
+    r, n = lost.shape
+    # each reading's release step: the first j with t_k + latency <= t_j + 1e-9 (n: never), the grid's guess
+    # then the exact comparisons the delay line makes
+    thresholds = np.append(t_s + 1e-9, np.inf)
+    arrive = t_s[None, :] + latency[:, None]
+    released = np.clip(np.ceil((arrive - 1e-9) / DT_S).astype(int), 0, n)
+    released -= (released > 0) & (thresholds[np.maximum(released - 1, 0)] >= arrive)
+    released += thresholds[released] < arrive
+    idx = np.arange(n)
+    kept = ~lost & (released < n)
+    # a reading released at the same step as a later one is never pushed (the loop takes only the newest)
+    first_kept = np.minimum.accumulate(np.where(kept, idx, n)[:, ::-1], axis=1)[:, ::-1]  # at or after k
+    after = np.concatenate([first_kept[:, 1:], np.full((r, 1), n)], axis=1)
+    pushed = kept & ((after == n) | (np.take_along_axis(released, np.minimum(after, n - 1), axis=1) != released))
+    last_pushed = np.maximum.accumulate(np.where(pushed, idx, -1), axis=1)
+    # the newest reading released by step j: how many readings are released by then, less one
+    by_step = np.bincount((np.arange(r)[:, None] * (n + 1) + released).ravel(), minlength=r * (n + 1))
+    upto = np.cumsum(by_step.reshape(r, n + 1)[:, :n], axis=1) - 1
+    newest = np.where(upto >= 0, np.take_along_axis(last_pushed, np.maximum(upto, 0), axis=1), -1)
+    return pushed, newest
+
+
 def fly_batch(table: Any, draws: Sequence[Mapping[str, Any]]) -> BatchFlight:
     """Fly the missions ``draws`` of ``table`` (a :class:`cagetrack.app.montecarlo.SeaStateTable`) with the
     thesis's controller, all at once.
@@ -272,7 +413,7 @@ def fly_batch(table: Any, draws: Sequence[Mapping[str, Any]]) -> BatchFlight:
     for i, d in enumerate(draws):
         keys = frozenset(d)
         if keys in checked:  # the same keys as a draw checked already: only the values that matter
-            if d["cage.model"] not in ("sine", "jonswap") or any(d[k] != v for k, v in BATCH_ONLY_AT.items()):
+            if d["cage.model"] not in ("sine", "jonswap"):
                 check_draws(d, i)
         else:
             check_draws(d, i)
@@ -288,9 +429,11 @@ def fly_batch(table: Any, draws: Sequence[Mapping[str, Any]]) -> BatchFlight:
     plan = thesis_mission(3.0, table.handoff_s)
     handoff_s = plan[0].duration_s
     Ad, Bd, bias = _plants(table, draws, DT_S)
-    cage = _cages(draws, t_s)
+    linked = (_column(draws, "link.setpoint_latency_s") > 0.0) | (_column(draws, "link.setpoint_loss") > 0.0)
+    cage, rate = _cages(draws, t_s, linked)
     noise_z, noise_theta, noise_q = _noise(table, draws, n)
-    cage_by_step = np.ascontiguousarray(cage.T)  # (n, m): a step's row contiguous
+    tracking = t_s >= handoff_s - 1e-9  # the mission's own test (MissionMode.run)
+    target, unflown = _targets(draws, t_s, cage, rate, tracking, core.ctx.params)  # (n, m): a step's row contiguous
     hold_m = _column(draws, "cage.mean_m")
     # the state as (4, m) and the plant as (4, 4, m): a step's products run along the missions, contiguous
     Ad4 = np.ascontiguousarray(Ad.transpose(1, 2, 0))
@@ -301,15 +444,16 @@ def fly_batch(table: Any, draws: Sequence[Mapping[str, Any]]) -> BatchFlight:
     xcom = (np.zeros(m), np.zeros(m))  # the compensator's (xcom1, xcom2), each shape (m,)
     depth = np.empty((n, m))
     for k in range(n):
-        t = k * DT_S
         depth[k] = x[3]
         z = x[3] + noise_z[k]
         theta = x[2] + noise_theta[k]
         q = x[1] + noise_q[k]
-        if t >= handoff_s - 1e-9:  # the mission's own test (MissionMode.run): the compensator starts from zero
-            planes, _, _, _, xcom = error_space_law(es, xcom, q, theta, z, cage_by_step[k])
+        if tracking[k]:  # the compensator starts from zero
+            planes, _, _, _, xcom = error_space_law(es, xcom, q, theta, z, target[k])
         else:
             planes, _, _ = sliding_mode_law(smc.gains, smc.planes_limit_rad, q, theta, z, hold_m)
         x = np.einsum("ijm,jm->im", Ad4, x) + Bd4 * planes + bias4
     depth = np.ascontiguousarray(depth.T)
-    return BatchFlight(t_s, depth, cage)
+    if unflown:
+        depth[list(unflown)] = np.nan
+    return BatchFlight(t_s, depth, cage, unflown)

@@ -358,8 +358,9 @@ def montecarlo(
                                      "thesis, oracle (cagetrack.oracle: perfect 3 s preview, the same planes "
                                      "limit)")] = "product,thesis,oracle",
     batch: Annotated[bool, typer.Option("--batch", help="fly the thesis's controller on arrays of missions "
-                                        "(cagetrack.app.batch; implies --controllers thesis; a table with setpoint "
-                                        "latency or loss is refused)")] = False,
+                                        "(cagetrack.app.batch; implies --controllers thesis; a mission the arrays "
+                                        "cannot fly exactly, e.g. a setpoint gap reaching the failsafe, is flown "
+                                        "one by one)")] = False,
 ) -> None:
     """Fly missions drawn from a sea-state table with the product's and the thesis's controller and the oracle, and
     print the distribution of their tracking figures (docs/at-sea.md, Monte Carlo)."""

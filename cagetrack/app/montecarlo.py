@@ -658,8 +658,11 @@ def fly_batch_runs(table: SeaStateTable, seed: int, first: int, end: int) -> lis
 
     draws = draw_missions(table, seed, first, end)
     f = fly_batch(table, draws)
-    figures = mission_figures_rows(f.t_s, f.error_m, f.cage_m, table.handoff_s, table.window_s)
-    return [RunResult(first + j, d, {"thesis": fig}) for j, (d, fig) in enumerate(zip(draws, figures, strict=True))]
+    flown = [j for j in range(len(draws)) if j not in f.unflown]  # the others flown one by one, as they must be
+    figures = dict(zip(flown, mission_figures_rows(f.t_s, f.error_m[flown], f.cage_m[flown], table.handoff_s,
+                                                   table.window_s), strict=True)) if flown else {}
+    return [RunResult(first + j, d, {"thesis": figures[j]}) if j in figures
+            else fly_run(table, seed, first + j, ("thesis",)) for j, d in enumerate(draws)]
 
 
 def _batch_context() -> BaseContext:
