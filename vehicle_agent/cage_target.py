@@ -43,8 +43,10 @@ def sine_fit_windows(t_s: np.ndarray, z_m: np.ndarray, valid: np.ndarray, row: n
 
     Parameters
     ----------
-    t_s, z_m : ndarray, shape (r, n)
-        The readings' stamps (non-decreasing along a row) and depths.
+    t_s : ndarray, shape (r, n) or (1, n)
+        The readings' stamps (non-decreasing along a row); one row: the same stamps for every row.
+    z_m : ndarray, shape (r, n)
+        The readings' depths.
     valid : ndarray of bool, shape (r, n)
         Which readings exist (a lost one is False).
     row, lo, hi : ndarray of int, shape (k,)
@@ -56,7 +58,7 @@ def sine_fit_windows(t_s: np.ndarray, z_m: np.ndarray, valid: np.ndarray, row: n
     mean_m, a_m, b_m : ndarray, shape (k,)
     """
     omega = 2.0 * math.pi / period_s
-    n = t_s.shape[1]
+    n = z_m.shape[1]
     v = valid.astype(float)
     c = np.cos(omega * t_s)
     sn = np.sin(omega * t_s)
@@ -69,7 +71,8 @@ def sine_fit_windows(t_s: np.ndarray, z_m: np.ndarray, valid: np.ndarray, row: n
     # the first valid reading at or after each window's start: the window's span
     first = np.where(valid, np.arange(n), n)
     first = np.minimum.accumulate(first[:, ::-1], axis=1)[:, ::-1]
-    span_s = t_s[row, hi] - t_s[row, np.minimum(first[row, lo], n - 1)]
+    t_row = row if t_s.shape[0] > 1 else np.zeros_like(row)
+    span_s = t_s[t_row, hi] - t_s[t_row, np.minimum(first[row, lo], n - 1)]
     count = np.rint(sums[0])
     fit = (count >= 3) & (span_s >= 0.25 * period_s)
     mean = z_m[row, hi].astype(float)

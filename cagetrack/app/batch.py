@@ -167,15 +167,16 @@ def _cages(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray, need_rate: np.nd
         phi = np.array([np.random.Generator(np.random.PCG64(int(d["cage.seed"]))).uniform(0.0, 2.0 * math.pi, h)
                         for d in chosen])
         coef = amp * np.exp(1j * phi)
+        # the rate (JonswapCage.rate_m_s: -sum a_i w_i sin(w_i t + phi_i)) with the same transform, where wanted
+        want = need_rate[rows]
+        rows_a = np.array(rows)
         for lo in range(0, len(rows), ROWS):
             sl = slice(lo, lo + ROWS)
-            cage[rows[sl]] = mean[sl, None] + _harmonic_sums(w[sl], coef[sl], t_s)
-        if np.any(want := need_rate[rows]):  # JonswapCage.rate_m_s: -sum a_i w_i sin(w_i t + phi_i)
-            chosen_rows = np.array(rows)[want]
-            w_r, c_r = w[want], 1j * w[want] * coef[want]
-            for lo in range(0, chosen_rows.size, ROWS):
-                sl = slice(lo, lo + ROWS)
-                rate[chosen_rows[sl]] = _harmonic_sums(w_r[sl], c_r[sl], t_s)
+            wanted = np.flatnonzero(want[sl])
+            sums = _harmonic_sums(w[sl], coef[sl], t_s, wanted, 1j * w[sl][wanted] * coef[sl][wanted])
+            cage[rows_a[sl]] = mean[sl, None] + sums[0]
+            if wanted.size:
+                rate[rows_a[sl][wanted]] = sums[1]
     return cage, rate
 
 
@@ -200,8 +201,11 @@ def _chirp(alpha: np.ndarray, beta: np.ndarray, n: int) -> np.ndarray:
     return power.reshape(m, a.size * blk)[:, :n]
 
 
-def _harmonic_sums(w: np.ndarray, c: np.ndarray, t_s: np.ndarray) -> np.ndarray:
-    """``sum_i Re(c_i exp(j w_i t_k))`` of each sea at ``t_k = k dt``, shape (m, n): a chirp z-transform.
+def _harmonic_sums(w: np.ndarray, c: np.ndarray, t_s: np.ndarray, rows2: np.ndarray | None = None,
+                   c2: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``sum_i Re(c_i exp(j w_i t_k))`` of each sea at ``t_k = k dt``, shape (m, n): a chirp z-transform; and the
+    same sums of the coefficients ``c2`` (shape (len(rows2), h)) of the seas ``rows2``, shape (len(rows2), n)
+    (their chirps and kernel shared).
 
     Parameters
     ----------
@@ -224,16 +228,24 @@ def _harmonic_sums(w: np.ndarray, c: np.ndarray, t_s: np.ndarray) -> np.ndarray:
     theta = (w[:, 1:2] - w0) * dt_s if h > 1 else np.zeros((m, 1))
     v = _chirp(np.zeros((m, 1)), -0.5 * theta, max(n, h))  # lags 0 .. max(n, h) - 1
     size = scipy.fft.next_fast_len(n + h - 1)
-    u = np.zeros((m, size), dtype=complex)
-    u[:, :h] = c * np.conj(v[:, :h])
     kern = np.zeros((m, size), dtype=complex)
     kern[:, :n] = v[:, :n]
     kern[:, size - h + 1:] = v[:, h - 1:0:-1]  # lags -(h - 1) .. -1, wrapped
-    spec = scipy.fft.fft(u, axis=1, overwrite_x=True)
-    spec *= scipy.fft.fft(kern, axis=1, overwrite_x=True)
-    x = scipy.fft.ifft(spec, axis=1, overwrite_x=True)[:, :n]
+    kern_f = scipy.fft.fft(kern, axis=1, overwrite_x=True)
     out = _chirp(w0 * dt_s, 0.5 * theta, n)
-    return np.asarray(out.real * x.real - out.imag * x.imag)
+
+    def sums(coef: np.ndarray, rows: slice | np.ndarray) -> np.ndarray:
+        u = np.zeros((coef.shape[0], size), dtype=complex)
+        u[:, :h] = coef * np.conj(v[rows, :h])
+        spec = scipy.fft.fft(u, axis=1, overwrite_x=True)
+        spec *= kern_f[rows]
+        x = scipy.fft.ifft(spec, axis=1, overwrite_x=True)[:, :n]
+        o = out[rows]
+        return np.asarray(o.real * x.real - o.imag * x.imag)
+
+    first = sums(c, slice(None))
+    second = sums(c2, rows2) if rows2 is not None and c2 is not None and rows2.size else np.empty((0, n))
+    return first, second
 
 
 def _noise(table: Any, draws: Sequence[Mapping[str, Any]], n: int) -> np.ndarray:
@@ -293,11 +305,14 @@ def _targets(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray, cage: np.ndarr
     sub = np.flatnonzero((latency > 0.0) | (loss > 0.0))  # the missions whose link delays or loses readings
     pushed_all = np.ones((m, n), dtype=bool)
     gap = np.zeros(m, dtype=bool)
+    j0 = int(np.argmax(tracking)) if np.any(tracking) else n  # tracking: the steps from j0 on (t >= the hand-off)
+    if not np.all(tracking[j0:]):
+        raise BatchRefused("tracking steps that are not the mission's last")
     if sub.size:
         pushed, newest = _deliveries(latency[sub], _loss_draws([draws[i] for i in sub.tolist()], n), t_s)
         pushed_all[sub] = pushed
-        k_star = newest[:, tracking]  # (r, n_tracking): the newest setpoint at each tracking step
-        age = np.where(k_star >= 0, t_s[tracking][None, :] - t_s[np.maximum(k_star, 0)], np.inf)
+        k_star = newest[:, j0:]  # (r, n - j0): the newest setpoint at each tracking step
+        age = np.where(k_star >= 0, t_s[j0:][None, :] - t_s[np.maximum(k_star, 0)], np.inf)
         gap[sub] = np.any(age > float(params["FS_SP_PREDICT_S"]) - 1e-6, axis=1)
     outside = np.any((cage < lo_m) | (cage > hi_m), axis=1)  # a reading out of the limits, then: one pushed?
     for i in np.flatnonzero(outside).tolist():
@@ -308,10 +323,11 @@ def _targets(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray, cage: np.ndarr
                       "by the hand-off")
     if not sub.size:
         return target, unflown
-    keep = ~(outside | gap)[sub]
-    sub, pushed, ks, ag = sub[keep], pushed[keep], k_star[keep], age[keep]
-    if not sub.size:
-        return target, unflown
+    if not np.all(keep := ~(outside | gap)[sub]):
+        sub, pushed, k_star, age = sub[keep], pushed[keep], k_star[keep], age[keep]
+        if not sub.size:
+            return target, unflown
+    ks, ag = k_star, age
     flat = (sub[:, None] * n + ks).ravel()  # (mission, newest reading) as one index into the (m, n) arrays
     ag = ag.ravel()
     out = np.take(cage, flat) + np.take(rate, flat) * ag  # extrapolated (CageTarget.depth_at)
@@ -319,21 +335,32 @@ def _targets(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray, cage: np.ndarr
     out[fresh] = np.take(cage, flat[fresh])
     stale = ag > stale_s
     if np.any(stale):
-        key, where = np.unique(flat[stale], return_inverse=True)  # one fit a (mission, newest reading)
+        # one fit a (mission, newest reading); ``flat`` is sorted (rows in order, the newest never older), so
+        # its distinct values are where it changes
+        asked = flat[stale]
+        starts = np.empty(asked.size, dtype=bool)
+        starts[0] = True
+        np.not_equal(asked[1:], asked[:-1], out=starts[1:])
+        key, where = asked[starts], np.cumsum(starts) - 1
         fr, fk = key // n, key % n
         width = int(math.floor(period_s / DT_S))  # stamps (k* - k) dt <= period: k >= k* - width
         # only the rows and the columns the windows reach
-        fit_rows, fr = np.unique(fr, return_inverse=True)
+        row_starts = np.empty(fr.size, dtype=bool)
+        row_starts[0] = True
+        np.not_equal(fr[1:], fr[:-1], out=row_starts[1:])
+        fit_rows, fr = fr[row_starts], np.cumsum(row_starts) - 1
         c0 = max(0, int(fk.min()) - width)
         cols = slice(c0, int(fk.max()) + 1)
         on_sub = np.searchsorted(sub, fit_rows)
-        mean, a, b = sine_fit_windows(np.broadcast_to(t_s[cols], (fit_rows.size, cols.stop - c0)),
-                                      cage[fit_rows, cols], pushed[on_sub, cols], fr,
+        mean, a, b = sine_fit_windows(t_s[None, cols], cage[fit_rows, cols], pushed[on_sub, cols], fr,
                                       np.maximum(fk - width, 0) - c0, fk - c0, period_s)
         omega = 2.0 * math.pi / period_s
-        ts = np.broadcast_to(t_s[tracking][None, :], ks.shape).ravel()[stale]
+        ts = t_s[j0 + np.nonzero(stale.reshape(ks.shape))[1]]
         out[stale] = mean[where] + a[where] * np.cos(omega * ts) + b[where] * np.sin(omega * ts)
-    target[np.ix_(tracking, sub)] = out.reshape(sub.size, -1).T
+    if sub.size == m:
+        target[j0:] = out.reshape(m, -1).T
+    else:
+        target[j0:, sub] = out.reshape(sub.size, -1).T
     return target, unflown
 
 
