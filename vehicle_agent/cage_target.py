@@ -65,8 +65,10 @@ def sine_fit_windows(t_s: np.ndarray, z_m: np.ndarray, valid: np.ndarray, row: n
     zv = np.where(valid, z_m, 0.0)  # a lost reading's depth (even NaN) takes no part
     running = np.zeros((v.shape[0], n + 1))
     sums = np.empty((9, row.size))
-    for q, col in enumerate((v, c * v, sn * v, c * c * v, c * sn * v, sn * sn * v, zv, zv * c, zv * sn)):
-        np.cumsum(col, axis=1, out=running[:, 1:])
+    # the nine columns made one at a time (a batch's rows are many): reading, or reading times these factors
+    for q, (base, factor) in enumerate(((v, None), (v, c), (v, sn), (v, c * c), (v, c * sn), (v, sn * sn),
+                                        (zv, None), (zv, c), (zv, sn))):
+        np.cumsum(base if factor is None else factor * base, axis=1, out=running[:, 1:])
         sums[q] = running[row, hi + 1] - running[row, lo]
     # the first valid reading at or after each window's start: the window's span
     first = np.where(valid, np.arange(n), n)

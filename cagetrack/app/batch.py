@@ -327,10 +327,13 @@ def _targets(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray, cage: np.ndarr
         sub, pushed, k_star, age = sub[keep], pushed[keep], k_star[keep], age[keep]
         if not sub.size:
             return target, unflown
-    ks, ag = k_star, age
-    flat = (sub[:, None] * n + ks).ravel()  # (mission, newest reading) as one index into the (m, n) arrays
-    ag = ag.ravel()
-    out = np.take(cage, flat) + np.take(rate, flat) * ag  # extrapolated (CageTarget.depth_at)
+    ks_shape = k_star.shape
+    flat = (sub[:, None] * n + k_star).ravel()  # (mission, newest reading) as one index into the (m, n) arrays
+    del k_star, newest
+    ag = age.ravel()
+    out = np.take(rate, flat)  # extrapolated (CageTarget.depth_at): reading + rate * age, made in place
+    out *= ag
+    out += np.take(cage, flat)
     fresh = ag <= 1e-9
     out[fresh] = np.take(cage, flat[fresh])
     stale = ag > stale_s
@@ -355,7 +358,7 @@ def _targets(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray, cage: np.ndarr
         mean, a, b = sine_fit_windows(t_s[None, cols], cage[fit_rows, cols], pushed[on_sub, cols], fr,
                                       np.maximum(fk - width, 0) - c0, fk - c0, period_s)
         omega = 2.0 * math.pi / period_s
-        ts = t_s[j0 + np.nonzero(stale.reshape(ks.shape))[1]]
+        ts = t_s[j0 + np.nonzero(stale.reshape(ks_shape))[1]]
         out[stale] = mean[where] + a[where] * np.cos(omega * ts) + b[where] * np.sin(omega * ts)
     if sub.size == m:
         target[j0:] = out.reshape(m, -1).T
