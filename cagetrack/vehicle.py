@@ -181,11 +181,6 @@ class LinearModel:
         return np.asarray(sysd.A), np.asarray(sysd.B)
 
 
-#: The coefficients eq 36 is built from (:class:`CoefficientRows` holds them for m vehicles).
-MODEL_FIELDS = ("U", "m", "Iyy", "Zw_dot", "Zq_dot", "Mw_dot", "Mq_dot", "Zw", "Zq", "Zdpl", "Mw", "Mq", "Mtheta",
-                "Mdpl")
-
-
 @dataclass(frozen=True)
 class CoefficientRows:
     """The coefficients of eq 36 for m vehicles at once, each an ndarray of shape (m,) (the fields of
@@ -233,6 +228,10 @@ class CoefficientRows:
             raise OutOfRangeError(f"cannot scale {', '.join(sorted(unknown))}: not a coefficient of eq 36")
         return cls(**{f: getattr(base, f) * np.asarray(factors[f], dtype=float) if f in factors
                       else np.full(rows, float(getattr(base, f))) for f in MODEL_FIELDS})
+
+
+#: The coefficients eq 36 is built from: :class:`CoefficientRows`'s fields.
+MODEL_FIELDS = tuple(f.name for f in dataclasses.fields(CoefficientRows))
 
 
 def mass_matrices(c: VehicleCoefficients | CoefficientRows) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -152,37 +152,35 @@ class GcsNode:
         """Serve until stopped or the vehicle is dead; returns the exit code."""
         log.info("ground station up")
         next_tick = 0.0
-        gc = IdleGc()  # collections when nothing is queued (a relayed setpoint never waits for one)
-        gc.start()
-        try:
-            while not stop:
-                r = self.inbox.get(0.05)
-                if r is not None:
+        with IdleGc() as gc:  # collections when nothing is queued (a relayed setpoint never waits for one)
+            try:
+                while not stop:
+                    r = self.inbox.get(0.05)
+                    if r is not None:
+                        self.handle(r.link, r.msg)
+                        if not len(self.inbox):
+                            gc.idle()
+                        # the timers once the frames read so far are handled (a telemetry set comes in one
+                        # datagram), and at least every TICK_S while frames keep coming
+                        if len(self.inbox) and time.monotonic() < next_tick:
+                            continue
+                    next_tick = time.monotonic() + self.TICK_S
+                    self.periodic(stop)
+                    if self.last_vehicle_wall is not None and \
+                            time.monotonic() - self.last_vehicle_wall > self.peer_timeout_s:
+                        log.error("vehicle silent for %.1f s: exiting", self.peer_timeout_s)
+                        return 3
+                # Frames already received (an ACK that raced the quit) are still handled and reported.
+                end = time.monotonic() + 0.2
+                while time.monotonic() < end and (r := self.inbox.get(0.02)) is not None:
                     self.handle(r.link, r.msg)
-                    if not len(self.inbox):
-                        gc.idle()
-                    # the timers once the frames read so far are handled (a telemetry set comes in one
-                    # datagram), and at least every TICK_S while frames keep coming
-                    if len(self.inbox) and time.monotonic() < next_tick:
-                        continue
-                next_tick = time.monotonic() + self.TICK_S
-                self.periodic(stop)
-                if self.last_vehicle_wall is not None and \
-                        time.monotonic() - self.last_vehicle_wall > self.peer_timeout_s:
-                    log.error("vehicle silent for %.1f s: exiting", self.peer_timeout_s)
-                    return 3
-            # Frames already received (an ACK that raced the quit) are still handled and reported.
-            end = time.monotonic() + 0.2
-            while time.monotonic() < end and (r := self.inbox.get(0.02)) is not None:
-                self.handle(r.link, r.msg)
-            for st in self._texts.flush():  # a text whose last chunk never came is still reported
-                self._statustext(st)
-            log.info("stopping (%s): %d setpoints relayed", stop.reason, self.relayed)
-            return 0
-        finally:
-            gc.stop()
-            if self.events_fh:
-                self.events_fh.close()
+                for st in self._texts.flush():  # a text whose last chunk never came is still reported
+                    self._statustext(st)
+                log.info("stopping (%s): %d setpoints relayed", stop.reason, self.relayed)
+                return 0
+            finally:
+                if self.events_fh:
+                    self.events_fh.close()
 
     def vehicle_clock_s(self) -> float:
         """The vehicle time of the latest telemetry, run on by the wall clock since it came (before
