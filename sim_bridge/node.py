@@ -438,10 +438,11 @@ def serve(transport: str, scenario: str, lockstep: bool = True, trace_path: Path
     stop = StopFlag()
     stop.install()
     sc = load_scenario(scenario)
-    signing = sg.load_or_provision(state_dir, signing_key)
-    # before the links open: Zenoh's threads, started with the session, are scheduled as the loop is
+    # before anything is made (a bad CAGETRACK_RT_PRIORITY leaves no key behind) and before the links open:
+    # Zenoh's threads, started with the session, are scheduled as the loop is
     if not lockstep and (prio := realtime_scheduling()):
         log.info("real time: SCHED_FIFO priority %d", prio)
+    signing = sg.load_or_provision(state_dir, signing_key)
     inbox = Inbox(("hil", "cage"))  # the vehicle's replies first
     links = open_links("sim", transport, inbox,
                        {"hil": (sysid, mm.SIM_COMPID), "cage": (mm.CAGE_SYSID, mm.CAGE_COMPID)},

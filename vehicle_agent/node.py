@@ -1079,11 +1079,12 @@ def serve(transport: str, scenario: str | None = None, lockstep: bool = True, sy
         core = VehicleCore()
     if start_mode is not None:
         mode = Mode.parse(start_mode)
-    signing = sg.load_or_provision(state_dir, signing_key)
-    onboard = OnboardLog(log_path) if log_path is not None else None
-    # before the links open: Zenoh's threads, started with the session, are scheduled as the loop is
+    # before anything is made (a bad CAGETRACK_RT_PRIORITY leaves no key or log behind) and before the links
+    # open: Zenoh's threads, started with the session, are scheduled as the loop is
     if not lockstep and (prio := realtime_scheduling()):
         log.info("real time: SCHED_FIFO priority %d", prio)
+    signing = sg.load_or_provision(state_dir, signing_key)
+    onboard = OnboardLog(log_path) if log_path is not None else None
     inbox = Inbox(LINK_PRIORITY)
     ids = (sysid, mm.VEHICLE_COMPID)
     try:

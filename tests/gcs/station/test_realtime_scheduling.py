@@ -71,3 +71,23 @@ def test_priority_zero_turns_real_time_scheduling_off(tmp_path, monkeypatch):
     finally:
         system.close()
     assert set(policies.values()) == {(os.SCHED_OTHER, 0)}
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("value", ["fast", "150", "-1"])
+def test_a_bad_priority_is_refused_by_name_before_anything_is_made(tmp_path, value):
+    """CAGETRACK_RT_PRIORITY not a priority 0..99: the real-time agent and sim bridge exit 2 naming the variable,
+    and the agent's onboard log and state folder are not created."""
+    env = dict(os.environ, **{RT_PRIORITY_ENV: value})
+    log, state = tmp_path / "onboard.csv", tmp_path / "state"
+    runs = {
+        "agent": [sys.executable, "-m", "cagetrack.app", "agent", "--realtime", "--link", "udp:127.0.0.1:19950",
+                  "--log", str(log), "--state-dir", str(state)],
+        "sim": [sys.executable, "-m", "cagetrack.app", "sim-bridge", "sea-trial", "--realtime", "--link",
+                "udp:127.0.0.1:19950"],
+    }
+    for name, cmd in runs.items():
+        res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=60, cwd=tmp_path)
+        assert res.returncode == 2, (name, res.stdout, res.stderr)
+        assert RT_PRIORITY_ENV in res.stdout + res.stderr, (name, res.stderr)
+    assert not log.exists() and not state.exists()
