@@ -89,6 +89,11 @@ def sine_fit_windows(t_s: np.ndarray, z_m: np.ndarray, valid: np.ndarray, row: n
     return mean, a, b
 
 
+def history_length(period_s: float) -> int:
+    """Setpoints a :class:`CageTarget` of ``period_s`` keeps: four periods at 8 Hz, at least 16."""
+    return max(16, int(4 * period_s * 8))
+
+
 class CagePredictor(Protocol):
     """What the cage target may delegate to (vehicle_agent.estimators' cage estimator)."""
 
@@ -113,7 +118,7 @@ class CageTarget:
         require_finite(period_s=period_s, stale_s=stale_s)
         self.period_s = period_s
         self.stale_s = stale_s
-        self._history: deque[CageSetpoint] = deque(maxlen=max(16, int(4 * period_s * 8)))
+        self._history: deque[CageSetpoint] = deque(maxlen=history_length(period_s))
         self._fit: tuple[float, float, float] | None = None
         #: When set (LAT_COMP), the target is this estimator's prediction to the asked instant, fresh or
         #: stale: the time-stamped readings carried to when the planes act.

@@ -35,7 +35,7 @@ from cagetrack.errors import CagetrackError
 from cagetrack.ident.output_error import zoh
 from cagetrack.mission import thesis_mission
 from cagetrack.vehicle import CoefficientRows, bias_input_matrix, full_matrices, load_coefficients
-from vehicle_agent.cage_target import sine_fit_windows
+from vehicle_agent.cage_target import history_length, sine_fit_windows
 from vehicle_agent.controllers.error_space import error_space_law
 from vehicle_agent.controllers.sliding_mode import sliding_mode_law
 from vehicle_agent.core import VehicleCore
@@ -284,7 +284,7 @@ def _loss_draws(draws: Sequence[Mapping[str, Any]], n: int) -> np.ndarray:
 
 
 def _targets(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray, cage: np.ndarray, rate: np.ndarray,
-             tracking: np.ndarray, params: Any) -> tuple[np.ndarray, dict[int, str]]:
+             linked: np.ndarray, tracking: np.ndarray, params: Any) -> tuple[np.ndarray, dict[int, str]]:
     """The cage target the vehicle tracks at each step, shape (n, m), and the missions the arrays cannot fly.
 
     Each cage reading (stamp ``t_k``) crosses the link as :class:`cagetrack.setpoint_link.SetpointDelay` carries
@@ -292,17 +292,18 @@ def _targets(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray, cage: np.ndarr
     newest released at a step (the in-process loop's ``due[-1]``). The target is then
     :meth:`vehicle_agent.cage_target.CageTarget.depth_at` of the newest: the reading itself at age 0, its
     extrapolation up to SP_STALE_S, past it the sine of the design period fitted to the last period of readings
-    (:func:`vehicle_agent.cage_target.sine_fit_windows`). Only the ``tracking`` steps (shape (n,)) are asked.
+    (:func:`vehicle_agent.cage_target.sine_fit_windows`). Only the ``linked`` missions (shape (m,): a latency or
+    a loss) go through the delay line, and only the ``tracking`` steps (shape (n,)) are asked.
     """
     m, n = cage.shape
     stale_s, period_s = float(params["SP_STALE_S"]), float(params["CAGE_PERIOD_S"])
-    if max(16, int(4 * period_s * 8)) < int(period_s / DT_S) + 1:  # CageTarget's history bound (never, > 0.5 s)
+    if history_length(period_s) < int(period_s / DT_S) + 1:  # a period outgrows CageTarget's history (< 0.5 s)
         raise BatchRefused(f"CAGE_PERIOD_S {period_s:g} s: a period of setpoints outgrows the cage target's history")
     lo_m, hi_m = float(params["DEPTH_MIN_M"]), float(params["DEPTH_MAX_M"])
     target = cage.T.copy()  # a perfect link's target is the cage itself (age 0); so fly the unflown, then dropped
     unflown: dict[int, str] = {}
-    latency, loss = _column(draws, "link.setpoint_latency_s"), _column(draws, "link.setpoint_loss")
-    sub = np.flatnonzero((latency > 0.0) | (loss > 0.0))  # the missions whose link delays or loses readings
+    latency = _column(draws, "link.setpoint_latency_s")
+    sub = np.flatnonzero(linked)  # the missions whose link delays or loses readings
     pushed_all = np.ones((m, n), dtype=bool)
     gap = np.zeros(m, dtype=bool)
     j0 = int(np.argmax(tracking)) if np.any(tracking) else n  # tracking: the steps from j0 on (t >= the hand-off)
@@ -463,7 +464,8 @@ def fly_batch(table: Any, draws: Sequence[Mapping[str, Any]]) -> BatchFlight:
     cage, rate = _cages(draws, t_s, linked)
     noise_z, noise_theta, noise_q = _noise(table, draws, n)
     tracking = t_s >= handoff_s - 1e-9  # the mission's own test (MissionMode.run)
-    target, unflown = _targets(draws, t_s, cage, rate, tracking, core.ctx.params)  # (n, m): a step's row contiguous
+    # (n, m): a step's row contiguous
+    target, unflown = _targets(draws, t_s, cage, rate, linked, tracking, core.ctx.params)
     hold_m = _column(draws, "cage.mean_m")
     # the state as (4, m) and the plant as (4, 4, m): a step's products run along the missions, contiguous
     Ad4 = np.ascontiguousarray(Ad.transpose(1, 2, 0))
