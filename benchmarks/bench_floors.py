@@ -39,6 +39,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
+from bench_core import product_sea_trial  # noqa: E402  (this folder is the script's: on sys.path)
 from scipy.optimize import least_squares  # noqa: E402
 
 import vehicle_agent.context as context  # noqa: E402
@@ -73,13 +74,6 @@ def _timed(fn: Callable[..., Any], tally: Tally) -> Callable[..., Any]:
             tally.cpu_s += time.thread_time() - t0
             tally.calls += 1
     return wrapper
-
-
-def product_sea_trial() -> Scenario:
-    """The bundled sea-trial flown by the product's controller with its own defaults (as bench_core.py)."""
-    sc = load_scenario("sea-trial")
-    params = {k: v for k, v in sc.params.items() if k not in ("ES_ANTIWINDUP", "ES_BUMPLESS")}
-    return dataclasses.replace(sc, name="sea-trial (product)", controller="product", params=params)
 
 
 def fly_counted(sc: Scenario) -> dict[str, float]:
