@@ -169,8 +169,8 @@ def main() -> None:
     print(f"\nbudget, item 3 (10,000x, one 150 s mission): {ITEM3_BUDGET_S * 1e3:.1f} ms of CPU a mission")
     print(f"budget, item 4 (10,000 product missions in 10 s on 2 cores): {ITEM4_BUDGET_S * 1e3:.1f} ms a mission")
     floor = fits_150 * lsq_s
-    print(f"floor of the fits alone, {fits_150:.0f} fits a 150 s mission (the median over the table's: "
-          f"{fits_all:.0f} a 1,200 steps) x scipy's {lsq_s * 1e6:.0f} us: {floor * 1e3:.1f} ms a mission = "
+    print(f"floor of the fits alone, {fits_150:.0f} fits a 150 s mission (every mission flown here: a median of "
+          f"{fits_all:.0f} fits per 1,200 steps) x scipy's {lsq_s * 1e6:.0f} us: {floor * 1e3:.1f} ms a mission = "
           f"{floor / ITEM3_BUDGET_S:.1f}x item 3's budget, {floor / ITEM4_BUDGET_S:.0f}x item 4's")
     print(f"floor of the agent core with the thesis's law: {thesis_s * 1e3:.1f} ms a mission = "
           f"{thesis_s / ITEM3_BUDGET_S:.1f}x item 3's budget")
