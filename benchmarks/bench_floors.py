@@ -39,7 +39,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
-from bench_core import product_sea_trial  # noqa: E402  (this folder is the script's: on sys.path)
+from bench_core import bench_mission, product_sea_trial  # noqa: E402  (this folder is the script's: on sys.path)
 from scipy.optimize import least_squares  # noqa: E402
 
 import vehicle_agent.context as context  # noqa: E402
@@ -91,8 +91,8 @@ def fly_counted(sc: Scenario) -> dict[str, float]:
         cpu = time.process_time() - c0
     finally:
         cage.identify_periods, cage.least_squares, context.design_product = saved
-    return {"cpu_s": cpu, "steps": sc.steps, "fits": fits.calls, "fit_s": fits.cpu_s, "lsq": lsq.calls,
-            "lsq_s": lsq.cpu_s, "designs": designs.calls, "design_s": designs.cpu_s}
+    return {"cpu_s": cpu, "steps": sc.steps, "fits": fits.calls, "fit_s": fits.cpu_s, "lsq_s": lsq.cpu_s,
+            "designs": designs.calls, "design_s": designs.cpu_s}
 
 
 def lsq_floor_s(repeats: int) -> tuple[float, int]:
@@ -117,7 +117,7 @@ def design_floor_s(repeats: int) -> float:
     times = []
     for i in range(repeats):
         t0 = time.process_time_ns()
-        design_product(coeffs, (2.0 * math.pi / (20.0 + 0.01 * i),), 0.125, ProductWeights())
+        design_product(coeffs, (2.0 * math.pi / (20.0 + 0.01 * i),), context.CONTROL_DT_S, ProductWeights())
         times.append((time.process_time_ns() - t0) * 1e-9)
     return statistics.median(times)
 
@@ -131,13 +131,7 @@ def main() -> None:
     print(f"python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}")
 
     thesis = load_scenario("sea-trial")
-    run_scenario(thesis)
-    thesis_runs = []
-    for _ in range(5):
-        c0 = time.process_time()
-        run_scenario(thesis)
-        thesis_runs.append(time.process_time() - c0)
-    thesis_s = statistics.median(thesis_runs)
+    thesis_s, _ = bench_mission(thesis, 5)  # median CPU of 5 after a warm-up
 
     missions: list[Scenario] = [product_sea_trial(), load_scenario("at-sea-link")]
     table = load_table()
@@ -160,12 +154,13 @@ def main() -> None:
     per_150 = [r for r in rows if r["steps"] == 1200]
     fits_150 = statistics.median(r["fits"] for r in per_150) if per_150 else float("nan")
     fits_all = statistics.median(r["fits"] / r["steps"] for r in rows) * 1200
+    evaluations = f"{lsq_nfev} evaluation" + ("" if lsq_nfev == 1 else "s")
     print(f"\nscipy least_squares (the fit's options) on a trivial 4-parameter problem started at its "
-          f"solution ({lsq_nfev} evaluations): {lsq_s * 1e6:.0f} us a call (median of {a.repeats}): scipy's own "
+          f"solution ({evaluations}): {lsq_s * 1e6:.0f} us a call (median of {a.repeats}): scipy's own "
           f"cost, whatever our model costs")
     print(f"design_product of the bundled vehicle, one period: {design_s * 1e3:.1f} ms a design")
-    print(f"thesis's controller, sea-trial (1,200 steps), median of 5: CPU {thesis_s * 1e3:.1f} ms = "
-          f"{thesis_s / 1200 * 1e6:.1f} us a step: the agent core's Python with the smallest law")
+    print(f"thesis's controller, sea-trial ({thesis.steps:,} steps), median of 5: CPU {thesis_s * 1e3:.1f} ms = "
+          f"{thesis_s / thesis.steps * 1e6:.1f} us a step: the agent core's Python with the smallest law")
     print(f"\nbudget, item 3 (10,000x, one 150 s mission): {ITEM3_BUDGET_S * 1e3:.1f} ms of CPU a mission")
     print(f"budget, item 4 (10,000 product missions in 10 s on 2 cores): {ITEM4_BUDGET_S * 1e3:.1f} ms a mission")
     floor = fits_150 * lsq_s
