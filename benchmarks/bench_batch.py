@@ -30,31 +30,28 @@ import time
 from cagetrack.app import montecarlo as mc
 from cagetrack.app.batch import fly_batch
 
-LINK = "perfect"  # --link
 
-
-def table() -> mc.SeaStateTable:
+def table(link: str) -> mc.SeaStateTable:
+    """The bundled table with 150 s missions and, for ``link == "perfect"``, no setpoint latency or loss."""
     t = mc.load_table()
     d = dict(t.dists)
-    if LINK == "perfect":
+    if link == "perfect":
         d["link"] = {k: mc.Dist("constant", (0.0,)) for k in ("setpoint_latency_s", "setpoint_loss")}
     d["mission"] = {**d["mission"], "duration_s": mc.Dist("constant", (150.0,))}
     return dataclasses.replace(t, dists=d)
 
 
-def batched(runs: int, jobs: int) -> tuple[float, float]:
+def batched(t: mc.SeaStateTable, runs: int, jobs: int) -> tuple[float, float]:
     """``run_montecarlo(batch=True)``: draws, arrays, figures (what ``cagetrack montecarlo --batch`` does).
     (wall s, CPU s of this process and its children)."""
-    t = table()
     c0, t0 = os.times(), time.perf_counter()
     mc.run_montecarlo(t, runs, 1, jobs, controllers=["thesis"], batch=True)
     wall, c1 = time.perf_counter() - t0, os.times()
     return wall, sum(c1[:4]) - sum(c0[:4])
 
 
-def arrays_only(runs: int) -> tuple[float, float]:
+def arrays_only(t: mc.SeaStateTable, runs: int) -> tuple[float, float]:
     """(drawing ``runs`` missions, flying them with ``fly_batch``) in one process, chunks of BATCH_CHUNK."""
-    t = table()
     t0 = time.perf_counter()
     draws = mc.draw_missions(t, 1, 0, runs)
     t1 = time.perf_counter()
@@ -63,9 +60,8 @@ def arrays_only(runs: int) -> tuple[float, float]:
     return t1 - t0, time.perf_counter() - t1
 
 
-def loop(n: int) -> float:
+def loop(t: mc.SeaStateTable, n: int) -> float:
     """``run_montecarlo`` one by one (draw, scenario file, agent core, figures), thesis's controller."""
-    t = table()
     t0 = time.perf_counter()
     mc.run_montecarlo(t, n, 1, 1, controllers=["thesis"])
     return time.perf_counter() - t0
@@ -81,17 +77,16 @@ def main() -> None:
                     help="the setpoint link: perfect, or the bundled table's latency and loss")
     ap.add_argument("--profile", default=None, help="write a cProfile of one in-process batch here")
     a = ap.parse_args()
-    global LINK
-    LINK = a.link
+    t = table(a.link)
     print(f"load average at the start: {os.getloadavg()[0]:.2f} (2 cores); setpoint link: {a.link}")
-    per = statistics.median(loop(a.loop) for _ in range(a.repeat)) / a.loop
+    per = statistics.median(loop(t, a.loop) for _ in range(a.repeat)) / a.loop
     print(f"loop (run_montecarlo one by one): {1e3 * per:.1f} ms a mission (median of {a.repeat} loops of {a.loop}); "
           f"scaled to {a.runs}: {per * a.runs:.1f} s")
-    draw, fly = (statistics.median(v) for v in zip(*(arrays_only(a.runs) for _ in range(a.repeat)), strict=True))
+    draw, fly = (statistics.median(v) for v in zip(*(arrays_only(t, a.runs) for _ in range(a.repeat)), strict=True))
     print(f"of which: drawing {a.runs} missions {draw:.3f} s, flying them as arrays (fly_batch) {fly:.2f} s "
           f"(median of {a.repeat}, one process)")
     for jobs in sorted({1, a.jobs}):
-        runs = [batched(a.runs, jobs) for _ in range(a.repeat)]
+        runs = [batched(t, a.runs, jobs) for _ in range(a.repeat)]
         wall, cpu = statistics.median(r[0] for r in runs), statistics.median(r[1] for r in runs)
         how = "" if jobs == 1 else ", forked"
         print(f"montecarlo --batch, {jobs} process(es){how}: {a.runs} missions of 150 s in {wall:.2f} s (median of "
@@ -101,7 +96,7 @@ def main() -> None:
         other = threading.Thread(target=stop.wait)  # a thread, as the CLI's progress bar: the processes are spawned
         other.start()
         try:
-            runs = [batched(a.runs, a.jobs) for _ in range(a.repeat)]
+            runs = [batched(t, a.runs, a.jobs) for _ in range(a.repeat)]
         finally:
             stop.set()
             other.join()
@@ -112,7 +107,7 @@ def main() -> None:
     if a.profile:
         prof = cProfile.Profile()
         prof.enable()
-        mc.run_montecarlo(table(), a.runs, 1, 1, controllers=["thesis"], batch=True)
+        mc.run_montecarlo(t, a.runs, 1, 1, controllers=["thesis"], batch=True)
         prof.disable()
         prof.dump_stats(a.profile)
         out = io.StringIO()
