@@ -283,6 +283,14 @@ def _loss_draws(draws: Sequence[Mapping[str, Any]], n: int) -> np.ndarray:
     return lost
 
 
+def _run_starts(a: np.ndarray) -> np.ndarray:
+    """Where each run of equal values of the sorted, non-empty ``a`` (shape (k,)) starts, shape (k,) bool."""
+    starts = np.empty(a.size, dtype=bool)
+    starts[0] = True
+    np.not_equal(a[1:], a[:-1], out=starts[1:])
+    return starts
+
+
 def _targets(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray, cage: np.ndarray, rate: np.ndarray,
              linked: np.ndarray, tracking: np.ndarray, params: Any) -> tuple[np.ndarray, dict[int, str]]:
     """The cage target the vehicle tracks at each step, shape (n, m), and the missions the arrays cannot fly.
@@ -342,16 +350,12 @@ def _targets(draws: Sequence[Mapping[str, Any]], t_s: np.ndarray, cage: np.ndarr
         # one fit a (mission, newest reading); ``flat`` is sorted (rows in order, the newest never older), so
         # its distinct values are where it changes
         asked = flat[stale]
-        starts = np.empty(asked.size, dtype=bool)
-        starts[0] = True
-        np.not_equal(asked[1:], asked[:-1], out=starts[1:])
+        starts = _run_starts(asked)
         key, where = asked[starts], np.cumsum(starts) - 1
         fr, fk = key // n, key % n
         width = int(math.floor(period_s / DT_S))  # stamps (k* - k) dt <= period: k >= k* - width
         # only the rows and the columns the windows reach
-        row_starts = np.empty(fr.size, dtype=bool)
-        row_starts[0] = True
-        np.not_equal(fr[1:], fr[:-1], out=row_starts[1:])
+        row_starts = _run_starts(fr)
         fit_rows, fr = fr[row_starts], np.cumsum(row_starts) - 1
         c0 = max(0, int(fk.min()) - width)
         cols = slice(c0, int(fk.max()) + 1)
